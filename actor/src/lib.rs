@@ -1,0 +1,252 @@
+//! # hec-actor: environment loops and trajectory transports
+//!
+//! An actor runs an environment with the newest parameters it has (it polls for a new
+//! snapshot before each step and never waits for one), records every field of the step record
+//! (options, option starts, terminations, the parameter version), and pushes trajectories in
+//! chunks to a [`TrajectorySink`].
+//!
+//! ## Layout
+//!
+//! - [`TrajectorySink`]: where chunks go; implemented for the embedded
+//!   [`hec_memory::MemoryHandle`] (gRPC and iceoryx2 transports implement it too).
+//! - [`ParamSource`]: where parameters come from; implemented for a tokio `watch` channel.
+//! - [`run`]: the episode loop, with per-episode [`EpisodeReport`]s.
+
+use hec_core::agent::{ParamSet, Policy};
+use hec_core::env::{ActionSpace, Env};
+use hec_core::trajectory::{Chunk, OPTION_START, SWITCHED, TERMINAL, TRUNCATED};
+use hec_memory::MemoryHandle;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::sync::Arc;
+use tokio::sync::{mpsc, watch};
+
+/// Errors of the actor loop.
+#[derive(Debug, thiserror::Error)]
+pub enum ActorError {
+    /// The sink refused a chunk or went away.
+    #[error("push failed: {0}")]
+    Push(String),
+    /// A parameter snapshot did not fit the policy.
+    #[error("bad parameters: {0}")]
+    Params(String),
+}
+
+/// Where trajectory chunks go.
+pub trait TrajectorySink {
+    /// Pushes one chunk; returns once it is acknowledged.
+    fn push(&mut self, chunk: Chunk) -> impl std::future::Future<Output = Result<(), ActorError>>;
+}
+
+impl TrajectorySink for MemoryHandle {
+    async fn push(&mut self, chunk: Chunk) -> Result<(), ActorError> {
+        self.insert(chunk)
+            .await
+            .map(|_| ())
+            .map_err(|e| ActorError::Push(e.to_string()))
+    }
+}
+
+/// Where parameter snapshots come from.
+pub trait ParamSource {
+    /// A snapshot newer than the last one returned, if any; never waits.
+    fn poll(&mut self) -> Option<Arc<ParamSet>>;
+}
+
+impl ParamSource for watch::Receiver<Arc<ParamSet>> {
+    fn poll(&mut self) -> Option<Arc<ParamSet>> {
+        match self.has_changed() {
+            Ok(true) => Some(self.borrow_and_update().clone()),
+            _ => None,
+        }
+    }
+}
+
+/// Actor settings.
+#[derive(Clone, Debug)]
+pub struct ActorConfig {
+    /// Actor id: the high bits of every trajectory id.
+    pub actor_id: u32,
+    /// Episodes to run.
+    pub episodes: usize,
+    /// Environment steps with uniform random actions and options first.
+    pub learning_starts: usize,
+    /// Steps per pushed chunk (an episode end always flushes).
+    pub chunk_len: usize,
+    /// Seed of the acting generator.
+    pub seed: u64,
+    /// Count which option is active in which state over this many final episodes.
+    pub map_last_episodes: usize,
+}
+
+/// One finished episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeReport {
+    /// Episode number from 0.
+    pub episode: usize,
+    /// Steps taken.
+    pub steps: usize,
+    /// Undiscounted return.
+    pub ret: f32,
+    /// Steps spent in each option.
+    pub option_steps: Vec<u64>,
+    /// Option terminations (switches).
+    pub switches: u64,
+    /// Parameter version acting at the episode's end.
+    pub version: u64,
+    /// The episode reached a terminal state (not the step cap).
+    pub solved: bool,
+}
+
+/// What the actor saw over its run.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ActorSummary {
+    /// Environment steps.
+    pub steps: u64,
+    /// Episodes finished.
+    pub episodes: usize,
+    /// `option_map[state][option]`: steps with that option active in that state, over the
+    /// final `map_last_episodes` episodes (empty when the environment has no state ids).
+    pub option_map: Vec<Vec<u64>>,
+}
+
+/// Runs `cfg.episodes` episodes, pushing chunks to `sink` and a report per episode to
+/// `reports` (which may be dropped by the receiver without stopping the actor).
+pub async fn run<S: TrajectorySink, P: ParamSource>(
+    cfg: &ActorConfig,
+    env: &mut dyn Env,
+    policy: &mut dyn Policy,
+    sink: &mut S,
+    params: &mut P,
+    reports: mpsc::UnboundedSender<EpisodeReport>,
+) -> Result<ActorSummary, ActorError> {
+    let spec = env.spec();
+    let k = policy.num_options();
+    let n_actions = match spec.actions {
+        ActionSpace::Discrete(n) => n,
+        ActionSpace::Continuous { .. } => 0,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let mut obs = vec![0.0f32; spec.obs_dim];
+    let mut next_obs = vec![0.0f32; spec.obs_dim];
+    let mut action = vec![0.0f32; spec.actions.dim()];
+    let mut summary = ActorSummary::default();
+    let mut total_steps = 0usize;
+    let map_from = cfg.episodes.saturating_sub(cfg.map_last_episodes);
+
+    let random_option = |policy: &dyn Policy, obs: &[f32], rng: &mut ChaCha8Rng| -> u32 {
+        let mask = policy.option_mask(obs);
+        let avail: Vec<u32> = (0..k as u32)
+            .filter(|&o| o < 64 && mask & (1 << o) != 0)
+            .collect();
+        avail[rng
+            .gen_range(0..avail.len().max(1))
+            .min(avail.len().saturating_sub(1))]
+    };
+
+    for episode in 0..cfg.episodes {
+        if let Some(p) = params.poll() {
+            policy
+                .load(&p)
+                .map_err(|e| ActorError::Params(e.to_string()))?;
+        }
+        env.reset(None, &mut obs);
+        let traj_id = ((cfg.actor_id as u64) << 40) | episode as u64;
+        let mut chunk = Chunk::new(traj_id, 0, spec.obs_dim, spec.actions.dim());
+        let warm = |steps: usize| steps < cfg.learning_starts;
+        let mut option = if warm(total_steps) {
+            random_option(policy, &obs, &mut rng)
+        } else {
+            policy.choose_option(&obs, &mut rng)
+        };
+        let mut option_start = true;
+        let mut report = EpisodeReport {
+            episode,
+            steps: 0,
+            ret: 0.0,
+            option_steps: vec![0; k],
+            switches: 0,
+            version: policy.version(),
+            solved: false,
+        };
+        loop {
+            if let Some(p) = params.poll() {
+                policy
+                    .load(&p)
+                    .map_err(|e| ActorError::Params(e.to_string()))?;
+            }
+            let random = warm(total_steps);
+            if random && n_actions > 0 {
+                action[0] = rng.gen_range(0..n_actions) as f32;
+            } else {
+                policy.act(&obs, option, &mut rng, &mut action);
+            }
+            if episode >= map_from {
+                if let Some(id) = env.state_id() {
+                    if summary.option_map.len() <= id {
+                        summary.option_map.resize(id + 1, vec![0; k]);
+                    }
+                    summary.option_map[id][option as usize] += 1;
+                }
+            }
+            let out = env.step(&action, &mut next_obs);
+            total_steps += 1;
+            report.steps += 1;
+            report.ret += out.reward;
+            report.option_steps[option as usize] += 1;
+            let mut flags = 0u8;
+            if out.terminal {
+                flags |= TERMINAL;
+            } else if out.truncated {
+                flags |= TRUNCATED;
+            }
+            if option_start {
+                flags |= OPTION_START;
+            }
+            // β_{t+1}: sampled at s_{t+1} also on a truncated step, whose bootstrap needs it.
+            let mut next_option = option;
+            if !out.terminal && policy.terminates(&next_obs, option, &mut rng) {
+                flags |= SWITCHED;
+                report.switches += 1;
+                next_option = if warm(total_steps) {
+                    random_option(policy, &next_obs, &mut rng)
+                } else {
+                    policy.choose_option(&next_obs, &mut rng)
+                };
+            }
+            let next_mask = policy.option_mask(&next_obs);
+            chunk.push(
+                &obs,
+                option,
+                &action,
+                out.reward,
+                &next_obs,
+                next_option,
+                next_mask,
+                flags,
+                policy.version(),
+            );
+            let done = out.terminal || out.truncated;
+            if done || chunk.len() >= cfg.chunk_len {
+                let first = chunk.first_step + chunk.len() as u32;
+                let full = std::mem::replace(
+                    &mut chunk,
+                    Chunk::new(traj_id, first, spec.obs_dim, spec.actions.dim()),
+                );
+                sink.push(full).await?;
+            }
+            if done {
+                report.solved = out.terminal;
+                break;
+            }
+            option_start = flags & SWITCHED != 0;
+            option = next_option;
+            std::mem::swap(&mut obs, &mut next_obs);
+        }
+        report.version = policy.version();
+        summary.episodes += 1;
+        let _ = reports.send(report);
+    }
+    summary.steps = total_steps as u64;
+    Ok(summary)
+}

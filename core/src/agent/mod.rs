@@ -1,0 +1,231 @@
+//! Agents behind one interface that acting (the actor) and updating (the learner) both use.
+//!
+//! - [`Policy`]: the acting side. Built from a versioned [`ParamSet`] that the learner
+//!   broadcasts; picks options (π_Ω), actions (π_ω) and terminations (β).
+//! - [`Learner`]: the updating side. Says what data it needs ([`DataNeed`]: sampled batches with
+//!   planned returns for OptionEM, the newest transitions in order for the on-policy baselines),
+//!   takes one learner step per call, and hands out acting and target parameters.
+//! - [`crate::trajectory::Bootstrap`]: the target nets as the memory sees them when it plans.
+//!
+//! Algorithms: [`optionem`] (OptionEM, discrete actions, K options), [`oc`] (option-critic) and
+//! [`ac`] (actor-critic), all on the same [`crate::nn`] building blocks.
+
+pub mod ac;
+mod net;
+pub mod oc;
+pub mod optionem;
+mod policy;
+
+pub use policy::DiscretePolicy;
+
+use crate::config::{AlgoName, Config};
+use crate::env::{ActionSpace, EnvSpec, FixedOptions};
+use crate::trajectory::{Batch, Bootstrap};
+use rand::RngCore;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+/// An agent-level error (mismatched parameters, unsupported spaces).
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    /// A parameter set lacks a net this agent needs.
+    #[error("parameter set has no net `{0}`")]
+    MissingNet(String),
+    /// A net's parameter vector has the wrong length.
+    #[error("net `{name}`: expected {expected} parameters, got {got}")]
+    ParamLength {
+        /// Net name.
+        name: String,
+        /// Length this agent's net has.
+        expected: usize,
+        /// Length received.
+        got: usize,
+    },
+    /// The environment's action space does not suit the algorithm.
+    #[error("{algo} does not support this action space: {space}")]
+    Unsupported {
+        /// Algorithm name.
+        algo: &'static str,
+        /// The space, described.
+        space: String,
+    },
+}
+
+/// One named net's flat parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NamedParams {
+    /// Net name (`policy`, `termination`, `option_value`, `theta1`, …).
+    pub name: String,
+    /// Flat parameters, in [`crate::nn::Mlp::params`] layout.
+    pub params: Vec<f32>,
+}
+
+/// A versioned set of nets: what the learner broadcasts to actors (acting nets) and to the
+/// memory (target nets).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+pub struct ParamSet {
+    /// Learner steps applied when the set was taken; increases monotonically.
+    pub version: u64,
+    /// The nets.
+    pub nets: Vec<NamedParams>,
+}
+
+impl ParamSet {
+    /// The parameters of net `name`.
+    pub fn get(&self, name: &str) -> Result<&[f32], AgentError> {
+        self.nets
+            .iter()
+            .find(|n| n.name == name)
+            .map(|n| n.params.as_slice())
+            .ok_or_else(|| AgentError::MissingNet(name.to_string()))
+    }
+
+    /// Total number of floats.
+    pub fn num_floats(&self) -> usize {
+        self.nets.iter().map(|n| n.params.len()).sum()
+    }
+}
+
+/// The acting side of an agent.
+pub trait Policy: Send {
+    /// Loads a parameter set from the learner.
+    fn load(&mut self, params: &ParamSet) -> Result<(), AgentError>;
+    /// Version of the loaded parameters (0: the initial ones).
+    fn version(&self) -> u64;
+    /// K.
+    fn num_options(&self) -> usize;
+    /// Options available at `obs`.
+    fn option_mask(&self, obs: &[f32]) -> u64;
+    /// π_Ω: picks an option at `obs`.
+    fn choose_option(&mut self, obs: &[f32], rng: &mut dyn RngCore) -> u32;
+    /// π_ω: writes an action for `option` at `obs` into `action`.
+    fn act(&mut self, obs: &[f32], option: u32, rng: &mut dyn RngCore, action: &mut [f32]);
+    /// Samples β(obs, option): whether the running option ends here.
+    fn terminates(&mut self, obs: &[f32], option: u32, rng: &mut dyn RngCore) -> bool;
+}
+
+/// What a learner step consumes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DataNeed {
+    /// `batches` independent uniform samples of `batch` transitions with planned returns.
+    Sampled {
+        /// Transitions per batch.
+        batch: usize,
+        /// Batches per step (one per twin).
+        batches: usize,
+    },
+    /// The transitions inserted since the last call, in order (on-policy, online).
+    Recent,
+}
+
+/// What a learner step did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct UpdateReport {
+    /// Targets moved: the memory should re-plan with [`Learner::target_params`].
+    pub replan: bool,
+    /// Mean squared error of the value nets on this step.
+    pub value_loss: f32,
+    /// Transitions consumed.
+    pub transitions: usize,
+}
+
+/// A checkpoint of a learner's nets.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Checkpoint {
+    /// Algorithm.
+    pub algo: String,
+    /// Learner steps.
+    pub steps: u64,
+    /// Online nets.
+    pub online: ParamSet,
+    /// Target nets (empty for algorithms without targets).
+    pub targets: ParamSet,
+}
+
+/// The updating side of an agent.
+pub trait Learner: Send {
+    /// What the next step consumes.
+    fn need(&self) -> DataNeed;
+    /// One learner step on `data` (as many batches as [`Learner::need`] said).
+    fn update(&mut self, data: &[Batch]) -> UpdateReport;
+    /// Learner steps taken (the parameter version).
+    fn steps(&self) -> u64;
+    /// The nets actors act with, versioned.
+    fn acting_params(&self) -> ParamSet;
+    /// The target nets the memory plans with; None for algorithms that do not plan.
+    fn target_params(&self) -> Option<ParamSet>;
+    /// Every net, online and target.
+    fn checkpoint(&self) -> Checkpoint;
+}
+
+/// The fixed options of the configured environment, when the fixed-options setting is on.
+pub fn fixed_options(cfg: &Config) -> Option<Arc<dyn FixedOptions>> {
+    if cfg.env.fixed_options && cfg.algo.name != AlgoName::Ac {
+        Some(Arc::new(crate::env::HallwayOptions::new(
+            cfg.env.four_rooms.obs,
+        )))
+    } else {
+        None
+    }
+}
+
+fn discrete_actions(spec: &EnvSpec, algo: &'static str) -> Result<usize, AgentError> {
+    match &spec.actions {
+        ActionSpace::Discrete(n) => Ok(*n),
+        other => Err(AgentError::Unsupported {
+            algo,
+            space: format!("{other:?}"),
+        }),
+    }
+}
+
+/// Builds the learner of the configured algorithm.
+pub fn build_learner(
+    cfg: &Config,
+    spec: &EnvSpec,
+    seed: u64,
+) -> Result<Box<dyn Learner>, AgentError> {
+    let fixed = fixed_options(cfg);
+    Ok(match cfg.algo.name {
+        AlgoName::Optionem => {
+            let a = discrete_actions(spec, "optionem")?;
+            Box::new(optionem::OptionEm::new(cfg, spec.obs_dim, a, fixed, seed))
+        }
+        AlgoName::Oc => {
+            let a = discrete_actions(spec, "oc")?;
+            Box::new(oc::OptionCritic::new(cfg, spec.obs_dim, a, fixed, seed))
+        }
+        AlgoName::Ac => {
+            let a = discrete_actions(spec, "ac")?;
+            Box::new(ac::ActorCritic::new(cfg, spec.obs_dim, a, seed))
+        }
+    })
+}
+
+/// Builds the acting policy of the configured algorithm (load parameters before use, or act
+/// with the initial nets of `seed`).
+pub fn build_policy(cfg: &Config, spec: &EnvSpec) -> Result<Box<dyn Policy>, AgentError> {
+    let a = discrete_actions(spec, cfg.algo.name.as_str())?;
+    Ok(Box::new(DiscretePolicy::new(
+        cfg,
+        spec.obs_dim,
+        a,
+        fixed_options(cfg),
+    )))
+}
+
+/// Builds the memory's view of the target nets from a target parameter set.
+pub fn build_bootstrap(
+    cfg: &Config,
+    spec: &EnvSpec,
+    targets: &ParamSet,
+) -> Result<Box<dyn Bootstrap>, AgentError> {
+    let a = discrete_actions(spec, cfg.algo.name.as_str())?;
+    Ok(Box::new(optionem::DiscreteBootstrap::new(
+        cfg,
+        spec.obs_dim,
+        a,
+        fixed_options(cfg),
+        targets,
+    )?))
+}

@@ -1,0 +1,206 @@
+//! A trained net: the online MLP, its target copy, Adam, and preallocated buffers, plus the
+//! loss gradients the agents share (selected-entry regression, softmax policy gradient,
+//! sigmoid termination gradient).
+
+use super::{AgentError, NamedParams};
+use crate::nn::{clip_grad_norm, soft_update, Adam, AdamConfig, Mlp, MlpSpec, Workspace};
+use rand::Rng;
+
+/// Online net, target net, optimizer and scratch.
+pub(crate) struct TrainNet {
+    /// Name in parameter sets.
+    pub(crate) name: &'static str,
+    /// The online net.
+    pub(crate) net: Mlp,
+    /// The target copy (′).
+    pub(crate) target: Mlp,
+    adam: Adam,
+    /// Accumulated parameter gradient.
+    pub(crate) grad: Vec<f32>,
+    /// Workspace of the main forward pass (the one backward follows).
+    pub(crate) ws: Workspace,
+    /// Workspace for a second forward pass (next states, targets).
+    pub(crate) ws2: Workspace,
+    /// dL/d(output) scratch.
+    pub(crate) gout: Vec<f32>,
+    clip: f32,
+}
+
+impl TrainNet {
+    pub(crate) fn new(
+        name: &'static str,
+        spec: MlpSpec,
+        lr: f32,
+        clip: f32,
+        rng: &mut impl Rng,
+    ) -> Self {
+        let net = Mlp::new(spec.clone(), rng);
+        let n = net.num_params();
+        Self {
+            name,
+            target: net.clone(),
+            adam: Adam::new(
+                n,
+                AdamConfig {
+                    lr,
+                    ..AdamConfig::default()
+                },
+            ),
+            grad: vec![0.0; n],
+            ws: Workspace::new(&spec),
+            ws2: Workspace::new(&spec),
+            gout: Vec::new(),
+            clip,
+            net,
+        }
+    }
+
+    /// Output width.
+    pub(crate) fn out_dim(&self) -> usize {
+        self.net.spec().output
+    }
+
+    /// Zeroes the output-gradient scratch for a batch of `n`.
+    pub(crate) fn reset_gout(&mut self, n: usize) {
+        self.gout.clear();
+        self.gout.resize(n * self.out_dim(), 0.0);
+    }
+
+    /// Backward of the last `ws` forward with `gout`, then one clipped Adam step.
+    pub(crate) fn backward_and_step(&mut self) {
+        self.grad.fill(0.0);
+        self.net
+            .backward(&mut self.ws, &self.gout, &mut self.grad, None);
+        if self.clip > 0.0 {
+            clip_grad_norm(&mut self.grad, self.clip);
+        }
+        self.adam.step(self.net.params_mut(), &self.grad);
+    }
+
+    /// θ′ ← τθ + (1−τ)θ′.
+    pub(crate) fn soft_update(&mut self, tau: f32) {
+        soft_update(self.target.params_mut(), self.net.params(), tau);
+    }
+
+    pub(crate) fn online_params(&self) -> NamedParams {
+        NamedParams {
+            name: self.name.to_string(),
+            params: self.net.params().to_vec(),
+        }
+    }
+
+    pub(crate) fn target_params(&self) -> NamedParams {
+        NamedParams {
+            name: self.name.to_string(),
+            params: self.target.params().to_vec(),
+        }
+    }
+}
+
+/// Loads `params` into `net`, checking the length.
+pub(crate) fn load_into(net: &mut Mlp, name: &str, params: &[f32]) -> Result<(), AgentError> {
+    if params.len() != net.num_params() {
+        return Err(AgentError::ParamLength {
+            name: name.to_string(),
+            expected: net.num_params(),
+            got: params.len(),
+        });
+    }
+    net.params_mut().copy_from_slice(params);
+    Ok(())
+}
+
+/// Softmax of `logits / temperature` into `probs`.
+pub(crate) fn softmax_t(logits: &[f32], temperature: f32, probs: &mut [f32]) {
+    let mut m = f32::NEG_INFINITY;
+    for &z in logits {
+        m = m.max(z / temperature);
+    }
+    let mut s = 0.0;
+    for (p, &z) in probs.iter_mut().zip(logits) {
+        *p = (z / temperature - m).exp();
+        s += *p;
+    }
+    for p in probs.iter_mut() {
+        *p /= s;
+    }
+}
+
+/// Gradient of `−log π(a) · advantage − entropy · H(π)` with respect to the logits of one
+/// softmax head (π = softmax(z / T)), written into `g`; returns log π(a).
+pub(crate) fn policy_gradient(
+    logits: &[f32],
+    temperature: f32,
+    action: usize,
+    advantage: f32,
+    entropy: f32,
+    probs: &mut [f32],
+    g: &mut [f32],
+) -> f32 {
+    softmax_t(logits, temperature, probs);
+    let mut h = 0.0;
+    for &p in probs.iter() {
+        if p > 0.0 {
+            h -= p * p.ln();
+        }
+    }
+    for (k, (gk, &p)) in g.iter_mut().zip(probs.iter()).enumerate() {
+        let onehot = if k == action { 1.0 } else { 0.0 };
+        let lp = if p > 0.0 { p.ln() } else { -80.0 };
+        // d(−log π(a))/dz_k = p_k − 1[k = a]; d(−H)/dz_k = p_k (log p_k + H).
+        *gk = ((p - onehot) * advantage + entropy * p * (lp + h)) / temperature;
+    }
+    probs[action].max(1e-30).ln()
+}
+
+/// Index of the largest entry of `values` among the options set in `mask`.
+pub(crate) fn masked_argmax(values: &[f32], mask: u64) -> usize {
+    let mut best = None::<(usize, f32)>;
+    for (k, &v) in values.iter().enumerate() {
+        if k < 64 && mask & (1 << k) != 0 && best.is_none_or(|(_, b)| v > b) {
+            best = Some((k, v));
+        }
+    }
+    best.map(|(k, _)| k).unwrap_or(0)
+}
+
+/// Largest entry of `values` among the options set in `mask`.
+pub(crate) fn masked_max(values: &[f32], mask: u64) -> f32 {
+    values[masked_argmax(values, mask)]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn policy_gradient_matches_finite_differences() {
+        let z = [0.3f32, -0.7, 1.1, 0.05];
+        let (a, adv, ent, t) = (2usize, 0.8f32, 0.1f32, 0.7f32);
+        let loss = |z: &[f32]| {
+            let mut p = [0.0; 4];
+            softmax_t(z, t, &mut p);
+            let h: f32 = -p.iter().map(|&q| q * q.ln()).sum::<f32>();
+            -(p[a].ln()) * adv - ent * h
+        };
+        let mut p = [0.0; 4];
+        let mut g = [0.0; 4];
+        policy_gradient(&z, t, a, adv, ent, &mut p, &mut g);
+        for k in 0..4 {
+            let mut zp = z;
+            let mut zm = z;
+            zp[k] += 1e-3;
+            zm[k] -= 1e-3;
+            let fd = (loss(&zp) - loss(&zm)) / 2e-3;
+            assert!((fd - g[k]).abs() < 2e-3, "k={k}: fd {fd} vs {}", g[k]);
+        }
+    }
+
+    #[test]
+    fn masked_argmax_respects_mask() {
+        let v = [5.0, 1.0, 3.0, 9.0];
+        assert_eq!(masked_argmax(&v, 0b1111), 3);
+        assert_eq!(masked_argmax(&v, 0b0110), 2);
+        assert_eq!(masked_max(&v, 0b0010), 1.0);
+    }
+}

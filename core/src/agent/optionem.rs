@@ -1,0 +1,574 @@
+//! OptionEM for discrete actions (ALGORITHM.md, "Training"): twin M_θ^i (s → K·|A|, the
+//! intra-option value Q_U) and M_α^i (s → K, the option value Q_Ω) regressed to the planned
+//! returns R^i on the memory timescale; softmax intra-option policies π_φ by policy gradient
+//! with advantage M_θ¹ − M_α¹ every p steps; sigmoid terminations β_η by the termination
+//! gradient on A_Ω + ξ every q steps; soft target updates with τ and a re-plan every u steps.
+
+use super::net::{load_into, masked_max, policy_gradient, softmax_t, TrainNet};
+use super::{AgentError, Checkpoint, DataNeed, Learner, ParamSet, UpdateReport};
+use crate::config::{Config, TrainOn};
+use crate::env::FixedOptions;
+use crate::nn::{sigmoid, Mlp, MlpSpec, Workspace};
+use crate::trajectory::{Batch, Bootstrap, BootstrapOut, OPTION_START, TERMINAL};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::sync::Arc;
+
+/// Whether a transition with `flags` trains a net set to `on`.
+pub(crate) fn trains(on: TrainOn, flags: u8) -> bool {
+    match on {
+        TrainOn::All => true,
+        TrainOn::OptionStarts => flags & OPTION_START != 0,
+        TrainOn::Continuing => flags & OPTION_START == 0,
+    }
+}
+
+/// The OptionEM learner.
+pub struct OptionEm {
+    cfg: Config,
+    k: usize,
+    actions: usize,
+    theta: [TrainNet; 2],
+    alpha: [TrainNet; 2],
+    policy: TrainNet,
+    termination: TrainNet,
+    fixed: Option<Arc<dyn FixedOptions>>,
+    steps: u64,
+    /// Pre-update M_θ¹(s, ω, a) and M_α¹(s, ω) of batch 0, for the policy advantage.
+    q_sa: Vec<f32>,
+    v_s: Vec<f32>,
+    probs: Vec<f32>,
+}
+
+impl OptionEm {
+    /// Fresh nets for `obs_dim` observations and `actions` discrete actions.
+    pub fn new(
+        cfg: &Config,
+        obs_dim: usize,
+        actions: usize,
+        fixed: Option<Arc<dyn FixedOptions>>,
+        seed: u64,
+    ) -> Self {
+        let a = &cfg.algo;
+        let k = cfg.num_options();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let ln = a.layer_norm;
+        let q_spec = MlpSpec::multi_head(obs_dim, &a.hidden, k, actions, ln);
+        let v_spec = MlpSpec::multi_head(obs_dim, &a.hidden, k, 1, ln);
+        let clip = a.grad_clip;
+        let theta = [
+            TrainNet::new("theta1", q_spec.clone(), a.lr_value, clip, &mut rng),
+            TrainNet::new("theta2", q_spec.clone(), a.lr_value, clip, &mut rng),
+        ];
+        let alpha = [
+            TrainNet::new("alpha1", v_spec.clone(), a.lr_value, clip, &mut rng),
+            TrainNet::new("alpha2", v_spec.clone(), a.lr_value, clip, &mut rng),
+        ];
+        let policy = TrainNet::new("policy", q_spec, a.lr_policy, clip, &mut rng);
+        let termination = TrainNet::new("termination", v_spec, a.lr_termination, clip, &mut rng);
+        Self {
+            cfg: cfg.clone(),
+            k,
+            actions,
+            theta,
+            alpha,
+            policy,
+            termination,
+            fixed,
+            steps: 0,
+            q_sa: Vec::new(),
+            v_s: Vec::new(),
+            probs: vec![0.0; actions],
+        }
+    }
+
+    /// Regresses twin `i`'s M_θ and M_α to R^i on `b`; returns the summed squared error and
+    /// the count.
+    fn value_step(&mut self, i: usize, b: &Batch) -> (f32, usize) {
+        let n = b.len();
+        let (k, na) = (self.k, self.actions);
+        let a = &self.cfg.algo;
+        let r = if i == 0 { &b.r1 } else { &b.r2 };
+        let weight = |d: f32| {
+            if a.asymmetric_loss {
+                if d > 0.0 {
+                    2.0
+                } else {
+                    0.5
+                }
+            } else {
+                1.0
+            }
+        };
+        let (mut sse, mut count) = (0.0, 0);
+
+        // M_θ^i(s, ω, a) → R^i.
+        let tn = &mut self.theta[i];
+        tn.reset_gout(n);
+        let q = tn.net.forward(&b.obs, n, &mut tn.ws);
+        let mut used = 0usize;
+        for j in 0..n {
+            let o = b.options[j] as usize;
+            let act = b.actions[j] as usize;
+            let idx = j * k * na + o * na + act;
+            if i == 0 {
+                self.q_sa[j] = q[idx];
+            }
+            if trains(a.theta_on, b.flags[j]) {
+                let d = q[idx] - r[j];
+                let w = weight(d);
+                sse += d * d;
+                count += 1;
+                used += 1;
+                tn.gout[idx] = 2.0 * w * d;
+            }
+        }
+        if used > 0 {
+            let scale = 1.0 / used as f32;
+            tn.gout.iter_mut().for_each(|g| *g *= scale);
+            tn.backward_and_step();
+        }
+
+        // M_α^i(s, ω) → R^i.
+        let tn = &mut self.alpha[i];
+        tn.reset_gout(n);
+        let v = tn.net.forward(&b.obs, n, &mut tn.ws);
+        let mut used = 0usize;
+        for j in 0..n {
+            let idx = j * k + b.options[j] as usize;
+            if i == 0 {
+                self.v_s[j] = v[idx];
+            }
+            if trains(a.alpha_on, b.flags[j]) {
+                let d = v[idx] - r[j];
+                let w = weight(d);
+                sse += d * d;
+                count += 1;
+                used += 1;
+                tn.gout[idx] = 2.0 * w * d;
+            }
+        }
+        if used > 0 {
+            let scale = 1.0 / used as f32;
+            tn.gout.iter_mut().for_each(|g| *g *= scale);
+            tn.backward_and_step();
+        }
+        (sse, count)
+    }
+
+    /// Intra-option policy gradient with advantage M_θ¹(s,ω,a) − M_α¹(s,ω) and entropy bonus.
+    fn policy_step(&mut self, b: &Batch) {
+        let n = b.len();
+        let (k, na) = (self.k, self.actions);
+        let (t, ent) = (self.cfg.algo.temperature, self.cfg.algo.entropy);
+        let tn = &mut self.policy;
+        tn.reset_gout(n);
+        let logits = tn.net.forward(&b.obs, n, &mut tn.ws);
+        let scale = 1.0 / n as f32;
+        for j in 0..n {
+            let o = b.options[j] as usize;
+            let off = j * k * na + o * na;
+            let adv = self.q_sa[j] - self.v_s[j];
+            policy_gradient(
+                &logits[off..off + na],
+                t,
+                b.actions[j] as usize,
+                adv,
+                ent,
+                &mut self.probs,
+                &mut tn.gout[off..off + na],
+            );
+            tn.gout[off..off + na].iter_mut().for_each(|g| *g *= scale);
+        }
+        tn.backward_and_step();
+    }
+
+    /// Termination gradient: descend β(s′, ω)·(A_Ω(s′, ω) + ξ), A_Ω from M_α¹.
+    fn termination_step(&mut self, b: &Batch) {
+        let n = b.len();
+        let k = self.k;
+        let xi = self.cfg.algo.deliberation_cost;
+        let values = self.alpha[0]
+            .net
+            .forward(&b.next_obs, n, &mut self.alpha[0].ws2);
+        let tn = &mut self.termination;
+        tn.reset_gout(n);
+        let logits = tn.net.forward(&b.next_obs, n, &mut tn.ws);
+        let mut used = 0usize;
+        for j in 0..n {
+            if b.flags[j] & TERMINAL != 0 {
+                continue;
+            }
+            let o = b.options[j] as usize;
+            let row = &values[j * k..(j + 1) * k];
+            let adv = row[o] - masked_max(row, b.next_masks[j]);
+            let beta = sigmoid(logits[j * k + o]);
+            tn.gout[j * k + o] = beta * (1.0 - beta) * (adv + xi);
+            used += 1;
+        }
+        if used > 0 {
+            let scale = 1.0 / used as f32;
+            tn.gout.iter_mut().for_each(|g| *g *= scale);
+            tn.backward_and_step();
+        }
+    }
+
+    fn all_nets(&self) -> [&TrainNet; 6] {
+        [
+            &self.theta[0],
+            &self.theta[1],
+            &self.alpha[0],
+            &self.alpha[1],
+            &self.policy,
+            &self.termination,
+        ]
+    }
+}
+
+impl Learner for OptionEm {
+    fn need(&self) -> DataNeed {
+        DataNeed::Sampled {
+            batch: self.cfg.algo.batch_size,
+            batches: 2,
+        }
+    }
+
+    fn update(&mut self, data: &[Batch]) -> UpdateReport {
+        assert!(data.len() >= 2, "OptionEM needs one batch per twin");
+        self.steps += 1;
+        let n0 = data[0].len();
+        self.q_sa.resize(n0, 0.0);
+        self.v_s.resize(n0, 0.0);
+        let (mut sse, mut count) = (0.0, 0);
+        for (i, b) in data.iter().take(2).enumerate() {
+            let (s, c) = self.value_step(i, b);
+            sse += s;
+            count += c;
+        }
+        let (p, q, u, tau) = {
+            let a = &self.cfg.algo;
+            (
+                a.policy_every as u64,
+                a.termination_every as u64,
+                a.replan_every as u64,
+                a.tau,
+            )
+        };
+        let learn_options = self.fixed.is_none();
+        if learn_options && self.steps.is_multiple_of(p) {
+            self.policy_step(&data[0]);
+        }
+        if learn_options && self.steps.is_multiple_of(q) {
+            self.termination_step(&data[0]);
+        }
+        let replan = self.steps.is_multiple_of(u);
+        if replan {
+            for tn in self
+                .theta
+                .iter_mut()
+                .chain(self.alpha.iter_mut())
+                .chain([&mut self.policy, &mut self.termination])
+            {
+                tn.soft_update(tau);
+            }
+        }
+        UpdateReport {
+            replan,
+            value_loss: if count > 0 { sse / count as f32 } else { 0.0 },
+            transitions: data.iter().map(Batch::len).sum(),
+        }
+    }
+
+    fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    fn acting_params(&self) -> ParamSet {
+        let mut value = self.alpha[0].online_params();
+        value.name = "option_value".into();
+        ParamSet {
+            version: self.steps,
+            nets: vec![
+                value,
+                self.policy.online_params(),
+                self.termination.online_params(),
+            ],
+        }
+    }
+
+    fn target_params(&self) -> Option<ParamSet> {
+        Some(ParamSet {
+            version: self.steps,
+            nets: self.all_nets().iter().map(|t| t.target_params()).collect(),
+        })
+    }
+
+    fn checkpoint(&self) -> Checkpoint {
+        Checkpoint {
+            algo: "optionem".into(),
+            steps: self.steps,
+            online: ParamSet {
+                version: self.steps,
+                nets: self.all_nets().iter().map(|t| t.online_params()).collect(),
+            },
+            targets: self.target_params().unwrap_or_default(),
+        }
+    }
+}
+
+/// Per-thread scratch of the bootstrap evaluation.
+struct EvalScratch {
+    ws_q: Workspace,
+    ws_v: Workspace,
+    ws_p: Workspace,
+    probs: Vec<f32>,
+}
+
+/// The target nets as the memory sees them: continuation and switch values of next states.
+pub struct DiscreteBootstrap {
+    k: usize,
+    actions: usize,
+    obs_dim: usize,
+    temperature: f32,
+    expected: bool,
+    version: u64,
+    theta: [Mlp; 2],
+    alpha: [Mlp; 2],
+    policy: Mlp,
+    termination: Mlp,
+    fixed: Option<Arc<dyn FixedOptions>>,
+    scratch: Vec<EvalScratch>,
+}
+
+impl DiscreteBootstrap {
+    /// Builds the evaluator from a target parameter set of [`OptionEm::target_params`].
+    pub fn new(
+        cfg: &Config,
+        obs_dim: usize,
+        actions: usize,
+        fixed: Option<Arc<dyn FixedOptions>>,
+        targets: &ParamSet,
+    ) -> Result<Self, AgentError> {
+        let a = &cfg.algo;
+        let k = cfg.num_options();
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let q_spec = MlpSpec::multi_head(obs_dim, &a.hidden, k, actions, a.layer_norm);
+        let v_spec = MlpSpec::multi_head(obs_dim, &a.hidden, k, 1, a.layer_norm);
+        let mut load = |name: &str, spec: &MlpSpec| -> Result<Mlp, AgentError> {
+            let mut m = Mlp::new(spec.clone(), &mut rng);
+            load_into(&mut m, name, targets.get(name)?)?;
+            Ok(m)
+        };
+        let theta = [load("theta1", &q_spec)?, load("theta2", &q_spec)?];
+        let alpha = [load("alpha1", &v_spec)?, load("alpha2", &v_spec)?];
+        let policy = load("policy", &q_spec)?;
+        let termination = load("termination", &v_spec)?;
+        let threads = std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .clamp(1, 8);
+        let scratch = (0..threads)
+            .map(|_| EvalScratch {
+                ws_q: Workspace::new(&q_spec),
+                ws_v: Workspace::new(&v_spec),
+                ws_p: Workspace::new(&q_spec),
+                probs: vec![0.0; actions],
+            })
+            .collect();
+        Ok(Self {
+            k,
+            actions,
+            obs_dim,
+            temperature: a.temperature,
+            expected: a.expected_arrival,
+            version: targets.version,
+            theta,
+            alpha,
+            policy,
+            termination,
+            fixed,
+            scratch,
+        })
+    }
+}
+
+/// Shared, read-only view of the target nets for one evaluation slice.
+struct EvalNets<'a> {
+    k: usize,
+    actions: usize,
+    temperature: f32,
+    expected: bool,
+    theta: &'a [Mlp; 2],
+    alpha: &'a [Mlp; 2],
+    policy: &'a Mlp,
+    termination: &'a Mlp,
+    fixed: Option<&'a dyn FixedOptions>,
+}
+
+/// Output slices of one evaluation slice.
+struct EvalOut<'a> {
+    cont: [&'a mut [f32]; 2],
+    switch: [&'a mut [f32]; 2],
+    beta: &'a mut [f32],
+}
+
+impl EvalNets<'_> {
+    fn eval(
+        &self,
+        obs: &[f32],
+        options: &[u32],
+        masks: &[u64],
+        s: &mut EvalScratch,
+        out: EvalOut<'_>,
+    ) {
+        let n = options.len();
+        if n == 0 {
+            return;
+        }
+        let (k, na) = (self.k, self.actions);
+        let obs_dim = obs.len() / n;
+        let EvalOut { cont, switch, beta } = out;
+        // π′(·|s′, ω) once, shared by both twins.
+        let mut probs_all = Vec::new();
+        if self.fixed.is_none() {
+            let logits = self.policy.forward(obs, n, &mut s.ws_p);
+            probs_all.resize(n * na, 0.0);
+            for j in 0..n {
+                let off = j * k * na + options[j] as usize * na;
+                softmax_t(&logits[off..off + na], self.temperature, &mut s.probs);
+                probs_all[j * na..(j + 1) * na].copy_from_slice(&s.probs);
+            }
+        }
+        for (i, (c_out, s_out)) in cont.into_iter().zip(switch).enumerate() {
+            let q = self.theta[i].forward(obs, n, &mut s.ws_q);
+            for j in 0..n {
+                let o = options[j] as usize;
+                let row = &q[j * k * na + o * na..j * k * na + (o + 1) * na];
+                c_out[j] = match self.fixed {
+                    Some(f) => row[f.action(o, &obs[j * obs_dim..(j + 1) * obs_dim])],
+                    None => row
+                        .iter()
+                        .zip(&probs_all[j * na..(j + 1) * na])
+                        .map(|(q, p)| q * p)
+                        .sum(),
+                };
+            }
+            let v = self.alpha[i].forward(obs, n, &mut s.ws_v);
+            for j in 0..n {
+                s_out[j] = masked_max(&v[j * k..(j + 1) * k], masks[j]);
+            }
+        }
+        if self.expected && !beta.is_empty() {
+            match self.fixed {
+                Some(f) => {
+                    for j in 0..n {
+                        beta[j] = f
+                            .termination(options[j] as usize, &obs[j * obs_dim..(j + 1) * obs_dim]);
+                    }
+                }
+                None => {
+                    let logits = self.termination.forward(obs, n, &mut s.ws_v);
+                    for j in 0..n {
+                        beta[j] = sigmoid(logits[j * k + options[j] as usize]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl Bootstrap for DiscreteBootstrap {
+    fn bootstrap(
+        &mut self,
+        next_obs: &[f32],
+        options: &[u32],
+        masks: &[u64],
+        out: &mut BootstrapOut,
+    ) {
+        let n = options.len();
+        let nets = EvalNets {
+            k: self.k,
+            actions: self.actions,
+            temperature: self.temperature,
+            expected: self.expected,
+            theta: &self.theta,
+            alpha: &self.alpha,
+            policy: &self.policy,
+            termination: &self.termination,
+            fixed: self.fixed.as_deref(),
+        };
+        let d = self.obs_dim;
+        // Small batches (one inserted chunk) stay on this thread; large ones (a re-plan of the
+        // whole memory) are split across the cores.
+        let threads = if n >= 2048 { self.scratch.len() } else { 1 };
+        let per = n.div_ceil(threads.max(1)).max(1);
+        let [c1, c2] = &mut out.cont;
+        let [s1, s2] = &mut out.switch;
+        let beta_len = out.beta.len();
+        let beta: &mut [f32] = &mut out.beta;
+        if threads == 1 {
+            let (b, _) = beta.split_at_mut(beta_len.min(n));
+            nets.eval(
+                next_obs,
+                options,
+                masks,
+                &mut self.scratch[0],
+                EvalOut {
+                    cont: [c1.as_mut_slice(), c2.as_mut_slice()],
+                    switch: [s1.as_mut_slice(), s2.as_mut_slice()],
+                    beta: b,
+                },
+            );
+            return;
+        }
+        std::thread::scope(|scope| {
+            let mut c1 = c1.chunks_mut(per);
+            let mut c2 = c2.chunks_mut(per);
+            let mut s1 = s1.chunks_mut(per);
+            let mut s2 = s2.chunks_mut(per);
+            let mut bs: Vec<&mut [f32]> = if beta_len > 0 {
+                beta.chunks_mut(per).collect()
+            } else {
+                Vec::new()
+            };
+            bs.reverse();
+            for (t, scratch) in self.scratch.iter_mut().enumerate() {
+                let lo = t * per;
+                if lo >= n {
+                    break;
+                }
+                let hi = (lo + per).min(n);
+                let (Some(a1), Some(a2), Some(b1), Some(b2)) =
+                    (c1.next(), c2.next(), s1.next(), s2.next())
+                else {
+                    break;
+                };
+                let b = bs.pop().unwrap_or_default();
+                let nets = &nets;
+                let obs = &next_obs[lo * d..hi * d];
+                let opts = &options[lo..hi];
+                let ms = &masks[lo..hi];
+                scope.spawn(move || {
+                    nets.eval(
+                        obs,
+                        opts,
+                        ms,
+                        scratch,
+                        EvalOut {
+                            cont: [a1, a2],
+                            switch: [b1, b2],
+                            beta: b,
+                        },
+                    );
+                });
+            }
+        });
+    }
+
+    fn wants_beta(&self) -> bool {
+        self.expected
+    }
+
+    fn version(&self) -> u64 {
+        self.version
+    }
+}

@@ -1,0 +1,153 @@
+//! The acting side shared by the discrete algorithms: ε-greedy π_Ω over an option-value net,
+//! softmax intra-option policies π_ω, sigmoid terminations β, or the environment's fixed
+//! options in their place.
+
+use super::net::{load_into, masked_argmax, softmax_t};
+use super::{AgentError, ParamSet, Policy};
+use crate::config::{AlgoName, Config};
+use crate::env::FixedOptions;
+use crate::nn::{sigmoid, Mlp, MlpSpec, Workspace};
+use crate::trajectory::all_options;
+use rand::{Rng, RngCore, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::sync::Arc;
+
+/// Discrete-action acting policy: nets `option_value` (s → K), `policy` (s → K·|A| logits) and
+/// `termination` (s → K logits); actor-critic uses only `policy` with K = 1.
+pub struct DiscretePolicy {
+    k: usize,
+    actions: usize,
+    epsilon: f32,
+    temperature: f32,
+    version: u64,
+    option_value: Option<Mlp>,
+    policy: Mlp,
+    termination: Option<Mlp>,
+    fixed: Option<Arc<dyn FixedOptions>>,
+    ws_value: Workspace,
+    ws_policy: Workspace,
+    ws_term: Workspace,
+    probs: Vec<f32>,
+}
+
+impl DiscretePolicy {
+    /// A policy with freshly initialised nets (they are replaced by [`Policy::load`]).
+    pub fn new(
+        cfg: &Config,
+        obs_dim: usize,
+        actions: usize,
+        fixed: Option<Arc<dyn FixedOptions>>,
+    ) -> Self {
+        let k = cfg.num_options();
+        let a = &cfg.algo;
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        let ln = a.layer_norm;
+        let policy_spec = MlpSpec::multi_head(obs_dim, &a.hidden, k, actions, ln);
+        let value_spec = MlpSpec::multi_head(obs_dim, &a.hidden, k, 1, ln);
+        let has_options = a.name != AlgoName::Ac;
+        let option_value = has_options.then(|| Mlp::new(value_spec.clone(), &mut rng));
+        let termination = has_options.then(|| Mlp::new(value_spec.clone(), &mut rng));
+        Self {
+            k,
+            actions,
+            epsilon: a.option_epsilon,
+            temperature: a.temperature,
+            version: 0,
+            option_value,
+            policy: Mlp::new(policy_spec.clone(), &mut rng),
+            termination,
+            fixed,
+            ws_value: Workspace::new(&value_spec),
+            ws_policy: Workspace::new(&policy_spec),
+            ws_term: Workspace::new(&value_spec),
+            probs: vec![0.0; actions],
+        }
+    }
+}
+
+impl Policy for DiscretePolicy {
+    fn load(&mut self, params: &ParamSet) -> Result<(), AgentError> {
+        load_into(&mut self.policy, "policy", params.get("policy")?)?;
+        if let Some(v) = self.option_value.as_mut() {
+            load_into(v, "option_value", params.get("option_value")?)?;
+        }
+        if let Some(t) = self.termination.as_mut() {
+            load_into(t, "termination", params.get("termination")?)?;
+        }
+        self.version = params.version;
+        Ok(())
+    }
+
+    fn version(&self) -> u64 {
+        self.version
+    }
+
+    fn num_options(&self) -> usize {
+        self.k
+    }
+
+    fn option_mask(&self, obs: &[f32]) -> u64 {
+        match &self.fixed {
+            Some(f) => f.mask(obs),
+            None => all_options(self.k),
+        }
+    }
+
+    fn choose_option(&mut self, obs: &[f32], rng: &mut dyn RngCore) -> u32 {
+        let mask = self.option_mask(obs);
+        let Some(net) = self.option_value.as_ref() else {
+            return 0;
+        };
+        if rng.gen::<f32>() < self.epsilon {
+            // Uniform over the available options.
+            let n = mask.count_ones();
+            let mut pick = rng.gen_range(0..n);
+            for k in 0..self.k {
+                if mask & (1 << k) != 0 {
+                    if pick == 0 {
+                        return k as u32;
+                    }
+                    pick -= 1;
+                }
+            }
+        }
+        let values = net.forward(obs, 1, &mut self.ws_value);
+        masked_argmax(values, mask) as u32
+    }
+
+    fn act(&mut self, obs: &[f32], option: u32, rng: &mut dyn RngCore, action: &mut [f32]) {
+        if let Some(f) = &self.fixed {
+            action[0] = f.action(option as usize, obs) as f32;
+            return;
+        }
+        let logits = self.policy.forward(obs, 1, &mut self.ws_policy);
+        let o = option as usize;
+        softmax_t(
+            &logits[o * self.actions..(o + 1) * self.actions],
+            self.temperature,
+            &mut self.probs,
+        );
+        let u: f32 = rng.gen();
+        let mut acc = 0.0;
+        let mut chosen = self.actions - 1;
+        for (i, &p) in self.probs.iter().enumerate() {
+            acc += p;
+            if u < acc {
+                chosen = i;
+                break;
+            }
+        }
+        action[0] = chosen as f32;
+    }
+
+    fn terminates(&mut self, obs: &[f32], option: u32, rng: &mut dyn RngCore) -> bool {
+        if let Some(f) = &self.fixed {
+            return rng.gen::<f32>() < f.termination(option as usize, obs);
+        }
+        let Some(net) = self.termination.as_ref() else {
+            return false;
+        };
+        let logits = net.forward(obs, 1, &mut self.ws_term);
+        rng.gen::<f32>() < sigmoid(logits[option as usize])
+    }
+}

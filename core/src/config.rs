@@ -1,0 +1,520 @@
+//! The typed configuration: one struct read from TOML (every section optional, every key
+//! checked: an unknown key is an error that names it), then validated so that a bad value
+//! stops the run at start with a message naming the field.
+
+use crate::env::{FourRoomsConfig, ENV_NAMES};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+/// A configuration problem, naming the field.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    /// The TOML did not parse or named an unknown key.
+    #[error("config: {0}")]
+    Parse(String),
+    /// A field holds a value outside its range.
+    #[error("config field `{field}`: {problem}")]
+    Invalid {
+        /// Dotted path of the field.
+        field: &'static str,
+        /// What is wrong with it.
+        problem: String,
+    },
+}
+
+/// The algorithms `hec` trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum AlgoName {
+    /// OptionEM: hierarchical episodic control.
+    #[default]
+    Optionem,
+    /// Option-critic (Bacon, Harb and Precup 2017).
+    Oc,
+    /// Actor-critic (one option).
+    Ac,
+}
+
+impl AlgoName {
+    /// Parses a command-line name.
+    pub fn parse(s: &str) -> Result<Self, ConfigError> {
+        match s {
+            "optionem" => Ok(Self::Optionem),
+            "oc" => Ok(Self::Oc),
+            "ac" => Ok(Self::Ac),
+            other => Err(ConfigError::Invalid {
+                field: "algo.name",
+                problem: format!("unknown algorithm `{other}` (expected optionem, oc or ac)"),
+            }),
+        }
+    }
+
+    /// The command-line name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Optionem => "optionem",
+            Self::Oc => "oc",
+            Self::Ac => "ac",
+        }
+    }
+}
+
+impl fmt::Display for AlgoName {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Which transitions train a value net (the paper's rule and its ablations).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TrainOn {
+    /// Every sampled transition.
+    All,
+    /// Only transitions that start an option.
+    OptionStarts,
+    /// Only transitions that continue an option.
+    Continuing,
+}
+
+/// Environment section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    /// Environment name (four-rooms).
+    pub name: String,
+    /// Use the environment's fixed options (Sutton's hallway options) instead of learning them.
+    pub fixed_options: bool,
+    /// Four Rooms settings.
+    pub four_rooms: FourRoomsConfig,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        Self {
+            name: "four-rooms".into(),
+            fixed_options: false,
+            four_rooms: FourRoomsConfig::default(),
+        }
+    }
+}
+
+/// Algorithm section: every hyperparameter of the three algorithms (each uses its own).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AlgoConfig {
+    /// optionem, oc or ac.
+    pub name: AlgoName,
+    /// K: number of options (ac uses 1 whatever this says).
+    pub options: usize,
+    /// γ: discount.
+    pub gamma: f32,
+    /// Hidden layer widths of every net (the paper's Four Rooms nets: one layer of 100).
+    pub hidden: Vec<usize>,
+    /// LayerNorm after each hidden linear layer.
+    pub layer_norm: bool,
+    /// Learning rate of the value nets (M_θ, M_α; Q_U, Q_Ω; V).
+    pub lr_value: f32,
+    /// Learning rate of the intra-option policies π_φ.
+    pub lr_policy: f32,
+    /// Learning rate of the terminations β_η.
+    pub lr_termination: f32,
+    /// ε of the ε-greedy option policy π_Ω.
+    pub option_epsilon: f32,
+    /// Entropy bonus on the intra-option policies.
+    pub entropy: f32,
+    /// ξ: deliberation cost added to the termination advantage.
+    pub deliberation_cost: f32,
+    /// Softmax temperature of the intra-option policies.
+    pub temperature: f32,
+    /// Gradient-norm clip per net update (0: off).
+    pub grad_clip: f32,
+    /// N: transitions per sampled batch (OptionEM).
+    pub batch_size: usize,
+    /// p: policy update every p learner steps.
+    pub policy_every: usize,
+    /// q: termination update every q learner steps.
+    pub termination_every: usize,
+    /// u: soft target update and memory re-plan every u learner steps.
+    pub replan_every: usize,
+    /// τ: soft target update rate.
+    pub tau: f32,
+    /// Floor each planned return at its one-step value (GEM).
+    pub one_step_floor: bool,
+    /// Plan with the expected arrival value U = (1−β)·continue + β·switch instead of the
+    /// recorded termination.
+    pub expected_arrival: bool,
+    /// Which transitions train M_θ.
+    pub theta_on: TrainOn,
+    /// Which transitions train M_α.
+    pub alpha_on: TrainOn,
+    /// GEM's asymmetric loss: over-estimates weigh 2×, under-estimates 0.5×.
+    pub asymmetric_loss: bool,
+}
+
+impl Default for AlgoConfig {
+    fn default() -> Self {
+        Self {
+            name: AlgoName::Optionem,
+            options: 4,
+            gamma: 0.99,
+            hidden: vec![100],
+            layer_norm: false,
+            lr_value: 1e-3,
+            lr_policy: 1e-3,
+            lr_termination: 1e-3,
+            option_epsilon: 0.05,
+            entropy: 0.01,
+            deliberation_cost: 0.01,
+            temperature: 1.0,
+            grad_clip: 10.0,
+            batch_size: 32,
+            policy_every: 2,
+            termination_every: 4,
+            replan_every: 200,
+            tau: 0.5,
+            one_step_floor: true,
+            expected_arrival: false,
+            theta_on: TrainOn::All,
+            alpha_on: TrainOn::OptionStarts,
+            asymmetric_loss: false,
+        }
+    }
+}
+
+/// Training-loop section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Episodes to run.
+    pub episodes: usize,
+    /// Environment steps with uniform random actions before acting with the nets.
+    pub learning_starts: usize,
+    /// Memory capacity in transitions.
+    pub memory_capacity: usize,
+    /// Learner updates per inserted transition (1: one update per environment step).
+    pub updates_per_step: f32,
+    /// How far (in transitions) actors may run ahead of the learner's ratio.
+    pub ratio_slack: usize,
+    /// Publish acting parameters every this many learner steps.
+    pub publish_every: usize,
+    /// Steps per pushed chunk (an episode end always flushes).
+    pub chunk_len: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            episodes: 500,
+            learning_starts: 1000,
+            memory_capacity: 100_000,
+            updates_per_step: 1.0,
+            ratio_slack: 64,
+            publish_every: 1,
+            chunk_len: 1,
+        }
+    }
+}
+
+/// The whole configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Master seed: every generator of a run derives from it.
+    pub seed: u64,
+    /// Environment.
+    pub env: EnvConfig,
+    /// Algorithm.
+    pub algo: AlgoConfig,
+    /// Training loop.
+    pub train: TrainConfig,
+}
+
+/// Overlays `over` onto `base`, table by table.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+fn invalid(field: &'static str, problem: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid {
+        field,
+        problem: problem.into(),
+    }
+}
+
+fn positive(field: &'static str, v: f32) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(
+            field,
+            format!("must be a positive number, got {v}"),
+        ))
+    }
+}
+
+fn non_negative(field: &'static str, v: f32) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, format!("must be ≥ 0, got {v}")))
+    }
+}
+
+fn probability(field: &'static str, v: f32) -> Result<(), ConfigError> {
+    if (0.0..=1.0).contains(&v) {
+        Ok(())
+    } else {
+        Err(invalid(field, format!("must lie in [0, 1], got {v}")))
+    }
+}
+
+fn at_least_one(field: &'static str, v: usize) -> Result<(), ConfigError> {
+    if v >= 1 {
+        Ok(())
+    } else {
+        Err(invalid(field, format!("must be at least 1, got {v}")))
+    }
+}
+
+impl Config {
+    /// Parses TOML (unknown keys are errors) and validates.
+    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The configuration a run uses: the defaults of the algorithm (`algo` from the command
+    /// line, else `algo.name` of the TOML, else OptionEM), overridden key by key by the TOML
+    /// text. Unknown keys and bad values are errors that name them.
+    pub fn load(algo: Option<AlgoName>, toml_text: Option<&str>) -> Result<Self, ConfigError> {
+        let user: toml::Table = match toml_text {
+            Some(t) => t
+                .parse()
+                .map_err(|e: toml::de::Error| ConfigError::Parse(e.to_string()))?,
+            None => toml::Table::new(),
+        };
+        let from_file = user
+            .get("algo")
+            .and_then(|a| a.get("name"))
+            .map(|n| {
+                n.as_str()
+                    .ok_or_else(|| invalid("algo.name", "must be a string"))
+                    .and_then(AlgoName::parse)
+            })
+            .transpose()?;
+        let name = algo.or(from_file).unwrap_or_default();
+        let base = Self::defaults_for(name);
+        let mut merged =
+            toml::Table::try_from(&base).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        merge(&mut merged, user);
+        let mut cfg: Config = toml::Value::Table(merged)
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Parse(e.to_string()))?;
+        cfg.algo.name = name;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The defaults for an algorithm, tuned per algorithm for Four Rooms (see docs/algorithm.md).
+    pub fn defaults_for(algo: AlgoName) -> Self {
+        let mut cfg = Config::default();
+        cfg.algo.name = algo;
+        match algo {
+            AlgoName::Optionem => {}
+            AlgoName::Oc => {
+                cfg.algo.lr_value = 1e-2;
+                cfg.algo.lr_policy = 1e-2;
+                cfg.algo.lr_termination = 1e-2;
+                cfg.algo.option_epsilon = 0.05;
+                cfg.train.learning_starts = 0;
+            }
+            AlgoName::Ac => {
+                cfg.algo.options = 1;
+                cfg.algo.lr_value = 1e-2;
+                cfg.algo.lr_policy = 1e-2;
+                cfg.train.learning_starts = 0;
+            }
+        }
+        cfg
+    }
+
+    /// Checks every field; the error names the first bad one.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if !ENV_NAMES.contains(&self.env.name.as_str()) {
+            return Err(invalid(
+                "env.name",
+                format!(
+                    "unknown environment `{}` (expected one of: {})",
+                    self.env.name,
+                    ENV_NAMES.join(", ")
+                ),
+            ));
+        }
+        let fr = &self.env.four_rooms;
+        probability("env.four_rooms.slip", fr.slip)?;
+        probability("env.four_rooms.slip_after_switch", fr.slip_after_switch)?;
+        if fr.goal >= crate::env::four_rooms_cells() {
+            return Err(invalid(
+                "env.four_rooms.goal",
+                format!("must be a cell number below 104, got {}", fr.goal),
+            ));
+        }
+        at_least_one("env.four_rooms.max_steps", fr.max_steps)?;
+        let a = &self.algo;
+        at_least_one("algo.options", a.options)?;
+        if a.options > 64 {
+            return Err(invalid(
+                "algo.options",
+                format!("at most 64 options, got {}", a.options),
+            ));
+        }
+        if self.env.fixed_options && a.options != 4 {
+            return Err(invalid(
+                "algo.options",
+                format!("the fixed hallway options are 4, got {}", a.options),
+            ));
+        }
+        if !(a.gamma > 0.0 && a.gamma < 1.0) {
+            return Err(invalid(
+                "algo.gamma",
+                format!("must lie in (0, 1), got {}", a.gamma),
+            ));
+        }
+        if let Some(&w) = a.hidden.iter().find(|&&w| w == 0) {
+            return Err(invalid(
+                "algo.hidden",
+                format!("layer widths must be at least 1, got {w}"),
+            ));
+        }
+        positive("algo.lr_value", a.lr_value)?;
+        positive("algo.lr_policy", a.lr_policy)?;
+        positive("algo.lr_termination", a.lr_termination)?;
+        probability("algo.option_epsilon", a.option_epsilon)?;
+        non_negative("algo.entropy", a.entropy)?;
+        non_negative("algo.deliberation_cost", a.deliberation_cost)?;
+        positive("algo.temperature", a.temperature)?;
+        non_negative("algo.grad_clip", a.grad_clip)?;
+        at_least_one("algo.batch_size", a.batch_size)?;
+        at_least_one("algo.policy_every", a.policy_every)?;
+        at_least_one("algo.termination_every", a.termination_every)?;
+        at_least_one("algo.replan_every", a.replan_every)?;
+        if !(a.tau > 0.0 && a.tau <= 1.0) {
+            return Err(invalid(
+                "algo.tau",
+                format!("must lie in (0, 1], got {}", a.tau),
+            ));
+        }
+        let t = &self.train;
+        at_least_one("train.episodes", t.episodes)?;
+        at_least_one("train.memory_capacity", t.memory_capacity)?;
+        if t.memory_capacity < a.batch_size {
+            return Err(invalid(
+                "train.memory_capacity",
+                format!(
+                    "must hold at least one batch ({}), got {}",
+                    a.batch_size, t.memory_capacity
+                ),
+            ));
+        }
+        positive("train.updates_per_step", t.updates_per_step)?;
+        at_least_one("train.publish_every", t.publish_every)?;
+        at_least_one("train.chunk_len", t.chunk_len)?;
+        if t.chunk_len > t.memory_capacity {
+            return Err(invalid(
+                "train.chunk_len",
+                format!("must not exceed train.memory_capacity, got {}", t.chunk_len),
+            ));
+        }
+        Ok(())
+    }
+
+    /// K as the agent sees it (1 for actor-critic).
+    pub fn num_options(&self) -> usize {
+        if self.algo.name == AlgoName::Ac {
+            1
+        } else {
+            self.algo.options
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn err_field(text: &str) -> String {
+        Config::from_toml(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn defaults_are_valid() {
+        for a in [AlgoName::Optionem, AlgoName::Oc, AlgoName::Ac] {
+            Config::defaults_for(a)
+                .validate()
+                .expect("defaults validate");
+        }
+        assert_eq!(Config::from_toml("").unwrap(), Config::default());
+    }
+
+    #[test]
+    fn bad_values_name_their_field() {
+        assert!(err_field("[algo]\noptions = 0").contains("algo.options"));
+        assert!(err_field("[algo]\nlr_value = -0.1").contains("algo.lr_value"));
+        assert!(err_field("[algo]\ngamma = 1.5").contains("algo.gamma"));
+        assert!(err_field("[env]\nname = \"pong\"").contains("env.name"));
+        assert!(err_field("[algo]\nname = \"dqn\"").contains("dqn"));
+        assert!(err_field("[train]\nepisodes = 0").contains("train.episodes"));
+        assert!(err_field("[env.four_rooms]\nslip = 2.0").contains("env.four_rooms.slip"));
+        assert!(err_field("[algo]\nhidden = [0]").contains("algo.hidden"));
+        assert!(err_field("[algo]\ntau = 0.0").contains("algo.tau"));
+    }
+
+    #[test]
+    fn unknown_keys_are_rejected_by_name() {
+        let e = err_field("[algo]\nlearning_rate = 0.1");
+        assert!(e.contains("learning_rate"), "{e}");
+        let e = err_field("bogus = 1");
+        assert!(e.contains("bogus"), "{e}");
+    }
+
+    #[test]
+    fn load_overlays_toml_on_algorithm_defaults() {
+        let cfg = Config::load(Some(AlgoName::Oc), Some("[algo]\nentropy = 0.5")).unwrap();
+        assert_eq!(cfg.algo.name, AlgoName::Oc);
+        assert_eq!(cfg.algo.entropy, 0.5);
+        assert_eq!(
+            cfg.algo.lr_value,
+            Config::defaults_for(AlgoName::Oc).algo.lr_value
+        );
+        let cfg = Config::load(None, Some("[algo]\nname = \"ac\"")).unwrap();
+        assert_eq!(cfg.num_options(), 1);
+        let e = Config::load(None, Some("[train]\nepisodez = 3"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("episodez"), "{e}");
+        let e = Config::load(None, Some("[algo]\noptions = 0"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("algo.options"), "{e}");
+        let e = Config::load(None, Some("[algo\n")).unwrap_err();
+        assert!(matches!(e, ConfigError::Parse(_)));
+    }
+
+    #[test]
+    fn algo_names_parse() {
+        assert_eq!(AlgoName::parse("oc").unwrap(), AlgoName::Oc);
+        assert!(AlgoName::parse("td4")
+            .unwrap_err()
+            .to_string()
+            .contains("td4"));
+    }
+}

@@ -1,0 +1,238 @@
+//! The per-layer arithmetic of forward and backward, on flat column-major slices.
+//!
+//! A sample-major batch of width `d` is a column-major `d × batch` matrix, so activations are
+//! viewed in place. Large products go through nalgebra's `gemm`, which hands them to
+//! `matrixmultiply` when every dimension exceeds `SMALL_DIM`.
+
+use nalgebra::{DMatrixView, DMatrixViewMut, Dyn};
+
+/// LayerNorm's variance floor, as in `torch.nn.LayerNorm`.
+const LN_EPS: f32 = 1e-5;
+
+/// nalgebra's threshold: products with any dimension at most this use its own column loops.
+const SMALL_DIM: usize = 5;
+
+/// A column-major `rows × cols` view of `data`.
+fn view(data: &[f32], rows: usize, cols: usize) -> DMatrixView<'_, f32> {
+    DMatrixView::from_slice(&data[..rows * cols], rows, cols)
+}
+
+/// The `rows × cols` transpose of the column-major `cols × rows` matrix in `data`, without a
+/// copy: strides swap.
+fn view_t(data: &[f32], rows: usize, cols: usize) -> DMatrixView<'_, f32, Dyn, Dyn> {
+    DMatrixView::from_slice_with_strides(&data[..rows * cols], rows, cols, cols, 1)
+}
+
+/// `y += a * x`, elementwise; the loop the sparse paths spend their time in.
+fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
+    for (y, x) in y.iter_mut().zip(x) {
+        *y += a * x;
+    }
+}
+
+/// The nonzero entries of `x` with their indices. Scans blocks of 8 with a branch-free test
+/// first, so a one-hot row costs a few vector compares instead of a branch per entry.
+fn nonzeros(x: &[f32]) -> impl Iterator<Item = (usize, f32)> + '_ {
+    const BLOCK: usize = 8;
+    x.chunks(BLOCK)
+        .enumerate()
+        .filter(|(_, block)| block.iter().fold(false, |any, &v| any | (v != 0.0)))
+        .flat_map(|(b, block)| {
+            block
+                .iter()
+                .enumerate()
+                .filter(|(_, &v)| v != 0.0)
+                .map(move |(k, &v)| (b * BLOCK + k, v))
+        })
+}
+
+/// Whether more than three quarters of `x` is exactly zero (one-hot style observations), so
+/// that skipping zero inputs beats a dense product.
+pub(super) fn mostly_zeros(x: &[f32]) -> bool {
+    // Sums of 0/1 in u32 lanes rather than `filter().count()`: it vectorises four wide.
+    let zeros: usize = x
+        .chunks(1 << 20)
+        .map(|c| c.iter().map(|&v| u32::from(v == 0.0)).sum::<u32>() as usize)
+        .sum();
+    !x.is_empty() && zeros * 4 > x.len() * 3
+}
+
+/// Sizes of one linear layer applied to a batch.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Dims {
+    /// Input features.
+    pub(super) fan_in: usize,
+    /// Output features.
+    pub(super) fan_out: usize,
+    /// Samples.
+    pub(super) batch: usize,
+}
+
+/// `z = W x + b` for every sample: `W` is `fan_out × fan_in`, `x` is `fan_in × batch`.
+pub(super) fn linear_dense(w: &[f32], b: &[f32], x: &[f32], z: &mut [f32], d: Dims) {
+    for col in z.chunks_exact_mut(d.fan_out) {
+        col.copy_from_slice(b);
+    }
+    let mut zm = DMatrixViewMut::from_slice(&mut z[..d.fan_out * d.batch], d.fan_out, d.batch);
+    zm.gemm(
+        1.0,
+        &view(w, d.fan_out, d.fan_in),
+        &view(x, d.fan_in, d.batch),
+        1.0,
+    );
+}
+
+/// [`linear_dense`] that adds only the columns of `W` whose input is nonzero.
+pub(super) fn linear_sparse(w: &[f32], b: &[f32], x: &[f32], z: &mut [f32], d: Dims) {
+    for (zc, xs) in z.chunks_exact_mut(d.fan_out).zip(x.chunks_exact(d.fan_in)) {
+        zc.copy_from_slice(b);
+        for (j, xj) in nonzeros(xs) {
+            axpy(zc, xj, &w[j * d.fan_out..(j + 1) * d.fan_out]);
+        }
+    }
+}
+
+/// `dW += δ xᵀ`: `δ` is `fan_out × batch`, `x` is `fan_in × batch`.
+pub(super) fn weight_grad_dense(dw: &mut [f32], delta: &[f32], x: &[f32], d: Dims) {
+    let mut dwm = DMatrixViewMut::from_slice(dw, d.fan_out, d.fan_in);
+    dwm.gemm(
+        1.0,
+        &view(delta, d.fan_out, d.batch),
+        &view_t(x, d.batch, d.fan_in),
+        1.0,
+    );
+}
+
+/// [`weight_grad_dense`] that skips zero inputs, whose weight gradients are zero.
+pub(super) fn weight_grad_sparse(dw: &mut [f32], delta: &[f32], x: &[f32], d: Dims) {
+    for (dc, xs) in delta.chunks_exact(d.fan_out).zip(x.chunks_exact(d.fan_in)) {
+        for (j, xj) in nonzeros(xs) {
+            axpy(&mut dw[j * d.fan_out..(j + 1) * d.fan_out], xj, dc);
+        }
+    }
+}
+
+/// `db += Σ_samples δ`.
+pub(super) fn bias_grad(db: &mut [f32], delta: &[f32], fan_out: usize) {
+    for dc in delta.chunks_exact(fan_out) {
+        for (g, d) in db.iter_mut().zip(dc) {
+            *g += d;
+        }
+    }
+}
+
+/// `dx = Wᵀ δ` (overwrites `dx`, `fan_in × batch`).
+pub(super) fn input_grad(w: &[f32], delta: &[f32], dx: &mut [f32], d: Dims) {
+    let delta = view(delta, d.fan_out, d.batch);
+    let mut dxm = DMatrixViewMut::from_slice(&mut dx[..d.fan_in * d.batch], d.fan_in, d.batch);
+    if d.fan_in > SMALL_DIM && d.fan_out > SMALL_DIM && d.batch > SMALL_DIM {
+        // Big enough for matrixmultiply, which takes the strided transpose as is.
+        dxm.gemm(1.0, &view_t(w, d.fan_in, d.fan_out), &delta, 0.0);
+    } else {
+        // nalgebra's small-product loop would walk Wᵀ with a stride; dot products over W's
+        // contiguous columns are faster.
+        dxm.gemm_tr(1.0, &view(w, d.fan_out, d.fan_in), &delta, 0.0);
+    }
+}
+
+/// ReLU in place; NaN passes through so that divergence stays visible.
+pub(super) fn relu(z: &mut [f32]) {
+    for v in z {
+        if *v < 0.0 {
+            *v = 0.0;
+        }
+    }
+}
+
+/// Backward of ReLU in place, from its output `act`: zero where the unit was off (as torch,
+/// the derivative at 0 is 0).
+pub(super) fn relu_backward(g: &mut [f32], act: &[f32]) {
+    for (g, &a) in g.iter_mut().zip(act) {
+        *g = if a > 0.0 { *g } else { 0.0 };
+    }
+}
+
+/// LayerNorm's learnable affine map `γ x̂ + β`.
+pub(super) struct Affine<'a> {
+    /// Scale γ.
+    pub(super) gamma: &'a [f32],
+    /// Shift β.
+    pub(super) beta: &'a [f32],
+}
+
+/// Where LayerNorm's parameter gradients accumulate.
+pub(super) struct AffineGrad<'a> {
+    /// dL/dγ.
+    pub(super) gamma: &'a mut [f32],
+    /// dL/dβ.
+    pub(super) beta: &'a mut [f32],
+}
+
+/// LayerNorm then ReLU over each sample's `width` features, in place on `z`; keeps `x̂` and
+/// `1 / σ` for the backward.
+pub(super) fn layer_norm_relu(
+    z: &mut [f32],
+    xhat: &mut [f32],
+    inv_std: &mut [f32],
+    affine: Affine<'_>,
+    width: usize,
+) {
+    let n = width as f32;
+    let samples = z
+        .chunks_exact_mut(width)
+        .zip(xhat.chunks_exact_mut(width))
+        .zip(inv_std.iter_mut());
+    for ((zc, xc), is) in samples {
+        let mean = zc.iter().sum::<f32>() / n;
+        // Two passes: the one-pass formula loses everything to cancellation when |mean| ≫ σ.
+        let var = zc.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+        let s = 1.0 / (var + LN_EPS).sqrt();
+        *is = s;
+        for (((zi, xi), g), b) in zc
+            .iter_mut()
+            .zip(xc.iter_mut())
+            .zip(affine.gamma)
+            .zip(affine.beta)
+        {
+            *xi = (*zi - mean) * s;
+            let y = g * *xi + b;
+            *zi = if y < 0.0 { 0.0 } else { y };
+        }
+    }
+}
+
+/// Backward of [`layer_norm_relu`] in place: `g` holds dL/d(output) on entry and dL/d(z) on
+/// exit; adds into `grads`.
+pub(super) fn layer_norm_relu_backward(
+    g: &mut [f32],
+    act: &[f32],
+    xhat: &[f32],
+    inv_std: &[f32],
+    gamma: &[f32],
+    grads: AffineGrad<'_>,
+    width: usize,
+) {
+    relu_backward(g, act);
+    let n = width as f32;
+    let samples = g
+        .chunks_exact_mut(width)
+        .zip(xhat.chunks_exact(width))
+        .zip(inv_std);
+    for ((gc, xc), &s) in samples {
+        // dL/dx̂ = g γ; dL/dz = (dx̂ − mean(dx̂) − x̂ mean(dx̂ x̂)) / σ.
+        let mut m1 = 0.0;
+        let mut m2 = 0.0;
+        for (i, (&gi, &xi)) in gc.iter().zip(xc).enumerate() {
+            grads.gamma[i] += gi * xi;
+            grads.beta[i] += gi;
+            let dx = gi * gamma[i];
+            m1 += dx;
+            m2 += dx * xi;
+        }
+        m1 /= n;
+        m2 /= n;
+        for ((gi, &xi), &ga) in gc.iter_mut().zip(xc).zip(gamma) {
+            *gi = s * (*gi * ga - m1 - xi * m2);
+        }
+    }
+}

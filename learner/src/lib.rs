@@ -1,0 +1,163 @@
+//! # hec-learner: the training loop on three timescales
+//!
+//! The learner pulls data from the memory (sampled batches with planned returns, or the newest
+//! transitions in order for on-policy baselines), takes one [`Learner`] step at a time (the
+//! agent itself keeps the memory, policy and termination timescales p, q, u), sends new target
+//! nets to the memory for re-planning whenever the agent's targets move, and publishes acting
+//! parameters every `publish_every` steps.
+//!
+//! ## Layout
+//!
+//! - [`MemoryClient`]: what the learner needs of a memory; implemented for the embedded
+//!   [`hec_memory::MemoryHandle`] (and, later, for the gRPC client).
+//! - [`ParamPublisher`]: where parameters go; implemented for a tokio `watch` channel.
+//! - [`run`]: the loop.
+
+use hec_core::agent::{DataNeed, Learner, ParamSet};
+use hec_core::trajectory::Batch;
+use hec_memory::MemoryHandle;
+use std::sync::Arc;
+use tokio::sync::watch;
+
+/// Errors of the learner loop.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    /// The memory went away.
+    #[error("memory unavailable: {0}")]
+    Memory(String),
+}
+
+/// What the learner needs of a memory.
+pub trait MemoryClient {
+    /// `batches` uniform batches of `n` transitions each.
+    fn sample(
+        &self,
+        n: usize,
+        batches: usize,
+    ) -> impl std::future::Future<Output = Result<Vec<Batch>, LearnerError>>;
+    /// The transitions inserted since the last call, in order (at most `max`).
+    fn recent(&self, max: usize) -> impl std::future::Future<Output = Result<Batch, LearnerError>>;
+    /// New target nets; returns once the memory has re-planned with them.
+    fn set_targets(
+        &self,
+        params: ParamSet,
+    ) -> impl std::future::Future<Output = Result<(), LearnerError>>;
+}
+
+impl MemoryClient for MemoryHandle {
+    async fn sample(&self, n: usize, batches: usize) -> Result<Vec<Batch>, LearnerError> {
+        MemoryHandle::sample(self, n, batches)
+            .await
+            .map_err(|e| LearnerError::Memory(e.to_string()))
+    }
+
+    async fn recent(&self, max: usize) -> Result<Batch, LearnerError> {
+        MemoryHandle::recent(self, max)
+            .await
+            .map_err(|e| LearnerError::Memory(e.to_string()))
+    }
+
+    async fn set_targets(&self, params: ParamSet) -> Result<(), LearnerError> {
+        MemoryHandle::set_targets(self, params)
+            .await
+            .map(|_| ())
+            .map_err(|e| LearnerError::Memory(e.to_string()))
+    }
+}
+
+/// Where the learner's acting parameters go.
+pub trait ParamPublisher {
+    /// Publishes a new versioned snapshot.
+    fn publish(&mut self, params: ParamSet);
+}
+
+impl ParamPublisher for watch::Sender<Arc<ParamSet>> {
+    fn publish(&mut self, params: ParamSet) {
+        // Receivers that went away do not stop training.
+        let _ = self.send(Arc::new(params));
+    }
+}
+
+/// Loop settings.
+#[derive(Clone, Copy, Debug)]
+pub struct LoopConfig {
+    /// Publish acting parameters every this many learner steps.
+    pub publish_every: u64,
+    /// Most transitions an on-policy step takes at once.
+    pub recent_max: usize,
+}
+
+/// What the loop did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LoopSummary {
+    /// Learner steps.
+    pub steps: u64,
+    /// Re-plans requested.
+    pub replans: u64,
+    /// Parameter snapshots published.
+    pub published: u64,
+    /// Mean value loss over the last 1000 steps.
+    pub recent_value_loss: f32,
+}
+
+/// Runs the learner until `shutdown` turns true (or the memory goes away).
+pub async fn run<M: MemoryClient, P: ParamPublisher>(
+    learner: &mut dyn Learner,
+    memory: &M,
+    publisher: &mut P,
+    cfg: LoopConfig,
+    mut shutdown: watch::Receiver<bool>,
+) -> Result<LoopSummary, LearnerError> {
+    let mut summary = LoopSummary::default();
+    publisher.publish(learner.acting_params());
+    summary.published += 1;
+    let mut last_publish = learner.steps();
+    let mut loss_acc = 0.0f64;
+    let mut loss_n = 0u32;
+    loop {
+        if *shutdown.borrow() {
+            break;
+        }
+        let data = tokio::select! {
+            biased;
+            _ = shutdown.changed() => break,
+            d = fetch(learner.need(), memory, cfg.recent_max) => d?,
+        };
+        let _span = tracing::trace_span!("learner_step", step = learner.steps()).entered();
+        let report = learner.update(&data);
+        loss_acc += report.value_loss as f64;
+        loss_n += 1;
+        if loss_n == 1000 {
+            summary.recent_value_loss = (loss_acc / loss_n as f64) as f32;
+            loss_acc = 0.0;
+            loss_n = 0;
+        }
+        if report.replan {
+            if let Some(targets) = learner.target_params() {
+                memory.set_targets(targets).await?;
+                summary.replans += 1;
+            }
+        }
+        if learner.steps() >= last_publish + cfg.publish_every {
+            publisher.publish(learner.acting_params());
+            summary.published += 1;
+            last_publish = learner.steps();
+        }
+    }
+    summary.steps = learner.steps();
+    if loss_n > 0 && summary.recent_value_loss == 0.0 {
+        summary.recent_value_loss = (loss_acc / loss_n as f64) as f32;
+    }
+    Ok(summary)
+}
+
+async fn fetch<M: MemoryClient>(
+    need: DataNeed,
+    memory: &M,
+    recent_max: usize,
+) -> Result<Vec<Batch>, LearnerError> {
+    match need {
+        DataNeed::Sampled { batch, batches } => memory.sample(batch, batches).await,
+        DataNeed::Recent => Ok(vec![memory.recent(recent_max).await?]),
+    }
+}

@@ -1,0 +1,574 @@
+//! The episodic memory table: a preallocated ring of transitions, linked into trajectories,
+//! with the planned returns R¹, R² of every stored step.
+//!
+//! Slots are written in ring order, so the slot a write overwrites is the oldest one, and the
+//! oldest stored step of a trajectory is its head (steps of a trajectory arrive in order).
+//! Evicting therefore only ever cuts a trajectory at its head: the remaining suffix keeps its
+//! returns, because R_t depends only on steps ≥ t, and no link ever points at an overwritten
+//! slot. Insertion sequence numbers are implicit: sequence n lives in slot n mod capacity, and
+//! the stored ones are the last `len`.
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use hec_core::planning::{plan_linear, PlanStep};
+use hec_core::trajectory::{Batch, Bootstrap, BootstrapOut, Chunk, SWITCHED, TERMINAL};
+use rand::Rng;
+
+use crate::validate::{check_shape, check_steps};
+
+mod inspect;
+use crate::{MemoryConfig, MemoryError};
+
+/// "No slot": the end of a link.
+const NONE: u32 = u32::MAX;
+
+/// What one [`EpisodicMemory::insert`] did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct InsertOutcome {
+    /// Trajectory id of the chunk.
+    pub trajectory: u64,
+    /// Insertion sequence number of the chunk's first step (for [`EpisodicMemory::recent`]).
+    pub first_seq: u64,
+    /// Steps written.
+    pub stored: usize,
+    /// Older transitions overwritten to make room.
+    pub evicted: usize,
+    /// Transitions whose returns were recomputed: the whole stored part of the trajectory.
+    pub replanned: usize,
+    /// The chunk ended the trajectory (its last step is TERMINAL or TRUNCATED).
+    pub finished: bool,
+}
+
+/// What one [`EpisodicMemory::replan`] did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReplanStats {
+    /// Transitions re-evaluated and re-planned.
+    pub transitions: usize,
+    /// Trajectories walked.
+    pub trajectories: usize,
+    /// Version of the target nets used.
+    pub version: u64,
+    /// Seconds spent in the target nets' bootstrap calls.
+    pub seconds_bootstrap: f64,
+    /// Seconds spent walking trajectories (the planner itself).
+    pub seconds_walk: f64,
+}
+
+/// The planning state of one stored step, as [`EpisodicMemory::planned`] reports it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlannedStep {
+    /// Step index in the trajectory.
+    pub step: u32,
+    /// B¹, B²: the resolved bootstrap values at s_{t+1} from the last evaluation.
+    pub bootstrap: [f32; 2],
+    /// R¹, R²: the planned returns.
+    pub returns: [f32; 2],
+    /// Oldest target-net version among the bootstraps R depends on (0: none).
+    pub planned_with: u64,
+}
+
+/// Where a trajectory's stored steps are, and what the memory expects of it next.
+#[derive(Clone, Copy, Debug)]
+struct TrajInfo {
+    /// Slot of the oldest stored step, or NONE.
+    head: u32,
+    /// Slot of the newest stored step, or NONE.
+    tail: u32,
+    /// Stored steps.
+    len: u32,
+    /// Step index the next chunk must start at.
+    next_step: u32,
+    /// A TERMINAL or TRUNCATED step was stored: no further chunk is accepted.
+    finished: bool,
+}
+
+/// The ring's columns, one entry (or `dim` entries) per slot.
+#[derive(Debug)]
+struct Slots {
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+    next_obs: Vec<f32>,
+    options: Vec<u32>,
+    next_options: Vec<u32>,
+    next_masks: Vec<u64>,
+    flags: Vec<u8>,
+    versions: Vec<u64>,
+    traj: Vec<u64>,
+    step: Vec<u32>,
+    prev: Vec<u32>,
+    next: Vec<u32>,
+    /// Resolved B¹, B² from the last evaluation.
+    boot: Vec<[f32; 2]>,
+    /// Target version of that evaluation (0: none).
+    boot_version: Vec<u64>,
+    /// R¹, R².
+    ret: Vec<[f32; 2]>,
+    /// Oldest `boot_version` over the suffix that R depends on.
+    planned_with: Vec<u64>,
+}
+
+/// Reusable buffers of the planner walk and the bootstrap calls.
+#[derive(Debug, Default)]
+struct Scratch {
+    slots: Vec<u32>,
+    steps: Vec<PlanStep>,
+    out: Vec<[f32; 2]>,
+    boot: Vec<[f32; 2]>,
+    net: BootstrapOut,
+}
+
+/// The tabular episodic memory: a ring of `capacity` transitions, stitched into trajectories
+/// from interleaved chunks, each step carrying its planned twin returns.
+#[derive(Debug)]
+pub struct EpisodicMemory {
+    cfg: MemoryConfig,
+    slots: Slots,
+    index: HashMap<u64, TrajInfo>,
+    scratch: Scratch,
+    /// Stored transitions (≤ capacity).
+    len: usize,
+    /// Transitions ever inserted: the next insertion sequence number.
+    inserted: u64,
+    /// Trajectories with at least one stored step.
+    stored_trajectories: usize,
+}
+
+impl EpisodicMemory {
+    /// An empty memory with every column allocated for `cfg.capacity` transitions. The walk's
+    /// scratch grows to the longest stored trajectory and then stays.
+    pub fn new(cfg: MemoryConfig) -> Result<Self, MemoryError> {
+        cfg.validate()?;
+        let n = cfg.capacity;
+        let slots = Slots {
+            obs: vec![0.0; n * cfg.obs_dim],
+            actions: vec![0.0; n * cfg.action_dim],
+            rewards: vec![0.0; n],
+            next_obs: vec![0.0; n * cfg.obs_dim],
+            options: vec![0; n],
+            next_options: vec![0; n],
+            next_masks: vec![0; n],
+            flags: vec![0; n],
+            versions: vec![0; n],
+            traj: vec![0; n],
+            step: vec![0; n],
+            prev: vec![NONE; n],
+            next: vec![NONE; n],
+            boot: vec![[0.0; 2]; n],
+            boot_version: vec![0; n],
+            ret: vec![[0.0; 2]; n],
+            planned_with: vec![0; n],
+        };
+        let mut scratch = Scratch::default();
+        let batch = cfg.max_chunk.max(cfg.replan_batch).min(n);
+        scratch.boot.reserve(batch);
+        scratch.net.reset(batch, true);
+        Ok(Self {
+            cfg,
+            slots,
+            index: HashMap::new(),
+            scratch,
+            len: 0,
+            inserted: 0,
+            stored_trajectories: 0,
+        })
+    }
+
+    /// Validates `chunk` as a whole, then stores it after the trajectory's stored steps,
+    /// evaluates its bootstraps with `targets` (zero without), and re-plans the trajectory.
+    /// On error nothing is stored.
+    ///
+    /// # Panics
+    ///
+    /// If `targets` fills its output with other lengths than it was given.
+    pub fn insert(
+        &mut self,
+        chunk: &Chunk,
+        targets: Option<&mut dyn Bootstrap>,
+    ) -> Result<InsertOutcome, MemoryError> {
+        let n = check_shape(&self.cfg, chunk)?;
+        let id = chunk.trajectory;
+        match self.index.get(&id) {
+            None if chunk.first_step != 0 => {
+                return Err(MemoryError::UnknownTrajectory {
+                    trajectory: id,
+                    first_step: chunk.first_step,
+                })
+            }
+            Some(info) if info.finished => {
+                return Err(MemoryError::TrajectoryFinished {
+                    trajectory: id,
+                    first_step: chunk.first_step,
+                    ended_at: info.next_step - 1,
+                })
+            }
+            Some(info) if info.next_step != chunk.first_step => {
+                return Err(MemoryError::OutOfOrder {
+                    trajectory: id,
+                    first_step: chunk.first_step,
+                    expected: info.next_step,
+                })
+            }
+            _ => {}
+        }
+        let next_step = u32::try_from(n)
+            .ok()
+            .and_then(|n| chunk.first_step.checked_add(n))
+            .ok_or(MemoryError::StepOverflow {
+                trajectory: id,
+                first_step: chunk.first_step,
+                len: n,
+            })?;
+        check_steps(&self.cfg, chunk)?;
+        // Evaluate before touching storage: a failing net leaves the memory as it was.
+        let version = resolve(
+            targets,
+            &chunk.next_obs,
+            &chunk.options,
+            &chunk.next_masks,
+            &chunk.flags,
+            &mut self.scratch,
+        );
+
+        let first_seq = self.inserted;
+        let mut evicted = 0;
+        self.index.entry(id).or_insert(TrajInfo {
+            head: NONE,
+            tail: NONE,
+            len: 0,
+            next_step: 0,
+            finished: false,
+        });
+        for k in 0..n {
+            let slot = (self.inserted % self.cfg.capacity as u64) as usize;
+            if self.len == self.cfg.capacity {
+                self.evict(slot);
+                evicted += 1;
+            } else {
+                self.len += 1;
+            }
+            self.write_step(slot, chunk, k, version);
+            let info = self
+                .index
+                .get_mut(&id)
+                .expect("the chunk's trajectory is indexed");
+            let s = &mut self.slots;
+            s.prev[slot] = info.tail;
+            s.next[slot] = NONE;
+            if info.tail == NONE {
+                info.head = slot as u32;
+                self.stored_trajectories += 1;
+            } else {
+                s.next[info.tail as usize] = slot as u32;
+            }
+            info.tail = slot as u32;
+            info.len += 1;
+            self.inserted += 1;
+        }
+        let info = self
+            .index
+            .get_mut(&id)
+            .expect("the chunk's trajectory is indexed");
+        info.next_step = next_step;
+        info.finished = chunk.ends_trajectory();
+        let (head, finished) = (info.head, info.finished);
+        let replanned = walk(&mut self.slots, &mut self.scratch, head, &self.cfg);
+        Ok(InsertOutcome {
+            trajectory: id,
+            first_seq,
+            stored: n,
+            evicted,
+            replanned,
+            finished,
+        })
+    }
+
+    /// Fills `out` (cleared first) with `n` transitions drawn uniformly, with replacement,
+    /// from the stored ones.
+    pub fn sample(&self, n: usize, rng: &mut impl Rng, out: &mut Batch) -> Result<(), MemoryError> {
+        out.clear();
+        if n > 0 && self.len == 0 {
+            return Err(MemoryError::EmptyMemory { requested: n });
+        }
+        self.start_batch(out, n);
+        for _ in 0..n {
+            self.push_slot(rng.gen_range(0..self.len), out);
+        }
+        Ok(())
+    }
+
+    /// Fills `out` (cleared first) with up to `max` transitions of insertion sequence number
+    /// ≥ `cursor`, in insertion order, skipping those already evicted. Returns the cursor to
+    /// pass next time: one past the last transition returned.
+    pub fn recent(&self, cursor: u64, max: usize, out: &mut Batch) -> u64 {
+        let oldest = self.inserted - self.len as u64;
+        let start = cursor.max(oldest);
+        let end = self
+            .inserted
+            .min(start.saturating_add(max as u64))
+            .max(start);
+        self.start_batch(out, (end - start) as usize);
+        for seq in start..end {
+            self.push_slot((seq % self.cfg.capacity as u64) as usize, out);
+        }
+        end
+    }
+
+    /// Re-evaluates the bootstraps of every stored transition with `targets`, in batches of
+    /// `replan_batch` next states, then re-plans every trajectory once: O(stored).
+    ///
+    /// # Panics
+    ///
+    /// If `targets` fills its output with other lengths than it was given.
+    pub fn replan(&mut self, targets: &mut dyn Bootstrap) -> ReplanStats {
+        let started = Instant::now();
+        let version = targets.version();
+        let (batch, d) = (self.cfg.replan_batch, self.cfg.obs_dim);
+        let mut start = 0;
+        while start < self.len {
+            let end = (start + batch).min(self.len);
+            let s = &self.slots;
+            resolve(
+                Some(&mut *targets),
+                &s.next_obs[start * d..end * d],
+                &s.options[start..end],
+                &s.next_masks[start..end],
+                &s.flags[start..end],
+                &mut self.scratch,
+            );
+            self.slots.boot[start..end].copy_from_slice(&self.scratch.boot);
+            self.slots.boot_version[start..end].fill(version);
+            start = end;
+        }
+        let seconds_bootstrap = started.elapsed().as_secs_f64();
+        let walking = Instant::now();
+        let mut trajectories = 0;
+        for info in self.index.values().filter(|info| info.head != NONE) {
+            walk(&mut self.slots, &mut self.scratch, info.head, &self.cfg);
+            trajectories += 1;
+        }
+        ReplanStats {
+            transitions: self.len,
+            trajectories,
+            version,
+            seconds_bootstrap,
+            seconds_walk: walking.elapsed().as_secs_f64(),
+        }
+    }
+
+    /// Stored transitions.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Most transitions the memory holds.
+    pub fn capacity(&self) -> usize {
+        self.cfg.capacity
+    }
+
+    /// True when no transition is stored.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Trajectories with at least one stored step.
+    pub fn num_trajectories(&self) -> usize {
+        self.stored_trajectories
+    }
+
+    /// Trajectories the index knows: those with stored steps, plus unfinished ones whose
+    /// steps were all evicted (kept so that their next chunk is accepted). Never shrinks for
+    /// a trajectory whose actor stops without ending it.
+    pub fn tracked_trajectories(&self) -> usize {
+        self.index.len()
+    }
+
+    /// Transitions ever inserted (the next insertion sequence number).
+    pub fn inserted_total(&self) -> u64 {
+        self.inserted
+    }
+
+    /// The configuration the memory was made with.
+    pub fn config(&self) -> &MemoryConfig {
+        &self.cfg
+    }
+
+    /// Unlinks the oldest slot from its trajectory (it is always the head) before a write.
+    fn evict(&mut self, slot: usize) {
+        let s = &mut self.slots;
+        let id = s.traj[slot];
+        let info = self
+            .index
+            .get_mut(&id)
+            .expect("a stored slot's trajectory is indexed");
+        debug_assert_eq!(info.head as usize, slot, "the oldest slot is a head");
+        let successor = s.next[slot];
+        info.head = successor;
+        info.len -= 1;
+        if successor == NONE {
+            info.tail = NONE;
+        } else {
+            s.prev[successor as usize] = NONE;
+        }
+        if info.len == 0 {
+            self.stored_trajectories -= 1;
+            if info.finished {
+                self.index.remove(&id);
+            }
+        }
+        s.next[slot] = NONE;
+    }
+
+    /// Copies step `k` of `chunk` into `slot` (links are set by the caller).
+    fn write_step(&mut self, slot: usize, chunk: &Chunk, k: usize, version: u64) {
+        let (d, a) = (self.cfg.obs_dim, self.cfg.action_dim);
+        let s = &mut self.slots;
+        s.obs[slot * d..(slot + 1) * d].copy_from_slice(&chunk.obs[k * d..(k + 1) * d]);
+        s.next_obs[slot * d..(slot + 1) * d].copy_from_slice(&chunk.next_obs[k * d..(k + 1) * d]);
+        s.actions[slot * a..(slot + 1) * a].copy_from_slice(&chunk.actions[k * a..(k + 1) * a]);
+        s.rewards[slot] = chunk.rewards[k];
+        s.options[slot] = chunk.options[k];
+        s.next_options[slot] = chunk.next_options[k];
+        s.next_masks[slot] = chunk.next_masks[k];
+        s.flags[slot] = chunk.flags[k];
+        s.versions[slot] = chunk.versions[k];
+        s.traj[slot] = chunk.trajectory;
+        s.step[slot] = chunk.first_step + k as u32;
+        s.boot[slot] = self.scratch.boot[k];
+        s.boot_version[slot] = version;
+    }
+
+    /// Slots of a trajectory from `head` on, following `next`.
+    fn links(&self, head: u32) -> impl Iterator<Item = usize> + '_ {
+        std::iter::successors((head != NONE).then_some(head), |&slot| {
+            Some(self.slots.next[slot as usize]).filter(|&n| n != NONE)
+        })
+        .map(|slot| slot as usize)
+    }
+
+    fn obs_of(&self, slot: usize) -> &[f32] {
+        let d = self.cfg.obs_dim;
+        &self.slots.obs[slot * d..(slot + 1) * d]
+    }
+
+    fn next_obs_of(&self, slot: usize) -> &[f32] {
+        let d = self.cfg.obs_dim;
+        &self.slots.next_obs[slot * d..(slot + 1) * d]
+    }
+
+    fn action_of(&self, slot: usize) -> &[f32] {
+        let a = self.cfg.action_dim;
+        &self.slots.actions[slot * a..(slot + 1) * a]
+    }
+
+    fn start_batch(&self, out: &mut Batch, n: usize) {
+        out.clear();
+        out.obs_dim = self.cfg.obs_dim;
+        out.action_dim = self.cfg.action_dim;
+        out.obs.reserve(n * self.cfg.obs_dim);
+        out.next_obs.reserve(n * self.cfg.obs_dim);
+        out.actions.reserve(n * self.cfg.action_dim);
+    }
+
+    fn push_slot(&self, slot: usize, out: &mut Batch) {
+        let s = &self.slots;
+        out.obs.extend_from_slice(self.obs_of(slot));
+        out.actions.extend_from_slice(self.action_of(slot));
+        out.rewards.push(s.rewards[slot]);
+        out.next_obs.extend_from_slice(self.next_obs_of(slot));
+        out.options.push(s.options[slot]);
+        out.next_options.push(s.next_options[slot]);
+        out.next_masks.push(s.next_masks[slot]);
+        out.flags.push(s.flags[slot]);
+        out.r1.push(s.ret[slot][0]);
+        out.r2.push(s.ret[slot][1]);
+        out.planned_with.push(s.planned_with[slot]);
+    }
+}
+
+/// Resolves B¹, B² of a run of steps into `scratch.boot`: zero without targets, else the
+/// nets' continue/switch values mixed by β (the recorded SWITCHED bit, or the nets' β in the
+/// expected-arrival ablation) and zero at terminal steps, by [`PlanStep::bootstrap`].
+/// Returns the version used (0 without targets).
+fn resolve(
+    targets: Option<&mut dyn Bootstrap>,
+    next_obs: &[f32],
+    options: &[u32],
+    masks: &[u64],
+    flags: &[u8],
+    scratch: &mut Scratch,
+) -> u64 {
+    let n = options.len();
+    scratch.boot.clear();
+    let Some(targets) = targets else {
+        scratch.boot.resize(n, [0.0; 2]);
+        return 0;
+    };
+    let with_beta = targets.wants_beta();
+    let net = &mut scratch.net;
+    net.reset(n, with_beta);
+    targets.bootstrap(next_obs, options, masks, net);
+    let lengths = [
+        net.cont[0].len(),
+        net.cont[1].len(),
+        net.switch[0].len(),
+        net.switch[1].len(),
+    ];
+    assert!(
+        lengths.iter().all(|&l| l == n) && (!with_beta || net.beta.len() == n),
+        "Bootstrap returned {lengths:?} values and {} betas for {n} next states",
+        net.beta.len()
+    );
+    scratch.boot.extend((0..n).map(|k| {
+        let beta = if with_beta {
+            net.beta[k]
+        } else if flags[k] & SWITCHED != 0 {
+            1.0
+        } else {
+            0.0
+        };
+        let step = PlanStep {
+            reward: 0.0,
+            terminal: flags[k] & TERMINAL != 0,
+            beta,
+            cont: [net.cont[0][k], net.cont[1][k]],
+            switch: [net.switch[0][k], net.switch[1][k]],
+        };
+        [step.bootstrap(0), step.bootstrap(1)]
+    }));
+    targets.version()
+}
+
+/// Re-plans the trajectory starting at `head` with [`plan_linear`], from its stored bootstraps.
+/// Returns the number of steps walked.
+fn walk(slots: &mut Slots, scratch: &mut Scratch, head: u32, cfg: &MemoryConfig) -> usize {
+    scratch.slots.clear();
+    scratch.steps.clear();
+    let mut slot = head;
+    while slot != NONE {
+        let i = slot as usize;
+        scratch.slots.push(slot);
+        // The bootstrap is already resolved: β = 0 makes PlanStep::bootstrap return `cont`.
+        scratch.steps.push(PlanStep {
+            reward: slots.rewards[i],
+            terminal: slots.flags[i] & TERMINAL != 0,
+            beta: 0.0,
+            cont: slots.boot[i],
+            switch: slots.boot[i],
+        });
+        slot = slots.next[i];
+    }
+    let n = scratch.steps.len();
+    scratch.out.clear();
+    scratch.out.resize(n, [0.0; 2]);
+    plan_linear(&scratch.steps, cfg.gamma, cfg.floor, &mut scratch.out);
+    let mut oldest_version = u64::MAX;
+    for (&slot, r) in scratch.slots.iter().zip(&scratch.out).rev() {
+        let i = slot as usize;
+        oldest_version = oldest_version.min(slots.boot_version[i]);
+        slots.ret[i] = *r;
+        slots.planned_with[i] = oldest_version;
+    }
+    n
+}

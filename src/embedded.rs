@@ -1,0 +1,249 @@
+//! The embedded mode: actor, memory and learner as tasks of one tokio runtime, connected by
+//! bounded channels (the memory service's command queue, a `watch` channel of parameters) —
+//! the same [`hec_actor::TrajectorySink`], [`hec_learner::MemoryClient`] and parameter
+//! interfaces that the distributed processes implement over the network.
+
+use anyhow::{Context, Result};
+use hec_actor::{ActorConfig, ActorSummary, EpisodeReport};
+use hec_core::agent::{self, Checkpoint, ParamSet};
+use hec_core::config::{AlgoName, Config};
+use hec_core::env;
+use hec_learner::{LoopConfig, LoopSummary};
+use hec_memory::{MemoryConfig, MemoryStats, ServiceConfig};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+use tokio::sync::{mpsc, watch};
+
+/// How to run.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// Where the metrics CSV and the checkpoint go (None: nowhere).
+    pub out_dir: Option<PathBuf>,
+    /// Show a progress bar on stderr.
+    pub progress: bool,
+}
+
+/// What a run produced.
+#[derive(Clone, Debug)]
+pub struct RunResult {
+    /// One report per episode.
+    pub episodes: Vec<EpisodeReport>,
+    /// What the actor saw.
+    pub actor: ActorSummary,
+    /// What the learner did.
+    pub learner: LoopSummary,
+    /// The memory's counters at the end.
+    pub memory: MemoryStats,
+    /// Wall-clock seconds.
+    pub seconds: f64,
+}
+
+/// Runs one embedded training run on a fresh single-threaded runtime (deterministic for a
+/// seed: the three tasks interleave the same way every time).
+pub fn run(cfg: &Config, opts: &RunOptions) -> Result<RunResult> {
+    cfg.validate()?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("building the runtime")?;
+    rt.block_on(run_async(cfg, opts))
+}
+
+/// Metrics CSV header for `k` options.
+pub fn csv_header(k: usize) -> String {
+    let mut h = String::from("episode,steps,return,solved,version,switches");
+    for o in 0..k {
+        h.push_str(&format!(",option{o}_steps"));
+    }
+    h
+}
+
+/// One metrics CSV row.
+pub fn csv_row(r: &EpisodeReport) -> String {
+    let mut s = format!(
+        "{},{},{},{},{},{}",
+        r.episode, r.steps, r.ret, r.solved as u8, r.version, r.switches
+    );
+    for c in &r.option_steps {
+        s.push_str(&format!(",{c}"));
+    }
+    s
+}
+
+async fn run_async(cfg: &Config, opts: &RunOptions) -> Result<RunResult> {
+    let started = Instant::now();
+    let seed = cfg.seed;
+    let mut environment = env::make(&cfg.env.name, &cfg.env.four_rooms, seed ^ 0x5eed_e4f1)
+        .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
+    let spec = environment.spec();
+    let k = cfg.num_options();
+    let mut learner = agent::build_learner(cfg, &spec, seed)?;
+    let mut policy = agent::build_policy(cfg, &spec)?;
+
+    // Memory service: the rate limiter keeps `updates_per_step` learner steps per transition.
+    let sampled = cfg.algo.name == AlgoName::Optionem;
+    let min_size = if sampled {
+        cfg.train.learning_starts.max(cfg.algo.batch_size)
+    } else {
+        1
+    };
+    let memory_cfg = MemoryConfig {
+        capacity: cfg.train.memory_capacity,
+        obs_dim: spec.obs_dim,
+        action_dim: spec.actions.dim(),
+        num_options: k,
+        gamma: cfg.algo.gamma,
+        floor: cfg.algo.one_step_floor,
+        max_chunk: cfg.train.chunk_len.max(spec.max_steps),
+        replan_batch: 8192,
+    };
+    let factory_cfg = cfg.clone();
+    let factory_spec = spec.clone();
+    let factory: hec_memory::BootstrapFactory = Box::new(move |p: &ParamSet| {
+        agent::build_bootstrap(&factory_cfg, &factory_spec, p).map_err(|e| e.to_string())
+    });
+    let (memory, memory_task) = hec_memory::spawn(
+        ServiceConfig {
+            memory: memory_cfg,
+            ratio: cfg.train.updates_per_step as f64,
+            min_size: min_size.min(cfg.train.memory_capacity),
+            slack: cfg.train.ratio_slack,
+            seed: seed ^ 0x6d65_6d6f,
+            queue: 1024,
+        },
+        factory,
+    )?;
+
+    let (param_tx, mut param_rx) = watch::channel(Arc::new(learner.acting_params()));
+    let (shutdown_tx, shutdown_rx) = watch::channel(false);
+    let (report_tx, mut report_rx) = mpsc::unbounded_channel::<EpisodeReport>();
+
+    let actor_cfg = ActorConfig {
+        actor_id: 0,
+        episodes: cfg.train.episodes,
+        learning_starts: cfg.train.learning_starts,
+        chunk_len: cfg.train.chunk_len,
+        seed: seed ^ 0xac70_4000,
+        map_last_episodes: 100,
+    };
+    let loop_cfg = LoopConfig {
+        publish_every: cfg.train.publish_every as u64,
+        recent_max: 4096,
+    };
+
+    let mut csv = match &opts.out_dir {
+        Some(dir) => {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            let mut f = std::io::BufWriter::new(std::fs::File::create(dir.join("metrics.csv"))?);
+            writeln!(f, "{}", csv_header(k))?;
+            Some(f)
+        }
+        None => None,
+    };
+    let bar = progress_bar(opts.progress, cfg.train.episodes as u64);
+
+    let mut actor_sink = memory.clone();
+    let actor = async {
+        let out = hec_actor::run(
+            &actor_cfg,
+            environment.as_mut(),
+            policy.as_mut(),
+            &mut actor_sink,
+            &mut param_rx,
+            report_tx,
+        )
+        .await;
+        let _ = shutdown_tx.send(true);
+        out
+    };
+    let mut publisher = param_tx;
+    let learner_fut = hec_learner::run(
+        learner.as_mut(),
+        &memory,
+        &mut publisher,
+        loop_cfg,
+        shutdown_rx,
+    );
+    let mut episodes = Vec::with_capacity(cfg.train.episodes);
+    let consume = async {
+        let mut window = std::collections::VecDeque::new();
+        let mut steps_total = 0u64;
+        while let Some(r) = report_rx.recv().await {
+            steps_total += r.steps as u64;
+            window.push_back(r.steps);
+            if window.len() > 10 {
+                window.pop_front();
+            }
+            if let Some(f) = csv.as_mut() {
+                writeln!(f, "{}", csv_row(&r))?;
+            }
+            if let Some(b) = &bar {
+                let mean = window.iter().sum::<usize>() as f64 / window.len() as f64;
+                let rate = steps_total as f64 / started.elapsed().as_secs_f64().max(1e-9);
+                b.set_message(format!(
+                    "{rate:.0} steps/s, mean steps (last 10) {mean:.1}, version {}",
+                    r.version
+                ));
+                b.inc(1);
+            }
+            if r.episode % 50 == 0 {
+                tracing::info!(
+                    episode = r.episode,
+                    steps = r.steps,
+                    version = r.version,
+                    "episode"
+                );
+            }
+            episodes.push(r);
+        }
+        anyhow::Ok(())
+    };
+    let (actor_out, learner_out, consumed) = tokio::join!(actor, learner_fut, consume);
+    consumed?;
+    let actor_summary = actor_out?;
+    let learner_summary = learner_out?;
+    let memory_stats = memory.stats().await?;
+    drop(memory);
+    drop(actor_sink);
+    let _ = memory_task.await;
+    if let Some(b) = bar {
+        b.finish();
+    }
+    if let Some(mut f) = csv {
+        f.flush()?;
+    }
+    if let Some(dir) = &opts.out_dir {
+        write_checkpoint(&dir.join("checkpoint.json"), &learner.checkpoint())?;
+    }
+    Ok(RunResult {
+        episodes,
+        actor: actor_summary,
+        learner: learner_summary,
+        memory: memory_stats,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+fn progress_bar(on: bool, len: u64) -> Option<indicatif::ProgressBar> {
+    if !on {
+        return None;
+    }
+    let bar = indicatif::ProgressBar::new(len);
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} episodes  {msg}")
+    {
+        bar.set_style(style);
+    }
+    Some(bar)
+}
+
+/// Writes a learner checkpoint as JSON.
+pub fn write_checkpoint(path: &Path, ckpt: &Checkpoint) -> Result<()> {
+    let f = std::io::BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+    );
+    serde_json::to_writer(f, ckpt)?;
+    Ok(())
+}

@@ -1,0 +1,218 @@
+//! The `hec` command line: argument parsing and dispatch only.
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use hec::{bench, embedded, experiment};
+use hec_core::config::{AlgoName, Config};
+use std::path::PathBuf;
+
+/// Hierarchical Episodic Control (OptionEM): train, serve and measure.
+#[derive(Parser, Debug)]
+#[command(name = "hec", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Train in the embedded mode: actor, memory and learner in one process.
+    Train(TrainArgs),
+    /// Run the paper's experiments over many seeds and write results, CSVs and plots.
+    Experiment(ExperimentArgs),
+    /// Benchmarks, written as JSON under docs/bench/.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
+}
+
+#[derive(clap::Args, Debug)]
+struct TrainArgs {
+    /// Environment.
+    #[arg(long, default_value = "four-rooms")]
+    env: String,
+    /// Algorithm: optionem, oc or ac.
+    #[arg(long, default_value = "optionem")]
+    algo: String,
+    /// A TOML file overriding the algorithm's defaults, key by key.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Master seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Episodes (overrides the config).
+    #[arg(long)]
+    episodes: Option<usize>,
+    /// Use the environment's fixed options (Sutton's hallway options).
+    #[arg(long)]
+    fixed_options: bool,
+    /// Output directory for metrics.csv and checkpoint.json.
+    #[arg(long, default_value = "runs/train")]
+    out: PathBuf,
+    /// Hide the progress bar.
+    #[arg(long)]
+    no_progress: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct ExperimentArgs {
+    /// Which experiment: four-rooms.
+    name: String,
+    /// Algorithms, comma separated.
+    #[arg(long, default_value = "optionem,oc,ac", value_delimiter = ',')]
+    algos: Vec<String>,
+    /// Runs (seeds) per algorithm.
+    #[arg(long, default_value_t = 10)]
+    runs: usize,
+    /// Episodes per run.
+    #[arg(long, default_value_t = 500)]
+    episodes: usize,
+    /// Fixed hallway options (only the option values are learned).
+    #[arg(long)]
+    fixed_options: bool,
+    /// Base seed (run r uses seed + r).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// A TOML file applied over every algorithm's defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Directory for per-run CSVs and plots.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// The results JSON (other settings in it are kept).
+    #[arg(long, default_value = "docs/results/four-rooms.json")]
+    json: PathBuf,
+    /// Parallel runs (default: the number of cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+}
+
+#[derive(Subcommand, Debug)]
+enum BenchCommand {
+    /// The O(T) planner against GEM's O(T²) form on a full memory.
+    Planning {
+        /// Transitions in the memory.
+        #[arg(long, default_value_t = 1_000_000)]
+        transitions: usize,
+        /// Steps per trajectory.
+        #[arg(long, default_value_t = 1000)]
+        traj_len: usize,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/planning.json")]
+        out: PathBuf,
+    },
+}
+
+fn read_config(path: &Option<PathBuf>) -> Result<Option<String>> {
+    path.as_ref()
+        .map(|p| {
+            std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))
+        })
+        .transpose()
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Train(args) => train(args),
+        Command::Experiment(args) => run_experiment(args),
+        Command::Bench { what } => match what {
+            BenchCommand::Planning {
+                transitions,
+                traj_len,
+                out,
+            } => {
+                let v = bench::planning(transitions, traj_len, 7, &out)?;
+                println!("{}", serde_json::to_string_pretty(&v)?);
+                Ok(())
+            }
+        },
+    }
+}
+
+fn train(args: TrainArgs) -> Result<()> {
+    let algo = AlgoName::parse(&args.algo)?;
+    let text = read_config(&args.config)?;
+    let mut cfg = Config::load(Some(algo), text.as_deref())?;
+    cfg.env.name = args.env.clone();
+    if let Some(s) = args.seed {
+        cfg.seed = s;
+    }
+    if let Some(e) = args.episodes {
+        cfg.train.episodes = e;
+    }
+    if args.fixed_options {
+        cfg.env.fixed_options = true;
+    }
+    cfg.validate()?;
+    tracing::info!(algo = %cfg.algo.name, env = %cfg.env.name, seed = cfg.seed, episodes = cfg.train.episodes, "training");
+    let res = embedded::run(
+        &cfg,
+        &embedded::RunOptions {
+            out_dir: Some(args.out.clone()),
+            progress: !args.no_progress,
+        },
+    )?;
+    let last: Vec<f64> = res
+        .episodes
+        .iter()
+        .rev()
+        .take(100)
+        .map(|e| e.steps as f64)
+        .collect();
+    let mean = last.iter().sum::<f64>() / last.len().max(1) as f64;
+    println!(
+        "trained {} on {}: {} episodes, {} steps in {:.1}s; mean steps per episode over the last {}: {:.1}; learner steps {}, re-plans {}; wrote {}",
+        cfg.algo.name,
+        cfg.env.name,
+        res.episodes.len(),
+        res.actor.steps,
+        res.seconds,
+        last.len(),
+        mean,
+        res.learner.steps,
+        res.memory.replans,
+        args.out.display()
+    );
+    Ok(())
+}
+
+fn run_experiment(args: ExperimentArgs) -> Result<()> {
+    if args.name != "four-rooms" {
+        bail!("unknown experiment `{}` (expected four-rooms)", args.name);
+    }
+    let algos = args
+        .algos
+        .iter()
+        .map(|a| AlgoName::parse(a.trim()))
+        .collect::<Result<Vec<_>, _>>()?;
+    if args.runs == 0 || args.episodes == 0 {
+        bail!("--runs and --episodes must be at least 1");
+    }
+    let spec = experiment::ExperimentSpec {
+        algos,
+        runs: args.runs,
+        episodes: args.episodes,
+        fixed_options: args.fixed_options,
+        seed: args.seed,
+        config_toml: read_config(&args.config)?,
+        out_dir: args
+            .out
+            .unwrap_or_else(|| experiment::default_out(args.fixed_options)),
+        json_path: args.json,
+        jobs: args
+            .jobs
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+    };
+    let rows = experiment::run(&spec)?;
+    println!("{}", experiment::table(&rows));
+    Ok(())
+}

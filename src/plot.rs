@@ -1,0 +1,231 @@
+//! PNG plots with plotters: learning curves (mean with a ±sd band, as the paper's Figure 2)
+//! and option maps on the Four Rooms grid (where each option is active, Figure 1). Text needs
+//! a TrueType font; DejaVu Sans is used where the system has it, and plots are drawn without
+//! labels where it does not.
+
+use anyhow::{anyhow, Result};
+use hec_core::env::{FourRooms, LAYOUT, NUM_CELLS};
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::OnceLock;
+
+const FONT_PATHS: &[&str] = &[
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+];
+
+/// Registers a system font once; false when none is found.
+fn fonts() -> bool {
+    static OK: OnceLock<bool> = OnceLock::new();
+    *OK.get_or_init(|| {
+        for p in FONT_PATHS {
+            if let Ok(bytes) = std::fs::read(p) {
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
+                    return true;
+                }
+            }
+        }
+        false
+    })
+}
+
+/// Colours of the series, in order.
+const COLOURS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(23, 190, 207),
+];
+
+/// One curve: a name, its per-episode mean and standard deviation.
+pub struct Curve<'a> {
+    /// Legend label.
+    pub label: &'a str,
+    /// Mean per episode.
+    pub mean: &'a [f64],
+    /// Standard deviation per episode.
+    pub sd: &'a [f64],
+}
+
+fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
+    anyhow!("plot: {e}")
+}
+
+/// Steps per episode, mean line and ±sd band per curve.
+pub fn learning_curves(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    curves: &[Curve<'_>],
+) -> Result<()> {
+    let text = fonts();
+    let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let n = curves
+        .iter()
+        .map(|c| c.mean.len())
+        .max()
+        .unwrap_or(1)
+        .max(1);
+    let y_max = curves
+        .iter()
+        .flat_map(|c| c.mean.iter().zip(c.sd).map(|(m, s)| m + s))
+        .fold(1.0f64, f64::max)
+        * 1.05;
+    let mut builder = ChartBuilder::on(&root);
+    builder.margin(12);
+    if text {
+        builder
+            .caption(title, ("sans-serif", 22))
+            .x_label_area_size(40)
+            .y_label_area_size(60);
+    } else {
+        builder.x_label_area_size(10).y_label_area_size(10);
+    }
+    let mut chart = builder
+        .build_cartesian_2d(0f64..n as f64, 0f64..y_max)
+        .map_err(err)?;
+    if text {
+        chart
+            .configure_mesh()
+            .x_desc("episode")
+            .y_desc(y_label)
+            .draw()
+            .map_err(err)?;
+    } else {
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .disable_y_mesh()
+            .draw()
+            .map_err(err)?;
+    }
+    for (i, c) in curves.iter().enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        let upper: Vec<(f64, f64)> = c
+            .mean
+            .iter()
+            .zip(c.sd)
+            .enumerate()
+            .map(|(x, (m, s))| (x as f64, m + s))
+            .collect();
+        let lower: Vec<(f64, f64)> = c
+            .mean
+            .iter()
+            .zip(c.sd)
+            .enumerate()
+            .rev()
+            .map(|(x, (m, s))| (x as f64, (m - s).max(0.0)))
+            .collect();
+        let band: Vec<(f64, f64)> = upper.into_iter().chain(lower).collect();
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                band,
+                colour.mix(0.18).filled(),
+            )))
+            .map_err(err)?;
+        let series = chart
+            .draw_series(LineSeries::new(
+                c.mean.iter().enumerate().map(|(x, &m)| (x as f64, m)),
+                colour.stroke_width(2),
+            ))
+            .map_err(err)?;
+        if text {
+            series.label(c.label).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3))
+            });
+        }
+    }
+    if text {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
+            .map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// Where each option is active: one grid panel per option; a cell's blue is the share of the
+/// steps in that cell spent in that option. `counts[cell][option]`; the goal cell is green.
+pub fn option_map(path: &Path, title: &str, counts: &[Vec<u64>], goal: usize) -> Result<()> {
+    let text = fonts();
+    let k = counts.iter().map(Vec::len).max().unwrap_or(1).max(1);
+    let cell = 22i32;
+    let panel = 13 * cell;
+    let gap = 16i32;
+    let top = if text { 40 } else { 8 };
+    let width = (k as i32 * (panel + gap) + gap) as u32;
+    let height = (panel + top + if text { 30 } else { 8 }) as u32;
+    let root = BitMapBackend::new(path, (width, height)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    if text {
+        root.draw(&Text::new(title, (gap, 8), ("sans-serif", 20)))
+            .map_err(err)?;
+    }
+    for o in 0..k {
+        let x0 = gap + o as i32 * (panel + gap);
+        for (r, line) in LAYOUT.iter().enumerate() {
+            for (c, ch) in line.bytes().enumerate() {
+                let (x, y) = (x0 + c as i32 * cell, top + r as i32 * cell);
+                let colour = if ch == b'#' {
+                    RGBColor(60, 60, 60)
+                } else {
+                    RGBColor(255, 255, 255)
+                };
+                root.draw(&Rectangle::new(
+                    [(x, y), (x + cell, y + cell)],
+                    colour.filled(),
+                ))
+                .map_err(err)?;
+            }
+        }
+        for (id, row) in counts.iter().enumerate().take(NUM_CELLS) {
+            let total: u64 = row.iter().sum();
+            let (r, c) = FourRooms::coords(id);
+            let (x, y) = (x0 + c as i32 * cell, top + r as i32 * cell);
+            let colour = if id == goal {
+                RGBColor(40, 170, 60)
+            } else if total == 0 {
+                RGBColor(235, 235, 235)
+            } else {
+                let share = row.get(o).copied().unwrap_or(0) as f64 / total as f64;
+                let fade = |full: u8| (255.0 - (255.0 - full as f64) * share).round() as u8;
+                RGBColor(fade(30), fade(80), fade(220))
+            };
+            root.draw(&Rectangle::new(
+                [(x + 1, y + 1), (x + cell - 1, y + cell - 1)],
+                colour.filled(),
+            ))
+            .map_err(err)?;
+        }
+        if text {
+            let used: u64 = counts
+                .iter()
+                .map(|row| row.get(o).copied().unwrap_or(0))
+                .sum();
+            let all: u64 = counts
+                .iter()
+                .map(|row| row.iter().sum::<u64>())
+                .sum::<u64>()
+                .max(1);
+            root.draw(&Text::new(
+                format!(
+                    "option {o}: {:.0}% of steps",
+                    100.0 * used as f64 / all as f64
+                ),
+                (x0, top + panel + 6),
+                ("sans-serif", 15),
+            ))
+            .map_err(err)?;
+        }
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
