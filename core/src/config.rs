@@ -77,6 +77,16 @@ pub enum TrainOn {
     Continuing,
 }
 
+/// The optimizer of every net.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Optimizer {
+    /// Adam (Kingma and Ba), β = (0.9, 0.999).
+    Adam,
+    /// Plain stochastic gradient descent (the tabular learning rates of the literature).
+    Sgd,
+}
+
 /// Environment section.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -113,6 +123,8 @@ pub struct AlgoConfig {
     pub hidden: Vec<usize>,
     /// LayerNorm after each hidden linear layer.
     pub layer_norm: bool,
+    /// Optimizer of every net.
+    pub optimizer: Optimizer,
     /// Learning rate of the value nets (M_θ, M_α; Q_U, Q_Ω; V).
     pub lr_value: f32,
     /// Learning rate of the intra-option policies π_φ.
@@ -160,6 +172,7 @@ impl Default for AlgoConfig {
             gamma: 0.99,
             hidden: vec![100],
             layer_norm: false,
+            optimizer: Optimizer::Adam,
             lr_value: 1e-3,
             lr_policy: 1e-3,
             lr_termination: 1e-3,
@@ -324,23 +337,21 @@ impl Config {
         Ok(cfg)
     }
 
-    /// The defaults for an algorithm, tuned per algorithm for Four Rooms (see docs/algorithm.md).
+    /// The defaults for an algorithm. Learning rates were chosen per algorithm from
+    /// {1e-3, 3e-3} on seeds 100–102 (not the experiment's seeds); see docs/algorithm.md.
     pub fn defaults_for(algo: AlgoName) -> Self {
         let mut cfg = Config::default();
         cfg.algo.name = algo;
         match algo {
             AlgoName::Optionem => {}
+            // Online learners: every transition once, in order, from the first step.
             AlgoName::Oc => {
-                cfg.algo.lr_value = 1e-2;
-                cfg.algo.lr_policy = 1e-2;
-                cfg.algo.lr_termination = 1e-2;
-                cfg.algo.option_epsilon = 0.05;
                 cfg.train.learning_starts = 0;
             }
             AlgoName::Ac => {
                 cfg.algo.options = 1;
-                cfg.algo.lr_value = 1e-2;
-                cfg.algo.lr_policy = 1e-2;
+                cfg.algo.lr_value = 3e-3;
+                cfg.algo.lr_policy = 3e-3;
                 cfg.train.learning_starts = 0;
             }
         }

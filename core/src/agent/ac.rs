@@ -31,8 +31,20 @@ impl ActorCritic {
         Self {
             cfg: cfg.clone(),
             actions,
-            value: TrainNet::new("value", v_spec, a.lr_value, a.grad_clip, &mut rng),
-            policy: TrainNet::new("policy", p_spec, a.lr_policy, a.grad_clip, &mut rng),
+            value: TrainNet::new(
+                "value",
+                v_spec,
+                (a.optimizer, a.lr_value),
+                a.grad_clip,
+                &mut rng,
+            ),
+            policy: TrainNet::new(
+                "policy",
+                p_spec,
+                (a.optimizer, a.lr_policy),
+                a.grad_clip,
+                &mut rng,
+            ),
             steps: 0,
             probs: vec![0.0; actions],
         }

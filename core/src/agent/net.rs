@@ -3,7 +3,8 @@
 //! sigmoid termination gradient).
 
 use super::{AgentError, NamedParams};
-use crate::nn::{clip_grad_norm, soft_update, Adam, AdamConfig, Mlp, MlpSpec, Workspace};
+use crate::config::Optimizer;
+use crate::nn::{clip_grad_norm, sgd_step, soft_update, Adam, AdamConfig, Mlp, MlpSpec, Workspace};
 use rand::Rng;
 
 /// Online net, target net, optimizer and scratch.
@@ -14,7 +15,9 @@ pub(crate) struct TrainNet {
     pub(crate) net: Mlp,
     /// The target copy (′).
     pub(crate) target: Mlp,
-    adam: Adam,
+    /// Adam's state, or None for plain SGD.
+    adam: Option<Adam>,
+    lr: f32,
     /// Accumulated parameter gradient.
     pub(crate) grad: Vec<f32>,
     /// Workspace of the main forward pass (the one backward follows).
@@ -30,22 +33,26 @@ impl TrainNet {
     pub(crate) fn new(
         name: &'static str,
         spec: MlpSpec,
-        lr: f32,
+        opt: (Optimizer, f32),
         clip: f32,
         rng: &mut impl Rng,
     ) -> Self {
+        let (optimizer, lr) = opt;
         let net = Mlp::new(spec.clone(), rng);
         let n = net.num_params();
         Self {
             name,
             target: net.clone(),
-            adam: Adam::new(
-                n,
-                AdamConfig {
-                    lr,
-                    ..AdamConfig::default()
-                },
-            ),
+            adam: (optimizer == Optimizer::Adam).then(|| {
+                Adam::new(
+                    n,
+                    AdamConfig {
+                        lr,
+                        ..AdamConfig::default()
+                    },
+                )
+            }),
+            lr,
             grad: vec![0.0; n],
             ws: Workspace::new(&spec),
             ws2: Workspace::new(&spec),
@@ -66,7 +73,7 @@ impl TrainNet {
         self.gout.resize(n * self.out_dim(), 0.0);
     }
 
-    /// Backward of the last `ws` forward with `gout`, then one clipped Adam step.
+    /// Backward of the last `ws` forward with `gout`, then one clipped optimizer step.
     pub(crate) fn backward_and_step(&mut self) {
         self.grad.fill(0.0);
         self.net
@@ -74,7 +81,10 @@ impl TrainNet {
         if self.clip > 0.0 {
             clip_grad_norm(&mut self.grad, self.clip);
         }
-        self.adam.step(self.net.params_mut(), &self.grad);
+        match self.adam.as_mut() {
+            Some(adam) => adam.step(self.net.params_mut(), &self.grad),
+            None => sgd_step(self.net.params_mut(), &self.grad, self.lr),
+        }
     }
 
     /// θ′ ← τθ + (1−τ)θ′.

@@ -57,15 +57,45 @@ impl OptionEm {
         let v_spec = MlpSpec::multi_head(obs_dim, &a.hidden, k, 1, ln);
         let clip = a.grad_clip;
         let theta = [
-            TrainNet::new("theta1", q_spec.clone(), a.lr_value, clip, &mut rng),
-            TrainNet::new("theta2", q_spec.clone(), a.lr_value, clip, &mut rng),
+            TrainNet::new(
+                "theta1",
+                q_spec.clone(),
+                (a.optimizer, a.lr_value),
+                clip,
+                &mut rng,
+            ),
+            TrainNet::new(
+                "theta2",
+                q_spec.clone(),
+                (a.optimizer, a.lr_value),
+                clip,
+                &mut rng,
+            ),
         ];
         let alpha = [
-            TrainNet::new("alpha1", v_spec.clone(), a.lr_value, clip, &mut rng),
-            TrainNet::new("alpha2", v_spec.clone(), a.lr_value, clip, &mut rng),
+            TrainNet::new(
+                "alpha1",
+                v_spec.clone(),
+                (a.optimizer, a.lr_value),
+                clip,
+                &mut rng,
+            ),
+            TrainNet::new(
+                "alpha2",
+                v_spec.clone(),
+                (a.optimizer, a.lr_value),
+                clip,
+                &mut rng,
+            ),
         ];
-        let policy = TrainNet::new("policy", q_spec, a.lr_policy, clip, &mut rng);
-        let termination = TrainNet::new("termination", v_spec, a.lr_termination, clip, &mut rng);
+        let policy = TrainNet::new("policy", q_spec, (a.optimizer, a.lr_policy), clip, &mut rng);
+        let termination = TrainNet::new(
+            "termination",
+            v_spec,
+            (a.optimizer, a.lr_termination),
+            clip,
+            &mut rng,
+        );
         Self {
             cfg: cfg.clone(),
             k,

@@ -1,0 +1,239 @@
+//! End-to-end tests of the `hec` binary: real processes, real files.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn hec(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_hec"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("hec runs")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("hec-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch dir");
+    dir
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn is_png(path: &Path) -> bool {
+    std::fs::read(path).is_ok_and(|b| b.starts_with(&[0x89, b'P', b'N', b'G']))
+}
+
+#[test]
+fn train_writes_metrics_and_checkpoint_for_every_algorithm() {
+    for algo in ["optionem", "oc", "ac"] {
+        let dir = scratch(&format!("train-{algo}"));
+        let out = dir.to_str().expect("utf-8 path");
+        let o = hec(&[
+            "train",
+            "--env",
+            "four-rooms",
+            "--algo",
+            algo,
+            "--episodes",
+            "4",
+            "--seed",
+            "3",
+            "--no-progress",
+            "--out",
+            out,
+        ]);
+        assert!(o.status.success(), "{algo}: {}", stderr(&o));
+        let csv = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines.len(), 5, "{algo}: header + 4 episodes\n{csv}");
+        assert!(lines[0].starts_with("episode,steps,return,solved,version,switches,option0_steps"));
+        for (i, line) in lines[1..].iter().enumerate() {
+            let cols: Vec<&str> = line.split(',').collect();
+            assert_eq!(cols[0], i.to_string());
+            let steps: usize = cols[1].parse().expect("steps");
+            assert!((1..=1000).contains(&steps));
+            let per_option: usize = cols[6..]
+                .iter()
+                .map(|c| c.parse::<usize>().expect("count"))
+                .sum();
+            assert_eq!(per_option, steps, "option steps add up to the episode");
+        }
+        let ckpt: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("checkpoint.json")).expect("checkpoint"),
+        )
+        .expect("json");
+        assert_eq!(ckpt["algo"], algo);
+        assert!(!ckpt["online"]["nets"].as_array().expect("nets").is_empty());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+#[test]
+fn the_same_seed_gives_the_same_run() {
+    let a = scratch("seed-a");
+    let b = scratch("seed-b");
+    for d in [&a, &b] {
+        let o = hec(&[
+            "train",
+            "--episodes",
+            "3",
+            "--seed",
+            "11",
+            "--no-progress",
+            "--out",
+            d.to_str().expect("utf-8"),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    let ra = std::fs::read_to_string(a.join("metrics.csv")).expect("a");
+    let rb = std::fs::read_to_string(b.join("metrics.csv")).expect("b");
+    assert_eq!(ra, rb);
+}
+
+#[test]
+fn fixed_options_train() {
+    let dir = scratch("fixed");
+    let o = hec(&[
+        "train",
+        "--fixed-options",
+        "--episodes",
+        "3",
+        "--no-progress",
+        "--out",
+        dir.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+/// Bad configuration stops at start, names the field, and never panics.
+#[test]
+fn bad_configuration_names_the_field() {
+    let dir = scratch("bad");
+    let cases: &[(&str, &str)] = &[
+        ("[algo]\noptions = 0\n", "algo.options"),
+        ("[algo]\nlr_value = -0.5\n", "algo.lr_value"),
+        ("[algo]\nlearning_rate = 0.1\n", "learning_rate"),
+        ("[train]\nepisodes = 0\n", "train.episodes"),
+        ("[env]\nname = \"pong\"\n", "env.name"),
+        ("[algo\n", "config"),
+    ];
+    for (i, (toml, field)) in cases.iter().enumerate() {
+        let path = dir.join(format!("bad{i}.toml"));
+        std::fs::write(&path, toml).expect("write config");
+        let o = hec(&[
+            "train",
+            "--config",
+            path.to_str().expect("utf-8"),
+            "--episodes",
+            "1",
+            "--no-progress",
+            "--out",
+            dir.to_str().expect("utf-8"),
+        ]);
+        let err = stderr(&o);
+        assert!(!o.status.success(), "{toml} should fail");
+        assert!(
+            err.contains(field),
+            "{toml}: stderr does not name {field}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{toml}: {err}");
+    }
+    for (args, field) in [
+        (vec!["train", "--env", "pong"], "env.name"),
+        (vec!["train", "--algo", "dqn"], "dqn"),
+        (
+            vec!["train", "--config", "/nonexistent/hec.toml"],
+            "/nonexistent/hec.toml",
+        ),
+    ] {
+        let o = hec(&args);
+        let err = stderr(&o);
+        assert!(!o.status.success());
+        assert!(err.contains(field), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
+
+#[test]
+fn experiment_writes_csvs_plots_and_results() {
+    let dir = scratch("experiment");
+    let json = dir.join("four-rooms.json");
+    for fixed in [false, true] {
+        let mut args = vec![
+            "experiment",
+            "four-rooms",
+            "--algos",
+            "optionem,oc,ac",
+            "--runs",
+            "2",
+            "--episodes",
+            "3",
+            "--jobs",
+            "2",
+            "--out",
+            dir.to_str().expect("utf-8"),
+            "--json",
+            json.to_str().expect("utf-8"),
+        ];
+        if fixed {
+            args.push("--fixed-options");
+        }
+        let o = hec(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let setting = if fixed { "fixed" } else { "learned" };
+        assert!(is_png(&dir.join(format!("four-rooms-{setting}.png"))));
+        for algo in ["optionem", "oc", "ac"] {
+            assert!(is_png(&dir.join(format!("options-{setting}-{algo}.png"))));
+            for r in 0..2 {
+                assert!(dir
+                    .join(setting)
+                    .join(algo)
+                    .join(format!("run{r}"))
+                    .join("metrics.csv")
+                    .exists());
+            }
+        }
+    }
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("parse");
+    for setting in ["learned", "fixed"] {
+        for algo in ["optionem", "oc", "ac"] {
+            let a = &v[setting]["algos"][algo];
+            assert!(
+                a["final_mean"].as_f64().expect("final_mean") >= 1.0,
+                "{setting}/{algo}: {a}"
+            );
+            assert!(a["final_sd"].as_f64().expect("final_sd") >= 0.0);
+            assert!(a["option_entropy"].as_f64().expect("entropy") >= 0.0);
+            assert!(a.get("episodes_to_threshold").is_some());
+        }
+        assert_eq!(v[setting]["runs"], 2);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bench_planning_writes_json() {
+    let dir = scratch("bench");
+    let out = dir.join("planning.json");
+    let o = hec(&[
+        "bench",
+        "planning",
+        "--transitions",
+        "20000",
+        "--traj-len",
+        "200",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).expect("json")).expect("parse");
+    assert_eq!(v["transitions"], 20000);
+    for k in ["linear_per_s", "quadratic_per_s", "ratio"] {
+        assert!(v[k].as_f64().expect(k) > 0.0, "{k}");
+    }
+}
