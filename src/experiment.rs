@@ -93,7 +93,8 @@ pub fn entropy(counts: &[u64]) -> f64 {
             let p = c as f64 / total as f64;
             -p * p.ln()
         })
-        .sum()
+        .sum::<f64>()
+        .max(0.0)
 }
 
 /// Summarises the runs of one algorithm (threshold filled in later).

@@ -77,6 +77,16 @@ pub enum TrainOn {
     Continuing,
 }
 
+/// How the discrete intra-option policy gradient is estimated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PolicyGradient {
+    /// ∇ log π(a|s,ω)·(M_θ¹(s,ω,a) − M_α¹(s,ω)) on the sampled action (ALGORITHM.md).
+    Sampled,
+    /// Σ_a ∇π(a|s,ω)·M_θ¹(s,ω,a): the same gradient's expectation over every action.
+    Expected,
+}
+
 /// The optimizer of every net.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -156,6 +166,8 @@ pub struct AlgoConfig {
     /// Plan with the expected arrival value U = (1−β)·continue + β·switch instead of the
     /// recorded termination.
     pub expected_arrival: bool,
+    /// Sampled or expected intra-option policy gradient (OptionEM).
+    pub policy_gradient: PolicyGradient,
     /// Which transitions train M_θ.
     pub theta_on: TrainOn,
     /// Which transitions train M_α.
@@ -185,9 +197,10 @@ impl Default for AlgoConfig {
             policy_every: 2,
             termination_every: 4,
             replan_every: 200,
-            tau: 0.5,
+            tau: 0.2,
             one_step_floor: true,
             expected_arrival: false,
+            policy_gradient: PolicyGradient::Expected,
             theta_on: TrainOn::All,
             alpha_on: TrainOn::OptionStarts,
             asymmetric_loss: false,

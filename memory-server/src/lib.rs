@@ -28,6 +28,7 @@
 pub mod bench;
 pub mod config;
 pub mod error;
+pub mod grpc;
 pub mod limiter;
 pub mod service;
 pub mod table;
@@ -41,4 +42,6 @@ pub use service::{
     spawn, BootstrapFactory, InsertAck, MemoryHandle, MemoryStats, RequestError, ServiceConfig,
     Stopped,
 };
-pub use table::{EpisodicMemory, InsertOutcome, PlannedStep, ReplanStats};
+pub use table::{
+    EpisodicMemory, InsertOutcome, NearTransition, PlannedStep, ReplanStats, TrajectorySummary,
+};

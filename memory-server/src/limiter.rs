@@ -67,7 +67,8 @@ impl RateLimiter {
     pub fn inserted(&mut self, n: usize, size_before: usize) {
         self.inserted += n as u64;
         if !self.started(size_before) {
-            self.covered += n as f64;
+            // Only the part of the insert that fills the memory up to `min_size`.
+            self.covered += n.min(self.min_size - size_before) as f64;
         }
     }
 
@@ -125,6 +126,18 @@ mod tests {
             assert!(ins - smp <= 3 + 1, "inserts {ins} samples {smp}");
         }
         assert!(smp > 400);
+    }
+
+    #[test]
+    fn a_chunk_across_min_size_owes_samples_for_its_tail() {
+        let mut l = RateLimiter::new(1.0, 10, 100);
+        l.inserted(25, 0);
+        assert!(l.can_sample(25));
+        for _ in 0..15 {
+            assert!(l.can_sample(25));
+            l.sampled();
+        }
+        assert!(!l.can_sample(25));
     }
 
     #[test]

@@ -52,6 +52,10 @@ pub struct MemoryStats {
     pub replan_version: u64,
     /// Seconds the last re-plan took.
     pub replan_seconds: f64,
+    /// Stored transitions per option.
+    pub option_usage: Vec<u64>,
+    /// Seconds since the service started.
+    pub uptime_seconds: f64,
 }
 
 /// What an insert returns once stored.
@@ -106,6 +110,8 @@ enum Command {
     Stats {
         reply: oneshot::Sender<MemoryStats>,
     },
+    /// A read-only look at the table (queries of memory contents).
+    Query(Box<dyn FnOnce(&EpisodicMemory) + Send>),
 }
 
 /// A cloneable handle on the memory service.
@@ -159,9 +165,23 @@ impl MemoryHandle {
     pub async fn stats(&self) -> Result<MemoryStats, Stopped> {
         self.call(|reply| Command::Stats { reply }).await
     }
+
+    /// Runs `f` on the table inside the service task (never held back by the rate limiter).
+    pub async fn query<T: Send + 'static>(
+        &self,
+        f: impl FnOnce(&EpisodicMemory) -> T + Send + 'static,
+    ) -> Result<T, Stopped> {
+        self.call(|reply| {
+            Command::Query(Box::new(move |m: &EpisodicMemory| {
+                let _ = reply.send(f(m));
+            }))
+        })
+        .await
+    }
 }
 
 struct Service {
+    started: Instant,
     memory: EpisodicMemory,
     limiter: RateLimiter,
     factory: BootstrapFactory,
@@ -263,8 +283,11 @@ impl Service {
                 s.capacity = self.memory.capacity();
                 s.trajectories = self.memory.num_trajectories();
                 s.inserted = self.memory.inserted_total();
+                s.option_usage = self.memory.option_usage();
+                s.uptime_seconds = self.started.elapsed().as_secs_f64();
                 let _ = reply.send(s);
             }
+            Command::Query(f) => f(&self.memory),
         }
         self.drain();
     }
@@ -278,6 +301,7 @@ pub fn spawn(
     let memory = EpisodicMemory::new(cfg.memory.clone())?;
     let (tx, mut rx) = mpsc::channel(cfg.queue.max(1));
     let mut service = Service {
+        started: Instant::now(),
         memory,
         limiter: RateLimiter::new(cfg.ratio, cfg.min_size, cfg.slack),
         factory,

@@ -18,7 +18,10 @@ use rand::Rng;
 use crate::validate::{check_shape, check_steps};
 
 mod inspect;
+mod query;
+
 use crate::{MemoryConfig, MemoryError};
+pub use query::{NearTransition, TrajectorySummary};
 
 /// "No slot": the end of a link.
 const NONE: u32 = u32::MAX;

@@ -1,20 +1,213 @@
-//! # hec-proto: the wire format of hec (package `hec.v1`)
+//! # hec-proto: the wire format and gRPC services of hec (package `hec.v1`)
 //!
 //! `hec.proto` mirrors the columnar in-process types of `hec_core::trajectory` and
-//! `hec_core::agent::ParamSet` field for field, so that a transport maps one onto the other
-//! without reshaping. The gRPC services and their generated code are built on this file by
-//! the distributed mode.
+//! `hec_core::agent::ParamSet` field for field, so a transport maps one onto the other
+//! without reshaping: the conversions here are moves of whole vectors.
+//!
+//! ## Layout
+//!
+//! - [`v1`]: the generated messages, `memory_server`/`memory_client` and
+//!   `params_server`/`params_client` (tonic, from `hec.proto` compiled by protox).
+//! - [`FILE_DESCRIPTOR_SET`]: the encoded descriptors, for server reflection.
+//! - `From`/`Into` conversions between the wire and core types.
+
+/// Generated from `hec.proto`.
+#[allow(missing_docs, unreachable_pub, clippy::all, clippy::pedantic)]
+pub mod v1 {
+    tonic::include_proto!("hec.v1");
+}
+
+use hec_core::agent::{NamedParams, ParamSet};
+use hec_core::trajectory::{Batch, Chunk};
+
+/// The encoded `FileDescriptorSet` of `hec.proto` (for gRPC server reflection).
+pub const FILE_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/hec_descriptor.bin"));
 
 /// The text of `hec.proto`.
 pub const PROTO: &str = include_str!("../hec.proto");
 
+impl From<Chunk> for v1::Chunk {
+    fn from(c: Chunk) -> Self {
+        Self {
+            trajectory: c.trajectory,
+            first_step: c.first_step,
+            obs_dim: c.obs_dim as u32,
+            action_dim: c.action_dim as u32,
+            obs: c.obs,
+            actions: c.actions,
+            rewards: c.rewards,
+            next_obs: c.next_obs,
+            options: c.options,
+            next_options: c.next_options,
+            next_masks: c.next_masks,
+            flags: c.flags,
+            versions: c.versions,
+        }
+    }
+}
+
+impl From<v1::Chunk> for Chunk {
+    fn from(c: v1::Chunk) -> Self {
+        Self {
+            trajectory: c.trajectory,
+            first_step: c.first_step,
+            obs_dim: c.obs_dim as usize,
+            action_dim: c.action_dim as usize,
+            obs: c.obs,
+            actions: c.actions,
+            rewards: c.rewards,
+            next_obs: c.next_obs,
+            options: c.options,
+            next_options: c.next_options,
+            next_masks: c.next_masks,
+            flags: c.flags,
+            versions: c.versions,
+        }
+    }
+}
+
+impl From<Batch> for v1::Batch {
+    fn from(b: Batch) -> Self {
+        Self {
+            obs_dim: b.obs_dim as u32,
+            action_dim: b.action_dim as u32,
+            obs: b.obs,
+            actions: b.actions,
+            rewards: b.rewards,
+            next_obs: b.next_obs,
+            options: b.options,
+            next_options: b.next_options,
+            next_masks: b.next_masks,
+            flags: b.flags,
+            r1: b.r1,
+            r2: b.r2,
+            planned_with: b.planned_with,
+        }
+    }
+}
+
+impl From<v1::Batch> for Batch {
+    fn from(b: v1::Batch) -> Self {
+        Self {
+            obs_dim: b.obs_dim as usize,
+            action_dim: b.action_dim as usize,
+            obs: b.obs,
+            actions: b.actions,
+            rewards: b.rewards,
+            next_obs: b.next_obs,
+            options: b.options,
+            next_options: b.next_options,
+            next_masks: b.next_masks,
+            flags: b.flags,
+            r1: b.r1,
+            r2: b.r2,
+            planned_with: b.planned_with,
+        }
+    }
+}
+
+impl From<ParamSet> for v1::ParamSet {
+    fn from(p: ParamSet) -> Self {
+        Self {
+            version: p.version,
+            nets: p
+                .nets
+                .into_iter()
+                .map(|n| v1::NamedParams {
+                    name: n.name,
+                    params: n.params,
+                })
+                .collect(),
+        }
+    }
+}
+
+impl From<v1::ParamSet> for ParamSet {
+    fn from(p: v1::ParamSet) -> Self {
+        Self {
+            version: p.version,
+            nets: p
+                .nets
+                .into_iter()
+                .map(|n| NamedParams {
+                    name: n.name,
+                    params: n.params,
+                })
+                .collect(),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use prost::Message;
+
     #[test]
-    fn proto_declares_package_and_messages() {
-        assert!(super::PROTO.contains("package hec.v1;"));
-        for m in ["message Chunk", "message ParamSet", "message NamedParams"] {
-            assert!(super::PROTO.contains(m), "{m}");
+    fn proto_declares_package_and_services() {
+        assert!(PROTO.contains("package hec.v1;"));
+        for m in [
+            "service Memory",
+            "service Params",
+            "message Chunk",
+            "message ParamSet",
+        ] {
+            assert!(PROTO.contains(m), "{m}");
         }
+        assert!(!FILE_DESCRIPTOR_SET.is_empty());
+    }
+
+    proptest! {
+        /// A chunk survives core → wire → bytes → wire → core unchanged.
+        #[test]
+        fn chunk_round_trips(n in 0usize..20, d in 1usize..6, seed in any::<u64>()) {
+            let mut c = Chunk::new(seed, (seed % 1000) as u32, d, 1);
+            for i in 0..n {
+                let x = (seed.wrapping_add(i as u64) % 97) as f32 / 7.0;
+                c.push(&vec![x; d], i as u32 % 4, &[1.0], x, &vec![-x; d], 3, 0b1111, (i % 16) as u8, i as u64);
+            }
+            let wire: v1::Chunk = c.clone().into();
+            let bytes = wire.encode_to_vec();
+            let back: Chunk = v1::Chunk::decode(bytes.as_slice()).unwrap().into();
+            prop_assert_eq!(back, c);
+        }
+    }
+
+    #[test]
+    fn batch_and_params_round_trip() {
+        let b = Batch {
+            obs_dim: 2,
+            action_dim: 1,
+            obs: vec![1.0, 2.0],
+            actions: vec![3.0],
+            rewards: vec![0.5],
+            next_obs: vec![2.0, 3.0],
+            options: vec![1],
+            next_options: vec![2],
+            next_masks: vec![7],
+            flags: vec![4],
+            r1: vec![0.9],
+            r2: vec![0.8],
+            planned_with: vec![12],
+        };
+        let wire: v1::Batch = b.clone().into();
+        assert_eq!(
+            Batch::from(v1::Batch::decode(wire.encode_to_vec().as_slice()).unwrap()),
+            b
+        );
+        let p = ParamSet {
+            version: 9,
+            nets: vec![NamedParams {
+                name: "policy".into(),
+                params: vec![0.25, -1.5],
+            }],
+        };
+        let wire: v1::ParamSet = p.clone().into();
+        assert_eq!(
+            ParamSet::from(v1::ParamSet::decode(wire.encode_to_vec().as_slice()).unwrap()),
+            p
+        );
     }
 }

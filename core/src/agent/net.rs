@@ -163,6 +163,31 @@ pub(crate) fn policy_gradient(
     probs[action].max(1e-30).ln()
 }
 
+/// Gradient of `−Σ_a π(a)·Q(a) − entropy · H(π)` with respect to the logits of one softmax
+/// head: the expectation over actions of the sampled policy gradient (the baseline cancels).
+pub(crate) fn expected_policy_gradient(
+    logits: &[f32],
+    temperature: f32,
+    q: &[f32],
+    entropy: f32,
+    probs: &mut [f32],
+    g: &mut [f32],
+) {
+    softmax_t(logits, temperature, probs);
+    let mean: f32 = probs.iter().zip(q).map(|(p, q)| p * q).sum();
+    let mut h = 0.0;
+    for &p in probs.iter() {
+        if p > 0.0 {
+            h -= p * p.ln();
+        }
+    }
+    for ((gk, &p), &qk) in g.iter_mut().zip(probs.iter()).zip(q) {
+        let lp = if p > 0.0 { p.ln() } else { -80.0 };
+        // d(Σ π Q)/dz_k = π_k (Q_k − Σ π Q); d(−H)/dz_k = π_k (log π_k + H).
+        *gk = (-p * (qk - mean) + entropy * p * (lp + h)) / temperature;
+    }
+}
+
 /// Index of the largest entry of `values` among the options set in `mask`.
 pub(crate) fn masked_argmax(values: &[f32], mask: u64) -> usize {
     let mut best = None::<(usize, f32)>;
@@ -196,6 +221,30 @@ mod tests {
         let mut p = [0.0; 4];
         let mut g = [0.0; 4];
         policy_gradient(&z, t, a, adv, ent, &mut p, &mut g);
+        for k in 0..4 {
+            let mut zp = z;
+            let mut zm = z;
+            zp[k] += 1e-3;
+            zm[k] -= 1e-3;
+            let fd = (loss(&zp) - loss(&zm)) / 2e-3;
+            assert!((fd - g[k]).abs() < 2e-3, "k={k}: fd {fd} vs {}", g[k]);
+        }
+    }
+
+    #[test]
+    fn expected_policy_gradient_matches_finite_differences() {
+        let z = [0.3f32, -0.7, 1.1, 0.05];
+        let q = [0.5f32, -0.2, 0.9, 0.1];
+        let (ent, t) = (0.1f32, 0.7f32);
+        let loss = |z: &[f32]| {
+            let mut p = [0.0; 4];
+            softmax_t(z, t, &mut p);
+            let h: f32 = -p.iter().map(|&x| x * x.ln()).sum::<f32>();
+            -p.iter().zip(&q).map(|(p, q)| p * q).sum::<f32>() - ent * h
+        };
+        let mut p = [0.0; 4];
+        let mut g = [0.0; 4];
+        expected_policy_gradient(&z, t, &q, ent, &mut p, &mut g);
         for k in 0..4 {
             let mut zp = z;
             let mut zm = z;

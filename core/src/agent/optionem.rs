@@ -4,9 +4,11 @@
 //! with advantage M_θ¹ − M_α¹ every p steps; sigmoid terminations β_η by the termination
 //! gradient on A_Ω + ξ every q steps; soft target updates with τ and a re-plan every u steps.
 
-use super::net::{load_into, masked_max, policy_gradient, softmax_t, TrainNet};
+use super::net::{
+    expected_policy_gradient, load_into, masked_max, policy_gradient, softmax_t, TrainNet,
+};
 use super::{AgentError, Checkpoint, DataNeed, Learner, ParamSet, UpdateReport};
-use crate::config::{Config, TrainOn};
+use crate::config::{Config, PolicyGradient, TrainOn};
 use crate::env::FixedOptions;
 use crate::nn::{sigmoid, Mlp, MlpSpec, Workspace};
 use crate::trajectory::{Batch, Bootstrap, BootstrapOut, OPTION_START, TERMINAL};
@@ -36,6 +38,8 @@ pub struct OptionEm {
     steps: u64,
     /// Pre-update M_θ¹(s, ω, a) and M_α¹(s, ω) of batch 0, for the policy advantage.
     q_sa: Vec<f32>,
+    /// Pre-update M_θ¹(s, ω, ·) rows of batch 0 (n × |A|), for the expected gradient.
+    q_row: Vec<f32>,
     v_s: Vec<f32>,
     probs: Vec<f32>,
 }
@@ -107,6 +111,7 @@ impl OptionEm {
             fixed,
             steps: 0,
             q_sa: Vec::new(),
+            q_row: Vec::new(),
             v_s: Vec::new(),
             probs: vec![0.0; actions],
         }
@@ -143,6 +148,8 @@ impl OptionEm {
             let idx = j * k * na + o * na + act;
             if i == 0 {
                 self.q_sa[j] = q[idx];
+                let row = j * k * na + o * na;
+                self.q_row[j * na..(j + 1) * na].copy_from_slice(&q[row..row + na]);
             }
             if trains(a.theta_on, b.flags[j]) {
                 let d = q[idx] - r[j];
@@ -186,11 +193,13 @@ impl OptionEm {
         (sse, count)
     }
 
-    /// Intra-option policy gradient with advantage M_θ¹(s,ω,a) − M_α¹(s,ω) and entropy bonus.
+    /// Intra-option policy gradient with advantage M_θ¹(s,ω,a) − M_α¹(s,ω) and entropy bonus
+    /// (`sampled`), or its expectation over every action under π (`expected`).
     fn policy_step(&mut self, b: &Batch) {
         let n = b.len();
         let (k, na) = (self.k, self.actions);
         let (t, ent) = (self.cfg.algo.temperature, self.cfg.algo.entropy);
+        let expected = self.cfg.algo.policy_gradient == PolicyGradient::Expected;
         let tn = &mut self.policy;
         tn.reset_gout(n);
         let logits = tn.net.forward(&b.obs, n, &mut tn.ws);
@@ -198,16 +207,27 @@ impl OptionEm {
         for j in 0..n {
             let o = b.options[j] as usize;
             let off = j * k * na + o * na;
-            let adv = self.q_sa[j] - self.v_s[j];
-            policy_gradient(
-                &logits[off..off + na],
-                t,
-                b.actions[j] as usize,
-                adv,
-                ent,
-                &mut self.probs,
-                &mut tn.gout[off..off + na],
-            );
+            if expected {
+                expected_policy_gradient(
+                    &logits[off..off + na],
+                    t,
+                    &self.q_row[j * na..(j + 1) * na],
+                    ent,
+                    &mut self.probs,
+                    &mut tn.gout[off..off + na],
+                );
+            } else {
+                let adv = self.q_sa[j] - self.v_s[j];
+                policy_gradient(
+                    &logits[off..off + na],
+                    t,
+                    b.actions[j] as usize,
+                    adv,
+                    ent,
+                    &mut self.probs,
+                    &mut tn.gout[off..off + na],
+                );
+            }
             tn.gout[off..off + na].iter_mut().for_each(|g| *g *= scale);
         }
         tn.backward_and_step();
@@ -268,6 +288,7 @@ impl Learner for OptionEm {
         self.steps += 1;
         let n0 = data[0].len();
         self.q_sa.resize(n0, 0.0);
+        self.q_row.resize(n0 * self.actions, 0.0);
         self.v_s.resize(n0, 0.0);
         let (mut sse, mut count) = (0.0, 0);
         for (i, b) in data.iter().take(2).enumerate() {

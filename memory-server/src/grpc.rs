@@ -1,0 +1,391 @@
+//! The memory service over gRPC (`hec.v1.Memory`), with the standard health service and
+//! server reflection so that grpcurl or any gRPC client can list and call everything. Every
+//! RPC goes through the same [`MemoryHandle`] as the embedded mode: one ingest path, one
+//! validation, one rate limiter.
+
+use crate::service::{MemoryHandle, RequestError};
+use crate::MemoryError;
+use hec_proto::v1::memory_server::{Memory, MemoryServer};
+use hec_proto::v1::{self as pb};
+use std::future::Future;
+use std::pin::Pin;
+use tokio::net::TcpListener;
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::{ReceiverStream, TcpListenerStream};
+use tokio_stream::{Stream, StreamExt};
+use tonic::{Request, Response, Status, Streaming};
+
+/// Largest message accepted or sent: batches of thousands of transitions and full parameter
+/// sets must fit (gRPC's default is 4 MiB).
+pub const MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
+
+/// The gRPC front end of a memory service.
+#[derive(Clone, Debug)]
+pub struct MemoryGrpc {
+    handle: MemoryHandle,
+}
+
+impl MemoryGrpc {
+    /// Serves `handle` over gRPC.
+    pub fn new(handle: MemoryHandle) -> Self {
+        Self { handle }
+    }
+}
+
+/// The status a rejected request gets: the validator's message, which names the problem.
+pub fn status_of(e: RequestError) -> Status {
+    match e {
+        RequestError::Invalid(e) => match e {
+            MemoryError::OutOfOrder { .. }
+            | MemoryError::UnknownTrajectory { .. }
+            | MemoryError::TrajectoryFinished { .. } => Status::failed_precondition(e.to_string()),
+            MemoryError::EmptyMemory { .. } => Status::failed_precondition(e.to_string()),
+            other => Status::invalid_argument(other.to_string()),
+        },
+        RequestError::Targets(m) => Status::invalid_argument(m),
+        RequestError::Stopped(s) => Status::unavailable(s.to_string()),
+    }
+}
+
+fn unavailable<E: std::fmt::Display>(e: E) -> Status {
+    Status::unavailable(e.to_string())
+}
+
+fn ack(chunk_traj: u64, first: u32, stored: usize, size: usize) -> pb::PushAck {
+    pb::PushAck {
+        trajectory: chunk_traj,
+        first_step: first,
+        stored: stored as u32,
+        size: size as u64,
+    }
+}
+
+type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
+
+/// Page tokens are the offset into the sorted listing.
+fn page_offset(token: &str) -> Result<usize, Status> {
+    if token.is_empty() {
+        return Ok(0);
+    }
+    token.parse().map_err(|_| {
+        Status::invalid_argument(format!(
+            "page_token `{token}` is not one this server issued"
+        ))
+    })
+}
+
+fn summary_pb(s: &crate::TrajectorySummary) -> pb::TrajectorySummary {
+    pb::TrajectorySummary {
+        id: s.id,
+        first_step: s.first_step,
+        stored_steps: s.stored_steps,
+        total_reward: s.total_reward,
+        finished: s.finished,
+        main_option: s.main_option,
+        last_seq: s.last_seq,
+    }
+}
+
+#[tonic::async_trait]
+impl Memory for MemoryGrpc {
+    type PushStream = BoxStream<pb::PushAck>;
+    type SampleStreamStream = BoxStream<pb::SampleReply>;
+
+    async fn push(
+        &self,
+        request: Request<Streaming<pb::Chunk>>,
+    ) -> Result<Response<Self::PushStream>, Status> {
+        let mut inbound = request.into_inner();
+        let handle = self.handle.clone();
+        let (tx, rx) = mpsc::channel(64);
+        tokio::spawn(async move {
+            while let Some(next) = inbound.next().await {
+                let chunk = match next {
+                    Ok(c) => c,
+                    Err(status) => {
+                        let _ = tx.send(Err(status)).await;
+                        return;
+                    }
+                };
+                let (traj, first) = (chunk.trajectory, chunk.first_step);
+                let reply = match handle.insert(chunk.into()).await {
+                    Ok(a) => Ok(ack(traj, first, a.stored, a.size)),
+                    Err(e) => Err(status_of(e)),
+                };
+                let failed = reply.is_err();
+                if tx.send(reply).await.is_err() || failed {
+                    return;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn insert(&self, request: Request<pb::Chunk>) -> Result<Response<pb::PushAck>, Status> {
+        let chunk = request.into_inner();
+        let (traj, first) = (chunk.trajectory, chunk.first_step);
+        let a = self.handle.insert(chunk.into()).await.map_err(status_of)?;
+        Ok(Response::new(ack(traj, first, a.stored, a.size)))
+    }
+
+    async fn sample(
+        &self,
+        request: Request<pb::SampleRequest>,
+    ) -> Result<Response<pb::SampleReply>, Status> {
+        let r = request.into_inner();
+        check_sample(&r)?;
+        let batches = self
+            .handle
+            .sample(r.batch_size as usize, r.batches.max(1) as usize)
+            .await
+            .map_err(unavailable)?;
+        Ok(Response::new(pb::SampleReply {
+            batches: batches.into_iter().map(Into::into).collect(),
+        }))
+    }
+
+    async fn sample_stream(
+        &self,
+        request: Request<pb::SampleRequest>,
+    ) -> Result<Response<Self::SampleStreamStream>, Status> {
+        let r = request.into_inner();
+        check_sample(&r)?;
+        let handle = self.handle.clone();
+        // A small bound: the learner's prefetch depth; a consumer that stops reading stops
+        // the sampling instead of growing a queue.
+        let (tx, rx) = mpsc::channel(4);
+        tokio::spawn(async move {
+            loop {
+                let reply = match handle
+                    .sample(r.batch_size as usize, r.batches.max(1) as usize)
+                    .await
+                {
+                    Ok(b) => Ok(pb::SampleReply {
+                        batches: b.into_iter().map(Into::into).collect(),
+                    }),
+                    Err(e) => Err(unavailable(e)),
+                };
+                let failed = reply.is_err();
+                if tx.send(reply).await.is_err() || failed {
+                    return;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn recent(
+        &self,
+        request: Request<pb::RecentRequest>,
+    ) -> Result<Response<pb::Batch>, Status> {
+        let max = request.into_inner().max.max(1) as usize;
+        let b = self.handle.recent(max).await.map_err(unavailable)?;
+        Ok(Response::new(b.into()))
+    }
+
+    async fn replan(
+        &self,
+        request: Request<pb::ParamSet>,
+    ) -> Result<Response<pb::ReplanReply>, Status> {
+        let params = request.into_inner().into();
+        let s = self.handle.set_targets(params).await.map_err(status_of)?;
+        Ok(Response::new(pb::ReplanReply {
+            transitions: s.transitions as u64,
+            trajectories: s.trajectories as u64,
+            version: s.version,
+            seconds: s.seconds_bootstrap + s.seconds_walk,
+        }))
+    }
+
+    async fn stats(
+        &self,
+        _request: Request<pb::StatsRequest>,
+    ) -> Result<Response<pb::StatsReply>, Status> {
+        let s = self.handle.stats().await.map_err(unavailable)?;
+        let up = s.uptime_seconds.max(1e-9);
+        Ok(Response::new(pb::StatsReply {
+            size: s.size as u64,
+            capacity: s.capacity as u64,
+            trajectories: s.trajectories as u64,
+            inserted: s.inserted,
+            samples: s.samples,
+            inserts_per_s: s.inserted as f64 / up,
+            samples_per_s: s.samples as f64 / up,
+            replans: s.replans,
+            replan_version: s.replan_version,
+            replan_seconds: s.replan_seconds,
+            option_usage: s.option_usage,
+        }))
+    }
+
+    async fn get_trajectory(
+        &self,
+        request: Request<pb::GetTrajectoryRequest>,
+    ) -> Result<Response<pb::Trajectory>, Status> {
+        let id = request.into_inner().id;
+        let found = self
+            .handle
+            .query(move |m| m.trajectory(id).zip(m.planned(id)))
+            .await
+            .map_err(unavailable)?;
+        let Some((chunk, planned)) = found else {
+            return Err(Status::not_found(format!(
+                "no trajectory {id} in the memory"
+            )));
+        };
+        let finished = chunk.ends_trajectory();
+        let total_reward = chunk.rewards.iter().map(|&r| f64::from(r)).sum();
+        Ok(Response::new(pb::Trajectory {
+            r1: planned.iter().map(|p| p.returns[0]).collect(),
+            r2: planned.iter().map(|p| p.returns[1]).collect(),
+            steps: Some(chunk.into()),
+            total_reward,
+            finished,
+        }))
+    }
+
+    async fn list_trajectories(
+        &self,
+        request: Request<pb::ListTrajectoriesRequest>,
+    ) -> Result<Response<pb::ListTrajectoriesReply>, Status> {
+        let r = request.into_inner();
+        let offset = page_offset(&r.page_token)?;
+        let page = if r.page_size == 0 {
+            100
+        } else {
+            r.page_size.min(10_000)
+        } as usize;
+        let (mut all, newest) = self
+            .handle
+            .query(|m| (m.summaries(), m.inserted_total()))
+            .await
+            .map_err(unavailable)?;
+        all.retain(|s| {
+            r.option.is_none_or(|o| o < 64 && s.options & (1 << o) != 0)
+                && r.min_reward.is_none_or(|lo| s.total_reward >= lo)
+                && r.max_reward.is_none_or(|hi| s.total_reward <= hi)
+                && r.recent.is_none_or(|n| s.last_seq + n >= newest)
+        });
+        // Newest first, then by id, so pages are stable between calls on a quiet memory.
+        all.sort_by(|a, b| b.last_seq.cmp(&a.last_seq).then(a.id.cmp(&b.id)));
+        let end = (offset + page).min(all.len());
+        let next = if end < all.len() {
+            end.to_string()
+        } else {
+            String::new()
+        };
+        Ok(Response::new(pb::ListTrajectoriesReply {
+            trajectories: all
+                .get(offset..end)
+                .unwrap_or(&[])
+                .iter()
+                .map(summary_pb)
+                .collect(),
+            next_page_token: next,
+        }))
+    }
+
+    async fn top_k(
+        &self,
+        request: Request<pb::TopKRequest>,
+    ) -> Result<Response<pb::ListTrajectoriesReply>, Status> {
+        let k = request.into_inner().k.clamp(1, 10_000) as usize;
+        let mut all = self
+            .handle
+            .query(|m| m.summaries())
+            .await
+            .map_err(unavailable)?;
+        all.sort_by(|a, b| {
+            b.total_reward
+                .total_cmp(&a.total_reward)
+                .then(a.id.cmp(&b.id))
+        });
+        all.truncate(k);
+        Ok(Response::new(pb::ListTrajectoriesReply {
+            trajectories: all.iter().map(summary_pb).collect(),
+            next_page_token: String::new(),
+        }))
+    }
+
+    async fn nearest(
+        &self,
+        request: Request<pb::NearestRequest>,
+    ) -> Result<Response<pb::NearestReply>, Status> {
+        let r = request.into_inner();
+        if r.obs.iter().any(|x| !x.is_finite()) {
+            return Err(Status::invalid_argument("obs: every value must be finite"));
+        }
+        let k = r.k.clamp(1, 1000) as usize;
+        let obs = r.obs;
+        let (dim, near) = self
+            .handle
+            .query(move |m| (m.config().obs_dim, m.nearest(&obs, k)))
+            .await
+            .map_err(unavailable)?;
+        if near.is_empty() && dim != 0 {
+            // nearest() returns nothing for a wrong dimension or an empty memory; say which.
+            let size = self.handle.stats().await.map_err(unavailable)?.size;
+            if size > 0 {
+                return Err(Status::invalid_argument(format!(
+                    "obs: expected {dim} values"
+                )));
+            }
+        }
+        Ok(Response::new(pb::NearestReply {
+            transitions: near
+                .into_iter()
+                .map(|t| pb::Transition {
+                    trajectory: t.trajectory,
+                    step: t.step,
+                    obs: t.obs,
+                    action: t.action,
+                    reward: t.reward,
+                    option: t.option,
+                    r1: t.returns[0],
+                    r2: t.returns[1],
+                    distance: t.distance,
+                })
+                .collect(),
+        }))
+    }
+}
+
+fn check_sample(r: &pb::SampleRequest) -> Result<(), Status> {
+    if r.batch_size == 0 || r.batch_size > 65_536 {
+        return Err(Status::invalid_argument(format!(
+            "batch_size: must lie in 1..=65536, got {}",
+            r.batch_size
+        )));
+    }
+    if r.batches > 16 {
+        return Err(Status::invalid_argument(format!(
+            "batches: at most 16, got {}",
+            r.batches
+        )));
+    }
+    Ok(())
+}
+
+/// Serves the memory (with health and reflection) on `listener` until `shutdown` resolves.
+pub async fn serve(
+    handle: MemoryHandle,
+    listener: TcpListener,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<(), tonic::transport::Error> {
+    let (reporter, health) = tonic_health::server::health_reporter();
+    reporter.set_serving::<MemoryServer<MemoryGrpc>>().await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(hec_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .expect("the embedded descriptor sets are valid");
+    let memory = MemoryServer::new(MemoryGrpc::new(handle))
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    tonic::transport::Server::builder()
+        .add_service(health)
+        .add_service(reflection)
+        .add_service(memory)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+        .await
+}

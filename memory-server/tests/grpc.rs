@@ -1,0 +1,357 @@
+//! The memory over real gRPC on loopback: health, reflection, push and read back, validation
+//! statuses that leave the memory unchanged, queries, sampling, messages above 4 MiB.
+
+use hec_core::trajectory::{Chunk, OPTION_START, TERMINAL};
+use hec_memory::{grpc, MemoryConfig, ServiceConfig};
+use hec_proto::v1::memory_client::MemoryClient;
+use hec_proto::v1::{self as pb};
+use tokio::net::TcpListener;
+use tonic::transport::Channel;
+use tonic::Code;
+
+async fn start(obs_dim: usize) -> (String, tokio::sync::oneshot::Sender<()>) {
+    let (handle, _task) = hec_memory::spawn(
+        ServiceConfig {
+            memory: MemoryConfig {
+                capacity: 20_000,
+                obs_dim,
+                action_dim: 1,
+                num_options: 4,
+                gamma: 0.9,
+                floor: true,
+                max_chunk: 2000,
+                replan_batch: 1024,
+            },
+            ratio: 1.0,
+            min_size: 1,
+            slack: 1_000_000,
+            seed: 1,
+            queue: 64,
+        },
+        Box::new(|_| Err("this test serves no target nets".into())),
+    )
+    .expect("memory");
+    let listener = TcpListener::bind("127.0.0.1:0").await.expect("bind");
+    let addr = format!("http://{}", listener.local_addr().expect("addr"));
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    tokio::spawn(grpc::serve(handle, listener, async {
+        let _ = stopped.await;
+    }));
+    (addr, stop)
+}
+
+async fn client(addr: &str) -> MemoryClient<Channel> {
+    for _ in 0..50 {
+        if let Ok(c) = MemoryClient::connect(addr.to_string()).await {
+            return c
+                .max_decoding_message_size(grpc::MAX_MESSAGE_BYTES)
+                .max_encoding_message_size(grpc::MAX_MESSAGE_BYTES);
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+    panic!("server at {addr} did not come up");
+}
+
+/// A trajectory of `n` steps whose observations encode (trajectory, step).
+fn episode(id: u64, n: usize, obs_dim: usize, reward_at_end: f32) -> Chunk {
+    let mut c = Chunk::new(id, 0, obs_dim, 1);
+    for t in 0..n {
+        let mut obs = vec![0.0; obs_dim];
+        obs[0] = id as f32;
+        obs[1] = t as f32;
+        let mut next = obs.clone();
+        next[1] += 1.0;
+        let last = t + 1 == n;
+        let flags = if t == 0 { OPTION_START } else { 0 } | if last { TERMINAL } else { 0 };
+        c.push(
+            &obs,
+            (id % 4) as u32,
+            &[(t % 4) as f32],
+            if last { reward_at_end } else { 0.0 },
+            &next,
+            (id % 4) as u32,
+            0b1111,
+            flags,
+            1,
+        );
+    }
+    c
+}
+
+#[tokio::test]
+async fn health_and_reflection_list_every_service() {
+    let (addr, _stop) = start(4).await;
+    let _ = client(&addr).await;
+    let channel = Channel::from_shared(addr.clone())
+        .expect("uri")
+        .connect()
+        .await
+        .expect("connect");
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
+    let reply = health
+        .check(tonic_health::pb::HealthCheckRequest {
+            service: "hec.v1.Memory".into(),
+        })
+        .await
+        .expect("health check")
+        .into_inner();
+    assert_eq!(
+        reply.status,
+        tonic_health::pb::health_check_response::ServingStatus::Serving as i32
+    );
+
+    use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+    use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
+    use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
+    use tonic_reflection::pb::v1::ServerReflectionRequest;
+    let mut reflection = ServerReflectionClient::new(channel);
+    let req = ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(MessageRequest::ListServices(String::new())),
+    };
+    let mut stream = reflection
+        .server_reflection_info(tokio_stream::iter(vec![req]))
+        .await
+        .expect("reflection")
+        .into_inner();
+    let resp = stream.message().await.expect("reply").expect("one reply");
+    let Some(MessageResponse::ListServicesResponse(list)) = resp.message_response else {
+        panic!("unexpected reflection reply {resp:?}");
+    };
+    let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+    for want in [
+        "hec.v1.Memory",
+        "grpc.health.v1.Health",
+        "grpc.reflection.v1.ServerReflection",
+    ] {
+        assert!(
+            names.iter().any(|n| n == want),
+            "{want} missing from {names:?}"
+        );
+    }
+}
+
+#[tokio::test]
+async fn pushed_trajectories_read_back_and_bad_chunks_change_nothing() {
+    let (addr, _stop) = start(4).await;
+    let mut c = client(&addr).await;
+    let chunks: Vec<pb::Chunk> = (1..=3u64)
+        .map(|id| episode(id, 5 + id as usize, 4, id as f32).into())
+        .collect();
+    let mut acks = c
+        .push(tokio_stream::iter(chunks.clone()))
+        .await
+        .expect("push")
+        .into_inner();
+    let mut n = 0;
+    while let Some(a) = acks.message().await.expect("ack") {
+        n += 1;
+        assert_eq!(a.stored as usize, 5 + a.trajectory as usize);
+    }
+    assert_eq!(n, 3);
+
+    // A trajectory pushed is the one read back, with its planned returns.
+    let t = c
+        .get_trajectory(pb::GetTrajectoryRequest { id: 2 })
+        .await
+        .expect("get")
+        .into_inner();
+    assert_eq!(
+        Chunk::from(t.steps.clone().expect("steps")),
+        Chunk::from(chunks[1].clone())
+    );
+    assert_eq!(t.r1.len(), 7);
+    assert!(t.finished);
+    assert!(
+        (t.r1[6] - 2.0).abs() < 1e-6,
+        "terminal step's return is its reward"
+    );
+    let missing = c
+        .get_trajectory(pb::GetTrajectoryRequest { id: 99 })
+        .await
+        .unwrap_err();
+    assert_eq!(missing.code(), Code::NotFound);
+
+    let before = c
+        .stats(pb::StatsRequest {})
+        .await
+        .expect("stats")
+        .into_inner();
+    assert_eq!(before.size, 6 + 7 + 8);
+    assert_eq!(before.trajectories, 3);
+
+    let mut bad: Vec<(pb::Chunk, Code, &str)> = Vec::new();
+    let mut nan = pb::Chunk::from(episode(10, 3, 4, 1.0));
+    nan.rewards[1] = f32::NAN;
+    bad.push((nan, Code::InvalidArgument, "reward"));
+    let mut dims = pb::Chunk::from(episode(11, 3, 4, 1.0));
+    dims.obs_dim = 5;
+    bad.push((dims, Code::InvalidArgument, "obs"));
+    let mut option = pb::Chunk::from(episode(12, 3, 4, 1.0));
+    option.options[0] = 9;
+    bad.push((option, Code::InvalidArgument, "option"));
+    let mut empty = pb::Chunk::from(episode(13, 3, 4, 1.0));
+    empty.rewards.clear();
+    empty.obs.clear();
+    empty.next_obs.clear();
+    empty.actions.clear();
+    empty.options.clear();
+    empty.next_options.clear();
+    empty.next_masks.clear();
+    empty.flags.clear();
+    empty.versions.clear();
+    bad.push((empty, Code::InvalidArgument, "no step"));
+    let mut unknown = pb::Chunk::from(episode(14, 3, 4, 1.0));
+    unknown.first_step = 5;
+    bad.push((unknown, Code::FailedPrecondition, "14"));
+    let replay = pb::Chunk::from(episode(2, 7, 4, 2.0));
+    bad.push((replay, Code::FailedPrecondition, "2"));
+    for (chunk, code, word) in bad {
+        let e = c.insert(chunk).await.unwrap_err();
+        assert_eq!(e.code(), code, "{}", e.message());
+        assert!(
+            e.message().to_lowercase().contains(word),
+            "message `{}` should name `{word}`",
+            e.message()
+        );
+        let after = c
+            .stats(pb::StatsRequest {})
+            .await
+            .expect("stats")
+            .into_inner();
+        assert_eq!(
+            (after.size, after.trajectories, after.inserted),
+            (before.size, before.trajectories, before.inserted)
+        );
+    }
+    // On the stream a bad chunk ends it with its status; what came before it is stored.
+    let mut nan = pb::Chunk::from(episode(21, 3, 4, 1.0));
+    nan.obs[0] = f32::INFINITY;
+    let mut acks = c
+        .push(tokio_stream::iter(vec![episode(20, 2, 4, 0.0).into(), nan]))
+        .await
+        .expect("push")
+        .into_inner();
+    assert!(acks.message().await.expect("first ack").is_some());
+    let e = acks.message().await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    let after = c
+        .stats(pb::StatsRequest {})
+        .await
+        .expect("stats")
+        .into_inner();
+    assert_eq!(after.size, before.size + 2);
+
+    // Queries.
+    let top = c
+        .top_k(pb::TopKRequest { k: 2 })
+        .await
+        .expect("top-k")
+        .into_inner();
+    let ids: Vec<u64> = top.trajectories.iter().map(|t| t.id).collect();
+    assert_eq!(ids, vec![3, 2]);
+    let page = c
+        .list_trajectories(pb::ListTrajectoriesRequest {
+            page_size: 2,
+            ..Default::default()
+        })
+        .await
+        .expect("list")
+        .into_inner();
+    assert_eq!(page.trajectories.len(), 2);
+    assert_eq!(page.trajectories[0].id, 20, "newest first");
+    let rest = c
+        .list_trajectories(pb::ListTrajectoriesRequest {
+            page_size: 2,
+            page_token: page.next_page_token.clone(),
+            ..Default::default()
+        })
+        .await
+        .expect("list")
+        .into_inner();
+    assert_eq!(rest.trajectories.len(), 2);
+    assert!(rest.next_page_token.is_empty());
+    let opt1 = c
+        .list_trajectories(pb::ListTrajectoriesRequest {
+            option: Some(1),
+            ..Default::default()
+        })
+        .await
+        .expect("list")
+        .into_inner();
+    assert_eq!(
+        opt1.trajectories.iter().map(|t| t.id).collect::<Vec<_>>(),
+        vec![1]
+    );
+    let rich = c
+        .list_trajectories(pb::ListTrajectoriesRequest {
+            min_reward: Some(1.5),
+            ..Default::default()
+        })
+        .await
+        .expect("list")
+        .into_inner();
+    assert_eq!(rich.trajectories.len(), 2);
+    let near = c
+        .nearest(pb::NearestRequest {
+            obs: vec![3.0, 4.0, 0.0, 0.0],
+            k: 3,
+        })
+        .await
+        .expect("nearest")
+        .into_inner();
+    assert_eq!(
+        (near.transitions[0].trajectory, near.transitions[0].step),
+        (3, 4)
+    );
+    assert_eq!(near.transitions[0].distance, 0.0);
+    assert_eq!(near.transitions.len(), 3);
+    let e = c
+        .nearest(pb::NearestRequest {
+            obs: vec![1.0],
+            k: 1,
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+
+    // Sampling carries both twins' returns.
+    let s = c
+        .sample(pb::SampleRequest {
+            batch_size: 16,
+            batches: 2,
+        })
+        .await
+        .expect("sample")
+        .into_inner();
+    assert_eq!(s.batches.len(), 2);
+    assert_eq!(s.batches[0].r1.len(), 16);
+    assert_eq!(s.batches[0].obs.len(), 16 * 4);
+    let e = c
+        .sample(pb::SampleRequest {
+            batch_size: 0,
+            batches: 1,
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+}
+
+#[tokio::test]
+async fn chunks_above_grpc_default_limit_are_accepted() {
+    let (addr, _stop) = start(1200).await;
+    let mut c = client(&addr).await;
+    // 1200 floats × 2 (obs, next_obs) × 1000 steps × 4 bytes ≈ 9.6 MB > 4 MiB.
+    let chunk: pb::Chunk = episode(1, 1000, 1200, 1.0).into();
+    let ack = c.insert(chunk).await.expect("large insert").into_inner();
+    assert_eq!(ack.stored, 1000);
+    let s = c
+        .sample(pb::SampleRequest {
+            batch_size: 1000,
+            batches: 1,
+        })
+        .await
+        .expect("large sample")
+        .into_inner();
+    assert_eq!(s.batches[0].obs.len(), 1000 * 1200);
+}
