@@ -51,6 +51,41 @@ pub fn run(cfg: &Config, opts: &RunOptions) -> Result<RunResult> {
     rt.block_on(run_async(cfg, opts))
 }
 
+/// The memory service a configuration asks for: the table's shape from the environment, the
+/// rate limiter from the training section (OptionEM waits for `learning_starts` transitions).
+pub fn memory_service_config(cfg: &Config, spec: &env::EnvSpec) -> ServiceConfig {
+    let sampled = cfg.algo.name == AlgoName::Optionem;
+    let min_size = if sampled {
+        cfg.train.learning_starts.max(cfg.algo.batch_size)
+    } else {
+        1
+    };
+    ServiceConfig {
+        memory: MemoryConfig {
+            capacity: cfg.train.memory_capacity,
+            obs_dim: spec.obs_dim,
+            action_dim: spec.actions.dim(),
+            num_options: cfg.num_options(),
+            gamma: cfg.algo.gamma,
+            floor: cfg.algo.one_step_floor,
+            max_chunk: cfg.train.chunk_len.max(spec.max_steps),
+            replan_batch: 8192,
+        },
+        ratio: cfg.train.updates_per_step as f64,
+        min_size: min_size.min(cfg.train.memory_capacity),
+        slack: cfg.train.ratio_slack,
+        seed: cfg.seed ^ 0x6d65_6d6f,
+        queue: 1024,
+    }
+}
+
+/// Turns target parameter sets into the memory's bootstrap evaluator for `cfg`'s algorithm.
+pub fn bootstrap_factory(cfg: &Config, spec: &env::EnvSpec) -> hec_memory::BootstrapFactory {
+    let cfg = cfg.clone();
+    let spec = spec.clone();
+    Box::new(move |p: &ParamSet| agent::build_bootstrap(&cfg, &spec, p).map_err(|e| e.to_string()))
+}
+
 /// Metrics CSV header for `k` options.
 pub fn csv_header(k: usize) -> String {
     let mut h = String::from("episode,steps,return,solved,version,switches");
@@ -83,37 +118,9 @@ async fn run_async(cfg: &Config, opts: &RunOptions) -> Result<RunResult> {
     let mut policy = agent::build_policy(cfg, &spec)?;
 
     // Memory service: the rate limiter keeps `updates_per_step` learner steps per transition.
-    let sampled = cfg.algo.name == AlgoName::Optionem;
-    let min_size = if sampled {
-        cfg.train.learning_starts.max(cfg.algo.batch_size)
-    } else {
-        1
-    };
-    let memory_cfg = MemoryConfig {
-        capacity: cfg.train.memory_capacity,
-        obs_dim: spec.obs_dim,
-        action_dim: spec.actions.dim(),
-        num_options: k,
-        gamma: cfg.algo.gamma,
-        floor: cfg.algo.one_step_floor,
-        max_chunk: cfg.train.chunk_len.max(spec.max_steps),
-        replan_batch: 8192,
-    };
-    let factory_cfg = cfg.clone();
-    let factory_spec = spec.clone();
-    let factory: hec_memory::BootstrapFactory = Box::new(move |p: &ParamSet| {
-        agent::build_bootstrap(&factory_cfg, &factory_spec, p).map_err(|e| e.to_string())
-    });
     let (memory, memory_task) = hec_memory::spawn(
-        ServiceConfig {
-            memory: memory_cfg,
-            ratio: cfg.train.updates_per_step as f64,
-            min_size: min_size.min(cfg.train.memory_capacity),
-            slack: cfg.train.ratio_slack,
-            seed: seed ^ 0x6d65_6d6f,
-            queue: 1024,
-        },
-        factory,
+        memory_service_config(cfg, &spec),
+        bootstrap_factory(cfg, &spec),
     )?;
 
     let (param_tx, mut param_rx) = watch::channel(Arc::new(learner.acting_params()));

@@ -9,9 +9,15 @@
 //! - [`experiment`]: many seeded runs of several algorithms (the paper's Four Rooms figure),
 //!   statistics, CSVs, plots and the results JSON.
 //! - [`plot`]: PNG plots (learning curves with a ±sd band, option maps on the grid).
+//! - [`distributed`]: `hec learner` and `hec actor`, the other two processes.
+//! - [`serve`]: `hec memory-server`, the memory as a gRPC process.
+//! - [`query`]: `hec query`, memory contents and stats from the command line over gRPC.
 //! - [`bench`]: `hec bench` measurements written as JSON under `docs/bench/`.
 
 pub mod bench;
+pub mod distributed;
 pub mod embedded;
 pub mod experiment;
 pub mod plot;
+pub mod query;
+pub mod serve;

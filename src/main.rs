@@ -20,6 +20,14 @@ enum Command {
     Train(TrainArgs),
     /// Run the paper's experiments over many seeds and write results, CSVs and plots.
     Experiment(ExperimentArgs),
+    /// Serve the episodic memory over gRPC (hec.v1.Memory, health, reflection).
+    MemoryServer(MemoryServerArgs),
+    /// Train against a memory server over gRPC and serve parameters (hec.v1.Params).
+    Learner(LearnerArgs),
+    /// Run environments that act with the learner's parameters and push to a memory server.
+    Actor(ActorCliArgs),
+    /// Print memory contents and stats from a running memory server.
+    Query(QueryArgs),
     /// Benchmarks, written as JSON under docs/bench/.
     Bench {
         #[command(subcommand)]
@@ -53,6 +61,128 @@ struct TrainArgs {
     /// Hide the progress bar.
     #[arg(long)]
     no_progress: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct MemoryServerArgs {
+    /// Address to listen on.
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    listen: std::net::SocketAddr,
+    /// Environment whose transitions the memory stores.
+    #[arg(long, default_value = "four-rooms")]
+    env: String,
+    /// Algorithm whose target nets re-plan the memory.
+    #[arg(long, default_value = "optionem")]
+    algo: String,
+    /// A TOML file overriding the algorithm's defaults (memory capacity, γ, …).
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+#[derive(clap::Args, Debug)]
+struct LearnerArgs {
+    /// The memory server.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    memory: String,
+    /// Address to serve hec.v1.Params on.
+    #[arg(long, default_value = "127.0.0.1:50052")]
+    listen: std::net::SocketAddr,
+    /// Environment.
+    #[arg(long, default_value = "four-rooms")]
+    env: String,
+    /// Algorithm.
+    #[arg(long, default_value = "optionem")]
+    algo: String,
+    /// A TOML file overriding the algorithm's defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Where the checkpoint goes when the learner stops.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(clap::Args, Debug)]
+struct ActorCliArgs {
+    /// Transport to the memory: grpc.
+    #[arg(long, default_value = "grpc")]
+    transport: String,
+    /// The memory server.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    memory: String,
+    /// The learner's parameter service.
+    #[arg(long, default_value = "http://127.0.0.1:50052")]
+    params: String,
+    /// Environments in this process.
+    #[arg(long, default_value_t = 1)]
+    envs: usize,
+    /// Actor id (trajectory ids carry it).
+    #[arg(long, default_value_t = 0)]
+    id: u32,
+    /// Episodes per environment (default: until stopped).
+    #[arg(long)]
+    episodes: Option<usize>,
+    /// Environment.
+    #[arg(long, default_value = "four-rooms")]
+    env: String,
+    /// Algorithm (must match the learner's).
+    #[arg(long, default_value = "optionem")]
+    algo: String,
+    /// A TOML file overriding the algorithm's defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+#[derive(clap::Args, Debug)]
+struct QueryArgs {
+    /// The memory server.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    addr: String,
+    #[command(subcommand)]
+    what: QueryCommand,
+}
+
+#[derive(Subcommand, Debug)]
+enum QueryCommand {
+    /// Size, capacity, rates, re-plans, option usage.
+    Stats,
+    /// One trajectory with its planned returns.
+    Trajectory {
+        /// Trajectory id.
+        id: u64,
+    },
+    /// The k trajectories with the highest stored reward.
+    TopK {
+        /// How many.
+        #[arg(default_value_t = 10)]
+        k: u32,
+    },
+    /// A page of trajectories, newest first.
+    List {
+        /// Only trajectories in which this option ran.
+        #[arg(long)]
+        option: Option<u32>,
+        /// Lowest total reward.
+        #[arg(long)]
+        min_reward: Option<f64>,
+        /// Highest total reward.
+        #[arg(long)]
+        max_reward: Option<f64>,
+        /// Page size.
+        #[arg(long, default_value_t = 20)]
+        page_size: u32,
+        /// Token printed with the previous page.
+        #[arg(long, default_value = "")]
+        page_token: String,
+    },
+    /// The k stored transitions nearest to a state (comma-separated floats).
+    Nearest {
+        /// The state.
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        obs: Vec<f32>,
+        /// How many.
+        #[arg(long, default_value_t = 5)]
+        k: u32,
+    },
 }
 
 #[derive(clap::Args, Debug)]
@@ -112,6 +242,15 @@ fn read_config(path: &Option<PathBuf>) -> Result<Option<String>> {
         .transpose()
 }
 
+fn load(algo: &str, config: &Option<PathBuf>, env: &str) -> Result<Config> {
+    let algo = AlgoName::parse(algo)?;
+    let text = read_config(config)?;
+    let mut cfg = Config::load(Some(algo), text.as_deref())?;
+    cfg.env.name = env.to_string();
+    cfg.validate()?;
+    Ok(cfg)
+}
+
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -124,6 +263,56 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Train(args) => train(args),
         Command::Experiment(args) => run_experiment(args),
+        Command::MemoryServer(args) => {
+            let algo = AlgoName::parse(&args.algo)?;
+            let text = read_config(&args.config)?;
+            let mut cfg = Config::load(Some(algo), text.as_deref())?;
+            cfg.env.name = args.env;
+            cfg.validate()?;
+            hec::serve::memory_server(&cfg, args.listen)
+        }
+        Command::Learner(args) => {
+            let cfg = load(&args.algo, &args.config, &args.env)?;
+            hec::distributed::learner(&cfg, &args.memory, args.listen, args.out)
+        }
+        Command::Actor(args) => {
+            let cfg = load(&args.algo, &args.config, &args.env)?;
+            hec::distributed::actor(
+                &cfg,
+                &hec::distributed::ActorArgs {
+                    transport: args.transport,
+                    memory: args.memory,
+                    params: args.params,
+                    envs: args.envs,
+                    actor_id: args.id,
+                    episodes: args.episodes,
+                },
+            )
+        }
+        Command::Query(args) => {
+            use hec::query::Query;
+            let q = match args.what {
+                QueryCommand::Stats => Query::Stats,
+                QueryCommand::Trajectory { id } => Query::Trajectory(id),
+                QueryCommand::TopK { k } => Query::TopK(k),
+                QueryCommand::List {
+                    option,
+                    min_reward,
+                    max_reward,
+                    page_size,
+                    page_token,
+                } => Query::List {
+                    option,
+                    min_reward,
+                    max_reward,
+                    page_size,
+                    page_token,
+                },
+                QueryCommand::Nearest { obs, k } => Query::Nearest(obs, k),
+            };
+            println!("{}", hec::query::run(&args.addr, q)?);
+            Ok(())
+        }
         Command::Bench { what } => match what {
             BenchCommand::Planning {
                 transitions,

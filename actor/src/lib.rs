@@ -12,6 +12,8 @@
 //! - [`ParamSource`]: where parameters come from; implemented for a tokio `watch` channel.
 //! - [`run`]: the episode loop, with per-episode [`EpisodeReport`]s.
 
+pub mod grpc;
+
 use hec_core::agent::{ParamSet, Policy};
 use hec_core::env::{ActionSpace, Env};
 use hec_core::trajectory::{Chunk, OPTION_START, SWITCHED, TERMINAL, TRUNCATED};

@@ -13,6 +13,8 @@
 //! - [`ParamPublisher`]: where parameters go; implemented for a tokio `watch` channel.
 //! - [`run`]: the loop.
 
+pub mod grpc;
+
 use hec_core::agent::{DataNeed, Learner, ParamSet};
 use hec_core::trajectory::Batch;
 use hec_memory::MemoryHandle;

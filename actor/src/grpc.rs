@@ -1,0 +1,161 @@
+//! The actor's network side: a [`TrajectorySink`] that pushes chunks to the memory server
+//! over gRPC, reconnecting with backoff and buffering a bounded number of chunks (dropped
+//! ones are counted), and a [`ParamSource`] fed by a `hec.v1.Params` subscription in the
+//! background, so acting never waits on the network.
+
+use crate::{ActorError, ParamSource, TrajectorySink};
+use hec_core::agent::ParamSet;
+use hec_core::trajectory::Chunk;
+use hec_proto::v1::memory_client::MemoryClient;
+use hec_proto::v1::params_client::ParamsClient;
+use hec_proto::v1::{self as pb};
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::watch;
+use tonic::transport::Channel;
+use tonic::Code;
+
+/// Largest gRPC message.
+pub const MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
+
+/// Pushes chunks to a memory server.
+pub struct GrpcSink {
+    addr: String,
+    client: Option<MemoryClient<Channel>>,
+    buffer: VecDeque<pb::Chunk>,
+    max_buffered: usize,
+    /// Chunks dropped because the buffer was full while the server was away.
+    pub dropped: Arc<AtomicU64>,
+    /// Chunks acknowledged.
+    pub acked: Arc<AtomicU64>,
+}
+
+impl GrpcSink {
+    /// A sink for the memory server at `addr`, buffering at most `max_buffered` chunks.
+    pub fn new(addr: String, max_buffered: usize) -> Self {
+        Self {
+            addr,
+            client: None,
+            buffer: VecDeque::new(),
+            max_buffered: max_buffered.max(1),
+            dropped: Arc::new(AtomicU64::new(0)),
+            acked: Arc::new(AtomicU64::new(0)),
+        }
+    }
+
+    async fn client(&mut self) -> Option<&mut MemoryClient<Channel>> {
+        if self.client.is_none() {
+            match MemoryClient::connect(self.addr.clone()).await {
+                Ok(c) => {
+                    self.client = Some(
+                        c.max_decoding_message_size(MAX_MESSAGE_BYTES)
+                            .max_encoding_message_size(MAX_MESSAGE_BYTES),
+                    )
+                }
+                Err(e) => {
+                    tracing::debug!(error = %e, addr = %self.addr, "memory server unreachable")
+                }
+            }
+        }
+        self.client.as_mut()
+    }
+
+    /// Sends what is buffered, oldest first; stops at the first transport failure.
+    async fn flush(&mut self) -> Result<(), ActorError> {
+        while let Some(chunk) = self.buffer.front().cloned() {
+            let Some(client) = self.client().await else {
+                return Ok(());
+            };
+            match client.insert(chunk).await {
+                Ok(_) => {
+                    self.buffer.pop_front();
+                    self.acked.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(s) if matches!(s.code(), Code::InvalidArgument | Code::FailedPrecondition) => {
+                    // The server refused this chunk: it never will accept it.
+                    self.buffer.pop_front();
+                    return Err(ActorError::Push(s.message().to_string()));
+                }
+                Err(s) => {
+                    tracing::debug!(status = %s, "push failed; will retry");
+                    self.client = None;
+                    return Ok(());
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl TrajectorySink for GrpcSink {
+    async fn push(&mut self, chunk: Chunk) -> Result<(), ActorError> {
+        if self.buffer.len() >= self.max_buffered {
+            self.buffer.pop_front();
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+        self.buffer.push_back(chunk.into());
+        let mut backoff = Duration::from_millis(50);
+        loop {
+            self.flush().await?;
+            // Acting goes on while the buffer has room; only a full buffer waits for the server.
+            if self.buffer.len() < self.max_buffered {
+                return Ok(());
+            }
+            tokio::time::sleep(backoff).await;
+            backoff = (backoff * 2).min(Duration::from_secs(2));
+        }
+    }
+}
+
+/// The newest parameters, kept current by a background subscription.
+pub struct GrpcParams {
+    rx: watch::Receiver<Arc<ParamSet>>,
+}
+
+impl GrpcParams {
+    /// Subscribes to the learner's `hec.v1.Params` at `addr` in the background, resubscribing
+    /// with backoff whenever the learner goes away.
+    pub fn spawn(addr: String) -> Self {
+        let (tx, rx) = watch::channel(Arc::new(ParamSet::default()));
+        tokio::spawn(async move {
+            let mut backoff = Duration::from_millis(50);
+            loop {
+                if tx.is_closed() {
+                    return;
+                }
+                let after = tx.borrow().version;
+                if let Ok(c) = ParamsClient::connect(addr.clone()).await {
+                    let mut c = c.max_decoding_message_size(MAX_MESSAGE_BYTES);
+                    if let Ok(resp) = c
+                        .subscribe(pb::SubscribeRequest {
+                            after_version: after,
+                        })
+                        .await
+                    {
+                        backoff = Duration::from_millis(50);
+                        let mut stream = resp.into_inner();
+                        while let Ok(Some(p)) = stream.message().await {
+                            let p = ParamSet::from(p);
+                            if p.version >= tx.borrow().version && tx.send(Arc::new(p)).is_err() {
+                                return;
+                            }
+                        }
+                    }
+                }
+                tokio::time::sleep(backoff).await;
+                backoff = (backoff * 2).min(Duration::from_secs(2));
+            }
+        });
+        Self { rx }
+    }
+}
+
+impl ParamSource for GrpcParams {
+    fn poll(&mut self) -> Option<Arc<ParamSet>> {
+        let p = self.rx.poll()?;
+        // The initial placeholder carries no nets.
+        (!p.nets.is_empty()).then_some(p)
+    }
+}

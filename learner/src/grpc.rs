@@ -1,0 +1,188 @@
+//! The learner's network side: a [`MemoryClient`] over gRPC with a prefetch stream (the
+//! learner never waits on the network when batches are there), and the `hec.v1.Params`
+//! service that actors subscribe to.
+
+use crate::{LearnerError, MemoryClient};
+use hec_core::agent::ParamSet;
+use hec_core::trajectory::Batch;
+use hec_proto::v1::memory_client::MemoryClient as PbMemoryClient;
+use hec_proto::v1::params_server::{Params, ParamsServer};
+use hec_proto::v1::{self as pb};
+use std::pin::Pin;
+use std::sync::Arc;
+use tokio::sync::{mpsc, watch, Mutex};
+use tokio_stream::wrappers::ReceiverStream;
+use tokio_stream::Stream;
+use tonic::transport::Channel;
+use tonic::{Request, Response, Status};
+
+/// Largest gRPC message (parameters and batches exceed the 4 MiB default).
+pub const MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
+
+fn memory_err<E: std::fmt::Display>(e: E) -> LearnerError {
+    LearnerError::Memory(e.to_string())
+}
+
+/// A prefetching stream of sampled batches of one shape.
+struct Prefetch {
+    shape: (u32, u32),
+    rx: mpsc::Receiver<Result<Vec<Batch>, Status>>,
+}
+
+/// The memory server, seen from the learner over gRPC.
+pub struct GrpcMemory {
+    client: PbMemoryClient<Channel>,
+    prefetch: Mutex<Option<Prefetch>>,
+    depth: usize,
+}
+
+impl GrpcMemory {
+    /// Connects to the memory server at `addr` (e.g. `http://127.0.0.1:50051`), keeping up
+    /// to `depth` sampled replies in flight.
+    pub async fn connect(addr: String, depth: usize) -> Result<Self, LearnerError> {
+        let client = PbMemoryClient::connect(addr)
+            .await
+            .map_err(memory_err)?
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        Ok(Self {
+            client,
+            prefetch: Mutex::new(None),
+            depth: depth.max(1),
+        })
+    }
+
+    async fn open(&self, shape: (u32, u32)) -> Result<Prefetch, LearnerError> {
+        let mut client = self.client.clone();
+        let mut stream = client
+            .sample_stream(pb::SampleRequest {
+                batch_size: shape.0,
+                batches: shape.1,
+            })
+            .await
+            .map_err(memory_err)?
+            .into_inner();
+        let (tx, rx) = mpsc::channel(self.depth);
+        tokio::spawn(async move {
+            loop {
+                let item = match stream.message().await {
+                    Ok(Some(reply)) => Ok(reply.batches.into_iter().map(Batch::from).collect()),
+                    Ok(None) => Err(Status::unavailable("sample stream ended")),
+                    Err(s) => Err(s),
+                };
+                let end = item.is_err();
+                if tx.send(item).await.is_err() || end {
+                    return;
+                }
+            }
+        });
+        Ok(Prefetch { shape, rx })
+    }
+}
+
+impl MemoryClient for GrpcMemory {
+    async fn sample(&self, n: usize, batches: usize) -> Result<Vec<Batch>, LearnerError> {
+        let shape = (n as u32, batches as u32);
+        let mut guard = self.prefetch.lock().await;
+        if guard.as_ref().is_none_or(|p| p.shape != shape) {
+            *guard = Some(self.open(shape).await?);
+        }
+        let p = guard.as_mut().expect("just opened");
+        match p.rx.recv().await {
+            Some(Ok(b)) => Ok(b),
+            Some(Err(s)) => {
+                *guard = None;
+                Err(memory_err(s))
+            }
+            None => {
+                *guard = None;
+                Err(LearnerError::Memory("sample stream closed".into()))
+            }
+        }
+    }
+
+    async fn recent(&self, max: usize) -> Result<Batch, LearnerError> {
+        let mut c = self.client.clone();
+        let b = c
+            .recent(pb::RecentRequest { max: max as u32 })
+            .await
+            .map_err(memory_err)?
+            .into_inner();
+        Ok(b.into())
+    }
+
+    async fn set_targets(&self, params: ParamSet) -> Result<(), LearnerError> {
+        let mut c = self.client.clone();
+        c.replan(pb::ParamSet::from(params))
+            .await
+            .map_err(memory_err)?;
+        Ok(())
+    }
+}
+
+/// `hec.v1.Params` over the learner's `watch` channel of snapshots.
+#[derive(Clone, Debug)]
+pub struct ParamsGrpc {
+    rx: watch::Receiver<Arc<ParamSet>>,
+}
+
+impl ParamsGrpc {
+    /// Serves the snapshots published into `rx`'s channel.
+    pub fn new(rx: watch::Receiver<Arc<ParamSet>>) -> Self {
+        Self { rx }
+    }
+
+    /// The tonic service, with message limits set for full parameter sets.
+    pub fn into_server(self) -> ParamsServer<Self> {
+        ParamsServer::new(self)
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES)
+    }
+}
+
+type ParamStream = Pin<Box<dyn Stream<Item = Result<pb::ParamSet, Status>> + Send + 'static>>;
+
+#[tonic::async_trait]
+impl Params for ParamsGrpc {
+    type SubscribeStream = ParamStream;
+
+    async fn subscribe(
+        &self,
+        request: Request<pb::SubscribeRequest>,
+    ) -> Result<Response<Self::SubscribeStream>, Status> {
+        let mut after = request.into_inner().after_version;
+        let mut rx = self.rx.clone();
+        // Only the newest snapshot matters to an actor: a slow subscriber skips versions
+        // instead of queueing them.
+        let (tx, out) = mpsc::channel(1);
+        tokio::spawn(async move {
+            let mut first = true;
+            loop {
+                let latest = rx.borrow_and_update().clone();
+                if latest.version > after || (first && after == 0) {
+                    after = latest.version;
+                    if tx
+                        .send(Ok(pb::ParamSet::from((*latest).clone())))
+                        .await
+                        .is_err()
+                    {
+                        return;
+                    }
+                }
+                first = false;
+                if rx.changed().await.is_err() {
+                    return;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(out))))
+    }
+
+    async fn get_latest(
+        &self,
+        _request: Request<pb::GetLatestRequest>,
+    ) -> Result<Response<pb::ParamSet>, Status> {
+        let latest = self.rx.borrow().clone();
+        Ok(Response::new(pb::ParamSet::from((*latest).clone())))
+    }
+}

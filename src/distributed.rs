@@ -1,0 +1,212 @@
+//! The distributed mode's processes: `hec learner` (pulls batches from a memory server over
+//! gRPC, trains with the same code as the embedded mode, serves `hec.v1.Params`) and
+//! `hec actor` (N environments acting with the newest parameters, pushing chunks).
+
+use crate::serve::shutdown_signal;
+use anyhow::{bail, Context, Result};
+use hec_actor::grpc::{GrpcParams, GrpcSink};
+use hec_actor::ActorConfig;
+use hec_core::agent::{self, ParamSet};
+use hec_core::config::Config;
+use hec_core::env;
+use hec_learner::grpc::{GrpcMemory, ParamsGrpc};
+use hec_learner::LoopConfig;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::{mpsc, watch};
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("building the runtime")
+}
+
+/// Runs the learner against the memory server at `memory` and serves parameters on `listen`
+/// until Ctrl-C or SIGTERM; writes a checkpoint into `out` at the end.
+pub fn learner(cfg: &Config, memory: &str, listen: SocketAddr, out: Option<PathBuf>) -> Result<()> {
+    cfg.validate()?;
+    runtime()?.block_on(async {
+        let environment = env::make(&cfg.env.name, &cfg.env.four_rooms, 0)
+            .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
+        let spec = environment.spec();
+        let mut learner = agent::build_learner(cfg, &spec, cfg.seed)?;
+        let (param_tx, param_rx) = watch::channel(Arc::new(learner.acting_params()));
+        let listener = tokio::net::TcpListener::bind(listen)
+            .await
+            .with_context(|| format!("binding {listen}"))?;
+        tracing::info!(addr = %listener.local_addr()?, "learner serving hec.v1.Params");
+        let (reporter, health) = tonic_health_reporter().await;
+        let _keep = reporter;
+        let (stop_tx, stop_rx) = watch::channel(false);
+        let mut server_stop = stop_rx.clone();
+        let server = tokio::spawn(
+            tonic::transport::Server::builder()
+                .add_service(health)
+                .add_service(ParamsGrpc::new(param_rx).into_server())
+                .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), async move {
+                    let _ = server_stop.changed().await;
+                }),
+        );
+        tokio::spawn(async move {
+            shutdown_signal().await;
+            let _ = stop_tx.send(true);
+        });
+        let loop_cfg = LoopConfig {
+            publish_every: cfg.train.publish_every as u64,
+            recent_max: 4096,
+        };
+        let mut publisher = param_tx;
+        let mut backoff = Duration::from_millis(100);
+        let summary = loop {
+            if *stop_rx.borrow() {
+                break None;
+            }
+            let memory_client = match GrpcMemory::connect(memory.to_string(), 4).await {
+                Ok(m) => m,
+                Err(e) => {
+                    tracing::warn!(error = %e, "memory server unreachable; retrying");
+                    tokio::time::sleep(backoff).await;
+                    backoff = (backoff * 2).min(Duration::from_secs(2));
+                    continue;
+                }
+            };
+            backoff = Duration::from_millis(100);
+            match hec_learner::run(learner.as_mut(), &memory_client, &mut publisher, loop_cfg, stop_rx.clone()).await {
+                Ok(s) => break Some(s),
+                Err(e) => {
+                    // The memory went away mid-run: reconnect and go on with the same nets.
+                    tracing::warn!(error = %e, steps = learner.steps(), "lost the memory server; reconnecting");
+                    tokio::time::sleep(backoff).await;
+                }
+            }
+        };
+        if let Some(s) = summary {
+            tracing::info!(steps = s.steps, replans = s.replans, "learner stopped");
+        }
+        if let Some(dir) = out {
+            std::fs::create_dir_all(&dir)?;
+            crate::embedded::write_checkpoint(&dir.join("checkpoint.json"), &learner.checkpoint())?;
+        }
+        let _ = server.await;
+        anyhow::Ok(())
+    })
+}
+
+async fn tonic_health_reporter() -> (
+    tonic_health::server::HealthReporter,
+    tonic_health::pb::health_server::HealthServer<impl tonic_health::pb::health_server::Health>,
+) {
+    let (reporter, service) = tonic_health::server::health_reporter();
+    reporter
+        .set_serving::<hec_proto::v1::params_server::ParamsServer<ParamsGrpc>>()
+        .await;
+    (reporter, service)
+}
+
+/// Actor settings from the command line.
+#[derive(Clone, Debug)]
+pub struct ActorArgs {
+    /// `grpc` (shared memory is not built yet).
+    pub transport: String,
+    /// The memory server.
+    pub memory: String,
+    /// The learner's parameter service.
+    pub params: String,
+    /// Environments in this process.
+    pub envs: usize,
+    /// Actor id: the high bits of this process's trajectory ids.
+    pub actor_id: u32,
+    /// Episodes per environment (None: until stopped).
+    pub episodes: Option<usize>,
+}
+
+/// Runs `args.envs` environment loops until they finish their episodes or a signal arrives.
+pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
+    cfg.validate()?;
+    if args.transport != "grpc" {
+        bail!(
+            "transport `{}` is not available yet (expected grpc)",
+            args.transport
+        );
+    }
+    if args.envs == 0 {
+        bail!("--envs must be at least 1");
+    }
+    runtime()?.block_on(async {
+        let mut tasks = tokio::task::JoinSet::new();
+        for i in 0..args.envs {
+            let cfg = cfg.clone();
+            let args = args.clone();
+            tasks.spawn(async move {
+                let id = args.actor_id * args.envs as u32 + i as u32;
+                let seed = cfg.seed ^ (u64::from(id) << 20);
+                let mut environment = env::make(&cfg.env.name, &cfg.env.four_rooms, seed)
+                    .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
+                let spec = environment.spec();
+                let mut policy = agent::build_policy(&cfg, &spec)?;
+                let mut sink = GrpcSink::new(args.memory.clone(), 256);
+                let mut params = GrpcParams::spawn(args.params.clone());
+                let actor_cfg = ActorConfig {
+                    actor_id: id,
+                    episodes: args.episodes.unwrap_or(usize::MAX),
+                    learning_starts: cfg.train.learning_starts / args.envs.max(1),
+                    chunk_len: cfg.train.chunk_len.max(16),
+                    seed,
+                    map_last_episodes: 0,
+                };
+                let (tx, mut rx) = mpsc::unbounded_channel();
+                let logger = tokio::spawn(async move {
+                    while let Some(r) = rx.recv().await {
+                        let r: hec_actor::EpisodeReport = r;
+                        if r.episode % 20 == 0 {
+                            tracing::info!(
+                                actor = id,
+                                episode = r.episode,
+                                steps = r.steps,
+                                version = r.version,
+                                "episode"
+                            );
+                        }
+                    }
+                });
+                let out = hec_actor::run(
+                    &actor_cfg,
+                    environment.as_mut(),
+                    policy.as_mut(),
+                    &mut sink,
+                    &mut params,
+                    tx,
+                )
+                .await;
+                let _ = logger.await;
+                out.map_err(anyhow::Error::from)
+            });
+        }
+        tokio::select! {
+            _ = shutdown_signal() => {
+                tracing::info!("actor stopping");
+                Ok(())
+            }
+            r = async {
+                while let Some(r) = tasks.join_next().await {
+                    r??;
+                }
+                anyhow::Ok(())
+            } => r,
+        }
+    })
+}
+
+/// The learner's current parameter version, read over gRPC (for tests and monitoring).
+pub async fn latest_version(params: &str) -> Result<u64> {
+    let mut c = hec_proto::v1::params_client::ParamsClient::connect(params.to_string()).await?;
+    let p: ParamSet = c
+        .get_latest(hec_proto::v1::GetLatestRequest {})
+        .await?
+        .into_inner()
+        .into();
+    Ok(p.version)
+}

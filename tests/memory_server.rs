@@ -1,0 +1,121 @@
+//! `hec memory-server` as a real process on loopback, and `hec query` against it.
+
+use hec_core::trajectory::{Chunk, OPTION_START, TERMINAL};
+use hec_proto::v1::memory_client::MemoryClient;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+struct Server(Child);
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .expect("bind")
+        .local_addr()
+        .expect("addr")
+        .port()
+}
+
+fn query(addr: &str, args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_hec"))
+        .args(["query", "--addr", addr])
+        .args(args)
+        .output()
+        .expect("hec query runs")
+}
+
+#[test]
+fn memory_server_process_stores_what_is_pushed_and_query_prints_it() {
+    let port = free_port();
+    let listen = format!("127.0.0.1:{port}");
+    let addr = format!("http://{listen}");
+    let _server = Server(
+        Command::new(env!("CARGO_BIN_EXE_hec"))
+            .args(["memory-server", "--listen", &listen])
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("memory server starts"),
+    );
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let o = query(&addr, &["stats"]);
+        if o.status.success() {
+            let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("stats json");
+            assert_eq!(v["size"], 0);
+            assert_eq!(v["capacity"], 100_000);
+            break;
+        }
+        assert!(Instant::now() < deadline, "memory server did not answer");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+
+    // Push one Four Rooms trajectory with a real gRPC client.
+    let mut chunk = Chunk::new(7, 0, 104, 1);
+    for t in 0..5usize {
+        let mut obs = vec![0.0; 104];
+        obs[t] = 1.0;
+        let mut next = vec![0.0; 104];
+        next[t + 1] = 1.0;
+        let last = t == 4;
+        let flags = if t == 0 { OPTION_START } else { 0 } | if last { TERMINAL } else { 0 };
+        chunk.push(
+            &obs,
+            2,
+            &[3.0],
+            if last { 1.0 } else { 0.0 },
+            &next,
+            2,
+            0b1111,
+            flags,
+            0,
+        );
+    }
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("rt");
+    rt.block_on(async {
+        let mut c = MemoryClient::connect(addr.clone()).await.expect("connect");
+        let ack = c
+            .insert(hec_proto::v1::Chunk::from(chunk.clone()))
+            .await
+            .expect("insert")
+            .into_inner();
+        assert_eq!(ack.stored, 5);
+    });
+
+    let o = query(&addr, &["trajectory", "7"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(v["rewards"], serde_json::json!([0.0, 0.0, 0.0, 0.0, 1.0]));
+    assert_eq!(v["options"], serde_json::json!([2, 2, 2, 2, 2]));
+    assert_eq!(v["finished"], true);
+    // With no target nets yet the returns are the discounted reward sums: γ^(4−t).
+    let r1: Vec<f64> = serde_json::from_value(v["r1"].clone()).expect("r1");
+    for (t, r) in r1.iter().enumerate() {
+        assert!(
+            (r - 0.99f64.powi(4 - t as i32)).abs() < 1e-5,
+            "R1[{t}] = {r}"
+        );
+    }
+    let o = query(&addr, &["top-k", "1"]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(v["trajectories"][0]["id"], 7);
+    let obs: Vec<String> = (0..104)
+        .map(|i| if i == 2 { "1".into() } else { "0".into() })
+        .collect();
+    let o = query(&addr, &["nearest", "--obs", &obs.join(","), "--k", "1"]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(v[0]["step"], 2);
+    let o = query(&addr, &["trajectory", "99"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("99"));
+}
