@@ -13,6 +13,7 @@ use hec_learner::grpc::{GrpcMemory, ParamsGrpc};
 use hec_learner::LoopConfig;
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{mpsc, watch};
@@ -26,7 +27,13 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
 
 /// Runs the learner against the memory server at `memory` and serves parameters on `listen`
 /// until Ctrl-C or SIGTERM; writes a checkpoint into `out` at the end.
-pub fn learner(cfg: &Config, memory: &str, listen: SocketAddr, out: Option<PathBuf>) -> Result<()> {
+pub fn learner(
+    cfg: &Config,
+    memory: &str,
+    listen: SocketAddr,
+    out: Option<PathBuf>,
+    metrics: Option<SocketAddr>,
+) -> Result<()> {
     cfg.validate()?;
     runtime()?.block_on(async {
         let environment = env::make(&cfg.env.name, &cfg.env.four_rooms, 0)
@@ -34,6 +41,19 @@ pub fn learner(cfg: &Config, memory: &str, listen: SocketAddr, out: Option<PathB
         let spec = environment.spec();
         let mut learner = agent::build_learner(cfg, &spec, cfg.seed)?;
         let (param_tx, param_rx) = watch::channel(Arc::new(learner.acting_params()));
+        if let Some(addr) = metrics {
+            let rx = param_rx.clone();
+            crate::metrics::serve(addr, move || {
+                let v = rx.borrow().version as f64;
+                async move {
+                    let mut out = String::new();
+                    crate::metrics::gauge(&mut out, "hec_learner_param_version", "Version of the newest published parameters (learner steps).", v);
+                    out
+                }
+            })
+            .await
+            .with_context(|| format!("binding metrics on {addr}"))?;
+        }
         let listener = tokio::net::TcpListener::bind(listen)
             .await
             .with_context(|| format!("binding {listen}"))?;
@@ -106,6 +126,9 @@ async fn tonic_health_reporter() -> (
     (reporter, service)
 }
 
+/// A sink's acknowledged, dropped and rejected chunk counters.
+type SinkCounters = (Arc<AtomicU64>, Arc<AtomicU64>, Arc<AtomicU64>);
+
 /// Actor settings from the command line.
 #[derive(Clone, Debug)]
 pub struct ActorArgs {
@@ -121,6 +144,8 @@ pub struct ActorArgs {
     pub actor_id: u32,
     /// Episodes per environment (None: until stopped).
     pub episodes: Option<usize>,
+    /// Serve Prometheus metrics here.
+    pub metrics: Option<SocketAddr>,
 }
 
 /// Runs `args.envs` environment loops until they finish their episodes or a signal arrives.
@@ -137,9 +162,71 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
     }
     runtime()?.block_on(async {
         let mut tasks = tokio::task::JoinSet::new();
-        for i in 0..args.envs {
+        let steps = Arc::new(AtomicU64::new(0));
+        let version = Arc::new(AtomicU64::new(0));
+        let mut sinks = Vec::new();
+        for _ in 0..args.envs {
+            sinks.push(GrpcSink::new(args.memory.clone(), 256));
+        }
+        if let Some(addr) = args.metrics {
+            let counters: Vec<_> = sinks
+                .iter()
+                .map(|s| (s.acked.clone(), s.dropped.clone(), s.rejected.clone()))
+                .collect();
+            let (steps, version) = (steps.clone(), version.clone());
+            crate::metrics::serve(addr, move || {
+                let sum =
+                    |f: &dyn Fn(&SinkCounters) -> u64| counters.iter().map(f).sum::<u64>() as f64;
+                let acked = sum(&|c| c.0.load(Ordering::Relaxed));
+                let dropped = sum(&|c| c.1.load(Ordering::Relaxed));
+                let rejected = sum(&|c| c.2.load(Ordering::Relaxed));
+                let (st, v) = (
+                    steps.load(Ordering::Relaxed) as f64,
+                    version.load(Ordering::Relaxed) as f64,
+                );
+                async move {
+                    use crate::metrics::{counter, gauge};
+                    let mut out = String::new();
+                    counter(
+                        &mut out,
+                        "hec_actor_steps_total",
+                        "Environment steps (finished episodes).",
+                        st,
+                    );
+                    counter(
+                        &mut out,
+                        "hec_actor_chunks_acked_total",
+                        "Chunks acknowledged by the memory.",
+                        acked,
+                    );
+                    counter(
+                        &mut out,
+                        "hec_actor_chunks_dropped_total",
+                        "Chunks dropped from a full buffer while the memory was away.",
+                        dropped,
+                    );
+                    counter(
+                        &mut out,
+                        "hec_actor_chunks_rejected_total",
+                        "Chunks the memory refused.",
+                        rejected,
+                    );
+                    gauge(
+                        &mut out,
+                        "hec_actor_param_version",
+                        "Parameter version acting at the last episode end.",
+                        v,
+                    );
+                    out
+                }
+            })
+            .await
+            .with_context(|| format!("binding metrics on {addr}"))?;
+        }
+        for (i, mut sink) in sinks.into_iter().enumerate() {
             let cfg = cfg.clone();
             let args = args.clone();
+            let (steps, version) = (steps.clone(), version.clone());
             tasks.spawn(async move {
                 let id = args.actor_id * args.envs as u32 + i as u32;
                 let seed = cfg.seed ^ (u64::from(id) << 20);
@@ -147,7 +234,6 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
                     .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
                 let spec = environment.spec();
                 let mut policy = agent::build_policy(&cfg, &spec)?;
-                let mut sink = GrpcSink::new(args.memory.clone(), 256);
                 let mut params = GrpcParams::spawn(args.params.clone());
                 let actor_cfg = ActorConfig {
                     actor_id: id,
@@ -161,6 +247,8 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
                 let logger = tokio::spawn(async move {
                     while let Some(r) = rx.recv().await {
                         let r: hec_actor::EpisodeReport = r;
+                        steps.fetch_add(r.steps as u64, Ordering::Relaxed);
+                        version.store(r.version, Ordering::Relaxed);
                         if r.episode % 20 == 0 {
                             tracing::info!(
                                 actor = id,

@@ -8,6 +8,7 @@
 //!   talking over in-process channels through the same interfaces the distributed mode uses.
 //! - [`experiment`]: many seeded runs of several algorithms (the paper's Four Rooms figure),
 //!   statistics, CSVs, plots and the results JSON.
+//! - [`metrics`]: the Prometheus text endpoint every process can serve.
 //! - [`plot`]: PNG plots (learning curves with a ±sd band, option maps on the grid).
 //! - [`distributed`]: `hec learner` and `hec actor`, the other two processes.
 //! - [`serve`]: `hec memory-server`, the memory as a gRPC process.
@@ -18,6 +19,7 @@ pub mod bench;
 pub mod distributed;
 pub mod embedded;
 pub mod experiment;
+pub mod metrics;
 pub mod plot;
 pub mod query;
 pub mod serve;

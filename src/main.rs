@@ -77,6 +77,9 @@ struct MemoryServerArgs {
     /// A TOML file overriding the algorithm's defaults (memory capacity, γ, …).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Serve Prometheus metrics on this address (GET /metrics).
+    #[arg(long)]
+    metrics: Option<std::net::SocketAddr>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -99,6 +102,9 @@ struct LearnerArgs {
     /// Where the checkpoint goes when the learner stops.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Serve Prometheus metrics on this address (GET /metrics).
+    #[arg(long)]
+    metrics: Option<std::net::SocketAddr>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -130,6 +136,9 @@ struct ActorCliArgs {
     /// A TOML file overriding the algorithm's defaults.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Serve Prometheus metrics on this address (GET /metrics).
+    #[arg(long)]
+    metrics: Option<std::net::SocketAddr>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -269,11 +278,11 @@ fn main() -> Result<()> {
             let mut cfg = Config::load(Some(algo), text.as_deref())?;
             cfg.env.name = args.env;
             cfg.validate()?;
-            hec::serve::memory_server(&cfg, args.listen)
+            hec::serve::memory_server(&cfg, args.listen, args.metrics)
         }
         Command::Learner(args) => {
             let cfg = load(&args.algo, &args.config, &args.env)?;
-            hec::distributed::learner(&cfg, &args.memory, args.listen, args.out)
+            hec::distributed::learner(&cfg, &args.memory, args.listen, args.out, args.metrics)
         }
         Command::Actor(args) => {
             let cfg = load(&args.algo, &args.config, &args.env)?;
@@ -286,6 +295,7 @@ fn main() -> Result<()> {
                     envs: args.envs,
                     actor_id: args.id,
                     episodes: args.episodes,
+                    metrics: args.metrics,
                 },
             )
         }

@@ -8,7 +8,7 @@ use hec_core::env;
 use std::net::SocketAddr;
 
 /// Runs the memory server for `cfg` on `listen`.
-pub fn memory_server(cfg: &Config, listen: SocketAddr) -> Result<()> {
+pub fn memory_server(cfg: &Config, listen: SocketAddr, metrics: Option<SocketAddr>) -> Result<()> {
     cfg.validate()?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -19,6 +19,15 @@ pub fn memory_server(cfg: &Config, listen: SocketAddr) -> Result<()> {
             .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
         let spec = environment.spec();
         let (handle, _task) = hec_memory::spawn(memory_service_config(cfg, &spec), bootstrap_factory(cfg, &spec))?;
+        if let Some(addr) = metrics {
+            let h = handle.clone();
+            crate::metrics::serve(addr, move || {
+                let h = h.clone();
+                async move { render(&h).await }
+            })
+            .await
+            .with_context(|| format!("binding metrics on {addr}"))?;
+        }
         let listener = tokio::net::TcpListener::bind(listen)
             .await
             .with_context(|| format!("binding {listen}"))?;
@@ -49,4 +58,62 @@ pub async fn shutdown_signal() {
         _ = ctrl_c => {},
         _ = term => {},
     }
+}
+
+/// The memory's metrics page.
+async fn render(h: &hec_memory::MemoryHandle) -> String {
+    use crate::metrics::{counter, gauge};
+    let mut out = String::new();
+    let Ok(s) = h.stats().await else {
+        return out;
+    };
+    gauge(
+        &mut out,
+        "hec_memory_size",
+        "Stored transitions.",
+        s.size as f64,
+    );
+    gauge(
+        &mut out,
+        "hec_memory_capacity",
+        "Capacity in transitions.",
+        s.capacity as f64,
+    );
+    gauge(
+        &mut out,
+        "hec_memory_trajectories",
+        "Stored trajectories.",
+        s.trajectories as f64,
+    );
+    counter(
+        &mut out,
+        "hec_memory_inserts_total",
+        "Transitions inserted.",
+        s.inserted as f64,
+    );
+    counter(
+        &mut out,
+        "hec_memory_samples_total",
+        "Sampled batches served.",
+        s.samples as f64,
+    );
+    counter(
+        &mut out,
+        "hec_memory_replans_total",
+        "Full re-plans.",
+        s.replans as f64,
+    );
+    gauge(
+        &mut out,
+        "hec_memory_replan_seconds",
+        "Duration of the last re-plan.",
+        s.replan_seconds,
+    );
+    gauge(
+        &mut out,
+        "hec_memory_replan_version",
+        "Target version of the last re-plan.",
+        s.replan_version as f64,
+    );
+    out
 }

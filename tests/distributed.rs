@@ -4,6 +4,9 @@
 
 use hec_proto::v1::memory_client::MemoryClient;
 use hec_proto::v1::{self as pb};
+mod common;
+
+use common::free_port;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -16,14 +19,6 @@ impl Drop for Proc {
     }
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .expect("bind")
-        .local_addr()
-        .expect("addr")
-        .port()
-}
-
 fn spawn(args: &[&str]) -> Proc {
     Proc(
         Command::new(env!("CARGO_BIN_EXE_hec"))
@@ -34,6 +29,33 @@ fn spawn(args: &[&str]) -> Proc {
             .spawn()
             .expect("hec starts"),
     )
+}
+
+fn scrape(addr: &str) -> String {
+    use std::io::{Read, Write};
+    let mut tries = 0;
+    let mut s = loop {
+        match std::net::TcpStream::connect(addr) {
+            Ok(s) => break s,
+            Err(e) if tries < 50 => {
+                tries += 1;
+                let _ = e;
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            Err(e) => {
+                let ss = Command::new("ss")
+                    .arg("-ltn")
+                    .output()
+                    .map(|o| String::from_utf8_lossy(&o.stdout).into_owned());
+                panic!("metrics on {addr}: {e}\n{ss:?}");
+            }
+        }
+    };
+    s.write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n")
+        .expect("request");
+    let mut out = String::new();
+    s.read_to_string(&mut out).expect("response");
+    out
 }
 
 async fn stats(c: &mut MemoryClient<tonic::transport::Channel>) -> pb::StatsReply {
@@ -70,7 +92,16 @@ async fn memory_learner_and_actors_train_over_grpc() {
         format!("http://{mem_listen}"),
         format!("http://{params_listen}"),
     );
-    let _memory = spawn(&["memory-server", "--listen", &mem_listen]);
+    let metrics: Vec<String> = (0..3)
+        .map(|_| format!("127.0.0.1:{}", free_port()))
+        .collect();
+    let mut memory = spawn(&[
+        "memory-server",
+        "--listen",
+        &mem_listen,
+        "--metrics",
+        &metrics[0],
+    ]);
     let deadline = Instant::now() + Duration::from_secs(240);
     let mut c = loop {
         if let Ok(c) = MemoryClient::connect(mem.clone()).await {
@@ -79,7 +110,15 @@ async fn memory_learner_and_actors_train_over_grpc() {
         assert!(Instant::now() < deadline, "memory server did not come up");
         tokio::time::sleep(Duration::from_millis(100)).await;
     };
-    let _learner = spawn(&["learner", "--memory", &mem, "--listen", &params_listen]);
+    let _learner = spawn(&[
+        "learner",
+        "--memory",
+        &mem,
+        "--listen",
+        &params_listen,
+        "--metrics",
+        &metrics[1],
+    ]);
     let mut actor_a = spawn(&[
         "actor",
         "--transport",
@@ -101,6 +140,8 @@ async fn memory_learner_and_actors_train_over_grpc() {
         &params,
         "--id",
         "2",
+        "--metrics",
+        &metrics[2],
     ]);
 
     // The memory fills and the learner's targets re-plan it.
@@ -149,6 +190,35 @@ async fn memory_learner_and_actors_train_over_grpc() {
         }
     }
 
+    // Every process serves Prometheus metrics on its own port.
+    for (addr, names) in [
+        (
+            &metrics[0],
+            &[
+                "hec_memory_size",
+                "hec_memory_inserts_total",
+                "hec_memory_replans_total",
+            ][..],
+        ),
+        (&metrics[1], &["hec_learner_param_version"][..]),
+        (
+            &metrics[2],
+            &["hec_actor_chunks_acked_total", "hec_actor_param_version"][..],
+        ),
+    ] {
+        let page = scrape(addr);
+        assert!(page.starts_with("HTTP/1.1 200 OK"), "{page}");
+        for name in names {
+            let value: f64 = page
+                .lines()
+                .find_map(|l| l.strip_prefix(&format!("{name} ")))
+                .unwrap_or_else(|| panic!("{name} missing from {addr}: {page}"))
+                .parse()
+                .expect("a number");
+            assert!(value > 0.0, "{name} = {value}");
+        }
+    }
+
     // Kill one actor mid-episode: the other goes on, and the memory stays consistent.
     let _ = actor_a.0.kill();
     let _ = actor_a.0.wait();
@@ -162,4 +232,34 @@ async fn memory_learner_and_actors_train_over_grpc() {
         .await
         .expect("learner version");
     assert!(v2 > version, "training goes on after an actor dies");
+
+    // Restart the memory server on the same address: the actor and the learner reconnect,
+    // the new memory fills and training resumes.
+    let _ = memory.0.kill();
+    let _ = memory.0.wait();
+    let _memory2 = spawn(&["memory-server", "--listen", &mem_listen]);
+    let mut c = loop {
+        if let Ok(c) = MemoryClient::connect(mem.clone()).await {
+            break c;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "restarted memory server did not come up"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    wait_for(&mut c, "the restarted memory to fill", deadline, |s| {
+        s.size >= 1200 && s.samples > 0
+    })
+    .await;
+    loop {
+        let v = hec::distributed::latest_version(&params)
+            .await
+            .expect("learner version");
+        if v > v2 {
+            break;
+        }
+        assert!(Instant::now() < deadline, "the learner did not resume");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
 }

@@ -2,6 +2,9 @@
 
 use hec_core::trajectory::{Chunk, OPTION_START, TERMINAL};
 use hec_proto::v1::memory_client::MemoryClient;
+mod common;
+
+use common::free_port;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -12,14 +15,6 @@ impl Drop for Server {
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .expect("bind")
-        .local_addr()
-        .expect("addr")
-        .port()
 }
 
 fn query(addr: &str, args: &[&str]) -> std::process::Output {

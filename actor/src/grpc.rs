@@ -30,6 +30,9 @@ pub struct GrpcSink {
     pub dropped: Arc<AtomicU64>,
     /// Chunks acknowledged.
     pub acked: Arc<AtomicU64>,
+    /// Chunks the server refused (for example the rest of an episode a restarted server no
+    /// longer knows); they are dropped, never retried.
+    pub rejected: Arc<AtomicU64>,
 }
 
 impl GrpcSink {
@@ -42,6 +45,7 @@ impl GrpcSink {
             max_buffered: max_buffered.max(1),
             dropped: Arc::new(AtomicU64::new(0)),
             acked: Arc::new(AtomicU64::new(0)),
+            rejected: Arc::new(AtomicU64::new(0)),
         }
     }
 
@@ -73,10 +77,17 @@ impl GrpcSink {
                     self.buffer.pop_front();
                     self.acked.fetch_add(1, Ordering::Relaxed);
                 }
-                Err(s) if matches!(s.code(), Code::InvalidArgument | Code::FailedPrecondition) => {
-                    // The server refused this chunk: it never will accept it.
+                Err(s) if s.code() == Code::InvalidArgument => {
+                    // A chunk this actor built wrongly: a bug, not a transient fault.
                     self.buffer.pop_front();
                     return Err(ActorError::Push(s.message().to_string()));
+                }
+                Err(s) if s.code() == Code::FailedPrecondition => {
+                    // Out of order for the server: after a server restart, the rest of an
+                    // episode it never saw the start of. Drop it; the next episode is new.
+                    self.buffer.pop_front();
+                    self.rejected.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!(status = %s.message(), "memory refused a chunk; dropped");
                 }
                 Err(s) => {
                     tracing::debug!(status = %s, "push failed; will retry");
