@@ -26,3 +26,93 @@ pub fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
     std::fs::write(path, serde_json::to_string_pretty(value)? + "\n")
         .with_context(|| format!("writing {}", path.display()))
 }
+
+/// A full re-plan of a memory of `transitions` (obs f32[`obs_dim`], 8 discrete actions, K = 4
+/// options, `traj_len`-step trajectories) with OptionEM's target nets of `hidden` widths: the
+/// batched network pass over every stored next state, then the O(T) walk of every trajectory.
+pub fn replan(
+    transitions: usize,
+    traj_len: usize,
+    obs_dim: usize,
+    hidden: &[usize],
+    out: &Path,
+) -> Result<serde_json::Value> {
+    use hec_core::agent;
+    use hec_core::config::{AlgoName, Config};
+    use hec_core::env::{ActionSpace, EnvSpec};
+    use hec_core::trajectory::{Chunk, OPTION_START, SWITCHED, TRUNCATED};
+    use hec_memory::{EpisodicMemory, MemoryConfig};
+    use rand::{Rng, SeedableRng};
+
+    let mut cfg = Config::defaults_for(AlgoName::Optionem);
+    cfg.algo.hidden = hidden.to_vec();
+    let spec = EnvSpec {
+        obs_dim,
+        actions: ActionSpace::Discrete(8),
+        max_steps: traj_len,
+    };
+    let learner = agent::build_learner(&cfg, &spec, 1)?;
+    let targets = learner.target_params().context("OptionEM has targets")?;
+    let mut boot = agent::build_bootstrap(&cfg, &spec, &targets)?;
+    let mut memory = EpisodicMemory::new(MemoryConfig {
+        capacity: transitions,
+        obs_dim,
+        action_dim: 1,
+        num_options: 4,
+        gamma: 0.99,
+        floor: true,
+        max_chunk: traj_len,
+        replan_batch: 8192,
+    })?;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    let mut obs = vec![0.0f32; obs_dim];
+    let mut next = vec![0.0f32; obs_dim];
+    for id in 0..transitions.div_ceil(traj_len) as u64 {
+        let n = traj_len.min(transitions - id as usize * traj_len);
+        let mut chunk = Chunk::new(id, 0, obs_dim, 1);
+        for t in 0..n {
+            obs.iter_mut().for_each(|x| *x = rng.gen_range(-1.0..1.0));
+            next.iter_mut().for_each(|x| *x = rng.gen_range(-1.0..1.0));
+            let mut flags = if t == 0 || rng.gen_bool(0.05) {
+                OPTION_START
+            } else {
+                0
+            };
+            if rng.gen_bool(0.05) {
+                flags |= SWITCHED;
+            }
+            if t + 1 == n {
+                flags |= TRUNCATED;
+            }
+            let o = rng.gen_range(0..4u32);
+            chunk.push(
+                &obs,
+                o,
+                &[rng.gen_range(0..8) as f32],
+                rng.gen_range(0.0..1.0),
+                &next,
+                o,
+                0b1111,
+                flags,
+                1,
+            );
+        }
+        memory.insert(&chunk, None)?;
+    }
+    let stats = memory.replan(boot.as_mut());
+    let value = serde_json::json!({
+        "transitions": stats.transitions,
+        "trajectories": stats.trajectories,
+        "obs_dim": obs_dim,
+        "hidden": hidden,
+        "options": 4,
+        "actions": 8,
+        "threads": std::thread::available_parallelism().map_or(1, |n| n.get()),
+        "seconds_network": stats.seconds_bootstrap,
+        "seconds_walk": stats.seconds_walk,
+        "seconds_total": stats.seconds_bootstrap + stats.seconds_walk,
+        "transitions_per_s": stats.transitions as f64 / (stats.seconds_bootstrap + stats.seconds_walk).max(1e-12),
+    });
+    write_json(out, &value)?;
+    Ok(value)
+}

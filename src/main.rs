@@ -241,6 +241,24 @@ enum BenchCommand {
         #[arg(long, default_value = "docs/bench/planning.json")]
         out: PathBuf,
     },
+    /// A full re-plan of the memory with OptionEM's target nets, network pass included.
+    Replan {
+        /// Transitions in the memory.
+        #[arg(long, default_value_t = 1_000_000)]
+        transitions: usize,
+        /// Steps per trajectory.
+        #[arg(long, default_value_t = 1000)]
+        traj_len: usize,
+        /// Observation width (Reverb's anchor transition: 30).
+        #[arg(long, default_value_t = 30)]
+        obs_dim: usize,
+        /// Hidden layer widths.
+        #[arg(long, value_delimiter = ',', default_value = "256,256")]
+        hidden: Vec<usize>,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/replan.json")]
+        out: PathBuf,
+    },
 }
 
 fn read_config(path: &Option<PathBuf>) -> Result<Option<String>> {
@@ -330,6 +348,17 @@ fn main() -> Result<()> {
                 out,
             } => {
                 let v = bench::planning(transitions, traj_len, 7, &out)?;
+                println!("{}", serde_json::to_string_pretty(&v)?);
+                Ok(())
+            }
+            BenchCommand::Replan {
+                transitions,
+                traj_len,
+                obs_dim,
+                hidden,
+                out,
+            } => {
+                let v = bench::replan(transitions, traj_len, obs_dim, &hidden, &out)?;
                 println!("{}", serde_json::to_string_pretty(&v)?);
                 Ok(())
             }

@@ -237,3 +237,27 @@ fn bench_planning_writes_json() {
         assert!(v[k].as_f64().expect(k) > 0.0, "{k}");
     }
 }
+
+#[test]
+fn bench_replan_writes_json() {
+    let dir = scratch("bench-replan");
+    let out = dir.join("replan.json");
+    let o = hec(&[
+        "bench",
+        "replan",
+        "--transitions",
+        "5000",
+        "--traj-len",
+        "100",
+        "--hidden",
+        "32,32",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).expect("json")).expect("parse");
+    assert_eq!(v["transitions"], 5000);
+    assert_eq!(v["trajectories"], 50);
+    assert!(v["seconds_network"].as_f64().expect("seconds") > 0.0);
+}
