@@ -136,6 +136,15 @@ pub(crate) fn softmax_t(logits: &[f32], temperature: f32, probs: &mut [f32]) {
     }
 }
 
+/// H(π) = −Σ p log p, in nats.
+fn entropy_of(probs: &[f32]) -> f32 {
+    probs
+        .iter()
+        .filter(|&&p| p > 0.0)
+        .map(|&p| -p * p.ln())
+        .sum()
+}
+
 /// Gradient of `−log π(a) · advantage − entropy · H(π)` with respect to the logits of one
 /// softmax head (π = softmax(z / T)), written into `g`; returns log π(a).
 pub(crate) fn policy_gradient(
@@ -148,12 +157,7 @@ pub(crate) fn policy_gradient(
     g: &mut [f32],
 ) -> f32 {
     softmax_t(logits, temperature, probs);
-    let mut h = 0.0;
-    for &p in probs.iter() {
-        if p > 0.0 {
-            h -= p * p.ln();
-        }
-    }
+    let h = entropy_of(probs);
     for (k, (gk, &p)) in g.iter_mut().zip(probs.iter()).enumerate() {
         let onehot = if k == action { 1.0 } else { 0.0 };
         let lp = if p > 0.0 { p.ln() } else { -80.0 };
@@ -175,12 +179,7 @@ pub(crate) fn expected_policy_gradient(
 ) {
     softmax_t(logits, temperature, probs);
     let mean: f32 = probs.iter().zip(q).map(|(p, q)| p * q).sum();
-    let mut h = 0.0;
-    for &p in probs.iter() {
-        if p > 0.0 {
-            h -= p * p.ln();
-        }
-    }
+    let h = entropy_of(probs);
     for ((gk, &p), &qk) in g.iter_mut().zip(probs.iter()).zip(q) {
         let lp = if p > 0.0 { p.ln() } else { -80.0 };
         // d(Σ π Q)/dz_k = π_k (Q_k − Σ π Q); d(−H)/dz_k = π_k (log π_k + H).
@@ -208,6 +207,18 @@ pub(crate) fn masked_max(values: &[f32], mask: u64) -> f32 {
 mod tests {
     use super::*;
 
+    /// Central differences of `loss` at `z` against the analytic gradient `g`.
+    fn assert_matches_finite_differences(z: [f32; 4], g: &[f32], loss: impl Fn(&[f32]) -> f32) {
+        for k in 0..4 {
+            let mut zp = z;
+            let mut zm = z;
+            zp[k] += 1e-3;
+            zm[k] -= 1e-3;
+            let fd = (loss(&zp) - loss(&zm)) / 2e-3;
+            assert!((fd - g[k]).abs() < 2e-3, "k={k}: fd {fd} vs {}", g[k]);
+        }
+    }
+
     #[test]
     fn policy_gradient_matches_finite_differences() {
         let z = [0.3f32, -0.7, 1.1, 0.05];
@@ -221,14 +232,7 @@ mod tests {
         let mut p = [0.0; 4];
         let mut g = [0.0; 4];
         policy_gradient(&z, t, a, adv, ent, &mut p, &mut g);
-        for k in 0..4 {
-            let mut zp = z;
-            let mut zm = z;
-            zp[k] += 1e-3;
-            zm[k] -= 1e-3;
-            let fd = (loss(&zp) - loss(&zm)) / 2e-3;
-            assert!((fd - g[k]).abs() < 2e-3, "k={k}: fd {fd} vs {}", g[k]);
-        }
+        assert_matches_finite_differences(z, &g, loss);
     }
 
     #[test]
@@ -245,14 +249,7 @@ mod tests {
         let mut p = [0.0; 4];
         let mut g = [0.0; 4];
         expected_policy_gradient(&z, t, &q, ent, &mut p, &mut g);
-        for k in 0..4 {
-            let mut zp = z;
-            let mut zm = z;
-            zp[k] += 1e-3;
-            zm[k] -= 1e-3;
-            let fd = (loss(&zp) - loss(&zm)) / 2e-3;
-            assert!((fd - g[k]).abs() < 2e-3, "k={k}: fd {fd} vs {}", g[k]);
-        }
+        assert_matches_finite_differences(z, &g, loss);
     }
 
     #[test]
