@@ -116,3 +116,72 @@ pub fn replan(
     write_json(out, &value)?;
     Ok(value)
 }
+
+/// A float tensor as protobuf `repeated float` (packed).
+#[derive(Clone, PartialEq, prost::Message)]
+struct PackedFloats {
+    #[prost(float, repeated, tag = "1")]
+    values: Vec<f32>,
+}
+
+/// The same tensor as little-endian f32 bytes.
+#[derive(Clone, PartialEq, prost::Message)]
+struct LeBytes {
+    #[prost(bytes = "vec", tag = "1")]
+    values: Vec<u8>,
+}
+
+/// Encodes and decodes a tensor of `floats` values `rounds` times in both wire forms, in one
+/// process, and reports floats per second of each (encode + decode, conversion to and from
+/// `Vec<f32>` included) and their ratio.
+pub fn encoding(floats: usize, rounds: usize, out: &Path) -> Result<serde_json::Value> {
+    use prost::Message;
+    use std::time::Instant;
+    let data: Vec<f32> = (0..floats).map(|i| (i as f32 * 0.37).sin()).collect();
+    let rounds = rounds.max(1);
+
+    let started = Instant::now();
+    for r in 0..rounds {
+        let bytes = PackedFloats {
+            values: data.clone(),
+        }
+        .encode_to_vec();
+        let back = PackedFloats::decode(bytes.as_slice())?.values;
+        anyhow::ensure!(
+            r > 0 || back == data,
+            "packed floats must decode to the same floats"
+        );
+        std::hint::black_box(back);
+    }
+    let packed_s = started.elapsed().as_secs_f64();
+
+    let started = Instant::now();
+    for r in 0..rounds {
+        let raw: Vec<u8> = data.iter().flat_map(|x| x.to_le_bytes()).collect();
+        let bytes = LeBytes { values: raw }.encode_to_vec();
+        let back: Vec<f32> = LeBytes::decode(bytes.as_slice())?
+            .values
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        anyhow::ensure!(
+            r > 0 || back == data,
+            "bytes must decode to the same floats"
+        );
+        std::hint::black_box(back);
+    }
+    let bytes_s = started.elapsed().as_secs_f64();
+
+    let total = (floats * rounds) as f64;
+    let value = serde_json::json!({
+        "floats_per_message": floats,
+        "rounds": rounds,
+        "packed_floats_per_s": total / packed_s,
+        "le_bytes_floats_per_s": total / bytes_s,
+        "packed_over_bytes": bytes_s / packed_s,
+        "wire_bytes_packed": PackedFloats { values: data.clone() }.encoded_len(),
+        "wire_bytes_le": LeBytes { values: vec![0; floats * 4] }.encoded_len(),
+    });
+    write_json(out, &value)?;
+    Ok(value)
+}

@@ -241,6 +241,18 @@ enum BenchCommand {
         #[arg(long, default_value = "docs/bench/planning.json")]
         out: PathBuf,
     },
+    /// Tensors on the wire: packed repeated float against little-endian f32 bytes.
+    Encoding {
+        /// Floats per message (a 1000-step chunk of obs f32[30] and next obs: 60,000).
+        #[arg(long, default_value_t = 60_000)]
+        floats: usize,
+        /// Encode/decode rounds of each form.
+        #[arg(long, default_value_t = 2000)]
+        rounds: usize,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/encoding.json")]
+        out: PathBuf,
+    },
     /// A full re-plan of the memory with OptionEM's target nets, network pass included.
     Replan {
         /// Transitions in the memory.
@@ -348,6 +360,15 @@ fn main() -> Result<()> {
                 out,
             } => {
                 let v = bench::planning(transitions, traj_len, 7, &out)?;
+                println!("{}", serde_json::to_string_pretty(&v)?);
+                Ok(())
+            }
+            BenchCommand::Encoding {
+                floats,
+                rounds,
+                out,
+            } => {
+                let v = bench::encoding(floats, rounds, &out)?;
                 println!("{}", serde_json::to_string_pretty(&v)?);
                 Ok(())
             }

@@ -261,3 +261,28 @@ fn bench_replan_writes_json() {
     assert_eq!(v["trajectories"], 50);
     assert!(v["seconds_network"].as_f64().expect("seconds") > 0.0);
 }
+
+#[test]
+fn bench_encoding_writes_json() {
+    let dir = scratch("bench-encoding");
+    let out = dir.join("encoding.json");
+    let o = hec(&[
+        "bench",
+        "encoding",
+        "--floats",
+        "3000",
+        "--rounds",
+        "20",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).expect("json")).expect("parse");
+    assert!(v["packed_floats_per_s"].as_f64().expect("packed") > 0.0);
+    assert!(v["le_bytes_floats_per_s"].as_f64().expect("bytes") > 0.0);
+    assert_eq!(
+        v["wire_bytes_packed"], v["wire_bytes_le"],
+        "both carry 4 bytes a float plus the same header"
+    );
+}
