@@ -136,20 +136,21 @@ impl GrpcParams {
                 if tx.is_closed() {
                     return;
                 }
-                let after = tx.borrow().version;
                 if let Ok(c) = ParamsClient::connect(addr.clone()).await {
                     let mut c = c.max_decoding_message_size(MAX_MESSAGE_BYTES);
                     if let Ok(resp) = c
                         .subscribe(pb::SubscribeRequest {
-                            after_version: after,
+                            // A fresh subscription takes the learner's newest snapshot,
+                            // whatever its version: a learner restarted without a
+                            // checkpoint counts from 0 again.
+                            after_version: 0,
                         })
                         .await
                     {
                         backoff = Duration::from_millis(50);
                         let mut stream = resp.into_inner();
                         while let Ok(Some(p)) = stream.message().await {
-                            let p = ParamSet::from(p);
-                            if p.version >= tx.borrow().version && tx.send(Arc::new(p)).is_err() {
+                            if tx.send(Arc::new(ParamSet::from(p))).is_err() {
                                 return;
                             }
                         }
