@@ -40,7 +40,7 @@ pub fn run(addr: &str, query: Query) -> Result<String> {
         let mut c = MemoryClient::connect(addr.to_string())
             .await
             .with_context(|| format!("connecting to {addr}"))?
-            .max_decoding_message_size(hec_memory::grpc::MAX_MESSAGE_BYTES);
+            .max_decoding_message_size(hec_proto::MAX_MESSAGE_BYTES);
         let v = match query {
             Query::Stats => {
                 let s = c.stats(pb::StatsRequest {}).await?.into_inner();

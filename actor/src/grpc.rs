@@ -17,8 +17,7 @@ use tokio::sync::watch;
 use tonic::transport::Channel;
 use tonic::Code;
 
-/// Largest gRPC message.
-pub const MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
+pub use hec_proto::MAX_MESSAGE_BYTES;
 
 /// Pushes chunks to a memory server.
 pub struct GrpcSink {

@@ -16,8 +16,7 @@ use tokio_stream::Stream;
 use tonic::transport::Channel;
 use tonic::{Request, Response, Status};
 
-/// Largest gRPC message (parameters and batches exceed the 4 MiB default).
-pub const MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
+pub use hec_proto::MAX_MESSAGE_BYTES;
 
 fn memory_err<E: std::fmt::Display>(e: E) -> LearnerError {
     LearnerError::Memory(e.to_string())

@@ -15,9 +15,7 @@ use tokio_stream::wrappers::{ReceiverStream, TcpListenerStream};
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
-/// Largest message accepted or sent: batches of thousands of transitions and full parameter
-/// sets must fit (gRPC's default is 4 MiB).
-pub const MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
+pub use hec_proto::MAX_MESSAGE_BYTES;
 
 /// The gRPC front end of a memory service.
 #[derive(Clone, Debug)]

@@ -24,6 +24,10 @@ use hec_core::trajectory::{Batch, Chunk};
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/hec_descriptor.bin"));
 
+/// Largest gRPC message any hec process sends or accepts: batches of thousands of transitions
+/// and full parameter sets must fit (gRPC's default is 4 MiB).
+pub const MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
+
 /// The text of `hec.proto`.
 pub const PROTO: &str = include_str!("../hec.proto");
 
