@@ -206,16 +206,23 @@ async fn memory_learner_and_actors_train_over_grpc() {
             &["hec_actor_chunks_acked_total", "hec_actor_param_version"][..],
         ),
     ] {
-        let page = scrape(addr);
-        assert!(page.starts_with("HTTP/1.1 200 OK"), "{page}");
+        // Counters move as episodes end, so each is awaited within the deadline.
         for name in names {
-            let value: f64 = page
-                .lines()
-                .find_map(|l| l.strip_prefix(&format!("{name} ")))
-                .unwrap_or_else(|| panic!("{name} missing from {addr}: {page}"))
-                .parse()
-                .expect("a number");
-            assert!(value > 0.0, "{name} = {value}");
+            loop {
+                let page = scrape(addr);
+                assert!(page.starts_with("HTTP/1.1 200 OK"), "{page}");
+                let value: f64 = page
+                    .lines()
+                    .find_map(|l| l.strip_prefix(&format!("{name} ")))
+                    .unwrap_or_else(|| panic!("{name} missing from {addr}: {page}"))
+                    .parse()
+                    .expect("a number");
+                if value > 0.0 {
+                    break;
+                }
+                assert!(Instant::now() < deadline, "{name} = {value}");
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
         }
     }
 
