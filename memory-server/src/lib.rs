@@ -12,6 +12,8 @@
 //!   uniform sampling, the insertion-order cursor for on-policy learners, full re-planning.
 //! - [`config`]: [`MemoryConfig`], the sizes and planning constants.
 //! - `validate`: the checks an incoming chunk must pass before anything is stored.
+//! - [`grpc`] and [`shm`]: the gRPC and iceoryx2 shared-memory front ends, both feeding
+//!   the one [`MemoryHandle`].
 //! - [`error`]: [`MemoryError`], one variant per way an input can be wrong, each message
 //!   naming the field and the values (they become gRPC `INVALID_ARGUMENT` messages).
 //! - [`bench`](mod@bench): [`bench_planning`], the O(T) planner against the O(T²) definition.
@@ -31,6 +33,7 @@ pub mod error;
 pub mod grpc;
 pub mod limiter;
 pub mod service;
+pub mod shm;
 pub mod table;
 mod validate;
 

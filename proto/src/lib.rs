@@ -10,6 +10,9 @@
 //!   `params_server`/`params_client` (tonic, from `hec.proto` compiled by protox).
 //! - [`FILE_DESCRIPTOR_SET`]: the encoded descriptors, for server reflection.
 //! - `From`/`Into` conversions between the wire and core types.
+//! - [`shm`]: the same-host transport over iceoryx2 shared memory.
+
+pub mod shm;
 
 /// Generated from `hec.proto`.
 #[allow(missing_docs, unreachable_pub, clippy::all, clippy::pedantic)]

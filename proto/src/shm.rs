@@ -1,0 +1,572 @@
+//! The same-host transport: iceoryx2 shared memory.
+//!
+//! Three iceoryx2 services per namespace (`--shm-namespace`, so that several stacks can share
+//! a host):
+//!
+//! - `hec/<ns>/chunks`, request-response `[u8] -> [u8]`: an actor loans a request in shared
+//!   memory, encodes a `hec.v1.Chunk` into it in place and sends it; the memory server answers
+//!   with a `hec.v1.ShmReply` carrying the status code and message the same chunk would get
+//!   over gRPC. The payload is the protobuf encoding, so both transports share one decoder and
+//!   one validator.
+//! - `hec/<ns>/chunks-ready`, an event: actors notify it after each request so that the memory
+//!   server's WaitSet wakes up instead of polling.
+//! - `hec/<ns>/params`, publish-subscribe `[u8]`: the learner publishes every parameter
+//!   snapshot (`hec.v1.ParamSet`); a history of one delivers the newest at once to a
+//!   subscriber that joins late, and a safely overflowing one-slot buffer means a slow actor
+//!   only ever sees the newest.
+//!
+//! Every type here owns its iceoryx2 node and ports and is meant to live on one thread: the
+//! callers put each on a thread of its own (the memory server's WaitSet thread, the actor's
+//! sender thread, the learner's publisher thread).
+
+use crate::v1;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
+use prost::Message;
+use std::collections::VecDeque;
+use std::time::Duration;
+
+/// Chunks in flight per actor sender before it waits for replies.
+pub const MAX_IN_FLIGHT: usize = 8;
+/// Actor senders (one per environment) that may connect to one memory server.
+pub const MAX_CLIENTS: usize = 64;
+/// Parameter subscribers (one per shm environment loop) per learner.
+pub const MAX_PARAM_SUBSCRIBERS: usize = 64;
+
+/// Largest encoded reply; longer messages are cut to fit.
+pub const MAX_REPLY_BYTES: usize = 4096;
+
+/// An upper bound of the encoded size of a chunk of `steps` steps with these dimensions.
+pub fn chunk_bytes_bound(steps: usize, obs_dim: usize, action_dim: usize) -> usize {
+    // Per step: obs and next_obs, actions and reward as f32; options, next options, masks and
+    // versions as varints (at most 5, 5, 10, 10 bytes) and one flag byte; plus the field tags
+    // and lengths of the whole message.
+    128 + steps * (8 * obs_dim + 4 * action_dim + 4 + 31)
+}
+
+/// A failure of the shared-memory transport (iceoryx2's own error, rendered).
+#[derive(Debug, thiserror::Error)]
+#[error("shared memory: {0}")]
+pub struct ShmError(pub String);
+
+fn err<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> ShmError + '_ {
+    move |e| ShmError(format!("{what}: {e:?}"))
+}
+
+/// The iceoryx2 service names of one namespace.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Names {
+    /// Request-response service of chunk pushes.
+    pub chunks: String,
+    /// Event that wakes the memory server.
+    pub ready: String,
+    /// Publish-subscribe service of parameter snapshots.
+    pub params: String,
+}
+
+impl Names {
+    /// The names under `namespace`, which must be non-empty and made of ASCII letters, digits,
+    /// `-`, `_` and `.`.
+    pub fn new(namespace: &str) -> Result<Self, ShmError> {
+        let ok = !namespace.is_empty()
+            && namespace.len() <= 64
+            && namespace
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+        if !ok {
+            return Err(ShmError(format!(
+                "namespace `{namespace}` must be 1 to 64 ASCII letters, digits, `-`, `_` or `.`"
+            )));
+        }
+        Ok(Self {
+            chunks: format!("hec/{namespace}/chunks"),
+            ready: format!("hec/{namespace}/chunks-ready"),
+            params: format!("hec/{namespace}/params"),
+        })
+    }
+}
+
+fn node(name: &str) -> Result<Node<ipc::Service>, ShmError> {
+    let name = NodeName::new(name).map_err(err("node name"))?;
+    NodeBuilder::new()
+        .name(&name)
+        // tokio owns SIGINT and SIGTERM in every hec process.
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(err("creating the iceoryx2 node"))
+}
+
+fn service_name(s: &str) -> Result<ServiceName, ShmError> {
+    ServiceName::new(s).map_err(err("service name"))
+}
+
+type ChunkService = request_response::PortFactory<ipc::Service, [u8], (), [u8], ()>;
+
+fn chunk_service(node: &Node<ipc::Service>, names: &Names) -> Result<ChunkService, ShmError> {
+    node.service_builder(&service_name(&names.chunks)?)
+        .request_response::<[u8], [u8]>()
+        .max_clients(MAX_CLIENTS)
+        .max_servers(2)
+        .max_nodes(MAX_CLIENTS + 8)
+        .max_active_requests_per_client(MAX_IN_FLIGHT)
+        .max_response_buffer_size(1)
+        .max_loaned_requests(2)
+        .enable_safe_overflow_for_requests(false)
+        .enable_safe_overflow_for_responses(false)
+        .open_or_create()
+        .map_err(err("opening the chunk service"))
+}
+
+fn ready_service(
+    node: &Node<ipc::Service>,
+    names: &Names,
+) -> Result<event::PortFactory<ipc::Service>, ShmError> {
+    node.service_builder(&service_name(&names.ready)?)
+        .event()
+        .max_notifiers(MAX_CLIENTS)
+        .max_listeners(2)
+        .max_nodes(MAX_CLIENTS + 8)
+        .open_or_create()
+        .map_err(err("opening the wake-up event"))
+}
+
+type ParamService = publish_subscribe::PortFactory<ipc::Service, [u8], ()>;
+
+fn param_service(node: &Node<ipc::Service>, names: &Names) -> Result<ParamService, ShmError> {
+    node.service_builder(&service_name(&names.params)?)
+        .publish_subscribe::<[u8]>()
+        .max_publishers(2)
+        .max_subscribers(MAX_PARAM_SUBSCRIBERS)
+        .max_nodes(MAX_PARAM_SUBSCRIBERS + 8)
+        .history_size(1)
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(err("opening the parameter service"))
+}
+
+/// The memory server's end of `chunks`: waits on a WaitSet and answers every request.
+pub struct ChunkServer {
+    _node: Node<ipc::Service>,
+    server: iceoryx2::port::server::Server<ipc::Service, [u8], (), [u8], ()>,
+    listener: iceoryx2::port::listener::Listener<ipc::Service>,
+    waitset: WaitSet<ipc::Service>,
+}
+
+impl ChunkServer {
+    /// Opens (or creates) the services of `names` and attaches the wake-up event.
+    pub fn open(names: &Names) -> Result<Self, ShmError> {
+        let node = node("hec-memory-server")?;
+        let service = chunk_service(&node, names)?;
+        let server = service
+            .server_builder()
+            .initial_max_slice_len(MAX_REPLY_BYTES)
+            .allocation_strategy(AllocationStrategy::Static)
+            .create()
+            .map_err(err("creating the chunk server port"))?;
+        let listener = ready_service(&node, names)?
+            .listener_builder()
+            .create()
+            .map_err(err("creating the wake-up listener"))?;
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(err("creating the WaitSet"))?;
+        Ok(Self {
+            _node: node,
+            server,
+            listener,
+            waitset,
+        })
+    }
+
+    /// Waits up to `timeout` for a wake-up (returns early when one arrives), then answers every
+    /// pending request with `handle(request bytes)`, in arrival order per actor. Returns the
+    /// number of requests answered.
+    pub fn serve_once(
+        &self,
+        timeout: Duration,
+        mut handle: impl FnMut(&[u8]) -> v1::ShmReply,
+    ) -> Result<usize, ShmError> {
+        if !self
+            .server
+            .has_requests()
+            .map_err(err("polling requests"))?
+        {
+            let guard = self
+                .waitset
+                .attach_notification(&self.listener)
+                .map_err(err("attaching the wake-up event"))?;
+            self.waitset
+                .wait_and_process_once_with_timeout(|_| CallbackProgression::Stop, timeout)
+                .map_err(err("waiting on the WaitSet"))?;
+            drop(guard);
+        }
+        // Consume the notifications; the requests themselves are the truth.
+        let _ = self.listener.try_wait(|_| {});
+        let mut answered = 0;
+        while let Some(request) = self.server.receive().map_err(err("receiving a request"))? {
+            let mut reply = handle(request.payload());
+            if reply.encoded_len() > MAX_REPLY_BYTES {
+                let mut cut = MAX_REPLY_BYTES / 2;
+                while !reply.message.is_char_boundary(cut) {
+                    cut -= 1;
+                }
+                reply.message.truncate(cut);
+            }
+            let reply = reply.encode_to_vec();
+            // An actor that went away meanwhile cannot take its reply; nothing else to do.
+            if let Ok(response) = request.loan_slice_uninit(reply.len()) {
+                let _ = response.write_from_slice(&reply).send();
+            }
+            answered += 1;
+        }
+        Ok(answered)
+    }
+}
+
+/// What happened to a chunk request.
+#[derive(Debug)]
+pub enum Outcome<T> {
+    /// The server answered.
+    Replied(T, v1::ShmReply),
+    /// The server went away before answering: the request may or may not have been stored.
+    Lost(T),
+}
+
+/// An actor's end of `chunks`.
+pub struct ChunkClient<T> {
+    _node: Node<ipc::Service>,
+    client: iceoryx2::port::client::Client<ipc::Service, [u8], (), [u8], ()>,
+    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    in_flight: VecDeque<(
+        iceoryx2::pending_response::PendingResponse<ipc::Service, [u8], (), [u8], ()>,
+        T,
+    )>,
+}
+
+impl<T> ChunkClient<T> {
+    /// Opens (or creates) the services of `names`, for chunks of at most `max_chunk_bytes`
+    /// encoded (see [`chunk_bytes_bound`]). Each client preallocates
+    /// `(MAX_IN_FLIGHT + 2) × max_chunk_bytes` of shared memory.
+    pub fn open(names: &Names, max_chunk_bytes: usize) -> Result<Self, ShmError> {
+        let node = node("hec-actor")?;
+        let client = chunk_service(&node, names)?
+            .client_builder()
+            .initial_max_slice_len(max_chunk_bytes.clamp(64, crate::MAX_MESSAGE_BYTES))
+            .allocation_strategy(AllocationStrategy::Static)
+            .create()
+            .map_err(err("creating the chunk client port"))?;
+        let notifier = ready_service(&node, names)?
+            .notifier_builder()
+            .create()
+            .map_err(err("creating the wake-up notifier"))?;
+        Ok(Self {
+            _node: node,
+            client,
+            notifier,
+            in_flight: VecDeque::new(),
+        })
+    }
+
+    /// Requests sent and not yet answered.
+    pub fn in_flight(&self) -> usize {
+        self.in_flight.len()
+    }
+
+    /// Sends `chunk`, remembering `tag` for its outcome. `Ok(false)`: no memory server is
+    /// connected, nothing was sent (try again later). Fails when [`MAX_IN_FLIGHT`] requests are
+    /// already in flight or the chunk is larger than [`crate::MAX_MESSAGE_BYTES`].
+    pub fn send(&mut self, chunk: &v1::Chunk, tag: T) -> Result<bool, ShmError> {
+        if self.in_flight.len() >= MAX_IN_FLIGHT {
+            return Err(ShmError(format!(
+                "{MAX_IN_FLIGHT} requests already in flight"
+            )));
+        }
+        let len = chunk.encoded_len();
+        let max = self.client.initial_max_slice_len();
+        if len > max {
+            return Err(ShmError(format!(
+                "chunk of {len} bytes is over this client's {max} byte limit"
+            )));
+        }
+        let mut request = self
+            .client
+            .loan_slice(len)
+            .map_err(err("loaning a request"))?;
+        let mut buf: &mut [u8] = request.payload_mut();
+        chunk
+            .encode(&mut buf)
+            .map_err(|e| ShmError(format!("encoding a chunk: {e}")))?;
+        let pending = request.send().map_err(err("sending a request"))?;
+        if pending.number_of_server_connections() == 0 {
+            return Ok(false);
+        }
+        let _ = self.notifier.notify();
+        self.in_flight.push_back((pending, tag));
+        Ok(true)
+    }
+
+    /// Collects the outcomes that are in, oldest first.
+    pub fn poll(&mut self) -> Result<Vec<Outcome<T>>, ShmError> {
+        let mut out = Vec::new();
+        let mut still = VecDeque::with_capacity(self.in_flight.len());
+        while let Some((pending, tag)) = self.in_flight.pop_front() {
+            // Read the connection state first: the server drops its side right after
+            // replying, so a reply may land between the two reads, never after both.
+            let connected = pending.is_connected();
+            match pending.receive().map_err(err("receiving a reply"))? {
+                Some(response) => {
+                    let reply = v1::ShmReply::decode(response.payload()).map_err(|e| {
+                        ShmError(format!("undecodable reply from the memory server: {e}"))
+                    })?;
+                    out.push(Outcome::Replied(tag, reply));
+                }
+                None if !connected => out.push(Outcome::Lost(tag)),
+                None => still.push_back((pending, tag)),
+            }
+        }
+        self.in_flight = still;
+        Ok(out)
+    }
+}
+
+/// The learner's end of `params`.
+pub struct ParamPublisher {
+    _node: Node<ipc::Service>,
+    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, [u8], ()>,
+}
+
+impl ParamPublisher {
+    /// Opens (or creates) the parameter service of `names` for snapshots of at most
+    /// `max_bytes` encoded (a net's snapshots all have one size: pass that of the first).
+    /// Preallocates `(MAX_PARAM_SUBSCRIBERS + 3) × max_bytes` of shared memory.
+    pub fn open(names: &Names, max_bytes: usize) -> Result<Self, ShmError> {
+        let node = node("hec-learner")?;
+        let publisher = param_service(&node, names)?
+            .publisher_builder()
+            .initial_max_slice_len(max_bytes.clamp(64, crate::MAX_MESSAGE_BYTES))
+            .allocation_strategy(AllocationStrategy::Static)
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .max_loaned_samples(2)
+            .create()
+            .map_err(err("creating the parameter publisher"))?;
+        Ok(Self {
+            _node: node,
+            publisher,
+        })
+    }
+
+    /// Connects subscribers that joined since the last call and hands them the newest snapshot
+    /// (iceoryx2 delivers history at connection time); call it every few tens of milliseconds.
+    pub fn update_connections(&self) -> Result<(), ShmError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.publisher
+            .update_connections()
+            .map_err(err("connecting parameter subscribers"))
+    }
+
+    /// Publishes one snapshot; returns the number of subscribers it reached.
+    pub fn publish(&self, params: &v1::ParamSet) -> Result<usize, ShmError> {
+        let len = params.encoded_len();
+        let max = self.publisher.initial_max_slice_len();
+        if len > max {
+            return Err(ShmError(format!(
+                "snapshot of {len} bytes is over the publisher's {max} byte limit"
+            )));
+        }
+        let mut sample = self
+            .publisher
+            .loan_slice(len)
+            .map_err(err("loaning a parameter sample"))?;
+        let mut buf: &mut [u8] = sample.payload_mut();
+        params
+            .encode(&mut buf)
+            .map_err(|e| ShmError(format!("encoding parameters: {e}")))?;
+        sample.send().map_err(err("publishing parameters"))
+    }
+}
+
+/// An actor's end of `params`.
+pub struct ParamSubscriber {
+    _node: Node<ipc::Service>,
+    subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, [u8], ()>,
+}
+
+impl ParamSubscriber {
+    /// Opens (or creates) the parameter service of `names`.
+    pub fn open(names: &Names) -> Result<Self, ShmError> {
+        let node = node("hec-actor-params")?;
+        let subscriber = param_service(&node, names)?
+            .subscriber_builder()
+            .create()
+            .map_err(err("creating the parameter subscriber"))?;
+        Ok(Self {
+            _node: node,
+            subscriber,
+        })
+    }
+
+    /// The newest snapshot received since the last call, if any.
+    pub fn latest(&self) -> Result<Option<v1::ParamSet>, ShmError> {
+        let mut newest = None;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(err("receiving parameters"))?
+        {
+            newest = Some(
+                v1::ParamSet::decode(sample.payload())
+                    .map_err(|e| ShmError(format!("undecodable parameters: {e}")))?,
+            );
+        }
+        Ok(newest)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+
+    fn names(test: &str) -> Names {
+        Names::new(&format!("test-{}-{test}", std::process::id())).unwrap()
+    }
+
+    #[test]
+    fn the_size_bound_holds_for_the_widest_values() {
+        for (steps, obs, act) in [(1, 1, 1), (64, 104, 1), (1000, 30, 8), (17, 3, 2)] {
+            let chunk = v1::Chunk {
+                trajectory: u64::MAX,
+                first_step: u32::MAX,
+                obs_dim: u32::MAX,
+                action_dim: u32::MAX,
+                obs: vec![f32::MAX; steps * obs],
+                actions: vec![f32::MAX; steps * act],
+                rewards: vec![f32::MAX; steps],
+                next_obs: vec![f32::MAX; steps * obs],
+                options: vec![u32::MAX; steps],
+                next_options: vec![u32::MAX; steps],
+                next_masks: vec![u64::MAX; steps],
+                flags: vec![0xff; steps],
+                versions: vec![u64::MAX; steps],
+            };
+            assert!(chunk.encoded_len() <= chunk_bytes_bound(steps, obs, act));
+        }
+    }
+
+    #[test]
+    fn an_oversize_chunk_is_refused_before_sending() {
+        let n = names("oversize");
+        let mut c: ChunkClient<u32> = ChunkClient::open(&n, 1024).unwrap();
+        let chunk = v1::Chunk {
+            obs: vec![1.0; 1000],
+            ..Default::default()
+        };
+        let e = c.send(&chunk, 0).unwrap_err();
+        assert!(e.to_string().contains("byte limit"), "{e}");
+    }
+
+    #[test]
+    fn namespaces_are_checked() {
+        assert!(Names::new("").is_err());
+        assert!(Names::new("a/b").is_err());
+        assert!(Names::new("ok-1_2.3").is_ok());
+    }
+
+    #[test]
+    fn without_a_server_nothing_is_sent() {
+        let n = names("noserver");
+        let mut c: ChunkClient<u32> = ChunkClient::open(&n, 8192).unwrap();
+        assert!(!c.send(&v1::Chunk::default(), 1).unwrap());
+        assert_eq!(c.in_flight(), 0);
+    }
+
+    #[test]
+    fn chunks_round_trip_with_replies_in_order() {
+        let n = names("roundtrip");
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let server = {
+            let (n, stop) = (n.clone(), stop.clone());
+            std::thread::spawn(move || {
+                let s = ChunkServer::open(&n).unwrap();
+                ready_tx.send(()).unwrap();
+                let mut seen = Vec::new();
+                while !stop.load(Ordering::Relaxed) {
+                    s.serve_once(Duration::from_millis(20), |bytes| {
+                        let c = v1::Chunk::decode(bytes).unwrap();
+                        seen.push(c.first_step);
+                        v1::ShmReply {
+                            code: if c.trajectory == 7 { 3 } else { 0 },
+                            message: format!("chunk {}", c.first_step),
+                            ack: None,
+                        }
+                    })
+                    .unwrap();
+                }
+                seen
+            })
+        };
+        ready_rx.recv().unwrap();
+        let mut c: ChunkClient<u32> = ChunkClient::open(&n, 8192).unwrap();
+        let mut replies = Vec::new();
+        for i in 0..40u32 {
+            while c.in_flight() >= MAX_IN_FLIGHT {
+                for o in c.poll().unwrap() {
+                    replies.push(o);
+                }
+            }
+            let chunk = v1::Chunk {
+                trajectory: if i == 5 { 7 } else { 1 },
+                first_step: i,
+                obs: vec![i as f32; 1000],
+                ..Default::default()
+            };
+            assert!(c.send(&chunk, i).unwrap());
+        }
+        while replies.len() < 40 {
+            replies.extend(c.poll().unwrap());
+        }
+        stop.store(true, Ordering::Relaxed);
+        let seen = server.join().unwrap();
+        assert_eq!(seen, (0..40).collect::<Vec<_>>());
+        for (i, o) in replies.iter().enumerate() {
+            let Outcome::Replied(tag, reply) = o else {
+                panic!("lost reply {i}")
+            };
+            assert_eq!(*tag, i as u32);
+            assert_eq!(reply.message, format!("chunk {i}"));
+            assert_eq!(reply.code, if i == 5 { 3 } else { 0 });
+        }
+    }
+
+    #[test]
+    fn a_late_subscriber_gets_the_newest_snapshot() {
+        let n = names("params");
+        let p = ParamPublisher::open(&n, 500_000).unwrap();
+        for v in 1..=3 {
+            p.publish(&v1::ParamSet {
+                version: v,
+                nets: vec![v1::NamedParams {
+                    name: "q".into(),
+                    params: vec![v as f32; 100_000],
+                }],
+            })
+            .unwrap();
+        }
+        let s = ParamSubscriber::open(&n).unwrap();
+        p.update_connections().unwrap();
+        let got = s.latest().unwrap().expect("history delivers the newest");
+        assert_eq!(got.version, 3);
+        assert_eq!(got.nets[0].params.len(), 100_000);
+        assert!(s.latest().unwrap().is_none());
+        p.publish(&v1::ParamSet {
+            version: 4,
+            nets: vec![],
+        })
+        .unwrap();
+        assert_eq!(s.latest().unwrap().unwrap().version, 4);
+    }
+}
