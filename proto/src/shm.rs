@@ -234,15 +234,14 @@ pub enum Outcome<T> {
     Lost(T),
 }
 
+type Pending = iceoryx2::pending_response::PendingResponse<ipc::Service, [u8], (), [u8], ()>;
+
 /// An actor's end of `chunks`.
 pub struct ChunkClient<T> {
     _node: Node<ipc::Service>,
     client: iceoryx2::port::client::Client<ipc::Service, [u8], (), [u8], ()>,
     notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
-    in_flight: VecDeque<(
-        iceoryx2::pending_response::PendingResponse<ipc::Service, [u8], (), [u8], ()>,
-        T,
-    )>,
+    in_flight: VecDeque<(Pending, T)>,
 }
 
 impl<T> ChunkClient<T> {
