@@ -5,6 +5,7 @@
 use crate::serve::shutdown_signal;
 use anyhow::{bail, Context, Result};
 use hec_actor::grpc::{GrpcParams, GrpcSink};
+use hec_actor::shm::ShmSink;
 use hec_actor::ActorConfig;
 use hec_core::agent::{self, ParamSet};
 use hec_core::config::Config;
@@ -33,6 +34,7 @@ pub fn learner(
     listen: SocketAddr,
     out: Option<PathBuf>,
     metrics: Option<SocketAddr>,
+    shm_namespace: Option<&str>,
 ) -> Result<()> {
     cfg.validate()?;
     runtime()?.block_on(async {
@@ -53,6 +55,9 @@ pub fn learner(
             })
             .await
             .with_context(|| format!("binding metrics on {addr}"))?;
+        }
+        if let Some(ns) = shm_namespace {
+            publish_shm(ns, param_rx.clone())?;
         }
         let listener = tokio::net::TcpListener::bind(listen)
             .await
@@ -115,6 +120,59 @@ pub fn learner(
     })
 }
 
+/// Publishes every snapshot `rx` sees over shared memory in `namespace`, from a thread of its
+/// own, until the learner drops the sender.
+fn publish_shm(namespace: &str, mut rx: watch::Receiver<Arc<ParamSet>>) -> Result<()> {
+    use hec_proto::shm::{Names, ParamPublisher};
+    use prost::Message as _;
+    let names = Names::new(namespace)?;
+    let first: hec_proto::v1::ParamSet = (**rx.borrow_and_update()).clone().into();
+    let rt = tokio::runtime::Handle::current();
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    std::thread::Builder::new()
+        .name("hec-shm-params".into())
+        .spawn(move || {
+            // Every snapshot of these nets has the first one's size; the margin covers the
+            // version.
+            let publisher = match ParamPublisher::open(&names, first.encoded_len() + 64)
+                .and_then(|p| p.publish(&first).map(|_| p))
+            {
+                Ok(p) => {
+                    let _ = ready_tx.send(Ok(names.params.clone()));
+                    p
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e));
+                    return;
+                }
+            };
+            loop {
+                let changed = rt.block_on(async {
+                    tokio::time::timeout(Duration::from_millis(50), rx.changed()).await
+                });
+                match changed {
+                    Ok(Err(_)) => return,
+                    Ok(Ok(())) => {
+                        let p: hec_proto::v1::ParamSet = (**rx.borrow_and_update()).clone().into();
+                        if let Err(e) = publisher.publish(&p) {
+                            tracing::warn!(error = %e, "publishing parameters over shared memory");
+                        }
+                    }
+                    Err(_) => {}
+                }
+                // Subscribers that joined get the newest snapshot now.
+                if let Err(e) = publisher.update_connections() {
+                    tracing::debug!(error = %e, "connecting shm parameter subscribers");
+                }
+            }
+        })?;
+    let service = ready_rx
+        .recv()
+        .context("the shm publisher thread ended")??;
+    tracing::info!(%service, "learner publishing parameters over shared memory");
+    Ok(())
+}
+
 async fn tonic_health_reporter() -> (
     tonic_health::server::HealthReporter,
     tonic_health::pb::health_server::HealthServer<impl tonic_health::pb::health_server::Health>,
@@ -129,15 +187,45 @@ async fn tonic_health_reporter() -> (
 /// A sink's acknowledged, dropped and rejected chunk counters.
 type SinkCounters = (Arc<AtomicU64>, Arc<AtomicU64>, Arc<AtomicU64>);
 
+/// One environment loop's transport.
+enum Sink {
+    Grpc(GrpcSink),
+    Shm(ShmSink),
+}
+
+impl Sink {
+    fn counters(&self) -> SinkCounters {
+        match self {
+            Sink::Grpc(s) => (s.acked.clone(), s.dropped.clone(), s.rejected.clone()),
+            Sink::Shm(s) => (s.acked.clone(), s.dropped.clone(), s.rejected.clone()),
+        }
+    }
+}
+
+impl hec_actor::TrajectorySink for Sink {
+    async fn push(
+        &mut self,
+        chunk: hec_core::trajectory::Chunk,
+    ) -> Result<(), hec_actor::ActorError> {
+        match self {
+            Sink::Grpc(s) => s.push(chunk).await,
+            Sink::Shm(s) => s.push(chunk).await,
+        }
+    }
+}
+
 /// Actor settings from the command line.
 #[derive(Clone, Debug)]
 pub struct ActorArgs {
-    /// `grpc` (shared memory is not built yet).
+    /// `grpc` or `shm` (iceoryx2 shared memory, same host as the memory server).
     pub transport: String,
-    /// The memory server.
+    /// The memory server (gRPC transport).
     pub memory: String,
-    /// The learner's parameter service.
+    /// The learner's parameter service: a gRPC URL, or `shm` to take the snapshots the
+    /// learner publishes over shared memory.
     pub params: String,
+    /// The iceoryx2 namespace shared with the memory server and the learner.
+    pub shm_namespace: String,
     /// Environments in this process.
     pub envs: usize,
     /// Actor id: the high bits of this process's trajectory ids.
@@ -151,9 +239,9 @@ pub struct ActorArgs {
 /// Runs `args.envs` environment loops until they finish their episodes or a signal arrives.
 pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
     cfg.validate()?;
-    if args.transport != "grpc" {
+    if !matches!(args.transport.as_str(), "grpc" | "shm") {
         bail!(
-            "transport `{}` is not available yet (expected grpc)",
+            "unknown transport `{}` (expected grpc or shm)",
             args.transport
         );
     }
@@ -164,15 +252,22 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
         let mut tasks = tokio::task::JoinSet::new();
         let steps = Arc::new(AtomicU64::new(0));
         let version = Arc::new(AtomicU64::new(0));
+        let spec = env::make(&cfg.env.name, &cfg.env.four_rooms, 0)
+            .with_context(|| format!("unknown environment `{}`", cfg.env.name))?
+            .spec();
+        let chunk_len = cfg.train.chunk_len.max(16);
         let mut sinks = Vec::new();
         for _ in 0..args.envs {
-            sinks.push(GrpcSink::new(args.memory.clone(), 256));
+            sinks.push(if args.transport == "shm" {
+                let max_bytes =
+                    hec_proto::shm::chunk_bytes_bound(chunk_len, spec.obs_dim, spec.actions.dim());
+                Sink::Shm(ShmSink::new(&args.shm_namespace, max_bytes, 256)?)
+            } else {
+                Sink::Grpc(GrpcSink::new(args.memory.clone(), 256))
+            });
         }
         if let Some(addr) = args.metrics {
-            let counters: Vec<_> = sinks
-                .iter()
-                .map(|s| (s.acked.clone(), s.dropped.clone(), s.rejected.clone()))
-                .collect();
+            let counters: Vec<_> = sinks.iter().map(|s| s.counters()).collect();
             let (steps, version) = (steps.clone(), version.clone());
             crate::metrics::serve(addr, move || {
                 let sum =
@@ -234,12 +329,16 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
                     .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
                 let spec = environment.spec();
                 let mut policy = agent::build_policy(&cfg, &spec)?;
-                let mut params = GrpcParams::spawn(args.params.clone());
+                let mut params = if args.params == "shm" {
+                    hec_actor::shm::subscribe(&args.shm_namespace)?
+                } else {
+                    GrpcParams::spawn(args.params.clone())
+                };
                 let actor_cfg = ActorConfig {
                     actor_id: id,
                     episodes: args.episodes.unwrap_or(usize::MAX),
                     learning_starts: cfg.train.learning_starts / args.envs.max(1),
-                    chunk_len: cfg.train.chunk_len.max(16),
+                    chunk_len,
                     seed,
                     map_last_episodes: 0,
                 };

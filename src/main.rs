@@ -80,6 +80,12 @@ struct MemoryServerArgs {
     /// Serve Prometheus metrics on this address (GET /metrics).
     #[arg(long)]
     metrics: Option<std::net::SocketAddr>,
+    /// Also take chunks over iceoryx2 shared memory (actors on this host, `--transport shm`).
+    #[arg(long)]
+    shm: bool,
+    /// The iceoryx2 namespace shared with the actors and the learner.
+    #[arg(long, default_value = "default")]
+    shm_namespace: String,
 }
 
 #[derive(clap::Args, Debug)]
@@ -105,19 +111,28 @@ struct LearnerArgs {
     /// Serve Prometheus metrics on this address (GET /metrics).
     #[arg(long)]
     metrics: Option<std::net::SocketAddr>,
+    /// Also publish parameters over iceoryx2 shared memory (actors with `--params shm`).
+    #[arg(long)]
+    shm: bool,
+    /// The iceoryx2 namespace shared with the actors and the memory server.
+    #[arg(long, default_value = "default")]
+    shm_namespace: String,
 }
 
 #[derive(clap::Args, Debug)]
 struct ActorCliArgs {
-    /// Transport to the memory: grpc.
+    /// Transport to the memory: grpc, or shm (iceoryx2 shared memory on this host).
     #[arg(long, default_value = "grpc")]
     transport: String,
-    /// The memory server.
+    /// The memory server (gRPC transport).
     #[arg(long, default_value = "http://127.0.0.1:50051")]
     memory: String,
-    /// The learner's parameter service.
+    /// The learner's parameter service, or `shm` for its shared-memory snapshots.
     #[arg(long, default_value = "http://127.0.0.1:50052")]
     params: String,
+    /// The iceoryx2 namespace shared with the memory server and the learner.
+    #[arg(long, default_value = "default")]
+    shm_namespace: String,
     /// Environments in this process.
     #[arg(long, default_value_t = 1)]
     envs: usize,
@@ -308,11 +323,23 @@ fn main() -> Result<()> {
             let mut cfg = Config::load(Some(algo), text.as_deref())?;
             cfg.env.name = args.env;
             cfg.validate()?;
-            hec::serve::memory_server(&cfg, args.listen, args.metrics)
+            hec::serve::memory_server(
+                &cfg,
+                args.listen,
+                args.metrics,
+                args.shm.then_some(args.shm_namespace.as_str()),
+            )
         }
         Command::Learner(args) => {
             let cfg = load(&args.algo, &args.config, &args.env)?;
-            hec::distributed::learner(&cfg, &args.memory, args.listen, args.out, args.metrics)
+            hec::distributed::learner(
+                &cfg,
+                &args.memory,
+                args.listen,
+                args.out,
+                args.metrics,
+                args.shm.then_some(args.shm_namespace.as_str()),
+            )
         }
         Command::Actor(args) => {
             let cfg = load(&args.algo, &args.config, &args.env)?;
@@ -322,6 +349,7 @@ fn main() -> Result<()> {
                     transport: args.transport,
                     memory: args.memory,
                     params: args.params,
+                    shm_namespace: args.shm_namespace,
                     envs: args.envs,
                     actor_id: args.id,
                     episodes: args.episodes,

@@ -8,7 +8,13 @@ use hec_core::env;
 use std::net::SocketAddr;
 
 /// Runs the memory server for `cfg` on `listen`.
-pub fn memory_server(cfg: &Config, listen: SocketAddr, metrics: Option<SocketAddr>) -> Result<()> {
+/// With `shm_namespace`, chunks are also taken over iceoryx2 shared memory in that namespace.
+pub fn memory_server(
+    cfg: &Config,
+    listen: SocketAddr,
+    metrics: Option<SocketAddr>,
+    shm_namespace: Option<&str>,
+) -> Result<()> {
     cfg.validate()?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -28,11 +34,21 @@ pub fn memory_server(cfg: &Config, listen: SocketAddr, metrics: Option<SocketAdd
             .await
             .with_context(|| format!("binding metrics on {addr}"))?;
         }
+        let shm = match shm_namespace {
+            Some(ns) => Some(
+                hec_memory::shm::serve(handle.clone(), ns, tokio::runtime::Handle::current())
+                    .context("serving chunks over shared memory")?,
+            ),
+            None => None,
+        };
         let listener = tokio::net::TcpListener::bind(listen)
             .await
             .with_context(|| format!("binding {listen}"))?;
         tracing::info!(addr = %listener.local_addr()?, capacity = cfg.train.memory_capacity, "memory server listening");
         hec_memory::grpc::serve(handle, listener, shutdown_signal()).await?;
+        if let Some(shm) = shm {
+            shm.stop()?;
+        }
         tracing::info!("memory server stopped");
         anyhow::Ok(())
     })

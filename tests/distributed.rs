@@ -1,6 +1,6 @@
-//! The distributed mode end to end: `hec memory-server`, `hec learner` and two gRPC
-//! `hec actor` processes on loopback, training Four Rooms. Bounded in time; every process is
-//! killed when the test ends, whatever happens.
+//! The distributed mode end to end: `hec memory-server`, `hec learner` and three `hec actor`
+//! processes (two over iceoryx2 shared memory, one over gRPC) on loopback, training Four
+//! Rooms. Bounded in time; every process is killed when the test ends, whatever happens.
 
 use hec_proto::v1::memory_client::MemoryClient;
 use hec_proto::v1::{self as pb};
@@ -85,22 +85,27 @@ async fn wait_for<F: FnMut(&pb::StatsReply) -> bool>(
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn memory_learner_and_actors_train_over_grpc() {
+async fn memory_learner_and_actors_train_over_shm_and_grpc() {
     let (mp, lp) = (free_port(), free_port());
     let (mem_listen, params_listen) = (format!("127.0.0.1:{mp}"), format!("127.0.0.1:{lp}"));
     let (mem, params) = (
         format!("http://{mem_listen}"),
         format!("http://{params_listen}"),
     );
-    let metrics: Vec<String> = (0..3)
+    let metrics: Vec<String> = (0..4)
         .map(|_| format!("127.0.0.1:{}", free_port()))
         .collect();
+    // A namespace of this test's own, so that parallel runs never share shared memory.
+    let ns = format!("e2e-{}-{mp}", std::process::id());
     let mut memory = spawn(&[
         "memory-server",
         "--listen",
         &mem_listen,
         "--metrics",
         &metrics[0],
+        "--shm",
+        "--shm-namespace",
+        &ns,
     ]);
     let deadline = Instant::now() + Duration::from_secs(240);
     let mut c = loop {
@@ -118,24 +123,29 @@ async fn memory_learner_and_actors_train_over_grpc() {
         &params_listen,
         "--metrics",
         &metrics[1],
+        "--shm",
+        "--shm-namespace",
+        &ns,
     ]);
+    // Actor 1: shared memory both ways. Actor 2: chunks over shared memory, parameters over
+    // gRPC. Actor 3: gRPC both ways.
     let mut actor_a = spawn(&[
         "actor",
         "--transport",
-        "grpc",
-        "--memory",
-        &mem,
+        "shm",
+        "--shm-namespace",
+        &ns,
         "--params",
-        &params,
+        "shm",
         "--id",
         "1",
     ]);
     let _actor_b = spawn(&[
         "actor",
         "--transport",
-        "grpc",
-        "--memory",
-        &mem,
+        "shm",
+        "--shm-namespace",
+        &ns,
         "--params",
         &params,
         "--id",
@@ -143,20 +153,33 @@ async fn memory_learner_and_actors_train_over_grpc() {
         "--metrics",
         &metrics[2],
     ]);
+    let _actor_c = spawn(&[
+        "actor",
+        "--transport",
+        "grpc",
+        "--memory",
+        &mem,
+        "--params",
+        &params,
+        "--id",
+        "3",
+        "--metrics",
+        &metrics[3],
+    ]);
 
     // The memory fills and the learner's targets re-plan it.
     let s = wait_for(&mut c, "a re-plan", deadline, |s| {
         s.replans >= 1 && s.size >= 1500
     })
     .await;
-    assert!(s.trajectories >= 2);
+    assert!(s.trajectories >= 3);
     let version = hec::distributed::latest_version(&params)
         .await
         .expect("learner version");
     assert!(version > 0, "the learner's parameter version advances");
 
-    // Both actors act with a parameter version above 0 within the bound.
-    for actor in [1u64, 2] {
+    // Every actor acts with a parameter version above 0 within the bound.
+    for actor in [1u64, 2, 3] {
         loop {
             let list = c
                 .list_trajectories(pb::ListTrajectoriesRequest {
@@ -205,6 +228,10 @@ async fn memory_learner_and_actors_train_over_grpc() {
             &metrics[2],
             &["hec_actor_chunks_acked_total", "hec_actor_param_version"][..],
         ),
+        (
+            &metrics[3],
+            &["hec_actor_chunks_acked_total", "hec_actor_param_version"][..],
+        ),
     ] {
         // Counters move as episodes end, so each is awaited within the deadline.
         for name in names {
@@ -226,7 +253,8 @@ async fn memory_learner_and_actors_train_over_grpc() {
         }
     }
 
-    // Kill one actor mid-episode: the other goes on, and the memory stays consistent.
+    // Kill one shared-memory actor mid-episode: the others go on, and the memory stays
+    // consistent.
     let _ = actor_a.0.kill();
     let _ = actor_a.0.wait();
     let before = stats(&mut c).await;
@@ -244,7 +272,14 @@ async fn memory_learner_and_actors_train_over_grpc() {
     // the new memory fills and training resumes.
     let _ = memory.0.kill();
     let _ = memory.0.wait();
-    let _memory2 = spawn(&["memory-server", "--listen", &mem_listen]);
+    let _memory2 = spawn(&[
+        "memory-server",
+        "--listen",
+        &mem_listen,
+        "--shm",
+        "--shm-namespace",
+        &ns,
+    ]);
     let mut c = loop {
         if let Ok(c) = MemoryClient::connect(mem.clone()).await {
             break c;
@@ -259,6 +294,28 @@ async fn memory_learner_and_actors_train_over_grpc() {
         s.size >= 1200 && s.samples > 0
     })
     .await;
+    // Both surviving transports came back: trajectories of the shm actor and of the gRPC
+    // actor reach the new memory.
+    for actor in [2u64, 3] {
+        loop {
+            let list = c
+                .list_trajectories(pb::ListTrajectoriesRequest {
+                    page_size: 10_000,
+                    ..Default::default()
+                })
+                .await
+                .expect("list")
+                .into_inner();
+            if list.trajectories.iter().any(|t| t.id >> 40 == actor) {
+                break;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "actor {actor} did not reconnect to the restarted memory"
+            );
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+    }
     loop {
         let v = hec::distributed::latest_version(&params)
             .await

@@ -1,9 +1,9 @@
 //! The actor's network side: a [`TrajectorySink`] that pushes chunks to the memory server
 //! over gRPC, reconnecting with backoff and buffering a bounded number of chunks (dropped
-//! ones are counted), and a [`ParamSource`] fed by a `hec.v1.Params` subscription in the
+//! ones are counted), and a [`ParamSource`](crate::ParamSource) fed by a `hec.v1.Params` subscription in the
 //! background, so acting never waits on the network.
 
-use crate::{ActorError, ParamSource, TrajectorySink};
+use crate::{ActorError, LatestParams, TrajectorySink};
 use hec_core::agent::ParamSet;
 use hec_core::trajectory::Chunk;
 use hec_proto::v1::memory_client::MemoryClient;
@@ -119,15 +119,13 @@ impl TrajectorySink for GrpcSink {
     }
 }
 
-/// The newest parameters, kept current by a background subscription.
-pub struct GrpcParams {
-    rx: watch::Receiver<Arc<ParamSet>>,
-}
+/// A background subscription to the learner's parameters over gRPC.
+pub struct GrpcParams;
 
 impl GrpcParams {
     /// Subscribes to the learner's `hec.v1.Params` at `addr` in the background, resubscribing
     /// with backoff whenever the learner goes away.
-    pub fn spawn(addr: String) -> Self {
+    pub fn spawn(addr: String) -> LatestParams {
         let (tx, rx) = watch::channel(Arc::new(ParamSet::default()));
         tokio::spawn(async move {
             let mut backoff = Duration::from_millis(50);
@@ -159,14 +157,6 @@ impl GrpcParams {
                 backoff = (backoff * 2).min(Duration::from_secs(2));
             }
         });
-        Self { rx }
-    }
-}
-
-impl ParamSource for GrpcParams {
-    fn poll(&mut self) -> Option<Arc<ParamSet>> {
-        let p = self.rx.poll()?;
-        // The initial placeholder carries no nets.
-        (!p.nets.is_empty()).then_some(p)
+        LatestParams::new(rx)
     }
 }

@@ -8,11 +8,14 @@
 //! ## Layout
 //!
 //! - [`TrajectorySink`]: where chunks go; implemented for the embedded
-//!   [`hec_memory::MemoryHandle`] (gRPC and iceoryx2 transports implement it too).
-//! - [`ParamSource`]: where parameters come from; implemented for a tokio `watch` channel.
+//!   [`hec_memory::MemoryHandle`], and by [`grpc::GrpcSink`] and [`shm::ShmSink`].
+//! - [`ParamSource`]: where parameters come from; implemented for a tokio `watch` channel and
+//!   [`LatestParams`], which a gRPC ([`grpc::GrpcParams`]) or shared-memory
+//!   ([`shm::subscribe`]) subscription keeps current.
 //! - [`run`]: the episode loop, with per-episode [`EpisodeReport`]s.
 
 pub mod grpc;
+pub mod shm;
 
 use hec_core::agent::{ParamSet, Policy};
 use hec_core::env::{ActionSpace, Env};
@@ -61,6 +64,26 @@ impl ParamSource for watch::Receiver<Arc<ParamSet>> {
             Ok(true) => Some(self.borrow_and_update().clone()),
             _ => None,
         }
+    }
+}
+
+/// The newest parameters, kept current by a background subscription (gRPC or shared memory).
+pub struct LatestParams {
+    rx: watch::Receiver<Arc<ParamSet>>,
+}
+
+impl LatestParams {
+    /// Reads the snapshots a subscription sends into `rx`.
+    pub fn new(rx: watch::Receiver<Arc<ParamSet>>) -> Self {
+        Self { rx }
+    }
+}
+
+impl ParamSource for LatestParams {
+    fn poll(&mut self) -> Option<Arc<ParamSet>> {
+        let p = self.rx.poll()?;
+        // The initial placeholder carries no nets.
+        (!p.nets.is_empty()).then_some(p)
     }
 }
 

@@ -204,8 +204,22 @@ impl ChunkServer {
         }
         // Consume the notifications; the requests themselves are the truth.
         let _ = self.listener.try_wait(|_| {});
+        // Take every request that is there before answering any: iceoryx2 hands out requests
+        // connection by connection, so answering as they come would let one busy actor, which
+        // refills its queue with every reply, starve the others. An actor has at most
+        // MAX_IN_FLIGHT requests queued, so a round is bounded and every actor gets one.
+        let mut round = Vec::new();
+        loop {
+            match self.server.receive() {
+                Ok(Some(request)) => round.push(request),
+                Ok(None) => break,
+                // The round holds as many requests of every connection as iceoryx2 lends out.
+                Err(iceoryx2::port::ReceiveError::ExceedsMaxBorrows) if !round.is_empty() => break,
+                Err(e) => return Err(err("receiving a request")(e)),
+            }
+        }
         let mut answered = 0;
-        while let Some(request) = self.server.receive().map_err(err("receiving a request"))? {
+        for request in round {
             let mut reply = handle(request.payload());
             if reply.encoded_len() > MAX_REPLY_BYTES {
                 let mut cut = MAX_REPLY_BYTES / 2;
@@ -215,9 +229,15 @@ impl ChunkServer {
                 reply.message.truncate(cut);
             }
             let reply = reply.encode_to_vec();
-            // An actor that went away meanwhile cannot take its reply; nothing else to do.
-            if let Ok(response) = request.loan_slice_uninit(reply.len()) {
-                let _ = response.write_from_slice(&reply).send();
+            // An actor that went away meanwhile cannot take its reply: the failure is logged and
+            // the actor, seeing its request disconnected, sends the chunk again.
+            match request.loan_slice_uninit(reply.len()) {
+                Ok(response) => {
+                    if let Err(e) = response.write_from_slice(&reply).send() {
+                        tracing::warn!(error = ?e, "shm reply not delivered");
+                    }
+                }
+                Err(e) => tracing::warn!(error = ?e, "no shared memory for an shm reply"),
             }
             answered += 1;
         }
@@ -306,26 +326,29 @@ impl<T> ChunkClient<T> {
         Ok(true)
     }
 
-    /// Collects the outcomes that are in, oldest first.
+    /// Collects the outcomes that are in, in the order the requests were sent: it stops at the
+    /// oldest request still waiting, so outcomes never overtake one another.
     pub fn poll(&mut self) -> Result<Vec<Outcome<T>>, ShmError> {
         let mut out = Vec::new();
-        let mut still = VecDeque::with_capacity(self.in_flight.len());
-        while let Some((pending, tag)) = self.in_flight.pop_front() {
+        while let Some((pending, _)) = self.in_flight.front() {
             // Read the connection state first: the server drops its side right after
             // replying, so a reply may land between the two reads, never after both.
             let connected = pending.is_connected();
-            match pending.receive().map_err(err("receiving a reply"))? {
-                Some(response) => {
-                    let reply = v1::ShmReply::decode(response.payload()).map_err(|e| {
-                        ShmError(format!("undecodable reply from the memory server: {e}"))
-                    })?;
-                    out.push(Outcome::Replied(tag, reply));
-                }
-                None if !connected => out.push(Outcome::Lost(tag)),
-                None => still.push_back((pending, tag)),
-            }
+            let reply = match pending.receive().map_err(err("receiving a reply"))? {
+                Some(response) => Some(v1::ShmReply::decode(response.payload()).map_err(|e| {
+                    ShmError(format!("undecodable reply from the memory server: {e}"))
+                })?),
+                None if connected => break,
+                None => None,
+            };
+            let Some((_, tag)) = self.in_flight.pop_front() else {
+                break;
+            };
+            out.push(match reply {
+                Some(r) => Outcome::Replied(tag, r),
+                None => Outcome::Lost(tag),
+            });
         }
-        self.in_flight = still;
         Ok(out)
     }
 }
@@ -539,6 +562,59 @@ mod tests {
             assert_eq!(reply.message, format!("chunk {i}"));
             assert_eq!(reply.code, if i == 5 { 3 } else { 0 });
         }
+    }
+
+    /// A busy actor that refills its queue with every reply must not starve one that joins
+    /// later (iceoryx2 hands out requests connection by connection).
+    #[test]
+    fn a_busy_actor_does_not_starve_a_late_one() {
+        let n = names("fair");
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let server = {
+            let (n, stop) = (n.clone(), stop.clone());
+            std::thread::spawn(move || {
+                let s = ChunkServer::open(&n).unwrap();
+                ready_tx.send(()).unwrap();
+                while !stop.load(Ordering::Relaxed) {
+                    s.serve_once(Duration::from_millis(20), |_| {
+                        std::thread::sleep(Duration::from_micros(300));
+                        v1::ShmReply::default()
+                    })
+                    .unwrap();
+                }
+            })
+        };
+        ready_rx.recv().unwrap();
+        let busy = {
+            let (n, stop) = (n.clone(), stop.clone());
+            std::thread::spawn(move || {
+                let mut c: ChunkClient<()> = ChunkClient::open(&n, 8192).unwrap();
+                while !stop.load(Ordering::Relaxed) {
+                    while c.in_flight() < MAX_IN_FLIGHT {
+                        assert!(c.send(&v1::Chunk::default(), ()).unwrap());
+                    }
+                    c.poll().unwrap();
+                }
+            })
+        };
+        std::thread::sleep(Duration::from_millis(200));
+        let mut late: ChunkClient<()> = ChunkClient::open(&n, 8192).unwrap();
+        let t0 = std::time::Instant::now();
+        let mut got = 0;
+        while got < 50 {
+            while late.in_flight() < MAX_IN_FLIGHT {
+                assert!(late.send(&v1::Chunk::default(), ()).unwrap());
+            }
+            got += late.poll().unwrap().len();
+            assert!(
+                t0.elapsed() < Duration::from_secs(20),
+                "the late actor got {got} replies"
+            );
+        }
+        stop.store(true, Ordering::Relaxed);
+        busy.join().unwrap();
+        server.join().unwrap();
     }
 
     #[test]

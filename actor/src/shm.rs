@@ -1,0 +1,314 @@
+//! The actor's same-host side: a [`TrajectorySink`] that pushes chunks to the memory server
+//! over iceoryx2 shared memory, and a parameter subscription over shared memory.
+//!
+//! iceoryx2 ports live on the thread that made them, so each sink owns a sender thread: `push`
+//! hands the chunk over through a bounded buffer (the oldest chunk is dropped, and counted,
+//! when the buffer is full while the memory server is away) and returns at once while the
+//! buffer has room, so acting never waits on the transport. The sender keeps up to
+//! [`MAX_IN_FLIGHT`](hec_proto::shm::MAX_IN_FLIGHT) chunks in flight, re-sends (in order) the
+//! ones a vanished server never answered, and retries with backoff while no server is there.
+
+use crate::{ActorError, LatestParams, TrajectorySink};
+use hec_core::agent::ParamSet;
+use hec_core::trajectory::Chunk;
+use hec_proto::shm::{ChunkClient, Names, Outcome, ParamSubscriber, MAX_IN_FLIGHT};
+use hec_proto::v1 as pb;
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
+use tokio::sync::watch;
+use tonic::Code;
+
+#[derive(Default)]
+struct State {
+    queue: VecDeque<pb::Chunk>,
+    /// A chunk this actor built wrongly (the server said INVALID_ARGUMENT): the next push
+    /// fails with it, as over gRPC.
+    error: Option<String>,
+    closed: bool,
+}
+
+struct Shared {
+    state: Mutex<State>,
+    wake: Condvar,
+}
+
+/// Pushes chunks to a memory server over shared memory.
+pub struct ShmSink {
+    shared: Arc<Shared>,
+    max_buffered: usize,
+    thread: Option<std::thread::JoinHandle<()>>,
+    /// Chunks dropped because the buffer was full while the server was away.
+    pub dropped: Arc<AtomicU64>,
+    /// Chunks acknowledged.
+    pub acked: Arc<AtomicU64>,
+    /// Chunks the server refused as out of order (the rest of an episode a restarted server
+    /// never saw the start of); dropped, never retried.
+    pub rejected: Arc<AtomicU64>,
+}
+
+impl ShmSink {
+    /// A sink into the memory server of `namespace`, for chunks of at most `max_chunk_bytes`
+    /// encoded, buffering at most `max_buffered` chunks.
+    pub fn new(
+        namespace: &str,
+        max_chunk_bytes: usize,
+        max_buffered: usize,
+    ) -> Result<Self, ActorError> {
+        let names = Names::new(namespace).map_err(|e| ActorError::Push(e.to_string()))?;
+        let shared = Arc::new(Shared {
+            state: Mutex::new(State::default()),
+            wake: Condvar::new(),
+        });
+        let (acked, dropped, rejected) = (
+            Arc::new(AtomicU64::new(0)),
+            Arc::new(AtomicU64::new(0)),
+            Arc::new(AtomicU64::new(0)),
+        );
+        let thread = {
+            let sender = Sender {
+                names,
+                max_chunk_bytes,
+                shared: shared.clone(),
+                acked: acked.clone(),
+                rejected: rejected.clone(),
+            };
+            std::thread::Builder::new()
+                .name("hec-shm-sender".into())
+                .spawn(move || sender.run())
+                .map_err(|e| ActorError::Push(format!("spawning the shm sender: {e}")))?
+        };
+        Ok(Self {
+            shared,
+            max_buffered: max_buffered.max(1),
+            thread: Some(thread),
+            dropped,
+            acked,
+            rejected,
+        })
+    }
+
+    fn buffered(&self) -> usize {
+        self.shared.state.lock().map(|s| s.queue.len()).unwrap_or(0)
+    }
+}
+
+impl TrajectorySink for ShmSink {
+    async fn push(&mut self, chunk: Chunk) -> Result<(), ActorError> {
+        {
+            let mut s = self
+                .shared
+                .state
+                .lock()
+                .map_err(|_| ActorError::Push("the shm sender panicked".into()))?;
+            if let Some(e) = s.error.take() {
+                return Err(ActorError::Push(e));
+            }
+            if s.queue.len() >= self.max_buffered {
+                s.queue.pop_front();
+                self.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+            s.queue.push_back(chunk.into());
+        }
+        self.shared.wake.notify_one();
+        // Acting goes on while the buffer has room; only a full buffer waits for the server.
+        let mut backoff = Duration::from_millis(1);
+        while self.buffered() >= self.max_buffered {
+            tokio::time::sleep(backoff).await;
+            backoff = (backoff * 2).min(Duration::from_millis(200));
+        }
+        Ok(())
+    }
+}
+
+impl Drop for ShmSink {
+    /// Gives the sender up to two seconds to deliver what is buffered, then stops it.
+    fn drop(&mut self) {
+        if let Ok(mut s) = self.shared.state.lock() {
+            s.closed = true;
+        }
+        self.shared.wake.notify_one();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+struct Sender {
+    names: Names,
+    max_chunk_bytes: usize,
+    shared: Arc<Shared>,
+    acked: Arc<AtomicU64>,
+    rejected: Arc<AtomicU64>,
+}
+
+impl Sender {
+    fn run(self) {
+        let mut client: Option<ChunkClient<pb::Chunk>> = None;
+        let mut backoff = Duration::from_millis(20);
+        let mut closed_at: Option<Instant> = None;
+        loop {
+            let closed = self.shared.state.lock().map(|s| s.closed).unwrap_or(true);
+            if closed {
+                let since = *closed_at.get_or_insert_with(Instant::now);
+                let idle = self
+                    .shared
+                    .state
+                    .lock()
+                    .map(|s| s.queue.is_empty())
+                    .unwrap_or(true)
+                    && client.as_ref().is_none_or(|c| c.in_flight() == 0);
+                if idle || since.elapsed() > Duration::from_secs(2) {
+                    return;
+                }
+            }
+            if client.is_none() {
+                match ChunkClient::open(&self.names, self.max_chunk_bytes) {
+                    Ok(c) => client = Some(c),
+                    Err(e) => {
+                        tracing::debug!(error = %e, "shm client unavailable");
+                        std::thread::sleep(backoff);
+                        backoff = (backoff * 2).min(Duration::from_secs(2));
+                        continue;
+                    }
+                }
+            }
+            let Some(c) = client.as_mut() else { continue };
+            let mut progressed = false;
+            let mut no_server = false;
+            // Send while there is room in flight.
+            while c.in_flight() < MAX_IN_FLIGHT {
+                let Some(chunk) = self
+                    .shared
+                    .state
+                    .lock()
+                    .ok()
+                    .and_then(|mut s| s.queue.pop_front())
+                else {
+                    break;
+                };
+                match c.send(&chunk, chunk.clone()) {
+                    Ok(true) => progressed = true,
+                    Ok(false) => {
+                        tracing::debug!("no memory server on shared memory yet");
+                        if let Ok(mut s) = self.shared.state.lock() {
+                            s.queue.push_front(chunk);
+                        }
+                        no_server = true;
+                        break;
+                    }
+                    Err(e) => {
+                        self.fail(e.to_string());
+                        progressed = true;
+                    }
+                }
+            }
+            match c.poll() {
+                Ok(outcomes) => {
+                    let mut lost = Vec::new();
+                    for o in outcomes {
+                        progressed = true;
+                        match o {
+                            Outcome::Replied(_, r) if r.code == 0 => {
+                                self.acked.fetch_add(1, Ordering::Relaxed);
+                            }
+                            Outcome::Replied(_, r) if r.code == Code::FailedPrecondition as i32 => {
+                                self.rejected.fetch_add(1, Ordering::Relaxed);
+                                tracing::warn!(status = %r.message, "memory refused a chunk; dropped");
+                            }
+                            Outcome::Replied(chunk, r) if r.code == Code::Unavailable as i32 => {
+                                lost.push(chunk);
+                            }
+                            Outcome::Replied(_, r) => self.fail(r.message),
+                            Outcome::Lost(chunk) => {
+                                tracing::debug!(
+                                    trajectory = chunk.trajectory,
+                                    first_step = chunk.first_step,
+                                    "shm request unanswered; sending again"
+                                );
+                                lost.push(chunk)
+                            }
+                        }
+                    }
+                    if !lost.is_empty() {
+                        // Unanswered: send again, in their order, before anything newer.
+                        if let Ok(mut s) = self.shared.state.lock() {
+                            for chunk in lost.into_iter().rev() {
+                                s.queue.push_front(chunk);
+                            }
+                        }
+                        no_server = true;
+                    }
+                }
+                Err(e) => {
+                    tracing::debug!(error = %e, "shm poll failed; reconnecting");
+                    client = None;
+                    no_server = true;
+                }
+            }
+            if no_server {
+                std::thread::sleep(backoff);
+                backoff = (backoff * 2).min(Duration::from_secs(2));
+                continue;
+            }
+            backoff = Duration::from_millis(20);
+            if !progressed {
+                let in_flight = client.as_ref().map_or(0, |c| c.in_flight());
+                let wait = if in_flight > 0 {
+                    Duration::from_micros(200)
+                } else {
+                    Duration::from_millis(50)
+                };
+                if let Ok(s) = self.shared.state.lock() {
+                    if s.queue.is_empty() && !s.closed {
+                        let _ = self.shared.wake.wait_timeout(s, wait);
+                    }
+                }
+            }
+        }
+    }
+
+    fn fail(&self, message: String) {
+        tracing::error!(%message, "memory refused a chunk as invalid");
+        if let Ok(mut s) = self.shared.state.lock() {
+            s.error = Some(message);
+        }
+    }
+}
+
+/// Subscribes to the learner's parameter snapshots over shared memory in `namespace`, on a
+/// thread of its own that reconnects while no learner publishes.
+pub fn subscribe(namespace: &str) -> Result<LatestParams, ActorError> {
+    let names = Names::new(namespace).map_err(|e| ActorError::Params(e.to_string()))?;
+    let (tx, rx) = watch::channel(Arc::new(ParamSet::default()));
+    std::thread::Builder::new()
+        .name("hec-shm-params".into())
+        .spawn(move || {
+            let mut sub: Option<ParamSubscriber> = None;
+            while !tx.is_closed() {
+                if sub.is_none() {
+                    sub = ParamSubscriber::open(&names)
+                        .map_err(|e| tracing::debug!(error = %e, "shm parameters unavailable"))
+                        .ok();
+                }
+                if let Some(s) = &sub {
+                    match s.latest() {
+                        Ok(Some(p)) => {
+                            if tx.send(Arc::new(ParamSet::from(p))).is_err() {
+                                return;
+                            }
+                        }
+                        Ok(None) => {}
+                        Err(e) => {
+                            tracing::warn!(error = %e, "bad parameter sample; resubscribing");
+                            sub = None;
+                        }
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        })
+        .map_err(|e| ActorError::Params(format!("spawning the shm subscriber: {e}")))?;
+    Ok(LatestParams::new(rx))
+}
