@@ -68,10 +68,10 @@ pub fn learner(
         let (stop_tx, stop_rx) = watch::channel(false);
         let mut server_stop = stop_rx.clone();
         let server = tokio::spawn(
-            tonic::transport::Server::builder()
+            hec_proto::server()
                 .add_service(health)
                 .add_service(ParamsGrpc::new(param_rx).into_server())
-                .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), async move {
+                .serve_with_incoming_shutdown(hec_proto::incoming(listener), async move {
                     let _ = server_stop.changed().await;
                 }),
         );
@@ -389,7 +389,9 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
 
 /// The learner's current parameter version, read over gRPC (for tests and monitoring).
 pub async fn latest_version(params: &str) -> Result<u64> {
-    let mut c = hec_proto::v1::params_client::ParamsClient::connect(params.to_string()).await?;
+    let mut c = hec_proto::v1::params_client::ParamsClient::new(
+        hec_proto::connect(params.to_string()).await?,
+    );
     let p: ParamSet = c
         .get_latest(hec_proto::v1::GetLatestRequest {})
         .await?

@@ -14,8 +14,11 @@
 //! - [`serve`]: `hec memory-server`, the memory as a gRPC process.
 //! - [`query`]: `hec query`, memory contents and stats from the command line over gRPC.
 //! - [`bench`]: `hec bench` measurements written as JSON under `docs/bench/`.
+//! - [`bench_transport`]: `hec bench transport`, our gRPC and shared-memory rates beside
+//!   Reverb's.
 
 pub mod bench;
+pub mod bench_transport;
 pub mod distributed;
 pub mod embedded;
 pub mod experiment;

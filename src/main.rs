@@ -268,6 +268,36 @@ enum BenchCommand {
         #[arg(long, default_value = "docs/bench/encoding.json")]
         out: PathBuf,
     },
+    /// Insert and sample rates over gRPC and shared memory, beside DeepMind Reverb's.
+    Transport {
+        /// Seconds per measurement.
+        #[arg(long, default_value_t = 8.0)]
+        seconds: f64,
+        /// Concurrent writers.
+        #[arg(long, default_value_t = 1)]
+        writers: usize,
+        /// Steps per inserted item.
+        #[arg(long, default_value_t = 100)]
+        item_steps: usize,
+        /// Transitions per sample request.
+        #[arg(long, default_value_t = 256)]
+        batch: usize,
+        /// Observation width.
+        #[arg(long, default_value_t = 30)]
+        obs: usize,
+        /// Action width.
+        #[arg(long, default_value_t = 8)]
+        act: usize,
+        /// A Python with `dm-reverb` installed, to run Reverb's anchor first.
+        #[arg(long)]
+        reverb_python: Option<PathBuf>,
+        /// The Reverb anchor script.
+        #[arg(long, default_value = "bench/peers/reverb_bench.py")]
+        reverb_script: PathBuf,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/transport.json")]
+        out: PathBuf,
+    },
     /// A full re-plan of the memory with OptionEM's target nets, network pass included.
     Replan {
         /// Transitions in the memory.
@@ -397,6 +427,31 @@ fn main() -> Result<()> {
                 out,
             } => {
                 let v = bench::encoding(floats, rounds, &out)?;
+                println!("{}", serde_json::to_string_pretty(&v)?);
+                Ok(())
+            }
+            BenchCommand::Transport {
+                seconds,
+                writers,
+                item_steps,
+                batch,
+                obs,
+                act,
+                reverb_python,
+                reverb_script,
+                out,
+            } => {
+                let v = hec::bench_transport::transport(&hec::bench_transport::TransportArgs {
+                    seconds,
+                    writers,
+                    item_steps,
+                    batch,
+                    obs,
+                    act,
+                    reverb_python,
+                    reverb_script,
+                    out,
+                })?;
                 println!("{}", serde_json::to_string_pretty(&v)?);
                 Ok(())
             }

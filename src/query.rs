@@ -37,10 +37,12 @@ pub fn run(addr: &str, query: Query) -> Result<String> {
         .build()
         .context("building the runtime")?;
     rt.block_on(async {
-        let mut c = MemoryClient::connect(addr.to_string())
-            .await
-            .with_context(|| format!("connecting to {addr}"))?
-            .max_decoding_message_size(hec_proto::MAX_MESSAGE_BYTES);
+        let mut c = MemoryClient::new(
+            hec_proto::connect(addr.to_string())
+                .await
+                .with_context(|| format!("connecting to {addr}"))?,
+        )
+        .max_decoding_message_size(hec_proto::MAX_MESSAGE_BYTES);
         let v = match query {
             Query::Stats => {
                 let s = c.stats(pb::StatsRequest {}).await?.into_inner();

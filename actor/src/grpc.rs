@@ -50,10 +50,11 @@ impl GrpcSink {
 
     async fn client(&mut self) -> Option<&mut MemoryClient<Channel>> {
         if self.client.is_none() {
-            match MemoryClient::connect(self.addr.clone()).await {
+            match hec_proto::connect(self.addr.clone()).await {
                 Ok(c) => {
                     self.client = Some(
-                        c.max_decoding_message_size(MAX_MESSAGE_BYTES)
+                        MemoryClient::new(c)
+                            .max_decoding_message_size(MAX_MESSAGE_BYTES)
                             .max_encoding_message_size(MAX_MESSAGE_BYTES),
                     )
                 }
@@ -133,8 +134,8 @@ impl GrpcParams {
                 if tx.is_closed() {
                     return;
                 }
-                if let Ok(c) = ParamsClient::connect(addr.clone()).await {
-                    let mut c = c.max_decoding_message_size(MAX_MESSAGE_BYTES);
+                if let Ok(c) = hec_proto::connect(addr.clone()).await {
+                    let mut c = ParamsClient::new(c).max_decoding_message_size(MAX_MESSAGE_BYTES);
                     if let Ok(resp) = c
                         .subscribe(pb::SubscribeRequest {
                             // A fresh subscription takes the learner's newest snapshot,

@@ -39,9 +39,7 @@ impl GrpcMemory {
     /// Connects to the memory server at `addr` (e.g. `http://127.0.0.1:50051`), keeping up
     /// to `depth` sampled replies in flight.
     pub async fn connect(addr: String, depth: usize) -> Result<Self, LearnerError> {
-        let client = PbMemoryClient::connect(addr)
-            .await
-            .map_err(memory_err)?
+        let client = PbMemoryClient::new(hec_proto::connect(addr).await.map_err(memory_err)?)
             .max_decoding_message_size(MAX_MESSAGE_BYTES)
             .max_encoding_message_size(MAX_MESSAGE_BYTES);
         Ok(Self {

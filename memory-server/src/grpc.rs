@@ -11,7 +11,7 @@ use std::future::Future;
 use std::pin::Pin;
 use tokio::net::TcpListener;
 use tokio::sync::mpsc;
-use tokio_stream::wrappers::{ReceiverStream, TcpListenerStream};
+use tokio_stream::wrappers::ReceiverStream;
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
@@ -380,10 +380,10 @@ pub async fn serve(
     let memory = MemoryServer::new(MemoryGrpc::new(handle))
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
-    tonic::transport::Server::builder()
+    hec_proto::server()
         .add_service(health)
         .add_service(reflection)
         .add_service(memory)
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+        .serve_with_incoming_shutdown(hec_proto::incoming(listener), shutdown)
         .await
 }

@@ -31,6 +31,36 @@ pub const FILE_DESCRIPTOR_SET: &[u8] =
 /// and full parameter sets must fit (gRPC's default is 4 MiB).
 pub const MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
 
+/// HTTP/2 flow-control windows of every hec connection. h2's default of 64 KiB lets a stream
+/// carry one 30 KB chunk or a 256-transition batch per round trip; these let a stream keep
+/// dozens in flight.
+pub const STREAM_WINDOW: u32 = 4 << 20;
+/// The connection-level window (several streams share it).
+pub const CONNECTION_WINDOW: u32 = 16 << 20;
+
+/// A channel to `addr` with hec's windows and TCP_NODELAY.
+pub async fn connect(addr: String) -> Result<tonic::transport::Channel, tonic::transport::Error> {
+    tonic::transport::Endpoint::from_shared(addr)?
+        .tcp_nodelay(true)
+        .initial_stream_window_size(STREAM_WINDOW)
+        .initial_connection_window_size(CONNECTION_WINDOW)
+        .connect()
+        .await
+}
+
+/// A server builder with hec's windows.
+pub fn server() -> tonic::transport::Server {
+    tonic::transport::Server::builder()
+        .initial_stream_window_size(STREAM_WINDOW)
+        .initial_connection_window_size(CONNECTION_WINDOW)
+}
+
+/// Accepted connections of `listener` with TCP_NODELAY (without it, Nagle's algorithm and
+/// delayed acknowledgements hold small replies for tens of milliseconds).
+pub fn incoming(listener: tokio::net::TcpListener) -> tonic::transport::server::TcpIncoming {
+    tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true))
+}
+
 /// The text of `hec.proto`.
 pub const PROTO: &str = include_str!("../hec.proto");
 

@@ -1,0 +1,342 @@
+//! `hec bench transport`: insert and sample rates of the memory over gRPC and over iceoryx2
+//! shared memory, beside DeepMind Reverb's (its anchor script, run by the same command just
+//! before ours), in transitions per second.
+//!
+//! Our side: one memory service (the real one: validation, trajectory stitching, planning on
+//! insert, the rate limiter opened wide) behind its gRPC server on loopback and its
+//! shared-memory front end, on a runtime of its own; writers and the sampler are clients in
+//! the same process, as Reverb's are processes on the same host. A transition carries
+//! obs f32[obs], next obs f32[obs], action f32[act], reward, option, next option, option mask,
+//! flags and parameter version (Reverb's: obs, action, reward, done, option: we move more bytes
+//! per transition). Items are `item_steps`-step chunks of 1000-step trajectories.
+
+use anyhow::{bail, Context, Result};
+use hec_core::trajectory::{Chunk, OPTION_START, TERMINAL};
+use hec_memory::{MemoryConfig, ServiceConfig};
+use hec_proto::v1::memory_client::MemoryClient;
+use hec_proto::v1::{self as pb};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// Settings of the transport benchmark.
+#[derive(Clone, Debug)]
+pub struct TransportArgs {
+    /// Seconds per measurement.
+    pub seconds: f64,
+    /// Concurrent writers.
+    pub writers: usize,
+    /// Steps per inserted item (chunk).
+    pub item_steps: usize,
+    /// Transitions per sample request.
+    pub batch: usize,
+    /// Observation width.
+    pub obs: usize,
+    /// Action width.
+    pub act: usize,
+    /// Python with `dm-reverb` installed (None: measure us only).
+    pub reverb_python: Option<PathBuf>,
+    /// The Reverb anchor script.
+    pub reverb_script: PathBuf,
+    /// Where the JSON goes.
+    pub out: PathBuf,
+}
+
+const TRAJ_LEN: usize = 1000;
+
+/// The three chunk shapes of a trajectory: its first, a middle and its last chunk.
+fn templates(item_steps: usize, obs: usize, act: usize) -> [pb::Chunk; 3] {
+    let make = |first: bool, last: bool| {
+        let mut c = Chunk::new(0, 0, obs, act);
+        let o: Vec<f32> = (0..obs).map(|i| i as f32 * 0.01).collect();
+        let a: Vec<f32> = (0..act).map(|i| i as f32 * 0.1).collect();
+        for t in 0..item_steps {
+            let flags = if first && t == 0 { OPTION_START } else { 0 }
+                | if last && t + 1 == item_steps {
+                    TERMINAL
+                } else {
+                    0
+                };
+            c.push(&o, 1, &a, 0.5, &o, 1, 0b1111, flags, 0);
+        }
+        pb::Chunk::from(c)
+    };
+    [make(true, false), make(false, false), make(false, true)]
+}
+
+/// The `n`-th chunk a writer sends: trajectory `writer << 40 | n / per_traj`.
+fn nth(t: &[pb::Chunk; 3], writer: usize, n: u64, item_steps: usize) -> pb::Chunk {
+    let per_traj = (TRAJ_LEN / item_steps).max(1) as u64;
+    let k = n % per_traj;
+    let mut c = t[if k == 0 {
+        0
+    } else if k + 1 == per_traj {
+        2
+    } else {
+        1
+    }]
+    .clone();
+    c.trajectory = ((writer as u64 + 1) << 40) | (n / per_traj);
+    c.first_step = (k as usize * item_steps) as u32;
+    c
+}
+
+/// Runs the Reverb anchor and returns its JSON line.
+fn reverb(a: &TransportArgs, python: &PathBuf) -> Result<serde_json::Value> {
+    let out = std::process::Command::new(python)
+        .arg(&a.reverb_script)
+        .args(["--obs", &a.obs.to_string(), "--act", &a.act.to_string()])
+        .args(["--seconds", &a.seconds.to_string()])
+        .args(["--writers", &a.writers.to_string()])
+        .args(["--batch", &a.batch.to_string()])
+        .args(["--item-steps", &a.item_steps.to_string()])
+        .output()
+        .with_context(|| format!("running {}", python.display()))?;
+    if !out.status.success() {
+        bail!(
+            "the Reverb anchor failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .context("the Reverb anchor printed no JSON")?;
+    Ok(serde_json::from_str(line)?)
+}
+
+async fn grpc_writer(
+    addr: String,
+    writer: usize,
+    t: [pb::Chunk; 3],
+    item_steps: usize,
+    seconds: f64,
+) -> Result<(u64, f64)> {
+    let mut c = MemoryClient::new(hec_proto::connect(addr).await?)
+        .max_encoding_message_size(hec_proto::MAX_MESSAGE_BYTES);
+    let (tx, rx) = tokio::sync::mpsc::channel(32);
+    let t0 = Instant::now();
+    let deadline = t0 + Duration::from_secs_f64(seconds);
+    let sender = tokio::spawn(async move {
+        let mut n = 0u64;
+        while Instant::now() < deadline {
+            if tx.send(nth(&t, writer, n, item_steps)).await.is_err() {
+                break;
+            }
+            n += 1;
+        }
+    });
+    let mut acks = c
+        .push(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await?
+        .into_inner();
+    let mut stored = 0u64;
+    while let Some(a) = acks.message().await? {
+        stored += u64::from(a.stored);
+    }
+    sender.await?;
+    Ok((stored, t0.elapsed().as_secs_f64()))
+}
+
+fn shm_writer(
+    ns: String,
+    writer: usize,
+    t: [pb::Chunk; 3],
+    item_steps: usize,
+    obs: usize,
+    act: usize,
+    seconds: f64,
+) -> Result<(u64, f64)> {
+    use hec_proto::shm::{chunk_bytes_bound, ChunkClient, Names, Outcome, MAX_IN_FLIGHT};
+    let mut c: ChunkClient<()> =
+        ChunkClient::open(&Names::new(&ns)?, chunk_bytes_bound(item_steps, obs, act))?;
+    let t0 = Instant::now();
+    let deadline = t0 + Duration::from_secs_f64(seconds);
+    let (mut n, mut stored) = (0u64, 0u64);
+    loop {
+        let sending = Instant::now() < deadline;
+        while sending && c.in_flight() < MAX_IN_FLIGHT {
+            if !c.send(&nth(&t, writer, n, item_steps), ())? {
+                bail!("no memory server on shared memory");
+            }
+            n += 1;
+        }
+        for o in c.poll()? {
+            match o {
+                Outcome::Replied(_, r) if r.code == 0 => {
+                    stored += u64::from(r.ack.map_or(0, |a| a.stored));
+                }
+                Outcome::Replied(_, r) => bail!("shm insert refused: {}", r.message),
+                Outcome::Lost(_) => bail!("the memory server went away"),
+            }
+        }
+        if !sending && c.in_flight() == 0 {
+            return Ok((stored, t0.elapsed().as_secs_f64()));
+        }
+        std::thread::yield_now();
+    }
+}
+
+/// Measures Reverb (when its Python is given), then our gRPC insert, shared-memory insert
+/// and gRPC sample rates; writes the JSON to `a.out`.
+pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
+    if a.writers == 0 || a.item_steps == 0 || a.batch == 0 || a.obs == 0 || a.act == 0 {
+        bail!("--writers, --item-steps, --batch, --obs and --act must be at least 1");
+    }
+    let peer = match &a.reverb_python {
+        Some(py) => Some(reverb(a, py)?),
+        None => None,
+    };
+
+    let server_rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name("bench-memory")
+        .enable_all()
+        .build()?;
+    let client_rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name("bench-client")
+        .enable_all()
+        .build()?;
+    let ns = format!("bench-{}", std::process::id());
+    let service = ServiceConfig {
+        memory: MemoryConfig {
+            capacity: 1_000_000,
+            obs_dim: a.obs,
+            action_dim: a.act,
+            num_options: 4,
+            gamma: 0.99,
+            floor: true,
+            max_chunk: a.item_steps.max(TRAJ_LEN),
+            replan_batch: 8192,
+        },
+        // Wide open: the benchmark measures the transport and the table, not the limiter.
+        ratio: 1e9,
+        min_size: 1,
+        slack: usize::MAX >> 2,
+        seed: 7,
+        queue: 1024,
+    };
+    let (handle, addr, stop, front) = server_rt.block_on(async {
+        let (handle, _task) = hec_memory::spawn(
+            service,
+            Box::new(|_| Err("the benchmark sets no targets".into())),
+        )?;
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let addr = format!("http://{}", listener.local_addr()?);
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        tokio::spawn(hec_memory::grpc::serve(handle.clone(), listener, async {
+            let _ = stopped.await;
+        }));
+        let front = hec_memory::shm::serve(handle.clone(), &ns, tokio::runtime::Handle::current())?;
+        anyhow::Ok((handle, addr, stop, front))
+    })?;
+    let t = templates(a.item_steps, a.obs, a.act);
+
+    // gRPC insert: W writers, each on a Push stream with its acknowledgements.
+    let grpc = client_rt.block_on(async {
+        let mut tasks = Vec::new();
+        for w in 0..a.writers {
+            tasks.push(tokio::spawn(grpc_writer(
+                addr.clone(),
+                w,
+                t.clone(),
+                a.item_steps,
+                a.seconds,
+            )));
+        }
+        let (mut n, mut secs) = (0u64, 0f64);
+        for task in tasks {
+            let (k, s) = task.await??;
+            n += k;
+            secs = secs.max(s);
+        }
+        anyhow::Ok(n as f64 / secs)
+    })?;
+
+    // Shared-memory insert: W writer threads, MAX_IN_FLIGHT chunks in flight each.
+    let shm = {
+        let threads: Vec<_> = (0..a.writers)
+            .map(|w| {
+                let (ns, t, a) = (ns.clone(), t.clone(), a.clone());
+                std::thread::spawn(move || {
+                    shm_writer(ns, a.writers + w, t, a.item_steps, a.obs, a.act, a.seconds)
+                })
+            })
+            .collect();
+        let (mut n, mut secs) = (0u64, 0f64);
+        for th in threads {
+            let (k, s) = th
+                .join()
+                .map_err(|_| anyhow::anyhow!("shm writer panicked"))??;
+            n += k;
+            secs = secs.max(s);
+        }
+        n as f64 / secs
+    };
+
+    // gRPC sample: one sampler asking for `batch` transitions (with R¹, R²) at a time.
+    let sample = client_rt.block_on(async {
+        let mut c = MemoryClient::new(hec_proto::connect(addr.clone()).await?)
+            .max_decoding_message_size(hec_proto::MAX_MESSAGE_BYTES);
+        let t0 = Instant::now();
+        let mut n = 0u64;
+        while t0.elapsed().as_secs_f64() < a.seconds {
+            let r = c
+                .sample(pb::SampleRequest {
+                    batch_size: a.batch as u32,
+                    batches: 1,
+                    ..Default::default()
+                })
+                .await?
+                .into_inner();
+            n += r
+                .batches
+                .iter()
+                .map(|b| b.rewards.len() as u64)
+                .sum::<u64>();
+        }
+        anyhow::Ok(n as f64 / t0.elapsed().as_secs_f64())
+    })?;
+    let size = server_rt.block_on(handle.stats())?.size;
+    let _ = stop.send(());
+    front.stop()?;
+
+    let round = |x: f64| x.round();
+    let mut v = serde_json::json!({
+        "transition": {"obs": a.obs, "act": a.act},
+        "writers": a.writers,
+        "item_steps": a.item_steps,
+        "batch": a.batch,
+        "seconds": a.seconds,
+        "memory_size_after": size,
+        "grpc_insert_per_s": round(grpc),
+        "shm_insert_per_s": round(shm),
+        "sample_per_s": round(sample),
+        "command": format!(
+            "hec bench transport --seconds {} --writers {} --item-steps {} --batch {}{}",
+            a.seconds,
+            a.writers,
+            a.item_steps,
+            a.batch,
+            a.reverb_python
+                .as_ref()
+                .map(|p| format!(" --reverb-python {}", p.display()))
+                .unwrap_or_default()
+        ),
+    });
+    if let Some(p) = peer {
+        let ri = p["insert_transitions_per_s"].as_f64().unwrap_or(f64::NAN);
+        let rs = p["sample_transitions_per_s"].as_f64().unwrap_or(f64::NAN);
+        let ratio = |x: f64, y: f64| ((x / y) * 100.0).round() / 100.0;
+        v["reverb"] = p.clone();
+        v["reverb_insert_per_s"] = serde_json::json!(ri);
+        v["reverb_sample_per_s"] = serde_json::json!(rs);
+        v["grpc_insert_ratio"] = serde_json::json!(ratio(grpc, ri));
+        v["shm_insert_ratio"] = serde_json::json!(ratio(shm, ri));
+        v["sample_ratio"] = serde_json::json!(ratio(sample, rs));
+    }
+    crate::bench::write_json(&a.out, &v)?;
+    Ok(v)
+}
