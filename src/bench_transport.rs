@@ -287,7 +287,6 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
                 .sample(pb::SampleRequest {
                     batch_size: a.batch as u32,
                     batches: 1,
-                    ..Default::default()
                 })
                 .await?
                 .into_inner();
