@@ -1,6 +1,9 @@
 //! `hec bench transport`: insert and sample rates of the memory over gRPC and over iceoryx2
 //! shared memory, beside DeepMind Reverb's (its anchor script, run by the same command just
-//! before ours), in transitions per second.
+//! before ours), in transitions per second. Inserts count from the client's send to the
+//! server's acknowledgement of the stored chunk; samples from the memory to a decoded batch in
+//! the client (`sample_per_s` through `SampleStream`, as the learner pulls; also one unary
+//! `Sample` after another).
 //!
 //! Our side: one memory service (the real one: validation, trajectory stitching, planning on
 //! insert, the rate limiter opened wide) behind its gRPC server on loopback and its
@@ -174,7 +177,7 @@ fn shm_writer(
         if !sending && c.in_flight() == 0 {
             return Ok((stored, t0.elapsed().as_secs_f64()));
         }
-        std::thread::yield_now();
+        std::thread::sleep(Duration::from_micros(50));
     }
 }
 
@@ -276,27 +279,37 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
         n as f64 / secs
     };
 
-    // gRPC sample: one sampler asking for `batch` transitions (with R¹, R²) at a time.
-    let sample = client_rt.block_on(async {
+    // gRPC sample, the learner's way: one SampleStream of `batch`-transition batches (with
+    // R¹, R²), the server sampling ahead while the client decodes; and, for reference, one
+    // unary Sample after another.
+    let (sample, sample_unary) = client_rt.block_on(async {
         let mut c = MemoryClient::new(hec_proto::connect(addr.clone()).await?)
             .max_decoding_message_size(hec_proto::MAX_MESSAGE_BYTES);
+        let req = pb::SampleRequest {
+            batch_size: a.batch as u32,
+            batches: 1,
+        };
+        let count = |r: &pb::SampleReply| {
+            r.batches
+                .iter()
+                .map(|b| b.rewards.len() as u64)
+                .sum::<u64>()
+        };
+        let mut stream = c.sample_stream(req).await?.into_inner();
         let t0 = Instant::now();
         let mut n = 0u64;
         while t0.elapsed().as_secs_f64() < a.seconds {
-            let r = c
-                .sample(pb::SampleRequest {
-                    batch_size: a.batch as u32,
-                    batches: 1,
-                })
-                .await?
-                .into_inner();
-            n += r
-                .batches
-                .iter()
-                .map(|b| b.rewards.len() as u64)
-                .sum::<u64>();
+            let r = stream.message().await?.context("the sample stream ended")?;
+            n += count(&r);
         }
-        anyhow::Ok(n as f64 / t0.elapsed().as_secs_f64())
+        let streamed = n as f64 / t0.elapsed().as_secs_f64();
+        drop(stream);
+        let t0 = Instant::now();
+        let mut n = 0u64;
+        while t0.elapsed().as_secs_f64() < a.seconds {
+            n += count(&c.sample(req).await?.into_inner());
+        }
+        anyhow::Ok((streamed, n as f64 / t0.elapsed().as_secs_f64()))
     })?;
     let size = server_rt.block_on(handle.stats())?.size;
     let _ = stop.send(());
@@ -313,6 +326,7 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
         "grpc_insert_per_s": round(grpc),
         "shm_insert_per_s": round(shm),
         "sample_per_s": round(sample),
+        "sample_unary_per_s": round(sample_unary),
         "command": format!(
             "hec bench transport --seconds {} --writers {} --item-steps {} --batch {}{}",
             a.seconds,

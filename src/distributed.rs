@@ -234,6 +234,9 @@ pub struct ActorArgs {
     pub episodes: Option<usize>,
     /// Serve Prometheus metrics here.
     pub metrics: Option<SocketAddr>,
+    /// Write every finished episode here (the embedded mode's metrics CSV, one file per
+    /// environment loop: `<stem>-<env index>.csv` when `envs` > 1).
+    pub episodes_csv: Option<PathBuf>,
 }
 
 /// Runs `args.envs` environment loops until they finish their episodes or a signal arrives.
@@ -343,9 +346,34 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
                     map_last_episodes: 0,
                 };
                 let (tx, mut rx) = mpsc::unbounded_channel();
+                let mut csv = match &args.episodes_csv {
+                    Some(path) => {
+                        let path = if args.envs > 1 {
+                            path.with_file_name(format!(
+                                "{}-{i}.csv",
+                                path.file_stem().and_then(|s| s.to_str()).unwrap_or("episodes")
+                            ))
+                        } else {
+                            path.clone()
+                        };
+                        let mut f = std::io::BufWriter::new(
+                            std::fs::File::create(&path)
+                                .with_context(|| format!("creating {}", path.display()))?,
+                        );
+                        use std::io::Write as _;
+                        writeln!(f, "{}", crate::embedded::csv_header(cfg.num_options()))?;
+                        Some(f)
+                    }
+                    None => None,
+                };
                 let logger = tokio::spawn(async move {
                     while let Some(r) = rx.recv().await {
                         let r: hec_actor::EpisodeReport = r;
+                        if let Some(f) = csv.as_mut() {
+                            use std::io::Write as _;
+                            let _ = writeln!(f, "{}", crate::embedded::csv_row(&r));
+                            let _ = f.flush();
+                        }
                         steps.fetch_add(r.steps as u64, Ordering::Relaxed);
                         version.store(r.version, Ordering::Relaxed);
                         if r.episode % 20 == 0 {

@@ -133,6 +133,9 @@ struct ActorCliArgs {
     /// The iceoryx2 namespace shared with the memory server and the learner.
     #[arg(long, default_value = "default")]
     shm_namespace: String,
+    /// Write every finished episode to this CSV (the columns of `hec train`'s metrics.csv).
+    #[arg(long)]
+    episodes_csv: Option<PathBuf>,
     /// Environments in this process.
     #[arg(long, default_value_t = 1)]
     envs: usize,
@@ -380,6 +383,7 @@ fn main() -> Result<()> {
                     memory: args.memory,
                     params: args.params,
                     shm_namespace: args.shm_namespace,
+                    episodes_csv: args.episodes_csv,
                     envs: args.envs,
                     actor_id: args.id,
                     episodes: args.episodes,

@@ -45,7 +45,23 @@ pub fn memory_server(
             .await
             .with_context(|| format!("binding {listen}"))?;
         tracing::info!(addr = %listener.local_addr()?, capacity = cfg.train.memory_capacity, "memory server listening");
-        hec_memory::grpc::serve(handle, listener, shutdown_signal()).await?;
+        // Graceful shutdown waits for open calls; an insert the rate limiter holds back (no
+        // learner sampling any more) would wait for ever, so it gets two seconds.
+        let (signalled_tx, signalled) = tokio::sync::oneshot::channel::<()>();
+        let server = hec_memory::grpc::serve(handle, listener, async move {
+            shutdown_signal().await;
+            let _ = signalled_tx.send(());
+        });
+        tokio::select! {
+            r = server => r?,
+            _ = async {
+                if signalled.await.is_ok() {
+                    tokio::time::sleep(std::time::Duration::from_secs(2)).await;
+                } else {
+                    std::future::pending::<()>().await;
+                }
+            } => tracing::warn!("calls still open after two seconds; stopping anyway"),
+        }
         if let Some(shm) = shm {
             shm.stop()?;
         }

@@ -140,6 +140,31 @@ impl MemoryHandle {
             .await??)
     }
 
+    /// Stores chunks in order, queueing them all before waiting for the first acknowledgement
+    /// (one round trip to the service for the lot); one result per chunk.
+    pub async fn insert_all(&self, chunks: Vec<Chunk>) -> Vec<Result<InsertAck, RequestError>> {
+        let mut pending = Vec::with_capacity(chunks.len());
+        for chunk in chunks {
+            let (reply, rx) = oneshot::channel();
+            let sent = self.tx.send(Command::Insert {
+                chunk: Box::new(chunk),
+                reply,
+            });
+            pending.push(sent.await.ok().map(|_| rx));
+        }
+        let mut out = Vec::with_capacity(pending.len());
+        for rx in pending {
+            out.push(match rx {
+                Some(rx) => match rx.await {
+                    Ok(r) => r.map_err(RequestError::from),
+                    Err(_) => Err(Stopped.into()),
+                },
+                None => Err(Stopped.into()),
+            });
+        }
+        out
+    }
+
     /// `batches` uniform batches of `n` transitions (waits for the rate limiter).
     pub async fn sample(&self, n: usize, batches: usize) -> Result<Vec<Batch>, Stopped> {
         self.call(|reply| Command::Sample { n, batches, reply })

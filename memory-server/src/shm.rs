@@ -27,13 +27,23 @@ pub struct ShmFrontEnd {
     /// Its counters.
     pub counters: Arc<ShmCounters>,
     stop: Arc<AtomicBool>,
+    done: std::sync::mpsc::Receiver<()>,
     thread: Option<std::thread::JoinHandle<Result<(), ShmError>>>,
 }
 
 impl ShmFrontEnd {
-    /// Stops the thread and returns how it ended.
+    /// Stops the thread and returns how it ended. A thread held inside an insert (the rate
+    /// limiter holds inserts back while no learner samples) is given a second, then left to
+    /// end with the process: that chunk was never acknowledged.
     pub fn stop(mut self) -> Result<(), ShmError> {
         self.stop.store(true, Ordering::Relaxed);
+        match self.done.recv_timeout(Duration::from_secs(1)) {
+            Ok(()) | Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {}
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                tracing::warn!("the shared-memory thread is held inside an insert; leaving it");
+                return Ok(());
+            }
+        }
         match self.thread.take().map(|t| t.join()) {
             Some(Ok(r)) => r,
             Some(Err(_)) => Err(ShmError("the shared-memory thread panicked".into())),
@@ -48,24 +58,43 @@ impl Drop for ShmFrontEnd {
     }
 }
 
-/// Answers one request: decode, insert through the handle, reply with the gRPC status.
+/// Answers one round of requests: decode each, insert the decodable ones through the handle
+/// in one pipelined batch (order kept), reply with the gRPC status of each.
 fn answer(
     handle: &MemoryHandle,
     rt: &tokio::runtime::Handle,
-    bytes: &[u8],
+    round: &[&[u8]],
     counters: &ShmCounters,
-) -> pb::ShmReply {
-    counters.requests.fetch_add(1, Ordering::Relaxed);
-    let reply = match pb::Chunk::decode(bytes) {
-        Err(e) => pb::ShmReply {
-            code: tonic::Code::InvalidArgument as i32,
-            message: format!("undecodable hec.v1.Chunk ({} bytes): {e}", bytes.len()),
-            ack: None,
-        },
-        Ok(chunk) => {
-            let (traj, first) = (chunk.trajectory, chunk.first_step);
-            match rt.block_on(handle.insert(chunk.into())) {
-                Ok(a) => pb::ShmReply {
+) -> Vec<pb::ShmReply> {
+    counters
+        .requests
+        .fetch_add(round.len() as u64, Ordering::Relaxed);
+    let mut chunks = Vec::with_capacity(round.len());
+    let slots: Vec<Result<(u64, u32), String>> = round
+        .iter()
+        .map(|bytes| match pb::Chunk::decode(*bytes) {
+            Ok(c) => {
+                let head = (c.trajectory, c.first_step);
+                chunks.push(c.into());
+                Ok(head)
+            }
+            Err(e) => Err(format!(
+                "undecodable hec.v1.Chunk ({} bytes): {e}",
+                bytes.len()
+            )),
+        })
+        .collect();
+    let mut results = rt.block_on(handle.insert_all(chunks)).into_iter();
+    let replies: Vec<pb::ShmReply> = slots
+        .into_iter()
+        .map(|slot| match slot {
+            Err(message) => pb::ShmReply {
+                code: tonic::Code::InvalidArgument as i32,
+                message,
+                ack: None,
+            },
+            Ok((traj, first)) => match results.next() {
+                Some(Ok(a)) => pb::ShmReply {
                     code: 0,
                     message: String::new(),
                     ack: Some(pb::PushAck {
@@ -75,7 +104,7 @@ fn answer(
                         size: a.size as u64,
                     }),
                 },
-                Err(e) => {
+                Some(Err(e)) => {
                     let s = status_of(e);
                     pb::ShmReply {
                         code: s.code() as i32,
@@ -83,16 +112,23 @@ fn answer(
                         ack: None,
                     }
                 }
-            }
+                None => pb::ShmReply {
+                    code: tonic::Code::Internal as i32,
+                    message: "the memory returned fewer results than chunks".into(),
+                    ack: None,
+                },
+            },
+        })
+        .collect();
+    for r in &replies {
+        if r.code == 0 {
+            counters.stored.fetch_add(1, Ordering::Relaxed);
+        } else {
+            counters.rejected.fetch_add(1, Ordering::Relaxed);
+            tracing::warn!(code = r.code, message = %r.message, "shm chunk refused");
         }
-    };
-    if reply.code == 0 {
-        counters.stored.fetch_add(1, Ordering::Relaxed);
-    } else {
-        counters.rejected.fetch_add(1, Ordering::Relaxed);
-        tracing::warn!(code = reply.code, message = %reply.message, "shm chunk refused");
     }
-    reply
+    replies
 }
 
 /// Starts serving chunks over shared memory in `namespace`, on a thread of its own, inserting
@@ -106,6 +142,7 @@ pub fn serve(
     let counters = Arc::new(ShmCounters::default());
     let stop = Arc::new(AtomicBool::new(false));
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let (done_tx, done) = std::sync::mpsc::channel();
     let thread = {
         let (counters, stop) = (counters.clone(), stop.clone());
         std::thread::Builder::new()
@@ -122,12 +159,16 @@ pub fn serve(
                     }
                 };
                 tracing::info!(service = %names.chunks, "memory serving chunks over shared memory");
-                while !stop.load(Ordering::Relaxed) {
-                    server.serve_once(Duration::from_millis(100), |bytes| {
-                        answer(&handle, &rt, bytes, &counters)
-                    })?;
-                }
-                Ok(())
+                let result = (|| {
+                    while !stop.load(Ordering::Relaxed) {
+                        server.serve_once(Duration::from_millis(100), |round| {
+                            answer(&handle, &rt, round, &counters)
+                        })?;
+                    }
+                    Ok(())
+                })();
+                let _ = done_tx.send(());
+                result
             })
             .map_err(|e| ShmError(format!("spawning the shared-memory thread: {e}")))?
     };
@@ -135,6 +176,7 @@ pub fn serve(
         Ok(Ok(())) => Ok(ShmFrontEnd {
             counters,
             stop,
+            done,
             thread: Some(thread),
         }),
         Ok(Err(e)) => Err(e),

@@ -27,7 +27,7 @@ use std::collections::VecDeque;
 use std::time::Duration;
 
 /// Chunks in flight per actor sender before it waits for replies.
-pub const MAX_IN_FLIGHT: usize = 8;
+pub const MAX_IN_FLIGHT: usize = 16;
 /// Actor senders (one per environment) that may connect to one memory server.
 pub const MAX_CLIENTS: usize = 64;
 /// Parameter subscribers (one per shm environment loop) per learner.
@@ -180,19 +180,15 @@ impl ChunkServer {
         })
     }
 
-    /// Waits up to `timeout` for a wake-up (returns early when one arrives), then answers every
-    /// pending request with `handle(request bytes)`, in arrival order per actor. Returns the
-    /// number of requests answered.
+    /// Waits up to `timeout` for a wake-up (returns early when one arrives), then takes every
+    /// pending request and answers them with `handle(all request payloads)`, which returns one
+    /// reply per request, in order. Returns the number of requests answered.
     pub fn serve_once(
         &self,
         timeout: Duration,
-        mut handle: impl FnMut(&[u8]) -> v1::ShmReply,
+        mut handle: impl FnMut(&[&[u8]]) -> Vec<v1::ShmReply>,
     ) -> Result<usize, ShmError> {
-        if !self
-            .server
-            .has_requests()
-            .map_err(err("polling requests"))?
-        {
+        if !self.server.has_requests().map_err(err("polling requests"))? {
             let guard = self
                 .waitset
                 .attach_notification(&self.listener)
@@ -218,9 +214,19 @@ impl ChunkServer {
                 Err(e) => return Err(err("receiving a request")(e)),
             }
         }
-        let mut answered = 0;
-        for request in round {
-            let mut reply = handle(request.payload());
+        if round.is_empty() {
+            return Ok(0);
+        }
+        let payloads: Vec<&[u8]> = round.iter().map(|r| r.payload()).collect();
+        let replies = handle(&payloads);
+        if replies.len() != round.len() {
+            return Err(ShmError(format!(
+                "{} replies for {} requests",
+                replies.len(),
+                round.len()
+            )));
+        }
+        for (request, mut reply) in round.iter().zip(replies) {
             if reply.encoded_len() > MAX_REPLY_BYTES {
                 let mut cut = MAX_REPLY_BYTES / 2;
                 while !reply.message.is_char_boundary(cut) {
@@ -239,9 +245,8 @@ impl ChunkServer {
                 }
                 Err(e) => tracing::warn!(error = ?e, "no shared memory for an shm reply"),
             }
-            answered += 1;
         }
-        Ok(answered)
+        Ok(round.len())
     }
 }
 
@@ -517,14 +522,19 @@ mod tests {
                 ready_tx.send(()).unwrap();
                 let mut seen = Vec::new();
                 while !stop.load(Ordering::Relaxed) {
-                    s.serve_once(Duration::from_millis(20), |bytes| {
-                        let c = v1::Chunk::decode(bytes).unwrap();
-                        seen.push(c.first_step);
-                        v1::ShmReply {
-                            code: if c.trajectory == 7 { 3 } else { 0 },
-                            message: format!("chunk {}", c.first_step),
-                            ack: None,
-                        }
+                    s.serve_once(Duration::from_millis(20), |round| {
+                        round
+                            .iter()
+                            .map(|bytes| {
+                                let c = v1::Chunk::decode(*bytes).unwrap();
+                                seen.push(c.first_step);
+                                v1::ShmReply {
+                                    code: if c.trajectory == 7 { 3 } else { 0 },
+                                    message: format!("chunk {}", c.first_step),
+                                    ack: None,
+                                }
+                            })
+                            .collect()
                     })
                     .unwrap();
                 }
@@ -577,9 +587,9 @@ mod tests {
                 let s = ChunkServer::open(&n).unwrap();
                 ready_tx.send(()).unwrap();
                 while !stop.load(Ordering::Relaxed) {
-                    s.serve_once(Duration::from_millis(20), |_| {
-                        std::thread::sleep(Duration::from_micros(300));
-                        v1::ShmReply::default()
+                    s.serve_once(Duration::from_millis(20), |round| {
+                        std::thread::sleep(Duration::from_micros(300) * round.len() as u32);
+                        vec![v1::ShmReply::default(); round.len()]
                     })
                     .unwrap();
                 }
