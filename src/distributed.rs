@@ -351,7 +351,9 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
                         let path = if args.envs > 1 {
                             path.with_file_name(format!(
                                 "{}-{i}.csv",
-                                path.file_stem().and_then(|s| s.to_str()).unwrap_or("episodes")
+                                path.file_stem()
+                                    .and_then(|s| s.to_str())
+                                    .unwrap_or("episodes")
                             ))
                         } else {
                             path.clone()
@@ -420,10 +422,9 @@ pub async fn latest_version(params: &str) -> Result<u64> {
     let mut c = hec_proto::v1::params_client::ParamsClient::new(
         hec_proto::connect(params.to_string()).await?,
     );
-    let p: ParamSet = c
+    let p = c
         .get_latest(hec_proto::v1::GetLatestRequest {})
         .await?
-        .into_inner()
-        .into();
+        .into_inner();
     Ok(p.version)
 }

@@ -59,7 +59,7 @@ pub fn run(addr: &str, query: Query) -> Result<String> {
                     .get_trajectory(pb::GetTrajectoryRequest { id })
                     .await?
                     .into_inner();
-                let steps = t.steps.unwrap_or_default();
+                let steps = hec_core::trajectory::Chunk::try_from(t.steps.unwrap_or_default())?;
                 serde_json::json!({
                     "id": steps.trajectory, "first_step": steps.first_step,
                     "obs_dim": steps.obs_dim, "action_dim": steps.action_dim,

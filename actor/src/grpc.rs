@@ -148,7 +148,14 @@ impl GrpcParams {
                         backoff = Duration::from_millis(50);
                         let mut stream = resp.into_inner();
                         while let Ok(Some(p)) = stream.message().await {
-                            if tx.send(Arc::new(ParamSet::from(p))).is_err() {
+                            let p = match ParamSet::try_from(p) {
+                                Ok(p) => p,
+                                Err(e) => {
+                                    tracing::warn!(error = %e, "malformed parameters; skipped");
+                                    continue;
+                                }
+                            };
+                            if tx.send(Arc::new(p)).is_err() {
                                 return;
                             }
                         }

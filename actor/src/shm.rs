@@ -294,11 +294,14 @@ pub fn subscribe(namespace: &str) -> Result<LatestParams, ActorError> {
                 }
                 if let Some(s) = &sub {
                     match s.latest() {
-                        Ok(Some(p)) => {
-                            if tx.send(Arc::new(ParamSet::from(p))).is_err() {
-                                return;
+                        Ok(Some(p)) => match ParamSet::try_from(p) {
+                            Ok(p) => {
+                                if tx.send(Arc::new(p)).is_err() {
+                                    return;
+                                }
                             }
-                        }
+                            Err(e) => tracing::warn!(error = %e, "malformed parameters; skipped"),
+                        },
                         Ok(None) => {}
                         Err(e) => {
                             tracing::warn!(error = %e, "bad parameter sample; resubscribing");

@@ -63,7 +63,12 @@ impl GrpcMemory {
         tokio::spawn(async move {
             loop {
                 let item = match stream.message().await {
-                    Ok(Some(reply)) => Ok(reply.batches.into_iter().map(Batch::from).collect()),
+                    Ok(Some(reply)) => reply
+                        .batches
+                        .into_iter()
+                        .map(Batch::try_from)
+                        .collect::<Result<Vec<_>, _>>()
+                        .map_err(|e| Status::internal(format!("malformed batch: {e}"))),
                     Ok(None) => Err(Status::unavailable("sample stream ended")),
                     Err(s) => Err(s),
                 };
@@ -105,7 +110,7 @@ impl MemoryClient for GrpcMemory {
             .await
             .map_err(memory_err)?
             .into_inner();
-        Ok(b.into())
+        Batch::try_from(b).map_err(|e| LearnerError::Memory(format!("malformed batch: {e}")))
     }
 
     async fn set_targets(&self, params: ParamSet) -> Result<(), LearnerError> {

@@ -5,6 +5,8 @@
 
 use crate::service::{MemoryHandle, RequestError};
 use crate::MemoryError;
+use hec_core::agent::ParamSet;
+use hec_core::trajectory::Chunk;
 use hec_proto::v1::memory_server::{Memory, MemoryServer};
 use hec_proto::v1::{self as pb};
 use std::future::Future;
@@ -106,9 +108,12 @@ impl Memory for MemoryGrpc {
                     }
                 };
                 let (traj, first) = (chunk.trajectory, chunk.first_step);
-                let reply = match handle.insert(chunk.into()).await {
-                    Ok(a) => Ok(ack(traj, first, a.stored, a.size)),
-                    Err(e) => Err(status_of(e)),
+                let reply = match Chunk::try_from(chunk) {
+                    Err(e) => Err(Status::invalid_argument(e.0)),
+                    Ok(chunk) => match handle.insert(chunk).await {
+                        Ok(a) => Ok(ack(traj, first, a.stored, a.size)),
+                        Err(e) => Err(status_of(e)),
+                    },
                 };
                 let failed = reply.is_err();
                 if tx.send(reply).await.is_err() || failed {
@@ -122,7 +127,8 @@ impl Memory for MemoryGrpc {
     async fn insert(&self, request: Request<pb::Chunk>) -> Result<Response<pb::PushAck>, Status> {
         let chunk = request.into_inner();
         let (traj, first) = (chunk.trajectory, chunk.first_step);
-        let a = self.handle.insert(chunk.into()).await.map_err(status_of)?;
+        let chunk = Chunk::try_from(chunk).map_err(|e| Status::invalid_argument(e.0))?;
+        let a = self.handle.insert(chunk).await.map_err(status_of)?;
         Ok(Response::new(ack(traj, first, a.stored, a.size)))
     }
 
@@ -185,7 +191,8 @@ impl Memory for MemoryGrpc {
         &self,
         request: Request<pb::ParamSet>,
     ) -> Result<Response<pb::ReplanReply>, Status> {
-        let params = request.into_inner().into();
+        let params =
+            ParamSet::try_from(request.into_inner()).map_err(|e| Status::invalid_argument(e.0))?;
         let s = self.handle.set_targets(params).await.map_err(status_of)?;
         Ok(Response::new(pb::ReplanReply {
             transitions: s.transitions as u64,

@@ -75,7 +75,7 @@ fn answer(
         .map(|bytes| match pb::Chunk::decode(*bytes) {
             Ok(c) => {
                 let head = (c.trajectory, c.first_step);
-                chunks.push(c.into());
+                chunks.push(hec_core::trajectory::Chunk::try_from(c).map_err(|e| e.0)?);
                 Ok(head)
             }
             Err(e) => Err(format!(

@@ -157,8 +157,8 @@ async fn pushed_trajectories_read_back_and_bad_chunks_change_nothing() {
         .expect("get")
         .into_inner();
     assert_eq!(
-        Chunk::from(t.steps.clone().expect("steps")),
-        Chunk::from(chunks[1].clone())
+        Chunk::try_from(t.steps.clone().expect("steps")).expect("well-formed"),
+        Chunk::try_from(chunks[1].clone()).expect("well-formed")
     );
     assert_eq!(t.r1.len(), 7);
     assert!(t.finished);
@@ -181,9 +181,12 @@ async fn pushed_trajectories_read_back_and_bad_chunks_change_nothing() {
     assert_eq!(before.trajectories, 3);
 
     let mut bad: Vec<(pb::Chunk, Code, &str)> = Vec::new();
-    let mut nan = pb::Chunk::from(episode(10, 3, 4, 1.0));
+    let mut nan = episode(10, 3, 4, 1.0);
     nan.rewards[1] = f32::NAN;
-    bad.push((nan, Code::InvalidArgument, "reward"));
+    bad.push((nan.into(), Code::InvalidArgument, "reward"));
+    let mut ragged = pb::Chunk::from(episode(15, 3, 4, 1.0));
+    ragged.next_obs.pop();
+    bad.push((ragged, Code::InvalidArgument, "next_obs"));
     let mut dims = pb::Chunk::from(episode(11, 3, 4, 1.0));
     dims.obs_dim = 5;
     bad.push((dims, Code::InvalidArgument, "obs"));
@@ -225,8 +228,9 @@ async fn pushed_trajectories_read_back_and_bad_chunks_change_nothing() {
         );
     }
     // On the stream a bad chunk ends it with its status; what came before it is stored.
-    let mut nan = pb::Chunk::from(episode(21, 3, 4, 1.0));
+    let mut nan = episode(21, 3, 4, 1.0);
     nan.obs[0] = f32::INFINITY;
+    let nan = pb::Chunk::from(nan);
     let mut acks = c
         .push(tokio_stream::iter(vec![episode(20, 2, 4, 0.0).into(), nan]))
         .await
@@ -325,8 +329,9 @@ async fn pushed_trajectories_read_back_and_bad_chunks_change_nothing() {
         .expect("sample")
         .into_inner();
     assert_eq!(s.batches.len(), 2);
-    assert_eq!(s.batches[0].r1.len(), 16);
-    assert_eq!(s.batches[0].obs.len(), 16 * 4);
+    let b = hec_core::trajectory::Batch::try_from(s.batches[0].clone()).expect("well-formed");
+    assert_eq!(b.r1.len(), 16);
+    assert_eq!(b.obs.len(), 16 * 4);
     let e = c
         .sample(pb::SampleRequest {
             batch_size: 0,
@@ -353,5 +358,5 @@ async fn chunks_above_grpc_default_limit_are_accepted() {
         .await
         .expect("large sample")
         .into_inner();
-    assert_eq!(s.batches[0].obs.len(), 1000 * 1200);
+    assert_eq!(s.batches[0].obs.len(), 1000 * 1200 * 4);
 }

@@ -64,6 +64,33 @@ pub fn incoming(listener: tokio::net::TcpListener) -> tonic::transport::server::
 /// The text of `hec.proto`.
 pub const PROTO: &str = include_str!("../hec.proto");
 
+/// A wire message that does not map onto the core types.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[error("{0}")]
+pub struct WireError(pub String);
+
+/// Little-endian f32 bytes of `v` (the form of every float tensor in `hec.proto`).
+pub fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(v.len() * 4);
+    for x in v {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+    out
+}
+
+/// The floats of a little-endian f32 `bytes` field named `field`.
+pub fn f32s(b: &[u8], field: &str) -> Result<Vec<f32>, WireError> {
+    if !b.len().is_multiple_of(4) {
+        return Err(WireError(format!(
+            "field `{field}` holds {} bytes, not a whole number of little-endian f32s",
+            b.len()
+        )));
+    }
+    Ok(b.chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect())
+}
+
 impl From<Chunk> for v1::Chunk {
     fn from(c: Chunk) -> Self {
         Self {
@@ -71,10 +98,10 @@ impl From<Chunk> for v1::Chunk {
             first_step: c.first_step,
             obs_dim: c.obs_dim as u32,
             action_dim: c.action_dim as u32,
-            obs: c.obs,
-            actions: c.actions,
-            rewards: c.rewards,
-            next_obs: c.next_obs,
+            obs: f32_bytes(&c.obs),
+            actions: f32_bytes(&c.actions),
+            rewards: f32_bytes(&c.rewards),
+            next_obs: f32_bytes(&c.next_obs),
             options: c.options,
             next_options: c.next_options,
             next_masks: c.next_masks,
@@ -84,23 +111,24 @@ impl From<Chunk> for v1::Chunk {
     }
 }
 
-impl From<v1::Chunk> for Chunk {
-    fn from(c: v1::Chunk) -> Self {
-        Self {
+impl TryFrom<v1::Chunk> for Chunk {
+    type Error = WireError;
+    fn try_from(c: v1::Chunk) -> Result<Self, WireError> {
+        Ok(Self {
             trajectory: c.trajectory,
             first_step: c.first_step,
             obs_dim: c.obs_dim as usize,
             action_dim: c.action_dim as usize,
-            obs: c.obs,
-            actions: c.actions,
-            rewards: c.rewards,
-            next_obs: c.next_obs,
+            obs: f32s(&c.obs, "obs")?,
+            actions: f32s(&c.actions, "actions")?,
+            rewards: f32s(&c.rewards, "rewards")?,
+            next_obs: f32s(&c.next_obs, "next_obs")?,
             options: c.options,
             next_options: c.next_options,
             next_masks: c.next_masks,
             flags: c.flags,
             versions: c.versions,
-        }
+        })
     }
 }
 
@@ -109,38 +137,39 @@ impl From<Batch> for v1::Batch {
         Self {
             obs_dim: b.obs_dim as u32,
             action_dim: b.action_dim as u32,
-            obs: b.obs,
-            actions: b.actions,
-            rewards: b.rewards,
-            next_obs: b.next_obs,
+            obs: f32_bytes(&b.obs),
+            actions: f32_bytes(&b.actions),
+            rewards: f32_bytes(&b.rewards),
+            next_obs: f32_bytes(&b.next_obs),
             options: b.options,
             next_options: b.next_options,
             next_masks: b.next_masks,
             flags: b.flags,
-            r1: b.r1,
-            r2: b.r2,
+            r1: f32_bytes(&b.r1),
+            r2: f32_bytes(&b.r2),
             planned_with: b.planned_with,
         }
     }
 }
 
-impl From<v1::Batch> for Batch {
-    fn from(b: v1::Batch) -> Self {
-        Self {
+impl TryFrom<v1::Batch> for Batch {
+    type Error = WireError;
+    fn try_from(b: v1::Batch) -> Result<Self, WireError> {
+        Ok(Self {
             obs_dim: b.obs_dim as usize,
             action_dim: b.action_dim as usize,
-            obs: b.obs,
-            actions: b.actions,
-            rewards: b.rewards,
-            next_obs: b.next_obs,
+            obs: f32s(&b.obs, "obs")?,
+            actions: f32s(&b.actions, "actions")?,
+            rewards: f32s(&b.rewards, "rewards")?,
+            next_obs: f32s(&b.next_obs, "next_obs")?,
             options: b.options,
             next_options: b.next_options,
             next_masks: b.next_masks,
             flags: b.flags,
-            r1: b.r1,
-            r2: b.r2,
+            r1: f32s(&b.r1, "r1")?,
+            r2: f32s(&b.r2, "r2")?,
             planned_with: b.planned_with,
-        }
+        })
     }
 }
 
@@ -153,26 +182,30 @@ impl From<ParamSet> for v1::ParamSet {
                 .into_iter()
                 .map(|n| v1::NamedParams {
                     name: n.name,
-                    params: n.params,
+                    params: f32_bytes(&n.params),
                 })
                 .collect(),
         }
     }
 }
 
-impl From<v1::ParamSet> for ParamSet {
-    fn from(p: v1::ParamSet) -> Self {
-        Self {
+impl TryFrom<v1::ParamSet> for ParamSet {
+    type Error = WireError;
+    fn try_from(p: v1::ParamSet) -> Result<Self, WireError> {
+        Ok(Self {
             version: p.version,
             nets: p
                 .nets
                 .into_iter()
-                .map(|n| NamedParams {
-                    name: n.name,
-                    params: n.params,
+                .map(|n| {
+                    let params = f32s(&n.params, &format!("nets[{}].params", n.name))?;
+                    Ok(NamedParams {
+                        name: n.name,
+                        params,
+                    })
                 })
-                .collect(),
-        }
+                .collect::<Result<_, WireError>>()?,
+        })
     }
 }
 
@@ -181,6 +214,25 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
     use prost::Message;
+
+    #[test]
+    fn a_ragged_float_field_is_refused_by_name() {
+        let mut wire: v1::Chunk = Chunk::new(1, 0, 2, 1).into();
+        wire.next_obs = vec![0; 7];
+        let e = Chunk::try_from(wire).unwrap_err();
+        assert!(e.0.contains("next_obs") && e.0.contains("7 bytes"), "{e}");
+        let p = v1::ParamSet {
+            version: 1,
+            nets: vec![v1::NamedParams {
+                name: "q".into(),
+                params: vec![0; 5],
+            }],
+        };
+        assert!(ParamSet::try_from(p)
+            .unwrap_err()
+            .0
+            .contains("nets[q].params"));
+    }
 
     #[test]
     fn proto_declares_package_and_services() {
@@ -207,7 +259,7 @@ mod tests {
             }
             let wire: v1::Chunk = c.clone().into();
             let bytes = wire.encode_to_vec();
-            let back: Chunk = v1::Chunk::decode(bytes.as_slice()).unwrap().into();
+            let back = Chunk::try_from(v1::Chunk::decode(bytes.as_slice()).unwrap()).unwrap();
             prop_assert_eq!(back, c);
         }
     }
@@ -231,7 +283,7 @@ mod tests {
         };
         let wire: v1::Batch = b.clone().into();
         assert_eq!(
-            Batch::from(v1::Batch::decode(wire.encode_to_vec().as_slice()).unwrap()),
+            Batch::try_from(v1::Batch::decode(wire.encode_to_vec().as_slice()).unwrap()).unwrap(),
             b
         );
         let p = ParamSet {
@@ -243,7 +295,8 @@ mod tests {
         };
         let wire: v1::ParamSet = p.clone().into();
         assert_eq!(
-            ParamSet::from(v1::ParamSet::decode(wire.encode_to_vec().as_slice()).unwrap()),
+            ParamSet::try_from(v1::ParamSet::decode(wire.encode_to_vec().as_slice()).unwrap())
+                .unwrap(),
             p
         );
     }

@@ -188,7 +188,11 @@ impl ChunkServer {
         timeout: Duration,
         mut handle: impl FnMut(&[&[u8]]) -> Vec<v1::ShmReply>,
     ) -> Result<usize, ShmError> {
-        if !self.server.has_requests().map_err(err("polling requests"))? {
+        if !self
+            .server
+            .has_requests()
+            .map_err(err("polling requests"))?
+        {
             let guard = self
                 .waitset
                 .attach_notification(&self.listener)
@@ -469,10 +473,10 @@ mod tests {
                 first_step: u32::MAX,
                 obs_dim: u32::MAX,
                 action_dim: u32::MAX,
-                obs: vec![f32::MAX; steps * obs],
-                actions: vec![f32::MAX; steps * act],
-                rewards: vec![f32::MAX; steps],
-                next_obs: vec![f32::MAX; steps * obs],
+                obs: crate::f32_bytes(&vec![f32::MAX; steps * obs]),
+                actions: crate::f32_bytes(&vec![f32::MAX; steps * act]),
+                rewards: crate::f32_bytes(&vec![f32::MAX; steps]),
+                next_obs: crate::f32_bytes(&vec![f32::MAX; steps * obs]),
                 options: vec![u32::MAX; steps],
                 next_options: vec![u32::MAX; steps],
                 next_masks: vec![u64::MAX; steps],
@@ -488,7 +492,7 @@ mod tests {
         let n = names("oversize");
         let mut c: ChunkClient<u32> = ChunkClient::open(&n, 1024).unwrap();
         let chunk = v1::Chunk {
-            obs: vec![1.0; 1000],
+            obs: vec![1; 4000],
             ..Default::default()
         };
         let e = c.send(&chunk, 0).unwrap_err();
@@ -553,7 +557,7 @@ mod tests {
             let chunk = v1::Chunk {
                 trajectory: if i == 5 { 7 } else { 1 },
                 first_step: i,
-                obs: vec![i as f32; 1000],
+                obs: crate::f32_bytes(&[i as f32; 1000]),
                 ..Default::default()
             };
             assert!(c.send(&chunk, i).unwrap());
@@ -636,7 +640,7 @@ mod tests {
                 version: v,
                 nets: vec![v1::NamedParams {
                     name: "q".into(),
-                    params: vec![v as f32; 100_000],
+                    params: crate::f32_bytes(&vec![v as f32; 100_000]),
                 }],
             })
             .unwrap();
@@ -645,7 +649,7 @@ mod tests {
         p.update_connections().unwrap();
         let got = s.latest().unwrap().expect("history delivers the newest");
         assert_eq!(got.version, 3);
-        assert_eq!(got.nets[0].params.len(), 100_000);
+        assert_eq!(got.nets[0].params.len(), 400_000);
         assert!(s.latest().unwrap().is_none());
         p.publish(&v1::ParamSet {
             version: 4,
