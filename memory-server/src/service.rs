@@ -143,6 +143,18 @@ impl MemoryHandle {
     /// Stores chunks in order, queueing them all before waiting for the first acknowledgement
     /// (one round trip to the service for the lot); one result per chunk.
     pub async fn insert_all(&self, chunks: Vec<Chunk>) -> Vec<Result<InsertAck, RequestError>> {
+        let mut out = Vec::with_capacity(chunks.len());
+        self.insert_all_with(chunks, |_, r| out.push(r)).await;
+        out
+    }
+
+    /// As [`insert_all`](Self::insert_all), handing each result to `on_result(index, result)`
+    /// as soon as it is in, in order.
+    pub async fn insert_all_with(
+        &self,
+        chunks: Vec<Chunk>,
+        mut on_result: impl FnMut(usize, Result<InsertAck, RequestError>),
+    ) {
         let mut pending = Vec::with_capacity(chunks.len());
         for chunk in chunks {
             let (reply, rx) = oneshot::channel();
@@ -152,17 +164,18 @@ impl MemoryHandle {
             });
             pending.push(sent.await.ok().map(|_| rx));
         }
-        let mut out = Vec::with_capacity(pending.len());
-        for rx in pending {
-            out.push(match rx {
-                Some(rx) => match rx.await {
-                    Ok(r) => r.map_err(RequestError::from),
-                    Err(_) => Err(Stopped.into()),
+        for (i, rx) in pending.into_iter().enumerate() {
+            on_result(
+                i,
+                match rx {
+                    Some(rx) => match rx.await {
+                        Ok(r) => r.map_err(RequestError::from),
+                        Err(_) => Err(Stopped.into()),
+                    },
+                    None => Err(Stopped.into()),
                 },
-                None => Err(Stopped.into()),
-            });
+            );
         }
-        out
     }
 
     /// `batches` uniform batches of `n` transitions (waits for the rate limiter).

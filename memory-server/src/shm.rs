@@ -59,76 +59,78 @@ impl Drop for ShmFrontEnd {
 }
 
 /// Answers one round of requests: decode each, insert the decodable ones through the handle
-/// in one pipelined batch (order kept), reply with the gRPC status of each.
+/// in one pipelined batch (order kept), and reply to each with its gRPC status as soon as it
+/// is settled.
 fn answer(
     handle: &MemoryHandle,
     rt: &tokio::runtime::Handle,
     round: &[&[u8]],
+    respond: &mut dyn FnMut(usize, pb::ShmReply),
     counters: &ShmCounters,
-) -> Vec<pb::ShmReply> {
+) {
     counters
         .requests
         .fetch_add(round.len() as u64, Ordering::Relaxed);
-    let mut chunks = Vec::with_capacity(round.len());
-    let slots: Vec<Result<(u64, u32), String>> = round
-        .iter()
-        .map(|bytes| match pb::Chunk::decode(*bytes) {
-            Ok(c) => {
-                let head = (c.trajectory, c.first_step);
-                chunks.push(hec_core::trajectory::Chunk::try_from(c).map_err(|e| e.0)?);
-                Ok(head)
-            }
-            Err(e) => Err(format!(
-                "undecodable hec.v1.Chunk ({} bytes): {e}",
-                bytes.len()
-            )),
-        })
-        .collect();
-    let mut results = rt.block_on(handle.insert_all(chunks)).into_iter();
-    let replies: Vec<pb::ShmReply> = slots
-        .into_iter()
-        .map(|slot| match slot {
-            Err(message) => pb::ShmReply {
-                code: tonic::Code::InvalidArgument as i32,
-                message,
-                ack: None,
-            },
-            Ok((traj, first)) => match results.next() {
-                Some(Ok(a)) => pb::ShmReply {
-                    code: 0,
-                    message: String::new(),
-                    ack: Some(pb::PushAck {
-                        trajectory: traj,
-                        first_step: first,
-                        stored: a.stored as u32,
-                        size: a.size as u64,
-                    }),
-                },
-                Some(Err(e)) => {
-                    let s = status_of(e);
-                    pb::ShmReply {
-                        code: s.code() as i32,
-                        message: s.message().to_string(),
-                        ack: None,
-                    }
-                }
-                None => pb::ShmReply {
-                    code: tonic::Code::Internal as i32,
-                    message: "the memory returned fewer results than chunks".into(),
-                    ack: None,
-                },
-            },
-        })
-        .collect();
-    for r in &replies {
+    let mut settle = |i: usize, r: pb::ShmReply| {
         if r.code == 0 {
             counters.stored.fetch_add(1, Ordering::Relaxed);
         } else {
             counters.rejected.fetch_add(1, Ordering::Relaxed);
             tracing::warn!(code = r.code, message = %r.message, "shm chunk refused");
         }
+        respond(i, r);
+    };
+    let mut chunks = Vec::with_capacity(round.len());
+    // For each chunk sent to the memory: its request index, trajectory and first step.
+    let mut heads = Vec::with_capacity(round.len());
+    for (i, bytes) in round.iter().enumerate() {
+        let decoded = pb::Chunk::decode(*bytes)
+            .map_err(|e| format!("undecodable hec.v1.Chunk ({} bytes): {e}", bytes.len()))
+            .and_then(|c| {
+                let head = (i, c.trajectory, c.first_step);
+                hec_core::trajectory::Chunk::try_from(c)
+                    .map(|c| (head, c))
+                    .map_err(|e| e.0)
+            });
+        match decoded {
+            Ok((head, c)) => {
+                heads.push(head);
+                chunks.push(c);
+            }
+            Err(message) => settle(
+                i,
+                pb::ShmReply {
+                    code: tonic::Code::InvalidArgument as i32,
+                    message,
+                    ack: None,
+                },
+            ),
+        }
     }
-    replies
+    rt.block_on(handle.insert_all_with(chunks, |k, result| {
+        let (i, traj, first) = heads[k];
+        let reply = match result {
+            Ok(a) => pb::ShmReply {
+                code: 0,
+                message: String::new(),
+                ack: Some(pb::PushAck {
+                    trajectory: traj,
+                    first_step: first,
+                    stored: a.stored as u32,
+                    size: a.size as u64,
+                }),
+            },
+            Err(e) => {
+                let s = status_of(e);
+                pb::ShmReply {
+                    code: s.code() as i32,
+                    message: s.message().to_string(),
+                    ack: None,
+                }
+            }
+        };
+        settle(i, reply);
+    }));
 }
 
 /// Starts serving chunks over shared memory in `namespace`, on a thread of its own, inserting
@@ -161,8 +163,8 @@ pub fn serve(
                 tracing::info!(service = %names.chunks, "memory serving chunks over shared memory");
                 let result = (|| {
                     while !stop.load(Ordering::Relaxed) {
-                        server.serve_once(Duration::from_millis(100), |round| {
-                            answer(&handle, &rt, round, &counters)
+                        server.serve_once(Duration::from_millis(100), |round, respond| {
+                            answer(&handle, &rt, round, respond, &counters)
                         })?;
                     }
                     Ok(())

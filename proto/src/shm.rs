@@ -181,12 +181,14 @@ impl ChunkServer {
     }
 
     /// Waits up to `timeout` for a wake-up (returns early when one arrives), then takes every
-    /// pending request and answers them with `handle(all request payloads)`, which returns one
-    /// reply per request, in order. Returns the number of requests answered.
+    /// pending request and calls `handle(all request payloads, respond)`, which must call
+    /// `respond(index, reply)` once for each request (as soon as each is settled, so that an
+    /// actor can send again while the rest of the round is processed). Requests left without a
+    /// reply are dropped, which their actors see as lost. Returns the number answered.
     pub fn serve_once(
         &self,
         timeout: Duration,
-        mut handle: impl FnMut(&[&[u8]]) -> Vec<v1::ShmReply>,
+        mut handle: impl FnMut(&[&[u8]], &mut dyn FnMut(usize, v1::ShmReply)),
     ) -> Result<usize, ShmError> {
         if !self
             .server
@@ -222,15 +224,11 @@ impl ChunkServer {
             return Ok(0);
         }
         let payloads: Vec<&[u8]> = round.iter().map(|r| r.payload()).collect();
-        let replies = handle(&payloads);
-        if replies.len() != round.len() {
-            return Err(ShmError(format!(
-                "{} replies for {} requests",
-                replies.len(),
-                round.len()
-            )));
-        }
-        for (request, mut reply) in round.iter().zip(replies) {
+        let mut answered = 0;
+        let mut respond = |i: usize, mut reply: v1::ShmReply| {
+            let Some(request) = round.get(i) else {
+                return;
+            };
             if reply.encoded_len() > MAX_REPLY_BYTES {
                 let mut cut = MAX_REPLY_BYTES / 2;
                 while !reply.message.is_char_boundary(cut) {
@@ -249,8 +247,10 @@ impl ChunkServer {
                 }
                 Err(e) => tracing::warn!(error = ?e, "no shared memory for an shm reply"),
             }
-        }
-        Ok(round.len())
+            answered += 1;
+        };
+        handle(&payloads, &mut respond);
+        Ok(answered)
     }
 }
 
@@ -526,19 +526,19 @@ mod tests {
                 ready_tx.send(()).unwrap();
                 let mut seen = Vec::new();
                 while !stop.load(Ordering::Relaxed) {
-                    s.serve_once(Duration::from_millis(20), |round| {
-                        round
-                            .iter()
-                            .map(|bytes| {
-                                let c = v1::Chunk::decode(*bytes).unwrap();
-                                seen.push(c.first_step);
+                    s.serve_once(Duration::from_millis(20), |round, respond| {
+                        for (i, bytes) in round.iter().enumerate() {
+                            let c = v1::Chunk::decode(*bytes).unwrap();
+                            seen.push(c.first_step);
+                            respond(
+                                i,
                                 v1::ShmReply {
                                     code: if c.trajectory == 7 { 3 } else { 0 },
                                     message: format!("chunk {}", c.first_step),
                                     ack: None,
-                                }
-                            })
-                            .collect()
+                                },
+                            );
+                        }
                     })
                     .unwrap();
                 }
@@ -591,9 +591,11 @@ mod tests {
                 let s = ChunkServer::open(&n).unwrap();
                 ready_tx.send(()).unwrap();
                 while !stop.load(Ordering::Relaxed) {
-                    s.serve_once(Duration::from_millis(20), |round| {
-                        std::thread::sleep(Duration::from_micros(300) * round.len() as u32);
-                        vec![v1::ShmReply::default(); round.len()]
+                    s.serve_once(Duration::from_millis(20), |round, respond| {
+                        for i in 0..round.len() {
+                            std::thread::sleep(Duration::from_micros(300));
+                            respond(i, v1::ShmReply::default());
+                        }
                     })
                     .unwrap();
                 }
