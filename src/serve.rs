@@ -25,15 +25,6 @@ pub fn memory_server(
             .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
         let spec = environment.spec();
         let (handle, _task) = hec_memory::spawn(memory_service_config(cfg, &spec), bootstrap_factory(cfg, &spec))?;
-        if let Some(addr) = metrics {
-            let h = handle.clone();
-            crate::metrics::serve(addr, move || {
-                let h = h.clone();
-                async move { render(&h).await }
-            })
-            .await
-            .with_context(|| format!("binding metrics on {addr}"))?;
-        }
         let shm = match shm_namespace {
             Some(ns) => Some(
                 hec_memory::shm::serve(handle.clone(), ns, tokio::runtime::Handle::current())
@@ -41,6 +32,16 @@ pub fn memory_server(
             ),
             None => None,
         };
+        if let Some(addr) = metrics {
+            let h = handle.clone();
+            let shm_counters = shm.as_ref().map(|f| f.counters.clone());
+            crate::metrics::serve(addr, move || {
+                let (h, c) = (h.clone(), shm_counters.clone());
+                async move { render(&h, c.as_deref()).await }
+            })
+            .await
+            .with_context(|| format!("binding metrics on {addr}"))?;
+        }
         let listener = tokio::net::TcpListener::bind(listen)
             .await
             .with_context(|| format!("binding {listen}"))?;
@@ -93,7 +94,10 @@ pub async fn shutdown_signal() {
 }
 
 /// The memory's metrics page.
-async fn render(h: &hec_memory::MemoryHandle) -> String {
+async fn render(
+    h: &hec_memory::MemoryHandle,
+    shm: Option<&hec_memory::shm::ShmCounters>,
+) -> String {
     use crate::metrics::{counter, gauge};
     let mut out = String::new();
     let Ok(s) = h.stats().await else {
@@ -147,5 +151,26 @@ async fn render(h: &hec_memory::MemoryHandle) -> String {
         "Target version of the last re-plan.",
         s.replan_version as f64,
     );
+    if let Some(c) = shm {
+        use std::sync::atomic::Ordering::Relaxed;
+        counter(
+            &mut out,
+            "hec_memory_shm_requests_total",
+            "Chunk requests taken over shared memory.",
+            c.requests.load(Relaxed) as f64,
+        );
+        counter(
+            &mut out,
+            "hec_memory_shm_stored_total",
+            "Chunks over shared memory stored.",
+            c.stored.load(Relaxed) as f64,
+        );
+        counter(
+            &mut out,
+            "hec_memory_shm_rejected_total",
+            "Chunks over shared memory refused.",
+            c.rejected.load(Relaxed) as f64,
+        );
+    }
     out
 }

@@ -221,6 +221,7 @@ async fn memory_learner_and_actors_train_over_shm_and_grpc() {
                 "hec_memory_size",
                 "hec_memory_inserts_total",
                 "hec_memory_replans_total",
+                "hec_memory_shm_stored_total",
             ][..],
         ),
         (&metrics[1], &["hec_learner_param_version"][..]),
