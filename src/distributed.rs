@@ -248,8 +248,8 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
             args.transport
         );
     }
-    if args.envs == 0 {
-        bail!("--envs must be at least 1");
+    if args.envs == 0 || args.envs > 256 {
+        bail!("--envs must be 1 to 256");
     }
     runtime()?.block_on(async {
         let mut tasks = tokio::task::JoinSet::new();

@@ -28,6 +28,16 @@ enum Command {
     Actor(ActorCliArgs),
     /// Print memory contents and stats from a running memory server.
     Query(QueryArgs),
+    /// Ask a memory server or learner whether it is serving (the standard gRPC health
+    /// service); exits 0 when it is (container health checks).
+    Health {
+        /// The server.
+        #[arg(long, default_value = "http://127.0.0.1:50051")]
+        addr: String,
+        /// Seconds to wait for an answer.
+        #[arg(long, default_value_t = 3.0)]
+        timeout: f64,
+    },
     /// Benchmarks, written as JSON under docs/bench/.
     Bench {
         #[command(subcommand)]
@@ -139,9 +149,10 @@ struct ActorCliArgs {
     /// Environments in this process.
     #[arg(long, default_value_t = 1)]
     envs: usize,
-    /// Actor id (trajectory ids carry it).
-    #[arg(long, default_value_t = 0)]
-    id: u32,
+    /// Actor id, below 65536 (trajectory ids carry it). Default: drawn at random, so that
+    /// replicas started alike (`docker compose --scale`, a Kubernetes Deployment) differ.
+    #[arg(long)]
+    id: Option<u32>,
     /// Episodes per environment (default: until stopped).
     #[arg(long)]
     episodes: Option<usize>,
@@ -321,6 +332,20 @@ enum BenchCommand {
     },
 }
 
+/// An actor id in 1..65536 from the clock, the process id and the host name.
+fn random_actor_id() -> u32 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u32(std::process::id());
+    if let Ok(t) = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH) {
+        h.write_u128(t.as_nanos());
+    }
+    if let Ok(name) = std::fs::read_to_string("/etc/hostname") {
+        h.write(name.as_bytes());
+    }
+    1 + (h.finish() % 65535) as u32
+}
+
 fn read_config(path: &Option<PathBuf>) -> Result<Option<String>> {
     path.as_ref()
         .map(|p| {
@@ -385,7 +410,11 @@ fn main() -> Result<()> {
                     shm_namespace: args.shm_namespace,
                     episodes_csv: args.episodes_csv,
                     envs: args.envs,
-                    actor_id: args.id,
+                    actor_id: match args.id {
+                        Some(id) if id >= 1 << 16 => anyhow::bail!("--id must be below 65536"),
+                        Some(id) => id,
+                        None => random_actor_id(),
+                    },
                     episodes: args.episodes,
                     metrics: args.metrics,
                 },
@@ -415,6 +444,7 @@ fn main() -> Result<()> {
             println!("{}", hec::query::run(&args.addr, q)?);
             Ok(())
         }
+        Command::Health { addr, timeout } => hec::query::health(&addr, timeout),
         Command::Bench { what } => match what {
             BenchCommand::Planning {
                 transitions,

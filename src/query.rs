@@ -117,3 +117,34 @@ fn summaries(r: pb::ListTrajectoriesReply) -> serde_json::Value {
         "next_page_token": r.next_page_token,
     })
 }
+
+/// Asks the standard gRPC health service at `addr` for the overall status; Ok when SERVING.
+pub fn health(addr: &str, timeout_s: f64) -> Result<()> {
+    use tonic_health::pb::health_check_response::ServingStatus;
+    use tonic_health::pb::{health_client::HealthClient, HealthCheckRequest};
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("building the runtime")?;
+    rt.block_on(async {
+        let check = async {
+            let mut c = HealthClient::new(hec_proto::connect(addr.to_string()).await?);
+            let r = c
+                .check(HealthCheckRequest {
+                    service: String::new(),
+                })
+                .await?
+                .into_inner();
+            anyhow::Ok(r.status)
+        };
+        let status = tokio::time::timeout(std::time::Duration::from_secs_f64(timeout_s), check)
+            .await
+            .with_context(|| format!("{addr} did not answer within {timeout_s} s"))??;
+        if status == ServingStatus::Serving as i32 {
+            println!("SERVING");
+            Ok(())
+        } else {
+            anyhow::bail!("{addr} is not serving (status {status})")
+        }
+    })
+}

@@ -1,0 +1,82 @@
+# Multi-process training on one host: the memory server, the learner, actors over iceoryx2
+# shared memory and actors over gRPC. From the repository root:
+#   deploy/make-image.sh              # the image hec:local, built here without any registry
+#   docker compose up                 # or docker-compose up; .env points both at this file
+#   docker compose up --scale actor-grpc=4 --scale actor-shm=2
+# Watch it: `docker compose logs -f`, `hec query stats` (the memory on 127.0.0.1:50051),
+# metrics on 127.0.0.1:9101 (memory) and 127.0.0.1:9102 (learner).
+# Configuration: HEC_CONFIG names a TOML file of hec settings (default deploy/hec.toml),
+# mounted read-only at /etc/hec/hec.toml in every container.
+
+x-hec: &hec
+  image: ${HEC_IMAGE:-hec:local}
+  restart: unless-stopped
+  environment:
+    RUST_LOG: ${RUST_LOG:-info}
+  volumes:
+    - ${HEC_CONFIG:-./hec.toml}:/etc/hec/hec.toml:ro
+    # iceoryx2's shared memory and its management files, shared by the memory server, the
+    # learner and the shm actors (a tmpfs volume: memory, not disk).
+    - iox-shm:/dev/shm
+    - iox-tmp:/tmp/iceoryx2
+
+services:
+  memory:
+    <<: *hec
+    command: ["memory-server", "--config", "/etc/hec/hec.toml", "--listen", "0.0.0.0:50051",
+              "--metrics", "0.0.0.0:9101", "--shm"]
+    ports: ["127.0.0.1:${HEC_MEMORY_PORT:-50051}:50051", "127.0.0.1:${HEC_MEMORY_METRICS_PORT:-9101}:9101"]
+    healthcheck:
+      test: ["CMD", "/usr/local/bin/hec", "health", "--addr", "http://127.0.0.1:50051"]
+      interval: 2s
+      timeout: 3s
+      retries: 30
+
+  learner:
+    <<: *hec
+    command: ["learner", "--config", "/etc/hec/hec.toml", "--memory", "http://memory:50051",
+              "--listen", "0.0.0.0:50052", "--metrics", "0.0.0.0:9102", "--shm",
+              "--out", "/data/learner"]
+    ports: ["127.0.0.1:${HEC_LEARNER_PORT:-50052}:50052", "127.0.0.1:${HEC_LEARNER_METRICS_PORT:-9102}:9102"]
+    volumes:
+      - ${HEC_CONFIG:-./hec.toml}:/etc/hec/hec.toml:ro
+      - iox-shm:/dev/shm
+      - iox-tmp:/tmp/iceoryx2
+      - data:/data
+    depends_on:
+      memory:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "/usr/local/bin/hec", "health", "--addr", "http://127.0.0.1:50052"]
+      interval: 2s
+      timeout: 3s
+      retries: 30
+
+  actor-shm:
+    <<: *hec
+    command: ["actor", "--config", "/etc/hec/hec.toml", "--transport", "shm", "--params", "shm",
+              "--envs", "2"]
+    depends_on:
+      memory:
+        condition: service_healthy
+      learner:
+        condition: service_healthy
+
+  actor-grpc:
+    <<: *hec
+    command: ["actor", "--config", "/etc/hec/hec.toml", "--transport", "grpc",
+              "--memory", "http://memory:50051", "--params", "http://learner:50052", "--envs", "2"]
+    volumes:
+      - ${HEC_CONFIG:-./hec.toml}:/etc/hec/hec.toml:ro
+    depends_on:
+      memory:
+        condition: service_healthy
+      learner:
+        condition: service_healthy
+
+volumes:
+  iox-shm:
+    driver_opts: {type: tmpfs, device: tmpfs, o: "size=1g,mode=1777"}
+  iox-tmp:
+    driver_opts: {type: tmpfs, device: tmpfs, o: "size=64m,mode=1777"}
+  data: {}
