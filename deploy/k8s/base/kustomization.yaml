@@ -1,0 +1,21 @@
+# hec on Kubernetes: the memory server as a StatefulSet (with shared-memory actors as sidecars
+# in its pod), the learner as a Deployment, gRPC actors as a Deployment that `kubectl scale`
+# grows. Render: kubectl kustomize deploy/k8s/overlays/cluster
+apiVersion: kustomize.config.k8s.io/v1beta1
+kind: Kustomization
+labels:
+  - pairs:
+      app.kubernetes.io/part-of: hec
+    includeSelectors: false
+resources:
+  - memory.yaml
+  - learner.yaml
+  - actor-grpc.yaml
+configMapGenerator:
+  - name: hec-config
+    files:
+      - hec.toml
+images:
+  - name: hec
+    newName: hec
+    newTag: local
