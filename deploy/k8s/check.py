@@ -1,0 +1,81 @@
+#!/usr/bin/env python3
+"""Checks what can be checked of deploy/k8s without a cluster: the base and the overlay render
+(`kubectl kustomize`), every manifest parses, and the Kubernetes and compose deployments agree
+on images, ports, probes and process arguments. Usage: deploy/k8s/check.py (needs kubectl and
+PyYAML). Exits non-zero with the disagreements listed."""
+import subprocess, sys, pathlib, yaml
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+errors = []
+
+def render(path):
+    out = subprocess.run(["kubectl", "kustomize", str(ROOT / path)], capture_output=True, text=True)
+    if out.returncode != 0:
+        errors.append(f"{path} does not render: {out.stderr.strip()}")
+        return []
+    return [d for d in yaml.safe_load_all(out.stdout) if d]
+
+def flag(args, name):
+    return args[args.index(name) + 1] if name in args else None
+
+def port(addr):
+    return int(addr.rsplit(":", 1)[1]) if addr else None
+
+base = render("deploy/k8s/base")
+overlay = render("deploy/k8s/overlays/cluster")
+compose = yaml.safe_load(open(ROOT / "deploy/docker-compose.yml"))
+svc = compose["services"]
+
+containers = {}
+for d in base:
+    if d["kind"] in ("Deployment", "StatefulSet"):
+        for c in d["spec"]["template"]["spec"]["containers"]:
+            containers[(d["metadata"]["name"], c["name"])] = c
+want = {("hec-memory", "memory"): "memory", ("hec-memory", "actor-shm"): "actor-shm",
+        ("hec-learner", "learner"): "learner", ("hec-actor-grpc", "actor"): "actor-grpc"}
+compose_image = svc["memory"]["image"].split(":-", 1)[-1].rstrip("}")
+for key, name in want.items():
+    c = containers.get(key)
+    if c is None:
+        errors.append(f"no container {key} in the base"); continue
+    if c["image"] != compose_image:
+        errors.append(f"{key}: image {c['image']} but compose uses {compose_image}")
+    args, cargs = c["args"], svc[name]["command"]
+    if args[0] != cargs[0]:
+        errors.append(f"{key}: runs `{args[0]}`, compose `{cargs[0]}`")
+    for f in ("--transport", "--envs"):
+        if flag(args, f) != flag(cargs, f):
+            errors.append(f"{key}: {f} {flag(args, f)} but compose {flag(cargs, f)}")
+    if ("--shm" in cargs) != ("--shm" in args) and name == "memory":
+        errors.append(f"{key}: --shm differs from compose")
+    listen, metrics = port(flag(args, "--listen")), port(flag(args, "--metrics"))
+    declared = {p["containerPort"] for p in c.get("ports", [])}
+    for p in (listen, metrics):
+        if p and p not in declared:
+            errors.append(f"{key}: listens on {p} but declares ports {sorted(declared)}")
+    if listen:
+        for probe in ("readinessProbe", "livenessProbe"):
+            pp = c.get(probe, {}).get("grpc", {}).get("port")
+            if pp != listen:
+                errors.append(f"{key}: {probe} on {pp}, the gRPC server listens on {listen}")
+        hc = svc[name].get("healthcheck", {}).get("test", [])
+        if port(flag(hc, "--addr")) != port(flag(cargs, "--listen")) or port(flag(cargs, "--listen")) != listen:
+            errors.append(f"{key}: compose healthcheck/listen ports disagree with k8s {listen}")
+    if "resources" not in c or "limits" not in c["resources"]:
+        errors.append(f"{key}: no resource requests and limits")
+services = {d["metadata"]["name"]: {p["port"] for p in d["spec"]["ports"]} for d in base if d["kind"] == "Service"}
+for host, p in (("hec-memory", 50051), ("hec-learner", 50052)):
+    if p not in services.get(host, set()):
+        errors.append(f"Service {host} lacks port {p}")
+for (name, cname), c in containers.items():
+    for a in c["args"]:
+        if a.startswith("http://"):
+            h, p = a[len("http://"):].rsplit(":", 1)
+            if int(p) not in services.get(h, set()):
+                errors.append(f"{name}/{cname} calls {a}, which no Service serves")
+if not any(d["kind"] == "Namespace" for d in overlay):
+    errors.append("the overlay sets no namespace")
+for e in errors:
+    print("error:", e)
+print(f"{len(base)} base manifests, {len(overlay)} overlay manifests, {len(errors)} disagreements")
+sys.exit(1 if errors else 0)
