@@ -291,14 +291,34 @@ fn bench_encoding_writes_json() {
 fn actor_and_health_refuse_bad_arguments_clearly() {
     let o = hec(&["actor", "--id", "70000", "--episodes", "1"]);
     assert!(!o.status.success());
-    assert!(stderr(&o).contains("--id must be below 65536"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("--id must be below 65536"),
+        "{}",
+        stderr(&o)
+    );
     let o = hec(&["actor", "--envs", "0", "--episodes", "1"]);
     assert!(!o.status.success());
-    assert!(stderr(&o).contains("--envs must be 1 to 256"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("--envs must be 1 to 256"),
+        "{}",
+        stderr(&o)
+    );
     let o = hec(&["actor", "--transport", "udp", "--episodes", "1"]);
     assert!(!o.status.success());
-    assert!(stderr(&o).contains("unknown transport `udp`"), "{}", stderr(&o));
-    let o = hec(&["actor", "--transport", "shm", "--shm-namespace", "a/b", "--episodes", "1"]);
+    assert!(
+        stderr(&o).contains("unknown transport `udp`"),
+        "{}",
+        stderr(&o)
+    );
+    let o = hec(&[
+        "actor",
+        "--transport",
+        "shm",
+        "--shm-namespace",
+        "a/b",
+        "--episodes",
+        "1",
+    ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("namespace `a/b`"), "{}", stderr(&o));
     // Nothing listens on port 9 of loopback: the health check fails, and says so.
