@@ -91,11 +91,27 @@ struct MemoryServerArgs {
     #[arg(long)]
     metrics: Option<std::net::SocketAddr>,
     /// Also take chunks over iceoryx2 shared memory (actors on this host, `--transport shm`).
+    #[command(flatten)]
+    shm: ShmArgs,
+}
+
+/// The shared-memory switch of the memory server and the learner.
+#[derive(clap::Args, Debug)]
+struct ShmArgs {
+    /// Also serve over iceoryx2 shared memory: the memory server takes chunks
+    /// (`hec actor --transport shm`), the learner publishes parameters (`--params shm`).
     #[arg(long)]
     shm: bool,
-    /// The iceoryx2 namespace shared with the actors and the learner.
+    /// The iceoryx2 namespace the memory server, the learner and the actors share.
     #[arg(long, default_value = "default")]
     shm_namespace: String,
+}
+
+impl ShmArgs {
+    /// The namespace, when shared memory is on.
+    fn namespace(&self) -> Option<&str> {
+        self.shm.then_some(self.shm_namespace.as_str())
+    }
 }
 
 #[derive(clap::Args, Debug)]
@@ -122,11 +138,8 @@ struct LearnerArgs {
     #[arg(long)]
     metrics: Option<std::net::SocketAddr>,
     /// Also publish parameters over iceoryx2 shared memory (actors with `--params shm`).
-    #[arg(long)]
-    shm: bool,
-    /// The iceoryx2 namespace shared with the actors and the memory server.
-    #[arg(long, default_value = "default")]
-    shm_namespace: String,
+    #[command(flatten)]
+    shm: ShmArgs,
 }
 
 #[derive(clap::Args, Debug)]
@@ -381,12 +394,7 @@ fn main() -> Result<()> {
             let mut cfg = Config::load(Some(algo), text.as_deref())?;
             cfg.env.name = args.env;
             cfg.validate()?;
-            hec::serve::memory_server(
-                &cfg,
-                args.listen,
-                args.metrics,
-                args.shm.then_some(args.shm_namespace.as_str()),
-            )
+            hec::serve::memory_server(&cfg, args.listen, args.metrics, args.shm.namespace())
         }
         Command::Learner(args) => {
             let cfg = load(&args.algo, &args.config, &args.env)?;
@@ -396,7 +404,7 @@ fn main() -> Result<()> {
                 args.listen,
                 args.out,
                 args.metrics,
-                args.shm.then_some(args.shm_namespace.as_str()),
+                args.shm.namespace(),
             )
         }
         Command::Actor(args) => {

@@ -65,6 +65,20 @@ async fn stats(c: &mut MemoryClient<tonic::transport::Channel>) -> pb::StatsRepl
         .into_inner()
 }
 
+/// Every stored trajectory, newest first.
+async fn trajectories(
+    c: &mut MemoryClient<tonic::transport::Channel>,
+) -> Vec<pb::TrajectorySummary> {
+    c.list_trajectories(pb::ListTrajectoriesRequest {
+        page_size: 10_000,
+        ..Default::default()
+    })
+    .await
+    .expect("list")
+    .into_inner()
+    .trajectories
+}
+
 async fn wait_for<F: FnMut(&pb::StatsReply) -> bool>(
     c: &mut MemoryClient<tonic::transport::Channel>,
     what: &str,
@@ -181,17 +195,9 @@ async fn memory_learner_and_actors_train_over_shm_and_grpc() {
     // Every actor acts with a parameter version above 0 within the bound.
     for actor in [1u64, 2, 3] {
         loop {
-            let list = c
-                .list_trajectories(pb::ListTrajectoriesRequest {
-                    page_size: 10_000,
-                    ..Default::default()
-                })
+            let newest = trajectories(&mut c)
                 .await
-                .expect("list")
-                .into_inner();
-            let newest = list
-                .trajectories
-                .iter()
+                .into_iter()
                 .find(|t| t.id >> 40 == actor)
                 .map(|t| t.id);
             if let Some(id) = newest {
@@ -299,15 +305,11 @@ async fn memory_learner_and_actors_train_over_shm_and_grpc() {
     // actor reach the new memory.
     for actor in [2u64, 3] {
         loop {
-            let list = c
-                .list_trajectories(pb::ListTrajectoriesRequest {
-                    page_size: 10_000,
-                    ..Default::default()
-                })
+            if trajectories(&mut c)
                 .await
-                .expect("list")
-                .into_inner();
-            if list.trajectories.iter().any(|t| t.id >> 40 == actor) {
+                .iter()
+                .any(|t| t.id >> 40 == actor)
+            {
                 break;
             }
             assert!(

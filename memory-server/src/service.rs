@@ -141,15 +141,8 @@ impl MemoryHandle {
     }
 
     /// Stores chunks in order, queueing them all before waiting for the first acknowledgement
-    /// (one round trip to the service for the lot); one result per chunk.
-    pub async fn insert_all(&self, chunks: Vec<Chunk>) -> Vec<Result<InsertAck, RequestError>> {
-        let mut out = Vec::with_capacity(chunks.len());
-        self.insert_all_with(chunks, |_, r| out.push(r)).await;
-        out
-    }
-
-    /// As [`insert_all`](Self::insert_all), handing each result to `on_result(index, result)`
-    /// as soon as it is in, in order.
+    /// (one round trip to the service for the lot), and hands each result to
+    /// `on_result(index, result)` as soon as it is in, in order.
     pub async fn insert_all_with(
         &self,
         chunks: Vec<Chunk>,

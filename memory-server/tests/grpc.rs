@@ -2,35 +2,17 @@
 //! statuses that leave the memory unchanged, queries, sampling, messages above 4 MiB.
 
 use hec_core::trajectory::{Chunk, OPTION_START, TERMINAL};
-use hec_memory::{grpc, MemoryConfig, ServiceConfig};
+use hec_memory::grpc;
 use hec_proto::v1::memory_client::MemoryClient;
 use hec_proto::v1::{self as pb};
 use tokio::net::TcpListener;
 use tonic::transport::Channel;
 use tonic::Code;
 
+mod common;
+
 async fn start(obs_dim: usize) -> (String, tokio::sync::oneshot::Sender<()>) {
-    let (handle, _task) = hec_memory::spawn(
-        ServiceConfig {
-            memory: MemoryConfig {
-                capacity: 20_000,
-                obs_dim,
-                action_dim: 1,
-                num_options: 4,
-                gamma: 0.9,
-                floor: true,
-                max_chunk: 2000,
-                replan_batch: 1024,
-            },
-            ratio: 1.0,
-            min_size: 1,
-            slack: 1_000_000,
-            seed: 1,
-            queue: 64,
-        },
-        Box::new(|_| Err("this test serves no target nets".into())),
-    )
-    .expect("memory");
+    let (handle, _task) = common::service(obs_dim);
     let listener = TcpListener::bind("127.0.0.1:0").await.expect("bind");
     let addr = format!("http://{}", listener.local_addr().expect("addr"));
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();

@@ -1,37 +1,13 @@
 //! The memory over iceoryx2 shared memory: chunks pushed by a real client are stored and read
-//! back, refusals carry the gRPC status the same chunk gets over gRPC and store nothing, and
-//! both front ends feed one memory.
+//! back, and refusals carry the gRPC status the same chunk gets over gRPC and store nothing.
 
 use hec_core::trajectory::{Chunk, OPTION_START, TERMINAL};
-use hec_memory::{MemoryConfig, MemoryHandle, ServiceConfig};
 use hec_proto::shm::{ChunkClient, Names, Outcome};
 use hec_proto::v1 as pb;
 use std::time::{Duration, Instant};
 use tonic::Code;
 
-fn memory() -> (MemoryHandle, tokio::task::JoinHandle<()>) {
-    hec_memory::spawn(
-        ServiceConfig {
-            memory: MemoryConfig {
-                capacity: 20_000,
-                obs_dim: 3,
-                action_dim: 1,
-                num_options: 4,
-                gamma: 0.9,
-                floor: true,
-                max_chunk: 2000,
-                replan_batch: 1024,
-            },
-            ratio: 1.0,
-            min_size: 1,
-            slack: 1_000_000,
-            seed: 1,
-            queue: 64,
-        },
-        Box::new(|_| Err("this test serves no target nets".into())),
-    )
-    .expect("memory")
-}
+mod common;
 
 fn episode(id: u64, first: u32, n: usize, last_is_terminal: bool) -> Chunk {
     let mut c = Chunk::new(id, first, 3, 1);
@@ -87,7 +63,7 @@ fn shm_chunks_are_stored_validated_and_read_back() {
         .enable_all()
         .build()
         .unwrap();
-    let (handle, _task) = rt.block_on(async { memory() });
+    let (handle, _task) = rt.block_on(async { common::service(3) });
     let ns = format!("memtest-{}", std::process::id());
     let front = hec_memory::shm::serve(handle.clone(), &ns, rt.handle().clone()).expect("serve");
     let mut client = ChunkClient::<u64>::open(&Names::new(&ns).unwrap(), 1 << 16).expect("client");

@@ -86,6 +86,23 @@ impl Names {
     }
 }
 
+/// The encoded length of `msg`, refused when over the port's `max` bytes.
+fn fitting_len(msg: &impl Message, max: usize, what: &str) -> Result<usize, ShmError> {
+    let len = msg.encoded_len();
+    if len > max {
+        return Err(ShmError(format!(
+            "{what} of {len} bytes is over this port's {max} byte limit"
+        )));
+    }
+    Ok(len)
+}
+
+/// Encodes `msg` in place into a loaned payload of exactly its encoded length.
+fn encode_into(msg: &impl Message, mut buf: &mut [u8], what: &str) -> Result<(), ShmError> {
+    msg.encode(&mut buf)
+        .map_err(|e| ShmError(format!("encoding a {what}: {e}")))
+}
+
 fn node(name: &str) -> Result<Node<ipc::Service>, ShmError> {
     let name = NodeName::new(name).map_err(err("node name"))?;
     NodeBuilder::new()
@@ -304,28 +321,19 @@ impl<T> ChunkClient<T> {
 
     /// Sends `chunk`, remembering `tag` for its outcome. `Ok(false)`: no memory server is
     /// connected, nothing was sent (try again later). Fails when [`MAX_IN_FLIGHT`] requests are
-    /// already in flight or the chunk is larger than [`crate::MAX_MESSAGE_BYTES`].
+    /// already in flight or the chunk is larger than the `max_chunk_bytes` it was opened with.
     pub fn send(&mut self, chunk: &v1::Chunk, tag: T) -> Result<bool, ShmError> {
         if self.in_flight.len() >= MAX_IN_FLIGHT {
             return Err(ShmError(format!(
                 "{MAX_IN_FLIGHT} requests already in flight"
             )));
         }
-        let len = chunk.encoded_len();
-        let max = self.client.initial_max_slice_len();
-        if len > max {
-            return Err(ShmError(format!(
-                "chunk of {len} bytes is over this client's {max} byte limit"
-            )));
-        }
+        let len = fitting_len(chunk, self.client.initial_max_slice_len(), "chunk")?;
         let mut request = self
             .client
             .loan_slice(len)
             .map_err(err("loaning a request"))?;
-        let mut buf: &mut [u8] = request.payload_mut();
-        chunk
-            .encode(&mut buf)
-            .map_err(|e| ShmError(format!("encoding a chunk: {e}")))?;
+        encode_into(chunk, request.payload_mut(), "chunk")?;
         let pending = request.send().map_err(err("sending a request"))?;
         if pending.number_of_server_connections() == 0 {
             return Ok(false);
@@ -399,21 +407,12 @@ impl ParamPublisher {
 
     /// Publishes one snapshot; returns the number of subscribers it reached.
     pub fn publish(&self, params: &v1::ParamSet) -> Result<usize, ShmError> {
-        let len = params.encoded_len();
-        let max = self.publisher.initial_max_slice_len();
-        if len > max {
-            return Err(ShmError(format!(
-                "snapshot of {len} bytes is over the publisher's {max} byte limit"
-            )));
-        }
+        let len = fitting_len(params, self.publisher.initial_max_slice_len(), "snapshot")?;
         let mut sample = self
             .publisher
             .loan_slice(len)
             .map_err(err("loaning a parameter sample"))?;
-        let mut buf: &mut [u8] = sample.payload_mut();
-        params
-            .encode(&mut buf)
-            .map_err(|e| ShmError(format!("encoding parameters: {e}")))?;
+        encode_into(params, sample.payload_mut(), "snapshot")?;
         sample.send().map_err(err("publishing parameters"))
     }
 }

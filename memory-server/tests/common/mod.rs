@@ -5,7 +5,7 @@
 
 use hec_core::planning::PlanStep;
 use hec_core::trajectory::{Bootstrap, BootstrapOut, Chunk, OPTION_START, SWITCHED, TERMINAL};
-use hec_memory::MemoryConfig;
+use hec_memory::{MemoryConfig, MemoryHandle, ServiceConfig};
 
 /// Options in the test memories.
 pub const K: usize = 3;
@@ -22,6 +22,32 @@ pub fn config(capacity: usize) -> MemoryConfig {
         max_chunk: 64,
         replan_batch: 7,
     }
+}
+
+/// A running memory service for the front-end tests (gRPC, shared memory): obs f32[`obs_dim`],
+/// one action, 4 options, γ = 0.9, the rate limiter wide open, no target nets.
+pub fn service(obs_dim: usize) -> (MemoryHandle, tokio::task::JoinHandle<()>) {
+    hec_memory::spawn(
+        ServiceConfig {
+            memory: MemoryConfig {
+                capacity: 20_000,
+                obs_dim,
+                action_dim: 1,
+                num_options: 4,
+                gamma: 0.9,
+                floor: true,
+                max_chunk: 2000,
+                replan_batch: 1024,
+            },
+            ratio: 1.0,
+            min_size: 1,
+            slack: 1_000_000,
+            seed: 1,
+            queue: 64,
+        },
+        Box::new(|_| Err("this test serves no target nets".into())),
+    )
+    .expect("memory")
 }
 
 /// r_t of step `step` of trajectory `traj`: a multiple of 1/8 in [−1, 1].
