@@ -38,7 +38,7 @@ pub fn learner(
 ) -> Result<()> {
     cfg.validate()?;
     runtime()?.block_on(async {
-        let environment = env::make(&cfg.env.name, &cfg.env.four_rooms, 0)
+        let environment = env::make(&cfg.env, 0)
             .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
         let spec = environment.spec();
         let mut learner = agent::build_learner(cfg, &spec, cfg.seed)?;
@@ -255,7 +255,7 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
         let mut tasks = tokio::task::JoinSet::new();
         let steps = Arc::new(AtomicU64::new(0));
         let version = Arc::new(AtomicU64::new(0));
-        let spec = env::make(&cfg.env.name, &cfg.env.four_rooms, 0)
+        let spec = env::make(&cfg.env, 0)
             .with_context(|| format!("unknown environment `{}`", cfg.env.name))?
             .spec();
         let chunk_len = cfg.train.chunk_len.max(16);
@@ -328,7 +328,7 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
             tasks.spawn(async move {
                 let id = args.actor_id * args.envs as u32 + i as u32;
                 let seed = cfg.seed ^ (u64::from(id) << 20);
-                let mut environment = env::make(&cfg.env.name, &cfg.env.four_rooms, seed)
+                let mut environment = env::make(&cfg.env, seed)
                     .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
                 let spec = environment.spec();
                 let mut policy = agent::build_policy(&cfg, &spec)?;

@@ -6,7 +6,7 @@
 use anyhow::{Context, Result};
 use hec_actor::{ActorConfig, ActorSummary, EpisodeReport};
 use hec_core::agent::{self, Checkpoint, ParamSet};
-use hec_core::config::{AlgoName, Config};
+use hec_core::config::Config;
 use hec_core::env;
 use hec_learner::{LoopConfig, LoopSummary};
 use hec_memory::{MemoryConfig, MemoryStats, ServiceConfig};
@@ -54,7 +54,7 @@ pub fn run(cfg: &Config, opts: &RunOptions) -> Result<RunResult> {
 /// The memory service a configuration asks for: the table's shape from the environment, the
 /// rate limiter from the training section (OptionEM waits for `learning_starts` transitions).
 pub fn memory_service_config(cfg: &Config, spec: &env::EnvSpec) -> ServiceConfig {
-    let sampled = cfg.algo.name == AlgoName::Optionem;
+    let sampled = cfg.algo.name.samples(cfg.continuous());
     let min_size = if sampled {
         cfg.train.learning_starts.max(cfg.algo.batch_size)
     } else {
@@ -110,7 +110,7 @@ pub fn csv_row(r: &EpisodeReport) -> String {
 async fn run_async(cfg: &Config, opts: &RunOptions) -> Result<RunResult> {
     let started = Instant::now();
     let seed = cfg.seed;
-    let mut environment = env::make(&cfg.env.name, &cfg.env.four_rooms, seed ^ 0x5eed_e4f1)
+    let mut environment = env::make(&cfg.env, seed ^ 0x5eed_e4f1)
         .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
     let spec = environment.spec();
     let k = cfg.num_options();

@@ -47,10 +47,10 @@ enum Command {
 
 #[derive(clap::Args, Debug)]
 struct TrainArgs {
-    /// Environment.
+    /// Environment: four-rooms, point-umaze or point-wall.
     #[arg(long, default_value = "four-rooms")]
     env: String,
-    /// Algorithm: optionem, oc or ac.
+    /// Algorithm: optionem, oc or ac (discrete); optionem, oc, gem or td3 (continuous).
     #[arg(long, default_value = "optionem")]
     algo: String,
     /// A TOML file overriding the algorithm's defaults, key by key.
@@ -122,7 +122,7 @@ struct LearnerArgs {
     /// Address to serve hec.v1.Params on.
     #[arg(long, default_value = "127.0.0.1:50052")]
     listen: std::net::SocketAddr,
-    /// Environment.
+    /// Environment: four-rooms, point-umaze or point-wall.
     #[arg(long, default_value = "four-rooms")]
     env: String,
     /// Algorithm.
@@ -169,7 +169,7 @@ struct ActorCliArgs {
     /// Episodes per environment (default: until stopped).
     #[arg(long)]
     episodes: Option<usize>,
-    /// Environment.
+    /// Environment: four-rooms, point-umaze or point-wall.
     #[arg(long, default_value = "four-rooms")]
     env: String,
     /// Algorithm (must match the learner's).
@@ -370,10 +370,7 @@ fn read_config(path: &Option<PathBuf>) -> Result<Option<String>> {
 fn load(algo: &str, config: &Option<PathBuf>, env: &str) -> Result<Config> {
     let algo = AlgoName::parse(algo)?;
     let text = read_config(config)?;
-    let mut cfg = Config::load(Some(algo), text.as_deref())?;
-    cfg.env.name = env.to_string();
-    cfg.validate()?;
-    Ok(cfg)
+    Ok(Config::load_for(Some(algo), Some(env), text.as_deref())?)
 }
 
 fn main() -> Result<()> {
@@ -391,9 +388,7 @@ fn main() -> Result<()> {
         Command::MemoryServer(args) => {
             let algo = AlgoName::parse(&args.algo)?;
             let text = read_config(&args.config)?;
-            let mut cfg = Config::load(Some(algo), text.as_deref())?;
-            cfg.env.name = args.env;
-            cfg.validate()?;
+            let cfg = Config::load_for(Some(algo), Some(&args.env), text.as_deref())?;
             hec::serve::memory_server(&cfg, args.listen, args.metrics, args.shm.namespace())
         }
         Command::Learner(args) => {
@@ -515,8 +510,7 @@ fn main() -> Result<()> {
 fn train(args: TrainArgs) -> Result<()> {
     let algo = AlgoName::parse(&args.algo)?;
     let text = read_config(&args.config)?;
-    let mut cfg = Config::load(Some(algo), text.as_deref())?;
-    cfg.env.name = args.env.clone();
+    let mut cfg = Config::load_for(Some(algo), Some(&args.env), text.as_deref())?;
     if let Some(s) = args.seed {
         cfg.seed = s;
     }

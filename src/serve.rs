@@ -21,7 +21,7 @@ pub fn memory_server(
         .build()
         .context("building the runtime")?;
     rt.block_on(async {
-        let environment = env::make(&cfg.env.name, &cfg.env.four_rooms, 0)
+        let environment = env::make(&cfg.env, 0)
             .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
         let spec = environment.spec();
         let (handle, _task) = hec_memory::spawn(memory_service_config(cfg, &spec), bootstrap_factory(cfg, &spec))?;

@@ -55,3 +55,39 @@ fn every_algorithm_beats_the_random_policy_by_far() {
         );
     }
 }
+
+/// Mean return over the last `last` episodes of `algo` on the point U-maze (dense reward,
+/// 200-step episodes, small nets), or of the uniformly random policy when `random` (every
+/// step a warm-up step).
+fn maze_return(algo: AlgoName, episodes: usize, last: usize, random: bool) -> f64 {
+    let mut cfg = Config::load_for(Some(algo), Some("point-umaze"), None).expect("defaults");
+    cfg.seed = 3;
+    cfg.env.point_maze.max_steps = 200;
+    cfg.algo.hidden = vec![64, 64];
+    cfg.algo.batch_size = 64;
+    cfg.train.episodes = episodes;
+    cfg.train.memory_capacity = 20_000;
+    cfg.train.learning_starts = if random { usize::MAX } else { 1000 };
+    let res = embedded::run(&cfg, &RunOptions::default()).expect("run");
+    assert_eq!(res.episodes.len(), episodes);
+    let tail = &res.episodes[episodes - last..];
+    tail.iter().map(|e| e.ret as f64).sum::<f64>() / last as f64
+}
+
+#[test]
+fn continuous_algorithms_beat_the_random_policy_on_the_point_maze() {
+    let random = maze_return(AlgoName::Td3, 30, 10, true);
+    assert!(random < -300.0, "random return {random}");
+    for algo in [AlgoName::Optionem, AlgoName::Gem, AlgoName::Td3] {
+        let started = std::time::Instant::now();
+        let trained = maze_return(algo, 30, 10, false);
+        eprintln!(
+            "{algo}: mean return over the last 10 of 30 episodes {trained:.1}, random {random:.1} ({:.1} s)",
+            started.elapsed().as_secs_f64()
+        );
+        assert!(
+            trained > random + 60.0,
+            "{algo}: {trained:.1} over the last 10 episodes, random {random:.1}"
+        );
+    }
+}

@@ -201,10 +201,16 @@ pub async fn run<S: TrajectorySink, P: ParamSource>(
                     .map_err(|e| ActorError::Params(e.to_string()))?;
             }
             let random = warm(total_steps);
-            if random && n_actions > 0 {
-                action[0] = rng.gen_range(0..n_actions) as f32;
-            } else {
-                policy.act(&obs, option, &mut rng, &mut action);
+            match (&spec.actions, random) {
+                (ActionSpace::Discrete(_), true) if n_actions > 0 => {
+                    action[0] = rng.gen_range(0..n_actions) as f32;
+                }
+                (ActionSpace::Continuous { low, high }, true) => {
+                    for (d, a) in action.iter_mut().enumerate() {
+                        *a = rng.gen_range(low[d]..=high[d]);
+                    }
+                }
+                _ => policy.act(&obs, option, &mut rng, &mut action),
             }
             if episode >= map_from {
                 if let Some(id) = env.state_id() {

@@ -2,7 +2,7 @@
 //! checked: an unknown key is an error that names it), then validated so that a bad value
 //! stops the run at start with a message naming the field.
 
-use crate::env::{FourRoomsConfig, ENV_NAMES};
+use crate::env::{FourRoomsConfig, PointMazeConfig, ENV_NAMES};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
@@ -33,6 +33,11 @@ pub enum AlgoName {
     Oc,
     /// Actor-critic (one option).
     Ac,
+    /// GEM, "bootstrappedEM" (Hu et al. 2021): OptionEM with one option and no termination,
+    /// continuous actions.
+    Gem,
+    /// TD3 (Fujimoto et al. 2018), continuous actions.
+    Td3,
 }
 
 impl AlgoName {
@@ -42,9 +47,13 @@ impl AlgoName {
             "optionem" => Ok(Self::Optionem),
             "oc" => Ok(Self::Oc),
             "ac" => Ok(Self::Ac),
+            "gem" => Ok(Self::Gem),
+            "td3" => Ok(Self::Td3),
             other => Err(ConfigError::Invalid {
                 field: "algo.name",
-                problem: format!("unknown algorithm `{other}` (expected optionem, oc or ac)"),
+                problem: format!(
+                    "unknown algorithm `{other}` (expected optionem, oc, ac, gem or td3)"
+                ),
             }),
         }
     }
@@ -55,7 +64,25 @@ impl AlgoName {
             Self::Optionem => "optionem",
             Self::Oc => "oc",
             Self::Ac => "ac",
+            Self::Gem => "gem",
+            Self::Td3 => "td3",
         }
+    }
+
+    /// Whether the learner samples batches from the memory (off-policy) rather than taking the
+    /// newest transitions in order.
+    pub fn samples(self, continuous: bool) -> bool {
+        match self {
+            Self::Optionem | Self::Gem | Self::Td3 => true,
+            // Continuous option-critic learns off-policy from replay (deterministic policies).
+            Self::Oc => continuous,
+            Self::Ac => false,
+        }
+    }
+
+    /// Whether the algorithm has options (K > 1 possible, π_Ω, terminations).
+    pub fn has_options(self) -> bool {
+        matches!(self, Self::Optionem | Self::Oc)
     }
 }
 
@@ -101,12 +128,14 @@ pub enum Optimizer {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EnvConfig {
-    /// Environment name (four-rooms).
+    /// Environment name (four-rooms, point-umaze, point-wall).
     pub name: String,
     /// Use the environment's fixed options (Sutton's hallway options) instead of learning them.
     pub fixed_options: bool,
     /// Four Rooms settings.
     pub four_rooms: FourRoomsConfig,
+    /// Point-maze settings (point-umaze, point-wall).
+    pub point_maze: PointMazeConfig,
 }
 
 impl Default for EnvConfig {
@@ -115,6 +144,7 @@ impl Default for EnvConfig {
             name: "four-rooms".into(),
             fixed_options: false,
             four_rooms: FourRoomsConfig::default(),
+            point_maze: PointMazeConfig::default(),
         }
     }
 }
@@ -174,6 +204,13 @@ pub struct AlgoConfig {
     pub alpha_on: TrainOn,
     /// GEM's asymmetric loss: over-estimates weigh 2×, under-estimates 0.5×.
     pub asymmetric_loss: bool,
+    /// Continuous actions: σ of the Gaussian exploration noise, as a fraction of each action
+    /// dimension's half-range.
+    pub exploration_noise: f32,
+    /// Continuous actions: σ of the target policy smoothing noise (same units).
+    pub target_noise: f32,
+    /// Continuous actions: the smoothing noise is clipped to ± this.
+    pub target_noise_clip: f32,
 }
 
 impl Default for AlgoConfig {
@@ -204,6 +241,9 @@ impl Default for AlgoConfig {
             theta_on: TrainOn::All,
             alpha_on: TrainOn::OptionStarts,
             asymmetric_loss: false,
+            exploration_noise: 0.1,
+            target_noise: 0.2,
+            target_noise_clip: 0.5,
         }
     }
 }
@@ -322,6 +362,16 @@ impl Config {
     /// line, else `algo.name` of the TOML, else OptionEM), overridden key by key by the TOML
     /// text. Unknown keys and bad values are errors that name them.
     pub fn load(algo: Option<AlgoName>, toml_text: Option<&str>) -> Result<Self, ConfigError> {
+        Self::load_for(algo, None, toml_text)
+    }
+
+    /// [`Config::load`] for environment `env` (from the command line; else `env.name` of the
+    /// TOML, else Four Rooms): the defaults are those of the algorithm on that environment.
+    pub fn load_for(
+        algo: Option<AlgoName>,
+        env: Option<&str>,
+        toml_text: Option<&str>,
+    ) -> Result<Self, ConfigError> {
         let user: toml::Table = match toml_text {
             Some(t) => t
                 .parse()
@@ -338,7 +388,19 @@ impl Config {
             })
             .transpose()?;
         let name = algo.or(from_file).unwrap_or_default();
-        let base = Self::defaults_for(name);
+        let env_from_file = user
+            .get("env")
+            .and_then(|e| e.get("name"))
+            .and_then(|n| n.as_str())
+            .map(str::to_string);
+        let env_name = env.map(str::to_string).or(env_from_file);
+        let mut base = match env_name.as_deref() {
+            Some(e) => Self::defaults_for_env(name, e),
+            None => Self::defaults_for(name),
+        };
+        if let Some(e) = env_name {
+            base.env.name = e;
+        }
         let mut merged =
             toml::Table::try_from(&base).map_err(|e| ConfigError::Parse(e.to_string()))?;
         merge(&mut merged, user);
@@ -346,8 +408,50 @@ impl Config {
             .try_into()
             .map_err(|e: toml::de::Error| ConfigError::Parse(e.to_string()))?;
         cfg.algo.name = name;
+        if let Some(e) = env {
+            cfg.env.name = e.to_string();
+        }
         cfg.validate()?;
         Ok(cfg)
+    }
+
+    /// Whether the environment `env` has continuous actions.
+    pub fn is_continuous_env(env: &str) -> bool {
+        crate::env::maze_layout(env).is_some()
+    }
+
+    /// The defaults for an algorithm on an environment. Continuous control takes GEM's and
+    /// TD3's settings: [400, 300] nets, batch 128, exploration σ 0.1, smoothing σ 0.2 clipped
+    /// at 0.5, policy every 2 steps; TD3 moves its targets by τ = 0.005 at each policy step,
+    /// the memory-planning algorithms by τ = 0.05 every 20 steps (then re-plan).
+    pub fn defaults_for_env(algo: AlgoName, env: &str) -> Self {
+        let mut cfg = Self::defaults_for(algo);
+        cfg.env.name = env.to_string();
+        if Self::is_continuous_env(env) {
+            let a = &mut cfg.algo;
+            a.hidden = vec![400, 300];
+            a.layer_norm = true;
+            a.batch_size = 128;
+            a.policy_every = 2;
+            a.termination_every = 4;
+            a.grad_clip = 0.0;
+            a.option_epsilon = 0.05;
+            match algo {
+                AlgoName::Td3 => {
+                    a.layer_norm = false;
+                    a.replan_every = 2;
+                    a.tau = 0.005;
+                }
+                _ => {
+                    a.replan_every = 20;
+                    a.tau = 0.05;
+                }
+            }
+            cfg.train.learning_starts = 5000;
+            cfg.train.memory_capacity = 100_000;
+            cfg.train.episodes = 200;
+        }
+        cfg
     }
 
     /// The defaults for an algorithm. Learning rates were chosen per algorithm from
@@ -366,6 +470,9 @@ impl Config {
                 cfg.algo.lr_value = 3e-3;
                 cfg.algo.lr_policy = 3e-3;
                 cfg.train.learning_starts = 0;
+            }
+            AlgoName::Gem | AlgoName::Td3 => {
+                cfg.algo.options = 1;
             }
         }
         cfg
@@ -394,6 +501,45 @@ impl Config {
         }
         at_least_one("env.four_rooms.max_steps", fr.max_steps)?;
         let a = &self.algo;
+        let continuous = Self::is_continuous_env(&self.env.name);
+        if matches!(a.name, AlgoName::Gem | AlgoName::Td3) && !continuous {
+            return Err(invalid(
+                "algo.name",
+                format!(
+                    "{} is for continuous actions; env `{}` has discrete ones",
+                    a.name, self.env.name
+                ),
+            ));
+        }
+        if a.name == AlgoName::Ac && continuous {
+            return Err(invalid(
+                "algo.name",
+                format!(
+                    "ac is for discrete actions; env `{}` has continuous ones (try td3)",
+                    self.env.name
+                ),
+            ));
+        }
+        if self.env.fixed_options && continuous {
+            return Err(invalid(
+                "env.fixed_options",
+                "fixed options exist for four-rooms only",
+            ));
+        }
+        non_negative("algo.exploration_noise", a.exploration_noise)?;
+        non_negative("algo.target_noise", a.target_noise)?;
+        non_negative("algo.target_noise_clip", a.target_noise_clip)?;
+        at_least_one("env.point_maze.max_steps", self.env.point_maze.max_steps)?;
+        if self.env.point_maze.walls > crate::env::point_maze::MAX_WALLS {
+            return Err(invalid(
+                "env.point_maze.walls",
+                format!(
+                    "the arena takes at most {} walls, got {}",
+                    crate::env::point_maze::MAX_WALLS,
+                    self.env.point_maze.walls
+                ),
+            ));
+        }
         at_least_one("algo.options", a.options)?;
         if a.options > 64 {
             return Err(invalid(
@@ -461,13 +607,18 @@ impl Config {
         Ok(())
     }
 
-    /// K as the agent sees it (1 for actor-critic).
+    /// K as the agent sees it (1 for actor-critic, GEM and TD3).
     pub fn num_options(&self) -> usize {
-        if self.algo.name == AlgoName::Ac {
-            1
-        } else {
+        if self.algo.name.has_options() {
             self.algo.options
+        } else {
+            1
         }
+    }
+
+    /// Whether the configured environment has continuous actions.
+    pub fn continuous(&self) -> bool {
+        Self::is_continuous_env(&self.env.name)
     }
 }
 

@@ -8,9 +8,11 @@
 //! - [`crate::trajectory::Bootstrap`]: the target nets as the memory sees them when it plans.
 //!
 //! Algorithms: [`optionem`] (OptionEM, discrete actions, K options), [`oc`] (option-critic) and
-//! [`ac`] (actor-critic), all on the same [`crate::nn`] building blocks.
+//! [`ac`] (actor-critic), and for continuous actions [`continuous`] (OptionEM, GEM, option-critic
+//! and TD3), all on the same [`crate::nn`] building blocks.
 
 pub mod ac;
+pub mod continuous;
 mod net;
 pub mod oc;
 pub mod optionem;
@@ -160,7 +162,7 @@ pub trait Learner: Send {
 
 /// The fixed options of the configured environment, when the fixed-options setting is on.
 pub fn fixed_options(cfg: &Config) -> Option<Arc<dyn FixedOptions>> {
-    if cfg.env.fixed_options && cfg.algo.name != AlgoName::Ac {
+    if cfg.env.fixed_options && cfg.algo.name.has_options() && !cfg.continuous() {
         Some(Arc::new(crate::env::HallwayOptions::new(
             cfg.env.four_rooms.obs,
         )))
@@ -185,6 +187,14 @@ pub fn build_learner(
     spec: &EnvSpec,
     seed: u64,
 ) -> Result<Box<dyn Learner>, AgentError> {
+    if let ActionSpace::Continuous { .. } = spec.actions {
+        return Ok(Box::new(continuous::ContinuousLearner::new(
+            cfg,
+            spec.obs_dim,
+            &spec.actions,
+            seed,
+        )?));
+    }
     let fixed = fixed_options(cfg);
     Ok(match cfg.algo.name {
         AlgoName::Optionem => {
@@ -199,12 +209,25 @@ pub fn build_learner(
             let a = discrete_actions(spec, "ac")?;
             Box::new(ac::ActorCritic::new(cfg, spec.obs_dim, a, seed))
         }
+        AlgoName::Gem | AlgoName::Td3 => {
+            return Err(AgentError::Unsupported {
+                algo: cfg.algo.name.as_str(),
+                space: format!("{:?}", spec.actions),
+            })
+        }
     })
 }
 
 /// Builds the acting policy of the configured algorithm (load parameters before use, or act
 /// with the initial nets of `seed`).
 pub fn build_policy(cfg: &Config, spec: &EnvSpec) -> Result<Box<dyn Policy>, AgentError> {
+    if let ActionSpace::Continuous { .. } = spec.actions {
+        return Ok(Box::new(continuous::ContinuousPolicy::new(
+            cfg,
+            spec.obs_dim,
+            &spec.actions,
+        )?));
+    }
     let a = discrete_actions(spec, cfg.algo.name.as_str())?;
     Ok(Box::new(DiscretePolicy::new(
         cfg,
@@ -220,6 +243,14 @@ pub fn build_bootstrap(
     spec: &EnvSpec,
     targets: &ParamSet,
 ) -> Result<Box<dyn Bootstrap>, AgentError> {
+    if let ActionSpace::Continuous { .. } = spec.actions {
+        return Ok(Box::new(continuous::ContinuousBootstrap::new(
+            cfg,
+            spec.obs_dim,
+            &spec.actions,
+            targets,
+        )?));
+    }
     let a = discrete_actions(spec, cfg.algo.name.as_str())?;
     Ok(Box::new(optionem::DiscreteBootstrap::new(
         cfg,

@@ -5,13 +5,14 @@
 //! gradient on A_Ω + ξ every q steps; soft target updates with τ and a re-plan every u steps.
 
 use super::net::{
-    expected_policy_gradient, load_into, masked_max, policy_gradient, softmax_t, TrainNet,
+    expected_policy_gradient, load_into, masked_max, policy_gradient, softmax_t, termination_step,
+    TrainNet,
 };
 use super::{AgentError, Checkpoint, DataNeed, Learner, ParamSet, UpdateReport};
 use crate::config::{Config, PolicyGradient, TrainOn};
 use crate::env::FixedOptions;
 use crate::nn::{sigmoid, Mlp, MlpSpec, Workspace};
-use crate::trajectory::{Batch, Bootstrap, BootstrapOut, OPTION_START, TERMINAL};
+use crate::trajectory::{Batch, Bootstrap, BootstrapOut, OPTION_START};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
@@ -235,32 +236,8 @@ impl OptionEm {
 
     /// Termination gradient: descend β(s′, ω)·(A_Ω(s′, ω) + ξ), A_Ω from M_α¹.
     fn termination_step(&mut self, b: &Batch) {
-        let n = b.len();
-        let k = self.k;
         let xi = self.cfg.algo.deliberation_cost;
-        let values = self.alpha[0]
-            .net
-            .forward(&b.next_obs, n, &mut self.alpha[0].ws2);
-        let tn = &mut self.termination;
-        tn.reset_gout(n);
-        let logits = tn.net.forward(&b.next_obs, n, &mut tn.ws);
-        let mut used = 0usize;
-        for j in 0..n {
-            if b.flags[j] & TERMINAL != 0 {
-                continue;
-            }
-            let o = b.options[j] as usize;
-            let row = &values[j * k..(j + 1) * k];
-            let adv = row[o] - masked_max(row, b.next_masks[j]);
-            let beta = sigmoid(logits[j * k + o]);
-            tn.gout[j * k + o] = beta * (1.0 - beta) * (adv + xi);
-            used += 1;
-        }
-        if used > 0 {
-            let scale = 1.0 / used as f32;
-            tn.gout.iter_mut().for_each(|g| *g *= scale);
-            tn.backward_and_step();
-        }
+        termination_step(&mut self.termination, &mut self.alpha[0], b, self.k, xi);
     }
 
     fn all_nets(&self) -> [&TrainNet; 6] {

@@ -3,10 +3,12 @@
 //! acting loop does not allocate.
 
 mod four_rooms;
+pub mod point_maze;
 
 pub use four_rooms::{
     FourRooms, FourRoomsConfig, HallwayOptions, ObsEncoding, HALLWAYS, LAYOUT, NUM_CELLS,
 };
+pub use point_maze::{MazeLayout, MazeReward, PointMaze, PointMazeConfig};
 
 /// The action space of an environment.
 #[derive(Clone, Debug, PartialEq)]
@@ -81,10 +83,29 @@ pub trait FixedOptions: Send + Sync {
     fn termination(&self, option: usize, obs: &[f32]) -> f32;
 }
 
-/// Builds an environment by name, for the configuration's `env.name`.
-pub fn make(name: &str, cfg: &FourRoomsConfig, seed: u64) -> Option<Box<dyn Env>> {
+/// Builds the environment the configuration's `env.name` names, with its settings.
+pub fn make(cfg: &crate::config::EnvConfig, seed: u64) -> Option<Box<dyn Env>> {
+    match cfg.name.as_str() {
+        "four-rooms" => Some(Box::new(FourRooms::new(cfg.four_rooms.clone(), seed))),
+        "point-umaze" => Some(Box::new(PointMaze::new(
+            MazeLayout::UMaze,
+            cfg.point_maze.clone(),
+            seed,
+        ))),
+        "point-wall" => Some(Box::new(PointMaze::new(
+            MazeLayout::Wall,
+            cfg.point_maze.clone(),
+            seed,
+        ))),
+        _ => None,
+    }
+}
+
+/// The maze of a point-maze environment name, None for other environments.
+pub fn maze_layout(name: &str) -> Option<MazeLayout> {
     match name {
-        "four-rooms" => Some(Box::new(FourRooms::new(cfg.clone(), seed))),
+        "point-umaze" => Some(MazeLayout::UMaze),
+        "point-wall" => Some(MazeLayout::Wall),
         _ => None,
     }
 }
@@ -95,4 +116,4 @@ pub fn four_rooms_cells() -> usize {
 }
 
 /// Names accepted by [`make`].
-pub const ENV_NAMES: &[&str] = &["four-rooms"];
+pub const ENV_NAMES: &[&str] = &["four-rooms", "point-umaze", "point-wall"];

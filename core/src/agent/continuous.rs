@@ -1,0 +1,1060 @@
+//! Continuous actions (ALGORITHM.md, "Objects" and "Training", continuous case): OptionEM with
+//! K deterministic tanh intra-option heads, and on the same nets GEM, continuous
+//! option-critic and TD3.
+//!
+//! Nets (each with a target copy):
+//! - `theta1`, `theta2`: M_θ^i(s, a) → K, one head per option; the action enters scaled to
+//!   `[−1, 1]` per dimension.
+//! - `alpha1`, `alpha2`: M_α^i(s) → K, the option values (algorithms with options only).
+//! - `policy`: π_φ(s) → K·|a| pre-activations; the action of option ω is `tanh` of its head,
+//!   scaled to the action box.
+//! - `termination`: β_η(s) → K logits (algorithms with options only).
+//!
+//! What the value nets regress to is the algorithm:
+//! - OptionEM and GEM: the planned returns R^i of the memory (twin cross-estimates, planned
+//!   with the target nets by [`ContinuousBootstrap`]); GEM is K = 1 with no termination.
+//! - TD3: `r + γ·min_i M_θ′^i(s′, ã)`, ã the target action with clipped smoothing noise.
+//! - Option-critic: twin i toward `r + γ·U^i(s′, ω)` with the recorded termination:
+//!   `M_θ′^i(s′, ω, ã)` if ω goes on, `max_ω′ M_α′^i(s′, ω′)` if it ended (intra-option
+//!   Q-learning with the arrival value of the step that happened), from replay.
+//!
+//! The policy follows ∇_φ M_θ¹(s, ω, π_φ(s, ω)) through the input gradient of M_θ¹ every p
+//! steps (DDPG / TD3); the terminations follow the termination gradient every q steps; the
+//! targets move by τ every u steps (TD3: every p steps), after which the planning algorithms
+//! ask the memory to re-plan.
+
+use super::net::{load_into, masked_argmax, masked_max, termination_step, TrainNet};
+use super::{AgentError, Checkpoint, DataNeed, Learner, ParamSet, Policy, UpdateReport};
+use crate::config::{AlgoName, Config, TrainOn};
+use crate::env::ActionSpace;
+use crate::nn::{sigmoid, Mlp, MlpSpec, Workspace};
+use crate::trajectory::{all_options, Batch, Bootstrap, BootstrapOut, SWITCHED, TERMINAL};
+use rand::{Rng, RngCore, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::optionem::trains;
+
+/// A standard normal draw (Box–Muller; rand 0.8 without rand_distr).
+pub(crate) fn gaussian(rng: &mut (impl Rng + ?Sized)) -> f32 {
+    let u1: f32 = rng.gen_range(f32::EPSILON..1.0);
+    let u2: f32 = rng.gen();
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f32::consts::PI * u2).cos()
+}
+
+/// The action box, to map between the environment's units and `[−1, 1]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ActionBox {
+    mid: Vec<f32>,
+    half: Vec<f32>,
+}
+
+impl ActionBox {
+    /// The box of a continuous action space.
+    pub fn new(space: &ActionSpace) -> Result<Self, AgentError> {
+        match space {
+            ActionSpace::Continuous { low, high }
+                if !low.is_empty()
+                    && low.len() == high.len()
+                    && low
+                        .iter()
+                        .zip(high)
+                        .all(|(l, h)| l.is_finite() && h.is_finite() && h > l) =>
+            {
+                Ok(Self {
+                    mid: low.iter().zip(high).map(|(l, h)| (l + h) / 2.0).collect(),
+                    half: low.iter().zip(high).map(|(l, h)| (h - l) / 2.0).collect(),
+                })
+            }
+            other => Err(AgentError::Unsupported {
+                algo: "continuous control",
+                space: format!("{other:?}"),
+            }),
+        }
+    }
+
+    /// Dimensions.
+    pub fn dim(&self) -> usize {
+        self.mid.len()
+    }
+
+    /// Environment units → `[−1, 1]` (clamped).
+    pub fn to_unit(&self, a: &[f32], out: &mut [f32]) {
+        for d in 0..self.dim() {
+            out[d] = ((a[d] - self.mid[d]) / self.half[d]).clamp(-1.0, 1.0);
+        }
+    }
+
+    /// `[−1, 1]` → environment units.
+    pub fn from_unit(&self, u: &[f32], out: &mut [f32]) {
+        for d in 0..self.dim() {
+            out[d] = self.mid[d] + self.half[d] * u[d].clamp(-1.0, 1.0);
+        }
+    }
+}
+
+/// How the continuous value nets get their regression targets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Targets {
+    /// The memory's planned returns R^i (OptionEM, GEM).
+    Planned,
+    /// One-step TD3 targets with the twin minimum.
+    Td3,
+    /// One-step intra-option targets per twin (option-critic).
+    OneStep,
+}
+
+/// Shapes of the continuous nets.
+#[derive(Clone, Debug)]
+struct Shapes {
+    obs: usize,
+    act: usize,
+    k: usize,
+    q: MlpSpec,
+    v: MlpSpec,
+    pi: MlpSpec,
+}
+
+impl Shapes {
+    fn new(cfg: &Config, obs: usize, act: usize) -> Self {
+        let a = &cfg.algo;
+        let k = cfg.num_options();
+        Self {
+            obs,
+            act,
+            k,
+            q: MlpSpec::multi_head(obs + act, &a.hidden, k, 1, a.layer_norm),
+            v: MlpSpec::multi_head(obs, &a.hidden, k, 1, a.layer_norm),
+            pi: MlpSpec::multi_head(obs, &a.hidden, k, act, a.layer_norm),
+        }
+    }
+}
+
+/// Writes `[obs_j, unit(a_j)]` rows for a batch.
+fn critic_input(obs: &[f32], unit_actions: &[f32], s: &Shapes, out: &mut Vec<f32>) {
+    let n = obs.len() / s.obs;
+    out.clear();
+    out.reserve(n * (s.obs + s.act));
+    for j in 0..n {
+        out.extend_from_slice(&obs[j * s.obs..(j + 1) * s.obs]);
+        out.extend_from_slice(&unit_actions[j * s.act..(j + 1) * s.act]);
+    }
+}
+
+/// tanh of option `options[j]`'s head for each row, plus clipped noise when `noise` is set:
+/// the target actions ã in `[−1, 1]`.
+fn head_actions(
+    pre: &[f32],
+    options: &[u32],
+    s: &Shapes,
+    noise: Option<(f32, f32, &mut ChaCha8Rng)>,
+    out: &mut Vec<f32>,
+) {
+    let n = options.len();
+    out.clear();
+    out.resize(n * s.act, 0.0);
+    let mut noise = noise;
+    for j in 0..n {
+        let off = j * s.k * s.act + options[j] as usize * s.act;
+        for d in 0..s.act {
+            let mut a = pre[off + d].tanh();
+            if let Some((sigma, clip, rng)) = noise.as_mut() {
+                a += (*sigma * gaussian(*rng)).clamp(-*clip, *clip);
+            }
+            out[j * s.act + d] = a.clamp(-1.0, 1.0);
+        }
+    }
+}
+
+/// The continuous learner: OptionEM, GEM, option-critic or TD3 (module docs).
+pub struct ContinuousLearner {
+    cfg: Config,
+    algo: AlgoName,
+    targets: Targets,
+    shapes: Shapes,
+    bounds: ActionBox,
+    theta: [TrainNet; 2],
+    alpha: Option<[TrainNet; 2]>,
+    policy: TrainNet,
+    termination: Option<TrainNet>,
+    rng: ChaCha8Rng,
+    steps: u64,
+    unit: Vec<f32>,
+    x: Vec<f32>,
+    y: Vec<f32>,
+    gin: Vec<f32>,
+}
+
+impl ContinuousLearner {
+    /// Fresh nets for `obs_dim` observations and the continuous `actions` box.
+    pub fn new(
+        cfg: &Config,
+        obs_dim: usize,
+        actions: &ActionSpace,
+        seed: u64,
+    ) -> Result<Self, AgentError> {
+        let bounds = ActionBox::new(actions)?;
+        let algo = cfg.algo.name;
+        let targets = match algo {
+            AlgoName::Optionem | AlgoName::Gem => Targets::Planned,
+            AlgoName::Td3 => Targets::Td3,
+            AlgoName::Oc => Targets::OneStep,
+            AlgoName::Ac => {
+                return Err(AgentError::Unsupported {
+                    algo: "ac",
+                    space: format!("{actions:?}"),
+                })
+            }
+        };
+        let shapes = Shapes::new(cfg, obs_dim, bounds.dim());
+        let a = &cfg.algo;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let clip = a.grad_clip;
+        let value = (a.optimizer, a.lr_value);
+        let theta = [
+            TrainNet::new("theta1", shapes.q.clone(), value, clip, &mut rng),
+            TrainNet::new("theta2", shapes.q.clone(), value, clip, &mut rng),
+        ];
+        let options = algo.has_options();
+        let alpha = options.then(|| {
+            [
+                TrainNet::new("alpha1", shapes.v.clone(), value, clip, &mut rng),
+                TrainNet::new("alpha2", shapes.v.clone(), value, clip, &mut rng),
+            ]
+        });
+        let policy = TrainNet::new(
+            "policy",
+            shapes.pi.clone(),
+            (a.optimizer, a.lr_policy),
+            clip,
+            &mut rng,
+        );
+        let termination = options.then(|| {
+            TrainNet::new(
+                "termination",
+                shapes.v.clone(),
+                (a.optimizer, a.lr_termination),
+                clip,
+                &mut rng,
+            )
+        });
+        Ok(Self {
+            cfg: cfg.clone(),
+            algo,
+            targets,
+            shapes,
+            bounds,
+            theta,
+            alpha,
+            policy,
+            termination,
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x007a_46e7),
+            steps: 0,
+            unit: Vec::new(),
+            x: Vec::new(),
+            y: Vec::new(),
+            gin: Vec::new(),
+        })
+    }
+
+    /// One-step targets of twin `i` (TD3: the twin minimum, the same for both) into `self.y`.
+    fn one_step_targets(&mut self, i: usize, b: &Batch) {
+        let n = b.len();
+        let s = self.shapes.clone();
+        let gamma = self.cfg.algo.gamma;
+        let (sigma, clip) = (self.cfg.algo.target_noise, self.cfg.algo.target_noise_clip);
+        let pre = self
+            .policy
+            .target
+            .forward(&b.next_obs, n, &mut self.policy.ws2);
+        let mut act = Vec::new();
+        head_actions(
+            pre,
+            &b.options,
+            &s,
+            Some((sigma, clip, &mut self.rng)),
+            &mut act,
+        );
+        critic_input(&b.next_obs, &act, &s, &mut self.x);
+        let mut cont = vec![0.0; n];
+        let twins: &[usize] = if self.targets == Targets::Td3 {
+            &[0, 1]
+        } else {
+            std::slice::from_ref(&i)
+        };
+        for (t, &twin) in twins.iter().enumerate() {
+            let tn = &mut self.theta[twin];
+            let q = tn.target.forward(&self.x, n, &mut tn.ws2);
+            for j in 0..n {
+                let v = q[j * s.k + b.options[j] as usize];
+                cont[j] = if t == 0 { v } else { cont[j].min(v) };
+            }
+        }
+        let mut switch = cont.clone();
+        if let (Targets::OneStep, Some(alpha)) = (self.targets, self.alpha.as_mut()) {
+            let tn = &mut alpha[i];
+            let v = tn.target.forward(&b.next_obs, n, &mut tn.ws2);
+            for j in 0..n {
+                switch[j] = masked_max(&v[j * s.k..(j + 1) * s.k], b.next_masks[j]);
+            }
+        }
+        self.y.clear();
+        self.y.extend((0..n).map(|j| {
+            let f = b.flags[j];
+            let boot = if f & TERMINAL != 0 {
+                0.0
+            } else if f & SWITCHED != 0 {
+                switch[j]
+            } else {
+                cont[j]
+            };
+            b.rewards[j] + gamma * boot
+        }));
+    }
+
+    /// Regresses twin `i`'s M_θ (and M_α) toward its targets on `b`.
+    fn value_step(&mut self, i: usize, b: &Batch) -> (f32, usize) {
+        let n = b.len();
+        let s = self.shapes.clone();
+        match (self.targets, i) {
+            (Targets::Planned, _) => {
+                self.y.clear();
+                self.y.extend_from_slice(if i == 0 { &b.r1 } else { &b.r2 });
+            }
+            // TD3's twins share one target on one batch: the one computed for twin 1.
+            (Targets::Td3, 1) => {}
+            _ => self.one_step_targets(i, b),
+        }
+        let a = &self.cfg.algo;
+        let weight = |d: f32| match (a.asymmetric_loss, d > 0.0) {
+            (false, _) => 1.0,
+            (true, true) => 2.0,
+            (true, false) => 0.5,
+        };
+        let all = self.targets != Targets::Planned;
+        let (theta_on, alpha_on) = if all {
+            (TrainOn::All, TrainOn::All)
+        } else {
+            (a.theta_on, a.alpha_on)
+        };
+        self.unit.resize(n * s.act, 0.0);
+        for j in 0..n {
+            self.bounds
+                .to_unit(b.action_of(j), &mut self.unit[j * s.act..(j + 1) * s.act]);
+        }
+        critic_input(&b.obs, &self.unit, &s, &mut self.x);
+        let (mut sse, mut count) = (0.0, 0);
+        let tn = &mut self.theta[i];
+        tn.reset_gout(n);
+        let q = tn.net.forward(&self.x, n, &mut tn.ws);
+        let mut used = 0;
+        for j in 0..n {
+            if !trains(theta_on, b.flags[j]) {
+                continue;
+            }
+            let idx = j * s.k + b.options[j] as usize;
+            let d = q[idx] - self.y[j];
+            sse += d * d;
+            count += 1;
+            used += 1;
+            tn.gout[idx] = 2.0 * weight(d) * d;
+        }
+        if used > 0 {
+            let scale = 1.0 / used as f32;
+            tn.gout.iter_mut().for_each(|g| *g *= scale);
+            tn.backward_and_step();
+        }
+        if let Some(alpha) = self.alpha.as_mut() {
+            let tn = &mut alpha[i];
+            tn.reset_gout(n);
+            let v = tn.net.forward(&b.obs, n, &mut tn.ws);
+            let mut used = 0;
+            for j in 0..n {
+                if !trains(alpha_on, b.flags[j]) {
+                    continue;
+                }
+                let idx = j * s.k + b.options[j] as usize;
+                let d = v[idx] - self.y[j];
+                sse += d * d;
+                count += 1;
+                used += 1;
+                tn.gout[idx] = 2.0 * weight(d) * d;
+            }
+            if used > 0 {
+                let scale = 1.0 / used as f32;
+                tn.gout.iter_mut().for_each(|g| *g *= scale);
+                tn.backward_and_step();
+            }
+        }
+        (sse, count)
+    }
+
+    /// Deterministic policy gradient: ascend M_θ¹(s, ω, π_φ(s, ω)) through M_θ¹'s input
+    /// gradient; M_θ¹ itself is not changed.
+    fn policy_step(&mut self, b: &Batch) {
+        let n = b.len();
+        let s = self.shapes.clone();
+        let pi = &mut self.policy;
+        let pre = pi.net.forward(&b.obs, n, &mut pi.ws);
+        let mut act = Vec::new();
+        head_actions(pre, &b.options, &s, None, &mut act);
+        critic_input(&b.obs, &act, &s, &mut self.x);
+        let q = &mut self.theta[0];
+        q.net.forward(&self.x, n, &mut q.ws2);
+        q.reset_gout(n);
+        for j in 0..n {
+            q.gout[j * s.k + b.options[j] as usize] = -1.0 / n as f32;
+        }
+        self.gin.clear();
+        self.gin.resize(n * (s.obs + s.act), 0.0);
+        q.grad.fill(0.0);
+        q.net
+            .backward(&mut q.ws2, &q.gout, &mut q.grad, Some(&mut self.gin));
+        pi.reset_gout(n);
+        for j in 0..n {
+            let off = j * s.k * s.act + b.options[j] as usize * s.act;
+            for d in 0..s.act {
+                let a = act[j * s.act + d];
+                let da = self.gin[j * (s.obs + s.act) + s.obs + d];
+                pi.gout[off + d] = da * (1.0 - a * a);
+            }
+        }
+        pi.backward_and_step();
+    }
+
+    fn nets(&self) -> Vec<&TrainNet> {
+        let mut v: Vec<&TrainNet> = self.theta.iter().collect();
+        if let Some(a) = &self.alpha {
+            v.extend(a.iter());
+        }
+        v.push(&self.policy);
+        if let Some(t) = &self.termination {
+            v.push(t);
+        }
+        v
+    }
+
+    fn nets_mut(&mut self) -> Vec<&mut TrainNet> {
+        let mut v: Vec<&mut TrainNet> = self.theta.iter_mut().collect();
+        if let Some(a) = self.alpha.as_mut() {
+            v.extend(a.iter_mut());
+        }
+        v.push(&mut self.policy);
+        if let Some(t) = self.termination.as_mut() {
+            v.push(t);
+        }
+        v
+    }
+}
+
+impl Learner for ContinuousLearner {
+    fn need(&self) -> DataNeed {
+        DataNeed::Sampled {
+            batch: self.cfg.algo.batch_size,
+            batches: if self.targets == Targets::Td3 { 1 } else { 2 },
+        }
+    }
+
+    fn update(&mut self, data: &[Batch]) -> UpdateReport {
+        let twins = if self.targets == Targets::Td3 { 1 } else { 2 };
+        assert!(data.len() >= twins, "expected {twins} batches");
+        self.steps += 1;
+        let (mut sse, mut count) = (0.0, 0);
+        for i in 0..2 {
+            let b = &data[i.min(twins - 1)];
+            let (e, c) = self.value_step(i, b);
+            sse += e;
+            count += c;
+        }
+        let a = &self.cfg.algo;
+        let (p, q, u, tau, xi) = (
+            a.policy_every as u64,
+            a.termination_every as u64,
+            a.replan_every as u64,
+            a.tau,
+            a.deliberation_cost,
+        );
+        if self.steps.is_multiple_of(p) {
+            self.policy_step(&data[0]);
+        }
+        if self.steps.is_multiple_of(q) {
+            if let (Some(term), Some(alpha)) = (self.termination.as_mut(), self.alpha.as_mut()) {
+                termination_step(term, &mut alpha[0], &data[0], self.shapes.k, xi);
+            }
+        }
+        let moved = self.steps.is_multiple_of(u);
+        if moved {
+            for tn in self.nets_mut() {
+                tn.soft_update(tau);
+            }
+        }
+        UpdateReport {
+            replan: moved && self.targets == Targets::Planned,
+            value_loss: if count > 0 { sse / count as f32 } else { 0.0 },
+            transitions: data.iter().take(twins).map(Batch::len).sum(),
+        }
+    }
+
+    fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    fn acting_params(&self) -> ParamSet {
+        let mut nets = vec![self.policy.online_params()];
+        if let Some(alpha) = &self.alpha {
+            let mut value = alpha[0].online_params();
+            value.name = "option_value".into();
+            nets.push(value);
+        }
+        if let Some(t) = &self.termination {
+            nets.push(t.online_params());
+        }
+        ParamSet {
+            version: self.steps,
+            nets,
+        }
+    }
+
+    fn target_params(&self) -> Option<ParamSet> {
+        (self.targets == Targets::Planned).then(|| ParamSet {
+            version: self.steps,
+            nets: self.nets().iter().map(|t| t.target_params()).collect(),
+        })
+    }
+
+    fn checkpoint(&self) -> Checkpoint {
+        Checkpoint {
+            algo: self.algo.as_str().into(),
+            steps: self.steps,
+            online: ParamSet {
+                version: self.steps,
+                nets: self.nets().iter().map(|t| t.online_params()).collect(),
+            },
+            targets: ParamSet {
+                version: self.steps,
+                nets: self.nets().iter().map(|t| t.target_params()).collect(),
+            },
+        }
+    }
+}
+
+/// Acting with continuous actions: ε-greedy π_Ω over `option_value`, the tanh head of the
+/// running option plus Gaussian exploration noise, sigmoid terminations.
+pub struct ContinuousPolicy {
+    shapes: Shapes,
+    bounds: ActionBox,
+    epsilon: f32,
+    noise: f32,
+    version: u64,
+    option_value: Option<Mlp>,
+    policy: Mlp,
+    termination: Option<Mlp>,
+    ws_value: Workspace,
+    ws_policy: Workspace,
+    ws_term: Workspace,
+    unit: Vec<f32>,
+}
+
+impl ContinuousPolicy {
+    /// A policy with freshly initialised nets (replaced by [`Policy::load`]).
+    pub fn new(cfg: &Config, obs_dim: usize, actions: &ActionSpace) -> Result<Self, AgentError> {
+        let bounds = ActionBox::new(actions)?;
+        let shapes = Shapes::new(cfg, obs_dim, bounds.dim());
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        let options = cfg.algo.name.has_options();
+        Ok(Self {
+            epsilon: cfg.algo.option_epsilon,
+            noise: cfg.algo.exploration_noise,
+            version: 0,
+            option_value: options.then(|| Mlp::new(shapes.v.clone(), &mut rng)),
+            policy: Mlp::new(shapes.pi.clone(), &mut rng),
+            termination: options.then(|| Mlp::new(shapes.v.clone(), &mut rng)),
+            ws_value: Workspace::new(&shapes.v),
+            ws_policy: Workspace::new(&shapes.pi),
+            ws_term: Workspace::new(&shapes.v),
+            unit: vec![0.0; bounds.dim()],
+            shapes,
+            bounds,
+        })
+    }
+
+    /// The noiseless action of `option` at `obs`, in environment units.
+    pub fn greedy(&mut self, obs: &[f32], option: u32, action: &mut [f32]) {
+        let pre = self.policy.forward(obs, 1, &mut self.ws_policy);
+        let off = option as usize * self.shapes.act;
+        for d in 0..self.shapes.act {
+            self.unit[d] = pre[off + d].tanh();
+        }
+        self.bounds.from_unit(&self.unit, action);
+    }
+}
+
+impl Policy for ContinuousPolicy {
+    fn load(&mut self, params: &ParamSet) -> Result<(), AgentError> {
+        load_into(&mut self.policy, "policy", params.get("policy")?)?;
+        if let Some(v) = self.option_value.as_mut() {
+            load_into(v, "option_value", params.get("option_value")?)?;
+        }
+        if let Some(t) = self.termination.as_mut() {
+            load_into(t, "termination", params.get("termination")?)?;
+        }
+        self.version = params.version;
+        Ok(())
+    }
+
+    fn version(&self) -> u64 {
+        self.version
+    }
+
+    fn num_options(&self) -> usize {
+        self.shapes.k
+    }
+
+    fn option_mask(&self, _obs: &[f32]) -> u64 {
+        all_options(self.shapes.k)
+    }
+
+    fn choose_option(&mut self, obs: &[f32], rng: &mut dyn RngCore) -> u32 {
+        let Some(net) = self.option_value.as_ref() else {
+            return 0;
+        };
+        if rng.gen::<f32>() < self.epsilon {
+            return rng.gen_range(0..self.shapes.k as u32);
+        }
+        let values = net.forward(obs, 1, &mut self.ws_value);
+        masked_argmax(values, all_options(self.shapes.k)) as u32
+    }
+
+    fn act(&mut self, obs: &[f32], option: u32, rng: &mut dyn RngCore, action: &mut [f32]) {
+        let pre = self.policy.forward(obs, 1, &mut self.ws_policy);
+        let off = option as usize * self.shapes.act;
+        for d in 0..self.shapes.act {
+            self.unit[d] = (pre[off + d].tanh() + self.noise * gaussian(rng)).clamp(-1.0, 1.0);
+        }
+        self.bounds.from_unit(&self.unit, action);
+    }
+
+    fn terminates(&mut self, obs: &[f32], option: u32, rng: &mut dyn RngCore) -> bool {
+        let Some(net) = self.termination.as_ref() else {
+            return false;
+        };
+        let logits = net.forward(obs, 1, &mut self.ws_term);
+        rng.gen::<f32>() < sigmoid(logits[option as usize])
+    }
+}
+
+/// Per-thread scratch of [`ContinuousBootstrap`].
+struct Scratch {
+    ws_q: Workspace,
+    ws_v: Workspace,
+    ws_pi: Workspace,
+    act: Vec<f32>,
+    x: Vec<f32>,
+    rng: ChaCha8Rng,
+}
+
+/// The target nets as the memory sees them, continuous case: the continuation value
+/// M_θ′^i(s′, ω, ã) with ã = π_φ′(s′, ω) plus clipped smoothing noise, and the switch value
+/// max_ω′ M_α′^i(s′, ω′) (GEM, without options, switches never: its switch value is the
+/// continuation value).
+pub struct ContinuousBootstrap {
+    shapes: Shapes,
+    sigma: f32,
+    clip: f32,
+    version: u64,
+    theta: [Mlp; 2],
+    alpha: Option<[Mlp; 2]>,
+    policy: Mlp,
+    scratch: Vec<Scratch>,
+}
+
+impl ContinuousBootstrap {
+    /// Builds the evaluator from a target set of [`ContinuousLearner::target_params`].
+    pub fn new(
+        cfg: &Config,
+        obs_dim: usize,
+        actions: &ActionSpace,
+        targets: &ParamSet,
+    ) -> Result<Self, AgentError> {
+        let bounds = ActionBox::new(actions)?;
+        let shapes = Shapes::new(cfg, obs_dim, bounds.dim());
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let mut load = |name: &str, spec: &MlpSpec| -> Result<Mlp, AgentError> {
+            let mut m = Mlp::new(spec.clone(), &mut rng);
+            load_into(&mut m, name, targets.get(name)?)?;
+            Ok(m)
+        };
+        let theta = [load("theta1", &shapes.q)?, load("theta2", &shapes.q)?];
+        let alpha = if cfg.algo.name.has_options() {
+            Some([load("alpha1", &shapes.v)?, load("alpha2", &shapes.v)?])
+        } else {
+            None
+        };
+        let policy = load("policy", &shapes.pi)?;
+        let threads = std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .clamp(1, 8);
+        let scratch = (0..threads)
+            .map(|t| Scratch {
+                ws_q: Workspace::new(&shapes.q),
+                ws_v: Workspace::new(&shapes.v),
+                ws_pi: Workspace::new(&shapes.pi),
+                act: Vec::new(),
+                x: Vec::new(),
+                rng: ChaCha8Rng::seed_from_u64(targets.version ^ (t as u64) << 32),
+            })
+            .collect();
+        Ok(Self {
+            sigma: cfg.algo.target_noise,
+            clip: cfg.algo.target_noise_clip,
+            version: targets.version,
+            shapes,
+            theta,
+            alpha,
+            policy,
+            scratch,
+        })
+    }
+}
+
+/// Read-only nets of one evaluation slice.
+struct Nets<'a> {
+    shapes: &'a Shapes,
+    sigma: f32,
+    clip: f32,
+    theta: &'a [Mlp; 2],
+    alpha: Option<&'a [Mlp; 2]>,
+    policy: &'a Mlp,
+}
+
+impl Nets<'_> {
+    fn eval(
+        &self,
+        obs: &[f32],
+        options: &[u32],
+        masks: &[u64],
+        sc: &mut Scratch,
+        cont: [&mut [f32]; 2],
+        switch: [&mut [f32]; 2],
+    ) {
+        let n = options.len();
+        if n == 0 {
+            return;
+        }
+        let s = self.shapes;
+        let pre = self.policy.forward(obs, n, &mut sc.ws_pi);
+        head_actions(
+            pre,
+            options,
+            s,
+            Some((self.sigma, self.clip, &mut sc.rng)),
+            &mut sc.act,
+        );
+        critic_input(obs, &sc.act, s, &mut sc.x);
+        for (i, (c, w)) in cont.into_iter().zip(switch).enumerate() {
+            let q = self.theta[i].forward(&sc.x, n, &mut sc.ws_q);
+            for j in 0..n {
+                c[j] = q[j * s.k + options[j] as usize];
+            }
+            match self.alpha {
+                Some(alpha) => {
+                    let v = alpha[i].forward(obs, n, &mut sc.ws_v);
+                    for j in 0..n {
+                        w[j] = masked_max(&v[j * s.k..(j + 1) * s.k], masks[j]);
+                    }
+                }
+                None => w.copy_from_slice(c),
+            }
+        }
+    }
+}
+
+impl Bootstrap for ContinuousBootstrap {
+    fn bootstrap(
+        &mut self,
+        next_obs: &[f32],
+        options: &[u32],
+        masks: &[u64],
+        out: &mut BootstrapOut,
+    ) {
+        let n = options.len();
+        let nets = Nets {
+            shapes: &self.shapes,
+            sigma: self.sigma,
+            clip: self.clip,
+            theta: &self.theta,
+            alpha: self.alpha.as_ref(),
+            policy: &self.policy,
+        };
+        let d = self.shapes.obs;
+        let [c1, c2] = &mut out.cont;
+        let [s1, s2] = &mut out.switch;
+        let threads = if n >= 2048 { self.scratch.len() } else { 1 };
+        if threads == 1 {
+            nets.eval(
+                next_obs,
+                options,
+                masks,
+                &mut self.scratch[0],
+                [&mut c1[..n], &mut c2[..n]],
+                [&mut s1[..n], &mut s2[..n]],
+            );
+            return;
+        }
+        let per = n.div_ceil(threads);
+        std::thread::scope(|scope| {
+            let parts = c1
+                .chunks_mut(per)
+                .zip(c2.chunks_mut(per))
+                .zip(s1.chunks_mut(per).zip(s2.chunks_mut(per)))
+                .zip(self.scratch.iter_mut())
+                .enumerate();
+            for (t, (((a1, a2), (b1, b2)), sc)) in parts {
+                let lo = t * per;
+                let hi = (lo + per).min(n);
+                let nets = &nets;
+                let obs = &next_obs[lo * d..hi * d];
+                let (opts, ms) = (&options[lo..hi], &masks[lo..hi]);
+                scope.spawn(move || nets.eval(obs, opts, ms, sc, [a1, a2], [b1, b2]));
+            }
+        });
+    }
+
+    fn version(&self) -> u64 {
+        self.version
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::trajectory::OPTION_START;
+
+    fn cfg(algo: AlgoName, k: usize) -> Config {
+        let mut c = Config::defaults_for_env(algo, "point-umaze");
+        c.algo.options = k;
+        c.algo.hidden = vec![16, 16];
+        c.algo.batch_size = 8;
+        c
+    }
+
+    fn space() -> ActionSpace {
+        ActionSpace::Continuous {
+            low: vec![-1.0, -0.25],
+            high: vec![1.0, 0.25],
+        }
+    }
+
+    fn batch(n: usize, obs: usize, k: usize, seed: u64) -> Batch {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut b = Batch {
+            obs_dim: obs,
+            action_dim: 2,
+            ..Batch::default()
+        };
+        for j in 0..n {
+            for _ in 0..obs {
+                b.obs.push(rng.gen_range(-1.0..1.0));
+                b.next_obs.push(rng.gen_range(-1.0..1.0));
+            }
+            b.actions.push(rng.gen_range(-1.0..1.0));
+            b.actions.push(rng.gen_range(-0.25..0.25));
+            b.rewards.push(rng.gen_range(-1.0..0.0));
+            b.options.push((j % k) as u32);
+            b.next_options.push((j % k) as u32);
+            b.next_masks.push(all_options(k));
+            b.flags.push(if j % 3 == 0 { OPTION_START } else { 0 });
+            b.r1.push(rng.gen_range(-5.0..0.0));
+            b.r2.push(rng.gen_range(-5.0..0.0));
+            b.planned_with.push(1);
+        }
+        b
+    }
+
+    #[test]
+    fn action_box_round_trips_and_clamps() {
+        let bx = ActionBox::new(&space()).unwrap();
+        let mut u = [0.0; 2];
+        let mut a = [0.0; 2];
+        bx.to_unit(&[0.5, -0.125], &mut u);
+        assert_eq!(u, [0.5, -0.5]);
+        bx.from_unit(&u, &mut a);
+        assert_eq!(a, [0.5, -0.125]);
+        bx.to_unit(&[3.0, -3.0], &mut u);
+        assert_eq!(u, [1.0, -1.0]);
+        assert!(ActionBox::new(&ActionSpace::Discrete(4)).is_err());
+        assert!(ActionBox::new(&ActionSpace::Continuous {
+            low: vec![1.0],
+            high: vec![1.0]
+        })
+        .is_err());
+    }
+
+    /// The policy step's gradient, checked against central differences of the loss
+    /// −mean_j M_θ¹(s_j, ω_j, tanh(π_φ(s_j)_ω_j)) in the policy's parameters.
+    #[test]
+    fn deterministic_policy_gradient_matches_finite_differences() {
+        let c = cfg(AlgoName::Optionem, 3);
+        let mut l = ContinuousLearner::new(&c, 5, &space(), 1).unwrap();
+        let b = batch(6, 5, 3, 2);
+        let s = l.shapes.clone();
+        let loss = |l: &mut ContinuousLearner, params: &[f32]| -> f32 {
+            let mut pol = l.policy.net.clone();
+            pol.params_mut().copy_from_slice(params);
+            let mut ws = Workspace::new(&s.pi);
+            let pre = pol.forward(&b.obs, b.len(), &mut ws).to_vec();
+            let mut act = Vec::new();
+            head_actions(&pre, &b.options, &s, None, &mut act);
+            let mut x = Vec::new();
+            critic_input(&b.obs, &act, &s, &mut x);
+            let mut wq = Workspace::new(&s.q);
+            let q = l.theta[0].net.forward(&x, b.len(), &mut wq);
+            -(0..b.len())
+                .map(|j| q[j * s.k + b.options[j] as usize])
+                .sum::<f32>()
+                / b.len() as f32
+        };
+        // The analytic gradient: what policy_step leaves in policy.grad (before its step).
+        let before = l.policy.net.params().to_vec();
+        let mut probe = ContinuousLearner::new(&c, 5, &space(), 1).unwrap();
+        probe.policy_step(&b);
+        let grad = probe.policy.grad.clone();
+        let mut checked = 0;
+        for p in (0..before.len()).step_by(before.len() / 40 + 1) {
+            let mut plus = before.clone();
+            let mut minus = before.clone();
+            plus[p] += 1e-2;
+            minus[p] -= 1e-2;
+            let fd = (loss(&mut l, &plus) - loss(&mut l, &minus)) / 2e-2;
+            let tol = 2e-3 + 0.05 * fd.abs().max(grad[p].abs());
+            assert!(
+                (fd - grad[p]).abs() < tol,
+                "param {p}: fd {fd} vs {}",
+                grad[p]
+            );
+            checked += 1;
+        }
+        assert!(checked >= 20);
+        assert!(grad.iter().any(|g| g.abs() > 1e-5), "a non-zero gradient");
+    }
+
+    #[test]
+    fn planned_value_step_moves_theta_toward_the_returns() {
+        let c = cfg(AlgoName::Optionem, 2);
+        let mut l = ContinuousLearner::new(&c, 5, &space(), 3).unwrap();
+        let b = batch(32, 5, 2, 4);
+        let first = l.update(&[b.clone(), b.clone()]).value_loss;
+        let mut last = first;
+        for _ in 0..300 {
+            last = l.update(&[b.clone(), b.clone()]).value_loss;
+        }
+        assert!(last < first * 0.2, "loss {first} -> {last}");
+    }
+
+    #[test]
+    fn td3_targets_use_the_twin_minimum_and_stop_at_terminals() {
+        let c = cfg(AlgoName::Td3, 1);
+        let mut l = ContinuousLearner::new(&c, 5, &space(), 5).unwrap();
+        let mut b = batch(8, 5, 1, 6);
+        b.flags[0] = TERMINAL;
+        l.cfg.algo.target_noise = 0.0;
+        l.one_step_targets(0, &b);
+        let y = l.y.clone();
+        assert_eq!(y[0], b.rewards[0], "no bootstrap past a terminal");
+        // Recompute by hand: min over the target twins at the target action.
+        let s = l.shapes.clone();
+        let mut ws = Workspace::new(&s.pi);
+        let pre = l.policy.target.forward(&b.next_obs, 8, &mut ws).to_vec();
+        let mut act = Vec::new();
+        head_actions(&pre, &b.options, &s, None, &mut act);
+        let mut x = Vec::new();
+        critic_input(&b.next_obs, &act, &s, &mut x);
+        let mut wq = Workspace::new(&s.q);
+        let q1 = l.theta[0].target.forward(&x, 8, &mut wq).to_vec();
+        let q2 = l.theta[1].target.forward(&x, 8, &mut wq).to_vec();
+        for j in 1..8 {
+            let want = b.rewards[j] + c.algo.gamma * q1[j].min(q2[j]);
+            assert!((y[j] - want).abs() < 1e-5, "{j}: {} vs {want}", y[j]);
+        }
+        assert!(l.target_params().is_none(), "TD3 does not plan");
+        assert_eq!(
+            l.need(),
+            DataNeed::Sampled {
+                batch: 8,
+                batches: 1
+            }
+        );
+    }
+
+    #[test]
+    fn gem_has_no_options_and_its_bootstrap_never_switches() {
+        let c = cfg(AlgoName::Gem, 4);
+        assert_eq!(c.num_options(), 1);
+        let l = ContinuousLearner::new(&c, 5, &space(), 7).unwrap();
+        let names: Vec<String> = l.acting_params().nets.into_iter().map(|n| n.name).collect();
+        assert_eq!(names, ["policy"]);
+        let targets = l.target_params().unwrap();
+        let mut boot = ContinuousBootstrap::new(&c, 5, &space(), &targets).unwrap();
+        let b = batch(10, 5, 1, 8);
+        let mut out = BootstrapOut::default();
+        out.reset(10, false);
+        boot.bootstrap(&b.next_obs, &b.options, &b.next_masks, &mut out);
+        assert_eq!(out.cont[0], out.switch[0]);
+        assert_ne!(out.cont[0], out.cont[1], "two twins, two estimates");
+        let mut p = ContinuousPolicy::new(&c, 5, &space()).unwrap();
+        p.load(&l.acting_params()).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        assert_eq!(p.choose_option(&b.obs[..5], &mut rng), 0);
+        assert!(!p.terminates(&b.obs[..5], 0, &mut rng));
+    }
+
+    #[test]
+    fn bootstrap_threads_agree_with_one_thread_without_noise() {
+        let mut c = cfg(AlgoName::Optionem, 3);
+        c.algo.target_noise = 0.0;
+        let l = ContinuousLearner::new(&c, 5, &space(), 9).unwrap();
+        let targets = l.target_params().unwrap();
+        let mut boot = ContinuousBootstrap::new(&c, 5, &space(), &targets).unwrap();
+        let b = batch(3000, 5, 3, 10);
+        let mut big = BootstrapOut::default();
+        big.reset(3000, false);
+        boot.bootstrap(&b.next_obs, &b.options, &b.next_masks, &mut big);
+        for lo in [0usize, 1500, 2990] {
+            let hi = (lo + 10).min(3000);
+            let mut small = BootstrapOut::default();
+            small.reset(hi - lo, false);
+            boot.bootstrap(
+                &b.next_obs[lo * 5..hi * 5],
+                &b.options[lo..hi],
+                &b.next_masks[lo..hi],
+                &mut small,
+            );
+            for i in 0..2 {
+                for j in 0..hi - lo {
+                    assert!((small.cont[i][j] - big.cont[i][lo + j]).abs() < 1e-5);
+                    assert!((small.switch[i][j] - big.switch[i][lo + j]).abs() < 1e-5);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn acting_stays_in_the_box_and_loads_the_learners_nets() {
+        let c = cfg(AlgoName::Optionem, 4);
+        let l = ContinuousLearner::new(&c, 5, &space(), 11).unwrap();
+        let mut p = ContinuousPolicy::new(&c, 5, &space()).unwrap();
+        p.load(&l.acting_params()).unwrap();
+        assert_eq!(p.version(), 0);
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let obs = [0.3, -0.2, 0.1, 0.0, 0.5];
+        let mut a = [0.0; 2];
+        for _ in 0..200 {
+            let o = p.choose_option(&obs, &mut rng);
+            assert!(o < 4);
+            p.act(&obs, o, &mut rng, &mut a);
+            assert!(a[0].abs() <= 1.0 && a[1].abs() <= 0.25, "{a:?}");
+        }
+        let mut wrong = l.acting_params();
+        wrong.nets[0].params.pop();
+        assert!(p.load(&wrong).is_err());
+    }
+}
