@@ -47,9 +47,10 @@ enum Command {
 
 #[derive(clap::Args, Debug)]
 struct TrainArgs {
-    /// Environment: four-rooms, point-umaze or point-wall.
-    #[arg(long, default_value = "four-rooms")]
-    env: String,
+    /// Environment: four-rooms, point-umaze or point-wall (default: the config's env.name,
+    /// else four-rooms).
+    #[arg(long)]
+    env: Option<String>,
     /// Algorithm: optionem, oc or ac (discrete); optionem, oc, gem or td3 (continuous).
     #[arg(long, default_value = "optionem")]
     algo: String,
@@ -79,8 +80,8 @@ struct MemoryServerArgs {
     #[arg(long, default_value = "127.0.0.1:50051")]
     listen: std::net::SocketAddr,
     /// Environment whose transitions the memory stores.
-    #[arg(long, default_value = "four-rooms")]
-    env: String,
+    #[arg(long)]
+    env: Option<String>,
     /// Algorithm whose target nets re-plan the memory.
     #[arg(long, default_value = "optionem")]
     algo: String,
@@ -122,9 +123,10 @@ struct LearnerArgs {
     /// Address to serve hec.v1.Params on.
     #[arg(long, default_value = "127.0.0.1:50052")]
     listen: std::net::SocketAddr,
-    /// Environment: four-rooms, point-umaze or point-wall.
-    #[arg(long, default_value = "four-rooms")]
-    env: String,
+    /// Environment: four-rooms, point-umaze or point-wall (default: the config's env.name,
+    /// else four-rooms).
+    #[arg(long)]
+    env: Option<String>,
     /// Algorithm.
     #[arg(long, default_value = "optionem")]
     algo: String,
@@ -169,9 +171,10 @@ struct ActorCliArgs {
     /// Episodes per environment (default: until stopped).
     #[arg(long)]
     episodes: Option<usize>,
-    /// Environment: four-rooms, point-umaze or point-wall.
-    #[arg(long, default_value = "four-rooms")]
-    env: String,
+    /// Environment: four-rooms, point-umaze or point-wall (default: the config's env.name,
+    /// else four-rooms).
+    #[arg(long)]
+    env: Option<String>,
     /// Algorithm (must match the learner's).
     #[arg(long, default_value = "optionem")]
     algo: String,
@@ -367,10 +370,10 @@ fn read_config(path: &Option<PathBuf>) -> Result<Option<String>> {
         .transpose()
 }
 
-fn load(algo: &str, config: &Option<PathBuf>, env: &str) -> Result<Config> {
+fn load(algo: &str, config: &Option<PathBuf>, env: Option<&str>) -> Result<Config> {
     let algo = AlgoName::parse(algo)?;
     let text = read_config(config)?;
-    Ok(Config::load_for(Some(algo), Some(env), text.as_deref())?)
+    Ok(Config::load_for(Some(algo), env, text.as_deref())?)
 }
 
 fn main() -> Result<()> {
@@ -388,11 +391,11 @@ fn main() -> Result<()> {
         Command::MemoryServer(args) => {
             let algo = AlgoName::parse(&args.algo)?;
             let text = read_config(&args.config)?;
-            let cfg = Config::load_for(Some(algo), Some(&args.env), text.as_deref())?;
+            let cfg = Config::load_for(Some(algo), args.env.as_deref(), text.as_deref())?;
             hec::serve::memory_server(&cfg, args.listen, args.metrics, args.shm.namespace())
         }
         Command::Learner(args) => {
-            let cfg = load(&args.algo, &args.config, &args.env)?;
+            let cfg = load(&args.algo, &args.config, args.env.as_deref())?;
             hec::distributed::learner(
                 &cfg,
                 &args.memory,
@@ -403,7 +406,7 @@ fn main() -> Result<()> {
             )
         }
         Command::Actor(args) => {
-            let cfg = load(&args.algo, &args.config, &args.env)?;
+            let cfg = load(&args.algo, &args.config, args.env.as_deref())?;
             hec::distributed::actor(
                 &cfg,
                 &hec::distributed::ActorArgs {
@@ -510,7 +513,7 @@ fn main() -> Result<()> {
 fn train(args: TrainArgs) -> Result<()> {
     let algo = AlgoName::parse(&args.algo)?;
     let text = read_config(&args.config)?;
-    let mut cfg = Config::load_for(Some(algo), Some(&args.env), text.as_deref())?;
+    let mut cfg = Config::load_for(Some(algo), args.env.as_deref(), text.as_deref())?;
     if let Some(s) = args.seed {
         cfg.seed = s;
     }
