@@ -330,3 +330,111 @@ async fn memory_learner_and_actors_train_over_shm_and_grpc() {
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
 }
+
+/// Continuous control through the service: the point maze with OptionEM (2 options), the
+/// memory server planning with the continuous bootstrap, a shared-memory actor and a gRPC
+/// actor. Settings come from one TOML (its env.name picks the environment for every
+/// process); nothing in the service assumes discrete actions.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn continuous_optionem_trains_the_point_maze_through_the_service() {
+    let (mp, lp) = (free_port(), free_port());
+    let (mem_listen, params_listen) = (format!("127.0.0.1:{mp}"), format!("127.0.0.1:{lp}"));
+    let (mem, params) = (
+        format!("http://{mem_listen}"),
+        format!("http://{params_listen}"),
+    );
+    let ns = format!("e2e-cont-{}-{mp}", std::process::id());
+    let dir = std::env::temp_dir().join(format!("hec-cont-{}-{mp}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let config = dir.join("maze.toml");
+    std::fs::write(
+        &config,
+        "[env]\nname = \"point-umaze\"\n[env.point_maze]\nmax_steps = 200\n\
+         [algo]\noptions = 2\nhidden = [32, 32]\nbatch_size = 32\n\
+         [train]\nlearning_starts = 400\nmemory_capacity = 20000\n",
+    )
+    .expect("config");
+    let config = config.to_str().expect("utf-8").to_string();
+    let _memory = spawn(&[
+        "memory-server",
+        "--config",
+        &config,
+        "--listen",
+        &mem_listen,
+        "--shm",
+        "--shm-namespace",
+        &ns,
+    ]);
+    let deadline = Instant::now() + Duration::from_secs(180);
+    let mut c = loop {
+        if let Ok(c) = MemoryClient::connect(mem.clone()).await {
+            break c;
+        }
+        assert!(Instant::now() < deadline, "memory server did not come up");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    let _learner = spawn(&[
+        "learner",
+        "--config",
+        &config,
+        "--memory",
+        &mem,
+        "--listen",
+        &params_listen,
+    ]);
+    let _shm_actor = spawn(&[
+        "actor",
+        "--config",
+        &config,
+        "--transport",
+        "shm",
+        "--shm-namespace",
+        &ns,
+        "--params",
+        &params,
+        "--id",
+        "7",
+    ]);
+    let _grpc_actor = spawn(&[
+        "actor", "--config", &config, "--memory", &mem, "--params", &params, "--id", "8",
+    ]);
+    let s = wait_for(&mut c, "a re-plan of the maze", deadline, |s| {
+        s.replans >= 1 && s.size >= 1000
+    })
+    .await;
+    assert_eq!(s.option_usage.len(), 2, "two options");
+    for actor in [7u64, 8] {
+        loop {
+            let newest = trajectories(&mut c)
+                .await
+                .into_iter()
+                .find(|t| t.id >> 40 == actor)
+                .map(|t| t.id);
+            if let Some(id) = newest {
+                let t = c
+                    .get_trajectory(pb::GetTrajectoryRequest { id })
+                    .await
+                    .expect("get")
+                    .into_inner();
+                let steps = hec_core::trajectory::Chunk::try_from(t.steps.expect("steps"))
+                    .expect("a valid chunk");
+                assert_eq!(steps.action_dim, 2);
+                // Continuous actions inside the box, and planned returns for every step.
+                for a in steps.actions.chunks(2) {
+                    assert!(a[0].abs() <= 1.0 && a[1].abs() <= 0.25, "{a:?}");
+                }
+                assert!(steps.actions.iter().any(|a| a.fract() != 0.0));
+                assert_eq!(t.r1.len(), steps.len());
+                if steps.versions.iter().any(|&v| v > 0) {
+                    break;
+                }
+            }
+            assert!(
+                Instant::now() < deadline,
+                "actor {actor} never acted with learned parameters"
+            );
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
