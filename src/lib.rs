@@ -18,6 +18,7 @@
 //!   Reverb's.
 
 pub mod bench;
+pub mod bench_learner;
 pub mod bench_transport;
 pub mod distributed;
 pub mod embedded;

@@ -328,6 +328,34 @@ enum BenchCommand {
         #[arg(long, default_value = "docs/bench/transport.json")]
         out: PathBuf,
     },
+    /// Learner updates per second (continuous OptionEM and TD3) beside the same update in
+    /// PyTorch.
+    Learner {
+        /// Seconds per measurement, each side.
+        #[arg(long, default_value_t = 6.0)]
+        seconds: f64,
+        /// Batch sizes.
+        #[arg(long, value_delimiter = ',', default_value = "128,256")]
+        batches: Vec<usize>,
+        /// OptionEM's options.
+        #[arg(long, default_value_t = 4)]
+        options: usize,
+        /// Hidden layer widths.
+        #[arg(long, value_delimiter = ',', default_value = "400,300")]
+        hidden: Vec<usize>,
+        /// Threads for PyTorch (torch.set_num_threads).
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// A Python with torch installed, to run the PyTorch peer.
+        #[arg(long)]
+        torch_python: Option<PathBuf>,
+        /// The PyTorch peer script.
+        #[arg(long, default_value = "bench/peers/torch_learner.py")]
+        torch_script: PathBuf,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/learner.json")]
+        out: PathBuf,
+    },
     /// A full re-plan of the memory with OptionEM's target nets, network pass included.
     Replan {
         /// Transitions in the memory.
@@ -490,6 +518,29 @@ fn main() -> Result<()> {
                     act,
                     reverb_python,
                     reverb_script,
+                    out,
+                })?;
+                println!("{}", serde_json::to_string_pretty(&v)?);
+                Ok(())
+            }
+            BenchCommand::Learner {
+                seconds,
+                batches,
+                options,
+                hidden,
+                threads,
+                torch_python,
+                torch_script,
+                out,
+            } => {
+                let v = hec::bench_learner::learner(&hec::bench_learner::LearnerBenchArgs {
+                    seconds,
+                    batches,
+                    options,
+                    hidden,
+                    threads,
+                    torch_python,
+                    torch_script,
                     out,
                 })?;
                 println!("{}", serde_json::to_string_pretty(&v)?);

@@ -178,10 +178,96 @@ pub struct ContinuousLearner {
     termination: Option<TrainNet>,
     rng: ChaCha8Rng,
     steps: u64,
+    /// Per-twin scratch of the value step.
+    twin_scratch: [TwinScratch; 2],
+    x: Vec<f32>,
+    y: [Vec<f32>; 2],
+    gin: Vec<f32>,
+}
+
+/// Scratch of one twin's value step.
+#[derive(Default)]
+struct TwinScratch {
     unit: Vec<f32>,
     x: Vec<f32>,
-    y: Vec<f32>,
-    gin: Vec<f32>,
+}
+
+/// What a value step needs besides its nets.
+struct Regression<'a> {
+    shapes: &'a Shapes,
+    bounds: &'a ActionBox,
+    theta_on: TrainOn,
+    alpha_on: TrainOn,
+    asymmetric: bool,
+}
+
+impl Regression<'_> {
+    /// Regresses one twin's M_θ (and M_α) toward `y` on `b`; returns the summed squared error
+    /// and the count.
+    fn run(
+        &self,
+        theta: &mut TrainNet,
+        alpha: Option<&mut TrainNet>,
+        b: &Batch,
+        y: &[f32],
+        sc: &mut TwinScratch,
+    ) -> (f32, usize) {
+        let n = b.len();
+        let s = self.shapes;
+        sc.unit.resize(n * s.act, 0.0);
+        for j in 0..n {
+            self.bounds
+                .to_unit(b.action_of(j), &mut sc.unit[j * s.act..(j + 1) * s.act]);
+        }
+        critic_input(&b.obs, &sc.unit, s, &mut sc.x);
+        let mut total = (0.0, 0);
+        let q = theta.net.forward(&sc.x, n, &mut theta.ws).to_vec();
+        total = self.fit(theta, &q, b, y, self.theta_on, total);
+        if let Some(alpha) = alpha {
+            let v = alpha.net.forward(&b.obs, n, &mut alpha.ws).to_vec();
+            total = self.fit(alpha, &v, b, y, self.alpha_on, total);
+        }
+        total
+    }
+
+    /// The squared-error gradient of the selected heads of `out` (the last forward of `tn`),
+    /// then one optimizer step.
+    fn fit(
+        &self,
+        tn: &mut TrainNet,
+        out: &[f32],
+        b: &Batch,
+        y: &[f32],
+        on: TrainOn,
+        (mut sse, mut count): (f32, usize),
+    ) -> (f32, usize) {
+        let n = b.len();
+        let k = self.shapes.k;
+        tn.reset_gout(n);
+        let mut used = 0;
+        for j in 0..n {
+            if !trains(on, b.flags[j]) {
+                continue;
+            }
+            let idx = j * k + b.options[j] as usize;
+            let d = out[idx] - y[j];
+            let w = match (self.asymmetric, d > 0.0) {
+                (false, _) => 1.0,
+                (true, true) => 2.0,
+                (true, false) => 0.5,
+            };
+            sse += d * d;
+            count += 1;
+            used += 1;
+            tn.gout[idx] = 2.0 * w * d;
+        }
+        if used > 0 {
+            let scale = 1.0 / used as f32;
+            tn.gout.iter_mut().for_each(|g| *g *= scale);
+            tn.backward_and_step();
+        }
+        (sse, count)
+    }
 }
 
 impl ContinuousLearner {
@@ -249,14 +335,14 @@ impl ContinuousLearner {
             termination,
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x007a_46e7),
             steps: 0,
-            unit: Vec::new(),
+            twin_scratch: Default::default(),
             x: Vec::new(),
-            y: Vec::new(),
+            y: Default::default(),
             gin: Vec::new(),
         })
     }
 
-    /// One-step targets of twin `i` (TD3: the twin minimum, the same for both) into `self.y`.
+    /// One-step targets of twin `i` (TD3: the twin minimum) into `self.y[i]`.
     fn one_step_targets(&mut self, i: usize, b: &Batch) {
         let n = b.len();
         let s = self.shapes.clone();
@@ -276,6 +362,7 @@ impl ContinuousLearner {
         );
         critic_input(&b.next_obs, &act, &s, &mut self.x);
         let mut cont = vec![0.0; n];
+        // TD3 takes the minimum over both twins; option-critic's twin i its own.
         let twins: &[usize] = if self.targets == Targets::Td3 {
             &[0, 1]
         } else {
@@ -297,8 +384,9 @@ impl ContinuousLearner {
                 switch[j] = masked_max(&v[j * s.k..(j + 1) * s.k], b.next_masks[j]);
             }
         }
-        self.y.clear();
-        self.y.extend((0..n).map(|j| {
+        let y = &mut self.y[i];
+        y.clear();
+        y.extend((0..n).map(|j| {
             let f = b.flags[j];
             let boot = if f & TERMINAL != 0 {
                 0.0
@@ -311,81 +399,64 @@ impl ContinuousLearner {
         }));
     }
 
-    /// Regresses twin `i`'s M_θ (and M_α) toward its targets on `b`.
-    fn value_step(&mut self, i: usize, b: &Batch) -> (f32, usize) {
-        let n = b.len();
-        let s = self.shapes.clone();
-        match (self.targets, i) {
-            (Targets::Planned, _) => {
-                self.y.clear();
-                self.y.extend_from_slice(if i == 0 { &b.r1 } else { &b.r2 });
+    /// The regression targets of both twins into `self.y`: the planned returns, TD3's shared
+    /// twin-minimum target, or each twin's one-step target.
+    fn targets_for(&mut self, b0: &Batch, b1: &Batch) {
+        match self.targets {
+            Targets::Planned => {
+                self.y[0].clear();
+                self.y[0].extend_from_slice(&b0.r1);
+                self.y[1].clear();
+                self.y[1].extend_from_slice(&b1.r2);
             }
-            // TD3's twins share one target on one batch: the one computed for twin 1.
-            (Targets::Td3, 1) => {}
-            _ => self.one_step_targets(i, b),
+            // TD3's twins share one target on one batch.
+            Targets::Td3 => {
+                self.one_step_targets(0, b0);
+                let [y0, y1] = &mut self.y;
+                y1.clone_from(y0);
+            }
+            Targets::OneStep => {
+                self.one_step_targets(0, b0);
+                self.one_step_targets(1, b1);
+            }
         }
+    }
+    /// Both twins' value regressions, on two threads where the machine has two cores: the
+    /// twins are independent (their own nets, batches and targets).
+    fn value_steps(&mut self, data: &[Batch]) -> (f32, usize) {
+        let two = [&data[0], &data[data.len() - 1]];
+        self.targets_for(two[0], two[1]);
         let a = &self.cfg.algo;
-        let weight = |d: f32| match (a.asymmetric_loss, d > 0.0) {
-            (false, _) => 1.0,
-            (true, true) => 2.0,
-            (true, false) => 0.5,
+        let planned = self.targets == Targets::Planned;
+        let reg = Regression {
+            shapes: &self.shapes,
+            bounds: &self.bounds,
+            theta_on: if planned { a.theta_on } else { TrainOn::All },
+            alpha_on: if planned { a.alpha_on } else { TrainOn::All },
+            asymmetric: a.asymmetric_loss,
         };
-        let all = self.targets != Targets::Planned;
-        let (theta_on, alpha_on) = if all {
-            (TrainOn::All, TrainOn::All)
+        let [t0, t1] = &mut self.theta;
+        let (a0, a1) = match self.alpha.as_mut() {
+            Some([a0, a1]) => (Some(a0), Some(a1)),
+            None => (None, None),
+        };
+        let [s0, s1] = &mut self.twin_scratch;
+        let [y0, y1] = &self.y;
+        let parallel = std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2);
+        let (r0, r1) = if parallel {
+            std::thread::scope(|scope| {
+                let reg = &reg;
+                let other = scope.spawn(move || reg.run(t1, a1, two[1], y1, s1));
+                let mine = reg.run(t0, a0, two[0], y0, s0);
+                (mine, other.join().expect("value step thread"))
+            })
         } else {
-            (a.theta_on, a.alpha_on)
+            (
+                reg.run(t0, a0, two[0], y0, s0),
+                reg.run(t1, a1, two[1], y1, s1),
+            )
         };
-        self.unit.resize(n * s.act, 0.0);
-        for j in 0..n {
-            self.bounds
-                .to_unit(b.action_of(j), &mut self.unit[j * s.act..(j + 1) * s.act]);
-        }
-        critic_input(&b.obs, &self.unit, &s, &mut self.x);
-        let (mut sse, mut count) = (0.0, 0);
-        let tn = &mut self.theta[i];
-        tn.reset_gout(n);
-        let q = tn.net.forward(&self.x, n, &mut tn.ws);
-        let mut used = 0;
-        for j in 0..n {
-            if !trains(theta_on, b.flags[j]) {
-                continue;
-            }
-            let idx = j * s.k + b.options[j] as usize;
-            let d = q[idx] - self.y[j];
-            sse += d * d;
-            count += 1;
-            used += 1;
-            tn.gout[idx] = 2.0 * weight(d) * d;
-        }
-        if used > 0 {
-            let scale = 1.0 / used as f32;
-            tn.gout.iter_mut().for_each(|g| *g *= scale);
-            tn.backward_and_step();
-        }
-        if let Some(alpha) = self.alpha.as_mut() {
-            let tn = &mut alpha[i];
-            tn.reset_gout(n);
-            let v = tn.net.forward(&b.obs, n, &mut tn.ws);
-            let mut used = 0;
-            for j in 0..n {
-                if !trains(alpha_on, b.flags[j]) {
-                    continue;
-                }
-                let idx = j * s.k + b.options[j] as usize;
-                let d = v[idx] - self.y[j];
-                sse += d * d;
-                count += 1;
-                used += 1;
-                tn.gout[idx] = 2.0 * weight(d) * d;
-            }
-            if used > 0 {
-                let scale = 1.0 / used as f32;
-                tn.gout.iter_mut().for_each(|g| *g *= scale);
-                tn.backward_and_step();
-            }
-        }
-        (sse, count)
+        (r0.0 + r1.0, r0.1 + r1.1)
     }
 
     /// Deterministic policy gradient: ascend M_θ¹(s, ω, π_φ(s, ω)) through M_θ¹'s input
@@ -458,13 +529,7 @@ impl Learner for ContinuousLearner {
         let twins = if self.targets == Targets::Td3 { 1 } else { 2 };
         assert!(data.len() >= twins, "expected {twins} batches");
         self.steps += 1;
-        let (mut sse, mut count) = (0.0, 0);
-        for i in 0..2 {
-            let b = &data[i.min(twins - 1)];
-            let (e, c) = self.value_step(i, b);
-            sse += e;
-            count += c;
-        }
+        let (sse, count) = self.value_steps(&data[..twins]);
         let a = &self.cfg.algo;
         let (p, q, u, tau, xi) = (
             a.policy_every as u64,
@@ -958,7 +1023,7 @@ mod tests {
         b.flags[0] = TERMINAL;
         l.cfg.algo.target_noise = 0.0;
         l.one_step_targets(0, &b);
-        let y = l.y.clone();
+        let y = l.y[0].clone();
         assert_eq!(y[0], b.rewards[0], "no bootstrap past a terminal");
         // Recompute by hand: min over the target twins at the target action.
         let s = l.shapes.clone();

@@ -527,7 +527,7 @@ mod tests {
     }
 
     #[test]
-    fn wall_maze_is_seeded_connected_and_blocks_the_straight_line() {
+    fn wall_maze_is_seeded_two_walls_and_connected() {
         for seed in 0..20 {
             let map = MazeMap::wall_maze(2, seed);
             assert_eq!(map, MazeMap::wall_maze(2, seed), "same seed, same maze");

@@ -68,8 +68,57 @@ pub(super) struct Dims {
     pub(super) batch: usize,
 }
 
+/// Whether a layer's output is too narrow for `matrixmultiply` (nalgebra would fall back to
+/// its scalar column loops): value heads of 1 to 5 outputs. Such layers take the dot-product
+/// and axpy kernels below, which vectorise over the wide dimension instead.
+fn skinny(d: Dims) -> bool {
+    d.fan_out <= SMALL_DIM && d.fan_in > SMALL_DIM && d.batch > 0
+}
+
+/// `W` (`fan_out × fan_in`, column-major) as `fan_out` contiguous rows of `fan_in`.
+fn rows_of(w: &[f32], d: Dims) -> Vec<f32> {
+    let mut t = vec![0.0; d.fan_out * d.fan_in];
+    for (i, col) in w[..d.fan_out * d.fan_in]
+        .chunks_exact(d.fan_out)
+        .enumerate()
+    {
+        for (o, &v) in col.iter().enumerate() {
+            t[o * d.fan_in + i] = v;
+        }
+    }
+    t
+}
+
+/// `Σ a·b` with sixteen independent partial sums, so that the loop vectorises.
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    const LANES: usize = 16;
+    let mut acc = [0.0f32; LANES];
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for k in 0..LANES {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
 /// `z = W x + b` for every sample: `W` is `fan_out × fan_in`, `x` is `fan_in × batch`.
 pub(super) fn linear_dense(w: &[f32], b: &[f32], x: &[f32], z: &mut [f32], d: Dims) {
+    if skinny(d) {
+        let rows = rows_of(w, d);
+        for (zc, xc) in z.chunks_exact_mut(d.fan_out).zip(x.chunks_exact(d.fan_in)) {
+            for (o, zo) in zc.iter_mut().enumerate() {
+                *zo = b[o] + dot(&rows[o * d.fan_in..(o + 1) * d.fan_in], xc);
+            }
+        }
+        return;
+    }
     for col in z.chunks_exact_mut(d.fan_out) {
         col.copy_from_slice(b);
     }
@@ -94,6 +143,26 @@ pub(super) fn linear_sparse(w: &[f32], b: &[f32], x: &[f32], z: &mut [f32], d: D
 
 /// `dW += δ xᵀ`: `δ` is `fan_out × batch`, `x` is `fan_in × batch`.
 pub(super) fn weight_grad_dense(dw: &mut [f32], delta: &[f32], x: &[f32], d: Dims) {
+    if skinny(d) {
+        // Row o of dW is Σ_samples δ_o x: axpys over the wide input, then one transpose-add.
+        let mut rows = vec![0.0; d.fan_out * d.fan_in];
+        for (dc, xc) in delta.chunks_exact(d.fan_out).zip(x.chunks_exact(d.fan_in)) {
+            for (o, &g) in dc.iter().enumerate() {
+                if g != 0.0 {
+                    axpy(&mut rows[o * d.fan_in..(o + 1) * d.fan_in], g, xc);
+                }
+            }
+        }
+        for (i, col) in dw[..d.fan_out * d.fan_in]
+            .chunks_exact_mut(d.fan_out)
+            .enumerate()
+        {
+            for (o, v) in col.iter_mut().enumerate() {
+                *v += rows[o * d.fan_in + i];
+            }
+        }
+        return;
+    }
     let mut dwm = DMatrixViewMut::from_slice(dw, d.fan_out, d.fan_in);
     dwm.gemm(
         1.0,
@@ -123,6 +192,22 @@ pub(super) fn bias_grad(db: &mut [f32], delta: &[f32], fan_out: usize) {
 
 /// `dx = Wᵀ δ` (overwrites `dx`, `fan_in × batch`).
 pub(super) fn input_grad(w: &[f32], delta: &[f32], dx: &mut [f32], d: Dims) {
+    if skinny(d) {
+        // dx = Σ_o δ_o · (row o of W): axpys over the wide input.
+        let rows = rows_of(w, d);
+        for (dxc, dc) in dx
+            .chunks_exact_mut(d.fan_in)
+            .zip(delta.chunks_exact(d.fan_out))
+        {
+            dxc.fill(0.0);
+            for (o, &g) in dc.iter().enumerate() {
+                if g != 0.0 {
+                    axpy(dxc, g, &rows[o * d.fan_in..(o + 1) * d.fan_in]);
+                }
+            }
+        }
+        return;
+    }
     let delta = view(delta, d.fan_out, d.batch);
     let mut dxm = DMatrixViewMut::from_slice(&mut dx[..d.fan_in * d.batch], d.fan_in, d.batch);
     if d.fan_in > SMALL_DIM && d.fan_out > SMALL_DIM && d.batch > SMALL_DIM {

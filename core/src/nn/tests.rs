@@ -218,6 +218,17 @@ fn large_batch_gradients_use_the_blocked_products() {
 }
 
 #[test]
+fn skinny_output_layers_take_the_dot_product_kernels_and_match_finite_differences() {
+    // Outputs of 1 and 4 (value heads) below wide inputs: the skinny forward, weight-gradient
+    // and input-gradient kernels carry the last layer.
+    for (out, seed) in [(1, 11), (4, 12)] {
+        let p = Problem::dense(spec(9, &[8, 7], out, false), 5, seed);
+        check_params(&p);
+        check_input(&p);
+    }
+}
+
+#[test]
 fn multi_head_net_with_a_loss_on_one_head() {
     let (heads, head_dim, picked) = (4, 3, 2);
     let mut p = Problem::dense(MlpSpec::multi_head(6, &[10], heads, head_dim, true), 5, 7);
