@@ -55,7 +55,8 @@ pub struct AlgoSummary {
     pub seconds_per_run: f64,
 }
 
-fn mean_sd(xs: &[f64]) -> (f64, f64) {
+/// Mean and sample standard deviation.
+pub fn mean_sd(xs: &[f64]) -> (f64, f64) {
     let n = xs.len().max(1) as f64;
     let m = xs.iter().sum::<f64>() / n;
     let var = if xs.len() > 1 {
@@ -149,6 +150,59 @@ pub fn episodes_to(curve: &[f64], threshold: f64) -> Option<usize> {
         .map(|i| i + 1)
 }
 
+/// Runs every configuration (embedded mode, `jobs` at a time), writing run `i`'s CSV and
+/// checkpoint under `dirs[i]`; the results in the order of `configs`.
+pub fn run_parallel(
+    configs: &[Config],
+    dirs: &[PathBuf],
+    labels: &[String],
+    jobs: usize,
+) -> Result<Vec<RunResult>> {
+    let results: Mutex<Vec<Option<RunResult>>> = Mutex::new(vec![None; configs.len()]);
+    let next = AtomicUsize::new(0);
+    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
+    let bar = indicatif::ProgressBar::new(configs.len() as u64);
+    if let Ok(style) = indicatif::ProgressStyle::with_template(
+        "{bar:30} {pos}/{len} runs  {elapsed_precise}  {msg}",
+    ) {
+        bar.set_style(style);
+    }
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.max(1) {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::SeqCst);
+                if i >= configs.len() {
+                    break;
+                }
+                let opts = RunOptions {
+                    out_dir: Some(dirs[i].clone()),
+                    progress: false,
+                };
+                match embedded::run(&configs[i], &opts) {
+                    Ok(res) => {
+                        bar.set_message(format!("{}: {:.0}s", labels[i], res.seconds));
+                        results.lock().expect("results lock")[i] = Some(res);
+                    }
+                    Err(e) => {
+                        *failure.lock().expect("failure lock") = Some(e.context(labels[i].clone()));
+                    }
+                }
+                bar.inc(1);
+            });
+        }
+    });
+    bar.finish();
+    if let Some(e) = failure.into_inner().expect("failure lock") {
+        return Err(e);
+    }
+    Ok(results
+        .into_inner()
+        .expect("results lock")
+        .into_iter()
+        .map(|r| r.expect("every run finished"))
+        .collect())
+}
+
 /// Runs the experiment and writes everything; returns the per-algorithm summaries.
 pub fn run(spec: &ExperimentSpec) -> Result<Vec<(AlgoName, AlgoSummary)>> {
     let setting = if spec.fixed_options {
@@ -170,56 +224,17 @@ pub fn run(spec: &ExperimentSpec) -> Result<Vec<(AlgoName, AlgoSummary)>> {
         cfg.validate()?;
         configs.push(cfg);
     }
-    let results: Mutex<Vec<Option<RunResult>>> = Mutex::new(vec![None; jobs.len()]);
-    let next = AtomicUsize::new(0);
-    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
-    let bar = indicatif::ProgressBar::new(jobs.len() as u64);
-    if let Ok(style) = indicatif::ProgressStyle::with_template(
-        "{bar:30} {pos}/{len} runs  {elapsed_precise}  {msg}",
-    ) {
-        bar.set_style(style);
-    }
-    std::thread::scope(|scope| {
-        for _ in 0..spec.jobs.max(1) {
-            scope.spawn(|| loop {
-                let i = next.fetch_add(1, Ordering::SeqCst);
-                if i >= jobs.len() {
-                    break;
-                }
-                let (algo, r) = jobs[i];
-                let dir = spec
-                    .out_dir
-                    .join(setting)
-                    .join(algo.as_str())
-                    .join(format!("run{r}"));
-                let opts = RunOptions {
-                    out_dir: Some(dir),
-                    progress: false,
-                };
-                match embedded::run(&configs[i], &opts) {
-                    Ok(res) => {
-                        bar.set_message(format!("{algo} run {r}: {:.0}s", res.seconds));
-                        results.lock().expect("results lock")[i] = Some(res);
-                    }
-                    Err(e) => {
-                        *failure.lock().expect("failure lock") =
-                            Some(e.context(format!("{algo} run {r}")));
-                    }
-                }
-                bar.inc(1);
-            });
-        }
-    });
-    bar.finish();
-    if let Some(e) = failure.into_inner().expect("failure lock") {
-        return Err(e);
-    }
-    let results: Vec<RunResult> = results
-        .into_inner()
-        .expect("results lock")
-        .into_iter()
-        .map(|r| r.expect("every run finished"))
+    let dirs: Vec<PathBuf> = jobs
+        .iter()
+        .map(|(algo, r)| {
+            spec.out_dir
+                .join(setting)
+                .join(algo.as_str())
+                .join(format!("run{r}"))
+        })
         .collect();
+    let labels: Vec<String> = jobs.iter().map(|(a, r)| format!("{a} run {r}")).collect();
+    let results = run_parallel(&configs, &dirs, &labels, spec.jobs)?;
 
     let mut summaries = Vec::new();
     for &algo in &spec.algos {

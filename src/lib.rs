@@ -23,6 +23,7 @@ pub mod bench_transport;
 pub mod distributed;
 pub mod embedded;
 pub mod experiment;
+pub mod experiment_maze;
 pub mod metrics;
 pub mod plot;
 pub mod query;

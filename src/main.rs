@@ -241,17 +241,21 @@ enum QueryCommand {
 
 #[derive(clap::Args, Debug)]
 struct ExperimentArgs {
-    /// Which experiment: four-rooms.
+    /// Which experiment: four-rooms, point-umaze or point-wall.
     name: String,
-    /// Algorithms, comma separated.
-    #[arg(long, default_value = "optionem,oc,ac", value_delimiter = ',')]
-    algos: Vec<String>,
-    /// Runs (seeds) per algorithm.
-    #[arg(long, default_value_t = 10)]
-    runs: usize,
-    /// Episodes per run.
-    #[arg(long, default_value_t = 500)]
-    episodes: usize,
+    /// Algorithms, comma separated (default: optionem,oc,ac on four-rooms; optionem,oc,gem,td3
+    /// on the mazes).
+    #[arg(long, value_delimiter = ',')]
+    algos: Option<Vec<String>>,
+    /// Mazes: the numbers of options of OptionEM and option-critic.
+    #[arg(long, value_delimiter = ',', default_value = "2,4,8")]
+    options: Vec<usize>,
+    /// Runs (seeds) per algorithm (default: 10 on four-rooms, 5 on the mazes).
+    #[arg(long)]
+    runs: Option<usize>,
+    /// Episodes per run (default: 500 on four-rooms, 100 on the mazes).
+    #[arg(long)]
+    episodes: Option<usize>,
     /// Fixed hallway options (only the option values are learned).
     #[arg(long)]
     fixed_options: bool,
@@ -264,9 +268,10 @@ struct ExperimentArgs {
     /// Directory for per-run CSVs and plots.
     #[arg(long)]
     out: Option<PathBuf>,
-    /// The results JSON (other settings in it are kept).
-    #[arg(long, default_value = "docs/results/four-rooms.json")]
-    json: PathBuf,
+    /// The results JSON (other settings in it are kept; default
+    /// docs/results/four-rooms.json, or docs/results/point-maze.json for the mazes).
+    #[arg(long)]
+    json: Option<PathBuf>,
     /// Parallel runs (default: the number of cores).
     #[arg(long)]
     jobs: Option<usize>,
@@ -608,31 +613,70 @@ fn train(args: TrainArgs) -> Result<()> {
 }
 
 fn run_experiment(args: ExperimentArgs) -> Result<()> {
-    if args.name != "four-rooms" {
-        bail!("unknown experiment `{}` (expected four-rooms)", args.name);
-    }
+    let maze = match args.name.as_str() {
+        "four-rooms" => false,
+        "point-umaze" | "point-wall" => true,
+        other => {
+            bail!("unknown experiment `{other}` (expected four-rooms, point-umaze or point-wall)")
+        }
+    };
+    let default_algos = if maze {
+        "optionem,oc,gem,td3"
+    } else {
+        "optionem,oc,ac"
+    };
     let algos = args
         .algos
+        .clone()
+        .unwrap_or_else(|| default_algos.split(',').map(String::from).collect())
         .iter()
         .map(|a| AlgoName::parse(a.trim()))
         .collect::<Result<Vec<_>, _>>()?;
-    if args.runs == 0 || args.episodes == 0 {
+    let runs = args.runs.unwrap_or(if maze { 5 } else { 10 });
+    let episodes = args.episodes.unwrap_or(if maze { 100 } else { 500 });
+    if runs == 0 || episodes == 0 {
         bail!("--runs and --episodes must be at least 1");
+    }
+    let jobs = args
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if maze {
+        if args.options.iter().any(|&k| k == 0 || k > 64) {
+            bail!("--options must lie in 1..=64");
+        }
+        let spec = hec::experiment_maze::MazeSpec {
+            env: args.name.clone(),
+            variants: hec::experiment_maze::variants(&algos, &args.options),
+            runs,
+            episodes,
+            seed: args.seed,
+            config_toml: read_config(&args.config)?,
+            out_dir: args
+                .out
+                .unwrap_or_else(|| PathBuf::from("runs").join(&args.name)),
+            json_path: args
+                .json
+                .unwrap_or_else(|| PathBuf::from("docs/results/point-maze.json")),
+            jobs,
+        };
+        let rows = hec::experiment_maze::run(&spec)?;
+        println!("{}", hec::experiment_maze::table(&rows));
+        return Ok(());
     }
     let spec = experiment::ExperimentSpec {
         algos,
-        runs: args.runs,
-        episodes: args.episodes,
+        runs,
+        episodes,
         fixed_options: args.fixed_options,
         seed: args.seed,
         config_toml: read_config(&args.config)?,
         out_dir: args
             .out
             .unwrap_or_else(|| experiment::default_out(args.fixed_options)),
-        json_path: args.json,
-        jobs: args
-            .jobs
-            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+        json_path: args
+            .json
+            .unwrap_or_else(|| PathBuf::from("docs/results/four-rooms.json")),
+        jobs,
     };
     let rows = experiment::run(&spec)?;
     println!("{}", experiment::table(&rows));

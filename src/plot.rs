@@ -4,6 +4,7 @@
 //! labels where it does not.
 
 use anyhow::{anyhow, Result};
+use hec_core::env::point_maze::MazeMap;
 use hec_core::env::{FourRooms, LAYOUT, NUM_CELLS};
 use plotters::prelude::*;
 use std::path::Path;
@@ -55,7 +56,7 @@ fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
     anyhow!("plot: {e}")
 }
 
-/// Steps per episode, mean line and ±sd band per curve.
+/// A per-episode quantity (steps, return), mean line and ±sd band per curve.
 pub fn learning_curves(
     path: &Path,
     title: &str,
@@ -71,10 +72,16 @@ pub fn learning_curves(
         .max()
         .unwrap_or(1)
         .max(1);
+    // Counts (steps) start the axis at 0; returns may be negative.
+    let y_min = curves
+        .iter()
+        .flat_map(|c| c.mean.iter().zip(c.sd).map(|(m, s)| m - s))
+        .fold(0.0f64, f64::min)
+        * 1.05;
     let y_max = curves
         .iter()
         .flat_map(|c| c.mean.iter().zip(c.sd).map(|(m, s)| m + s))
-        .fold(1.0f64, f64::max)
+        .fold(if y_min < 0.0 { 0.0 } else { 1.0f64 }, f64::max)
         * 1.05;
     let mut builder = ChartBuilder::on(&root);
     builder.margin(12);
@@ -87,7 +94,7 @@ pub fn learning_curves(
         builder.x_label_area_size(10).y_label_area_size(10);
     }
     let mut chart = builder
-        .build_cartesian_2d(0f64..n as f64, 0f64..y_max)
+        .build_cartesian_2d(0f64..n as f64, y_min..y_max.max(y_min + 1e-9))
         .map_err(err)?;
     if text {
         chart
@@ -119,7 +126,7 @@ pub fn learning_curves(
             .zip(c.sd)
             .enumerate()
             .rev()
-            .map(|(x, (m, s))| (x as f64, (m - s).max(0.0)))
+            .map(|(x, (m, s))| (x as f64, (m - s).max(y_min)))
             .collect();
         let band: Vec<(f64, f64)> = upper.into_iter().chain(lower).collect();
         chart
@@ -221,6 +228,77 @@ pub fn option_map(path: &Path, title: &str, counts: &[Vec<u64>], goal: usize) ->
                     100.0 * used as f64 / all as f64
                 ),
                 (x0, top + panel + 6),
+                ("sans-serif", 15),
+            ))
+            .map_err(err)?;
+        }
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// The point maze's version of [`option_map`]: one panel per option over the maze's half-cell
+/// bins (`counts[bin][option]`, bins of [`MazeMap::bin_of`]); blocks dark, the goal green, a
+/// bin's blue the share of its steps spent in that option.
+pub fn maze_option_map(path: &Path, title: &str, counts: &[Vec<u64>], map: &MazeMap) -> Result<()> {
+    let text = fonts();
+    let k = counts.iter().map(Vec::len).max().unwrap_or(1).max(1);
+    let (rows, cols) = map.bins();
+    let px = 22i32;
+    let (pw, ph) = (cols as i32 * px, rows as i32 * px);
+    let gap = 16i32;
+    let top = if text { 40 } else { 8 };
+    let width = (k as i32 * (pw + gap) + gap).max(620) as u32;
+    let height = (ph + top + if text { 30 } else { 8 }) as u32;
+    let root = BitMapBackend::new(path, (width, height)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    if text {
+        root.draw(&Text::new(title, (gap, 8), ("sans-serif", 18)))
+            .map_err(err)?;
+    }
+    let goal_bin = map.bin_of(map.goal);
+    for o in 0..k {
+        let x0 = gap + o as i32 * (pw + gap);
+        for r in 0..rows {
+            for c in 0..cols {
+                let bin = r * cols + c;
+                let blocked = map.blocks[r / 2][c / 2];
+                let row = counts.get(bin);
+                let total: u64 = row.map_or(0, |v| v.iter().sum());
+                let colour = if blocked {
+                    RGBColor(60, 60, 60)
+                } else if bin == goal_bin {
+                    RGBColor(40, 170, 60)
+                } else if total == 0 {
+                    RGBColor(235, 235, 235)
+                } else {
+                    let used = row.and_then(|v| v.get(o)).copied().unwrap_or(0);
+                    let share = used as f64 / total as f64;
+                    let fade = |full: u8| (255.0 - (255.0 - full as f64) * share).round() as u8;
+                    RGBColor(fade(30), fade(80), fade(220))
+                };
+                // Rows of bins grow with y; draw y upwards.
+                let (x, y) = (x0 + c as i32 * px, top + (rows - 1 - r) as i32 * px);
+                root.draw(&Rectangle::new(
+                    [(x + 1, y + 1), (x + px - 1, y + px - 1)],
+                    colour.filled(),
+                ))
+                .map_err(err)?;
+            }
+        }
+        if text {
+            let used: u64 = counts
+                .iter()
+                .map(|row| row.get(o).copied().unwrap_or(0))
+                .sum();
+            let all: u64 = counts
+                .iter()
+                .map(|row| row.iter().sum::<u64>())
+                .sum::<u64>()
+                .max(1);
+            root.draw(&Text::new(
+                format!("option {o}: {:.0}%", 100.0 * used as f64 / all as f64),
+                (x0, top + ph + 6),
                 ("sans-serif", 15),
             ))
             .map_err(err)?;

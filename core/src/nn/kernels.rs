@@ -222,10 +222,10 @@ pub(super) fn input_grad(w: &[f32], delta: &[f32], dx: &mut [f32], d: Dims) {
 
 /// ReLU in place; NaN passes through so that divergence stays visible.
 pub(super) fn relu(z: &mut [f32]) {
+    // A select written back unconditionally, so that it vectorises (a conditional store
+    // does not).
     for v in z {
-        if *v < 0.0 {
-            *v = 0.0;
-        }
+        *v = if *v < 0.0 { 0.0 } else { *v };
     }
 }
 

@@ -1,0 +1,346 @@
+//! `hec experiment point-maze` (and `point-wall`): the paper's continuous-control comparison on
+//! the native point mazes. OptionEM and option-critic with each number of options, GEM and
+//! TD3, the same seeds for every variant (spread over the cores); per variant the mean (sd)
+//! over runs of the final return and success rate (the paper's Table 3 form), learning curves,
+//! and the map of where each option is active for OptionEM.
+
+use crate::embedded::RunResult;
+use crate::experiment::{entropy, mean_sd, run_parallel, smooth};
+use crate::plot::{self, Curve};
+use anyhow::{bail, Context, Result};
+use hec_core::config::{AlgoName, Config};
+use hec_core::env::point_maze::MazeMap;
+use hec_core::env::{self, MazeLayout};
+use serde_json::{json, Map, Value};
+use std::path::PathBuf;
+
+/// One algorithm with one number of options.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Variant {
+    /// Algorithm.
+    pub algo: AlgoName,
+    /// K (1 for GEM and TD3).
+    pub options: usize,
+}
+
+impl Variant {
+    /// `optionem-4`, `oc-2`, `gem`, `td3`.
+    pub fn label(&self) -> String {
+        if self.algo.has_options() {
+            format!("{}-{}", self.algo, self.options)
+        } else {
+            self.algo.to_string()
+        }
+    }
+}
+
+/// Every algorithm with options at each K, the others once.
+pub fn variants(algos: &[AlgoName], options: &[usize]) -> Vec<Variant> {
+    algos
+        .iter()
+        .flat_map(|&algo| {
+            let ks: Vec<usize> = if algo.has_options() {
+                options.to_vec()
+            } else {
+                vec![1]
+            };
+            ks.into_iter().map(move |options| Variant { algo, options })
+        })
+        .collect()
+}
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct MazeSpec {
+    /// `point-umaze` or `point-wall`.
+    pub env: String,
+    /// Variants, in table order.
+    pub variants: Vec<Variant>,
+    /// Runs (seeds) per variant.
+    pub runs: usize,
+    /// Episodes per run.
+    pub episodes: usize,
+    /// Base seed: run r uses seed + r for every variant (and, on the wall maze, walls placed
+    /// by that seed).
+    pub seed: u64,
+    /// Extra TOML applied to every variant's defaults.
+    pub config_toml: Option<String>,
+    /// Where CSVs and plots go.
+    pub out_dir: PathBuf,
+    /// The results JSON (other environments already in it are kept).
+    pub json_path: PathBuf,
+    /// Parallel runs.
+    pub jobs: usize,
+}
+
+/// One variant's summary.
+#[derive(Clone, Debug)]
+pub struct MazeSummary {
+    /// The variant.
+    pub variant: Variant,
+    /// Mean over runs of the mean return over the final episodes.
+    pub return_mean: f64,
+    /// Standard deviation over runs of that per-run mean.
+    pub return_sd: f64,
+    /// Mean over runs of the share of the final episodes that reached the goal.
+    pub success_mean: f64,
+    /// Standard deviation over runs of that share.
+    pub success_sd: f64,
+    /// Episodes counted as final.
+    pub final_episodes: usize,
+    /// Entropy (nats) of the share of final-episode steps in each option.
+    pub option_entropy: f64,
+    /// Return per episode, mean and sd across runs.
+    pub curve: (Vec<f64>, Vec<f64>),
+    /// Wall-clock seconds per run, mean.
+    pub seconds_per_run: f64,
+}
+
+fn summarise(variant: Variant, runs: &[&RunResult]) -> MazeSummary {
+    let episodes = runs.iter().map(|r| r.episodes.len()).min().unwrap_or(0);
+    let last = (episodes / 5).max(10).min(episodes);
+    let from = episodes - last;
+    let returns: Vec<f64> = runs
+        .iter()
+        .map(|&r| {
+            r.episodes[from..episodes]
+                .iter()
+                .map(|e| e.ret as f64)
+                .sum::<f64>()
+                / last.max(1) as f64
+        })
+        .collect();
+    let success: Vec<f64> = runs
+        .iter()
+        .map(|&r| {
+            r.episodes[from..episodes]
+                .iter()
+                .filter(|e| e.solved)
+                .count() as f64
+                / last.max(1) as f64
+        })
+        .collect();
+    let (return_mean, return_sd) = mean_sd(&returns);
+    let (success_mean, success_sd) = mean_sd(&success);
+    let mut usage = vec![0u64; variant.options.max(1)];
+    for &r in runs {
+        for e in &r.episodes[from..episodes] {
+            for (u, c) in usage.iter_mut().zip(&e.option_steps) {
+                *u += c;
+            }
+        }
+    }
+    let (mut mean, mut sd) = (Vec::new(), Vec::new());
+    for e in 0..episodes {
+        let xs: Vec<f64> = runs.iter().map(|r| r.episodes[e].ret as f64).collect();
+        let (m, s) = mean_sd(&xs);
+        mean.push(m);
+        sd.push(s);
+    }
+    MazeSummary {
+        variant,
+        return_mean,
+        return_sd,
+        success_mean,
+        success_sd,
+        final_episodes: last,
+        option_entropy: entropy(&usage),
+        curve: (mean, sd),
+        seconds_per_run: runs.iter().map(|r| r.seconds).sum::<f64>() / runs.len().max(1) as f64,
+    }
+}
+
+/// The configuration of one run.
+fn config(spec: &MazeSpec, v: Variant, run: usize) -> Result<Config> {
+    let mut cfg = Config::load_for(Some(v.algo), Some(&spec.env), spec.config_toml.as_deref())?;
+    cfg.algo.options = v.options;
+    cfg.seed = spec.seed + run as u64;
+    cfg.env.point_maze.wall_seed = cfg.seed;
+    cfg.train.episodes = spec.episodes;
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// Runs the experiment, writes the plots and the JSON; returns the summaries.
+pub fn run(spec: &MazeSpec) -> Result<Vec<MazeSummary>> {
+    let Some(layout) = env::maze_layout(&spec.env) else {
+        bail!(
+            "unknown maze `{}` (expected point-umaze or point-wall)",
+            spec.env
+        );
+    };
+    let jobs: Vec<(Variant, usize)> = spec
+        .variants
+        .iter()
+        .flat_map(|&v| (0..spec.runs).map(move |r| (v, r)))
+        .collect();
+    let configs = jobs
+        .iter()
+        .map(|&(v, r)| config(spec, v, r))
+        .collect::<Result<Vec<_>>>()?;
+    let dirs: Vec<PathBuf> = jobs
+        .iter()
+        .map(|(v, r)| spec.out_dir.join(v.label()).join(format!("run{r}")))
+        .collect();
+    let labels: Vec<String> = jobs
+        .iter()
+        .map(|(v, r)| format!("{} run {r}", v.label()))
+        .collect();
+    let results = run_parallel(&configs, &dirs, &labels, spec.jobs)?;
+
+    let summaries: Vec<(MazeSummary, Vec<&RunResult>)> = spec
+        .variants
+        .iter()
+        .map(|&v| {
+            let runs: Vec<&RunResult> = jobs
+                .iter()
+                .zip(&results)
+                .filter(|((w, _), _)| *w == v)
+                .map(|(_, r)| r)
+                .collect();
+            (summarise(v, &runs), runs)
+        })
+        .collect();
+
+    std::fs::create_dir_all(&spec.out_dir)?;
+    let labels: Vec<String> = summaries.iter().map(|(s, _)| s.variant.label()).collect();
+    let smoothed: Vec<(Vec<f64>, Vec<f64>)> = summaries
+        .iter()
+        .map(|(s, _)| (smooth(&s.curve.0, 10), smooth(&s.curve.1, 10)))
+        .collect();
+    let curves: Vec<Curve<'_>> = labels
+        .iter()
+        .zip(&smoothed)
+        .map(|(l, (m, s))| Curve {
+            label: l,
+            mean: m,
+            sd: s,
+        })
+        .collect();
+    plot::learning_curves(
+        &spec.out_dir.join(format!("{}-returns.png", spec.env)),
+        &format!(
+            "{}: return per episode (mean ± sd over {} runs, smoothed over 10)",
+            spec.env, spec.runs
+        ),
+        "return",
+        &curves,
+    )?;
+    // The option map of run 0 (option identities differ between runs) of every OptionEM
+    // variant, on run 0's maze.
+    for (s, runs) in &summaries {
+        if s.variant.algo != AlgoName::Optionem {
+            continue;
+        }
+        let Some(run0) = runs.first() else { continue };
+        let maze = match layout {
+            MazeLayout::UMaze => MazeMap::u_maze(),
+            MazeLayout::Wall => {
+                let c = config(spec, s.variant, 0)?;
+                MazeMap::wall_maze(c.env.point_maze.walls, c.env.point_maze.wall_seed)
+            }
+        };
+        plot::maze_option_map(
+            &spec
+                .out_dir
+                .join(format!("{}-options-{}.png", spec.env, s.variant.label())),
+            &format!(
+                "{}, {}: where each option is active (run 0, last 100 episodes)",
+                spec.env,
+                s.variant.label()
+            ),
+            &run0.actor.option_map,
+            &maze,
+        )?;
+    }
+
+    let mut doc: Map<String, Value> = std::fs::read_to_string(&spec.json_path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    let mut variants = Map::new();
+    for (s, _) in &summaries {
+        variants.insert(
+            s.variant.label(),
+            json!({
+                "algo": s.variant.algo.as_str(),
+                "options": s.variant.options,
+                "return_mean": s.return_mean,
+                "return_sd": s.return_sd,
+                "success_mean": s.success_mean,
+                "success_sd": s.success_sd,
+                "option_entropy": s.option_entropy,
+                "seconds_per_run": s.seconds_per_run,
+            }),
+        );
+    }
+    let sample = configs.first().context("no runs")?;
+    doc.insert(
+        spec.env.clone(),
+        json!({
+            "runs": spec.runs,
+            "episodes": spec.episodes,
+            "final_episodes": summaries.first().map(|(s, _)| s.final_episodes),
+            "seed": spec.seed,
+            "max_steps": sample.env.point_maze.max_steps,
+            "reward": sample.env.point_maze.reward,
+            "hidden": sample.algo.hidden,
+            "batch_size": sample.algo.batch_size,
+            "learning_starts": sample.train.learning_starts,
+            "variants": variants,
+        }),
+    );
+    if let Some(parent) = spec.json_path.parent() {
+        std::fs::create_dir_all(parent)?;
+    }
+    std::fs::write(
+        &spec.json_path,
+        serde_json::to_string_pretty(&Value::Object(doc))? + "\n",
+    )
+    .with_context(|| format!("writing {}", spec.json_path.display()))?;
+    Ok(summaries.into_iter().map(|(s, _)| s).collect())
+}
+
+/// The Markdown table (the paper's Table 3 form: mean (sd) over runs).
+pub fn table(rows: &[MazeSummary]) -> String {
+    let mut t = String::from(
+        "| algorithm | options | final return | success rate | option entropy (nats) | s per run |\n|---|---|---|---|---|---|\n",
+    );
+    for s in rows {
+        t.push_str(&format!(
+            "| {} | {} | {:.1} ({:.1}) | {:.2} ({:.2}) | {:.3} | {:.0} |\n",
+            s.variant.algo,
+            s.variant.options,
+            s.return_mean,
+            s.return_sd,
+            s.success_mean,
+            s.success_sd,
+            s.option_entropy,
+            s.seconds_per_run
+        ));
+    }
+    t
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn variants_expand_options_only_where_there_are_options() {
+        let v = variants(
+            &[
+                AlgoName::Optionem,
+                AlgoName::Gem,
+                AlgoName::Oc,
+                AlgoName::Td3,
+            ],
+            &[2, 4],
+        );
+        let labels: Vec<String> = v.iter().map(Variant::label).collect();
+        assert_eq!(
+            labels,
+            ["optionem-2", "optionem-4", "gem", "oc-2", "oc-4", "td3"]
+        );
+    }
+}
