@@ -144,6 +144,17 @@ fn bad_configuration_names_the_field() {
     for (args, field) in [
         (vec!["train", "--env", "pong"], "env.name"),
         (vec!["train", "--algo", "dqn"], "dqn"),
+        // Continuous-only algorithms on a discrete environment, and the reverse.
+        (vec!["train", "--algo", "td3"], "algo.name"),
+        (
+            vec!["train", "--env", "point-umaze", "--algo", "ac"],
+            "algo.name",
+        ),
+        (
+            vec!["train", "--env", "point-wall", "--fixed-options"],
+            "env.fixed_options",
+        ),
+        (vec!["experiment", "point-maze"], "point-umaze"),
         (
             vec!["train", "--config", "/nonexistent/hec.toml"],
             "/nonexistent/hec.toml",
@@ -211,6 +222,69 @@ fn experiment_writes_csvs_plots_and_results() {
             assert!(a.get("episodes_to_threshold").is_some());
         }
         assert_eq!(v[setting]["runs"], 2);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn maze_experiment_writes_the_table_plots_and_json() {
+    let dir = scratch("maze-experiment");
+    let json = dir.join("point-maze.json");
+    let config = dir.join("tiny.toml");
+    std::fs::write(
+        &config,
+        "[env.point_maze]\nmax_steps = 60\n[algo]\nhidden = [16]\nbatch_size = 16\n\
+         [train]\nlearning_starts = 100\n",
+    )
+    .expect("config");
+    let o = hec(&[
+        "experiment",
+        "point-wall",
+        "--options",
+        "2",
+        "--runs",
+        "2",
+        "--episodes",
+        "4",
+        "--jobs",
+        "2",
+        "--config",
+        config.to_str().expect("utf-8"),
+        "--out",
+        dir.to_str().expect("utf-8"),
+        "--json",
+        json.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = String::from_utf8_lossy(&o.stdout);
+    for row in [
+        "| optionem | 2 |",
+        "| oc | 2 |",
+        "| gem | 1 |",
+        "| td3 | 1 |",
+    ] {
+        assert!(table.contains(row), "{row} missing from {table}");
+    }
+    for png in [
+        "point-wall-returns.png",
+        "point-wall-options-optionem-2.png",
+    ] {
+        let bytes = std::fs::read(dir.join(png)).expect(png);
+        assert!(bytes.starts_with(b"\x89PNG"), "{png} is a PNG");
+    }
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("parse");
+    let wall = &v["point-wall"];
+    assert_eq!(wall["runs"], 2);
+    assert_eq!(wall["max_steps"], 60);
+    for label in ["optionem-2", "oc-2", "gem", "td3"] {
+        let r = &wall["variants"][label];
+        let ret = r["return_mean"].as_f64().expect("return_mean");
+        // 60 steps of at most 0 and at least −(the arena's diagonal / 4) each.
+        assert!(ret <= 0.0 && ret > -60.0 * 8.0, "{label}: {r}");
+        let success = r["success_mean"].as_f64().expect("success_mean");
+        assert!((0.0..=1.0).contains(&success), "{label}: {r}");
+        assert!(dir.join(label).join("run1").join("metrics.csv").exists());
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

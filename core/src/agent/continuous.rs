@@ -165,6 +165,58 @@ fn head_actions(
     }
 }
 
+/// Whether this machine has a second core for the learner's two-way splits.
+fn parallel() -> bool {
+    std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2)
+}
+
+/// Rows of a batch for one half of the policy step.
+struct PolicyHalf<'a> {
+    obs: &'a [f32],
+    options: &'a [u32],
+    /// 1 / (the whole batch's size): the loss is the mean over the whole batch.
+    scale: f32,
+}
+
+/// The deterministic policy gradient of `rows`, ADDED into `grads.0` (the policy's); M_θ¹'s
+/// parameter gradient lands in `grads.1` and is thrown away (the critic does not move).
+fn policy_half(
+    policy: &Mlp,
+    theta1: &Mlp,
+    (ws_pi, ws_q): (&mut Workspace, &mut Workspace),
+    (pi_grad, q_grad): (&mut [f32], &mut [f32]),
+    rows: PolicyHalf<'_>,
+    s: &Shapes,
+) {
+    let m = rows.options.len();
+    if m == 0 {
+        return;
+    }
+    let pre = policy.forward(rows.obs, m, ws_pi);
+    let mut act = Vec::new();
+    head_actions(pre, rows.options, s, None, &mut act);
+    let mut x = Vec::new();
+    critic_input(rows.obs, &act, s, &mut x);
+    theta1.forward(&x, m, ws_q);
+    let mut gq = vec![0.0; m * s.k];
+    for j in 0..m {
+        gq[j * s.k + rows.options[j] as usize] = -rows.scale;
+    }
+    let mut gin = vec![0.0; m * (s.obs + s.act)];
+    q_grad.fill(0.0);
+    theta1.backward(ws_q, &gq, q_grad, Some(&mut gin));
+    let mut gpi = vec![0.0; m * s.k * s.act];
+    for j in 0..m {
+        let off = j * s.k * s.act + rows.options[j] as usize * s.act;
+        for d in 0..s.act {
+            let a = act[j * s.act + d];
+            let da = gin[j * (s.obs + s.act) + s.obs + d];
+            gpi[off + d] = da * (1.0 - a * a);
+        }
+    }
+    policy.backward(ws_pi, &gpi, pi_grad, None);
+}
+
 /// The continuous learner: OptionEM, GEM, option-critic or TD3 (module docs).
 pub struct ContinuousLearner {
     cfg: Config,
@@ -182,7 +234,6 @@ pub struct ContinuousLearner {
     twin_scratch: [TwinScratch; 2],
     x: Vec<f32>,
     y: [Vec<f32>; 2],
-    gin: Vec<f32>,
 }
 
 /// Scratch of one twin's value step.
@@ -338,7 +389,6 @@ impl ContinuousLearner {
             twin_scratch: Default::default(),
             x: Vec::new(),
             y: Default::default(),
-            gin: Vec::new(),
         })
     }
 
@@ -368,12 +418,27 @@ impl ContinuousLearner {
         } else {
             std::slice::from_ref(&i)
         };
-        for (t, &twin) in twins.iter().enumerate() {
-            let tn = &mut self.theta[twin];
-            let q = tn.target.forward(&self.x, n, &mut tn.ws2);
+        if twins.len() == 2 && parallel() {
+            // Both target critics at once, on two threads.
+            let [t0, t1] = &mut self.theta;
+            let x = &self.x;
+            let (q0, q1) = std::thread::scope(|scope| {
+                let other = scope.spawn(|| t1.target.forward(x, n, &mut t1.ws2).to_vec());
+                let mine = t0.target.forward(x, n, &mut t0.ws2).to_vec();
+                (mine, other.join().expect("target critic"))
+            });
             for j in 0..n {
-                let v = q[j * s.k + b.options[j] as usize];
-                cont[j] = if t == 0 { v } else { cont[j].min(v) };
+                let idx = j * s.k + b.options[j] as usize;
+                cont[j] = q0[idx].min(q1[idx]);
+            }
+        } else {
+            for (t, &twin) in twins.iter().enumerate() {
+                let tn = &mut self.theta[twin];
+                let q = tn.target.forward(&self.x, n, &mut tn.ws2);
+                for j in 0..n {
+                    let v = q[j * s.k + b.options[j] as usize];
+                    cont[j] = if t == 0 { v } else { cont[j].min(v) };
+                }
             }
         }
         let mut switch = cont.clone();
@@ -442,8 +507,7 @@ impl ContinuousLearner {
         };
         let [s0, s1] = &mut self.twin_scratch;
         let [y0, y1] = &self.y;
-        let parallel = std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2);
-        let (r0, r1) = if parallel {
+        let (r0, r1) = if parallel() {
             std::thread::scope(|scope| {
                 let reg = &reg;
                 let other = scope.spawn(move || reg.run(t1, a1, two[1], y1, s1));
@@ -464,32 +528,63 @@ impl ContinuousLearner {
     fn policy_step(&mut self, b: &Batch) {
         let n = b.len();
         let s = self.shapes.clone();
-        let pi = &mut self.policy;
-        let pre = pi.net.forward(&b.obs, n, &mut pi.ws);
-        let mut act = Vec::new();
-        head_actions(pre, &b.options, &s, None, &mut act);
-        critic_input(&b.obs, &act, &s, &mut self.x);
-        let q = &mut self.theta[0];
-        q.net.forward(&self.x, n, &mut q.ws2);
-        q.reset_gout(n);
-        for j in 0..n {
-            q.gout[j * s.k + b.options[j] as usize] = -1.0 / n as f32;
-        }
-        self.gin.clear();
-        self.gin.resize(n * (s.obs + s.act), 0.0);
-        q.grad.fill(0.0);
-        q.net
-            .backward(&mut q.ws2, &q.gout, &mut q.grad, Some(&mut self.gin));
-        pi.reset_gout(n);
-        for j in 0..n {
-            let off = j * s.k * s.act + b.options[j] as usize * s.act;
-            for d in 0..s.act {
-                let a = act[j * s.act + d];
-                let da = self.gin[j * (s.obs + s.act) + s.obs + d];
-                pi.gout[off + d] = da * (1.0 - a * a);
+        let TrainNet {
+            net: pi_net,
+            ws: pi_ws,
+            ws2: pi_ws2,
+            grad: pi_grad,
+            grad2: pi_grad2,
+            ..
+        } = &mut self.policy;
+        let TrainNet {
+            net: q_net,
+            ws: q_ws,
+            ws2: q_ws2,
+            grad: q_grad,
+            grad2: q_grad2,
+            ..
+        } = &mut self.theta[0];
+        pi_grad.fill(0.0);
+        // Two halves of the batch on two threads (their gradients add), one where the batch or
+        // the machine is small.
+        let h = if n >= 32 && parallel() { n / 2 } else { n };
+        let half = |lo: usize, hi: usize| PolicyHalf {
+            obs: &b.obs[lo * s.obs..hi * s.obs],
+            options: &b.options[lo..hi],
+            scale: 1.0 / n as f32,
+        };
+        if h == n {
+            policy_half(
+                pi_net,
+                q_net,
+                (pi_ws, q_ws2),
+                (pi_grad, q_grad),
+                half(0, n),
+                &s,
+            );
+        } else {
+            pi_grad2.fill(0.0);
+            let (pi_net, q_net, s) = (&*pi_net, &*q_net, &s);
+            let (pg2, qg2) = (&mut *pi_grad2, &mut *q_grad2);
+            std::thread::scope(|scope| {
+                let other = scope.spawn(move || {
+                    policy_half(pi_net, q_net, (pi_ws2, q_ws), (pg2, qg2), half(h, n), s)
+                });
+                policy_half(
+                    pi_net,
+                    q_net,
+                    (pi_ws, q_ws2),
+                    (pi_grad, q_grad),
+                    half(0, h),
+                    s,
+                );
+                other.join().expect("policy half");
+            });
+            for (g, g2) in pi_grad.iter_mut().zip(pi_grad2.iter()) {
+                *g += g2;
             }
         }
-        pi.backward_and_step();
+        self.policy.apply_grad();
     }
 
     fn nets(&self) -> Vec<&TrainNet> {
@@ -960,7 +1055,8 @@ mod tests {
     fn deterministic_policy_gradient_matches_finite_differences() {
         let c = cfg(AlgoName::Optionem, 3);
         let mut l = ContinuousLearner::new(&c, 5, &space(), 1).unwrap();
-        let b = batch(6, 5, 3, 2);
+        // 40 rows: on two cores the step splits them over two threads.
+        let b = batch(40, 5, 3, 2);
         let s = l.shapes.clone();
         let loss = |l: &mut ContinuousLearner, params: &[f32]| -> f32 {
             let mut pol = l.policy.net.clone();
@@ -1048,6 +1144,79 @@ mod tests {
                 batches: 1
             }
         );
+    }
+
+    #[test]
+    fn option_critic_targets_follow_the_recorded_termination() {
+        let mut c = cfg(AlgoName::Oc, 3);
+        c.algo.target_noise = 0.0;
+        let mut l = ContinuousLearner::new(&c, 5, &space(), 13).unwrap();
+        let mut b = batch(9, 5, 3, 14);
+        b.flags = vec![0, SWITCHED, TERMINAL, 0, SWITCHED, 0, 0, SWITCHED, TERMINAL];
+        let s = l.shapes.clone();
+        for twin in 0..2 {
+            l.one_step_targets(twin, &b);
+            let mut ws = Workspace::new(&s.pi);
+            let pre = l.policy.target.forward(&b.next_obs, 9, &mut ws).to_vec();
+            let mut act = Vec::new();
+            head_actions(&pre, &b.options, &s, None, &mut act);
+            let mut x = Vec::new();
+            critic_input(&b.next_obs, &act, &s, &mut x);
+            let mut wq = Workspace::new(&s.q);
+            let q = l.theta[twin].target.forward(&x, 9, &mut wq).to_vec();
+            let mut wv = Workspace::new(&s.v);
+            let alpha = l.alpha.as_ref().unwrap();
+            let v = alpha[twin].target.forward(&b.next_obs, 9, &mut wv).to_vec();
+            for j in 0..9 {
+                let boot = match b.flags[j] {
+                    TERMINAL => 0.0,
+                    SWITCHED => v[j * 3..j * 3 + 3].iter().copied().fold(f32::MIN, f32::max),
+                    _ => q[j * 3 + b.options[j] as usize],
+                };
+                let want = b.rewards[j] + c.algo.gamma * boot;
+                assert!(
+                    (l.y[twin][j] - want).abs() < 1e-5,
+                    "twin {twin}, {j}: {} vs {want}",
+                    l.y[twin][j]
+                );
+            }
+        }
+        assert!(l.target_params().is_none(), "one-step targets: no planning");
+    }
+
+    /// One termination step on a single transition moves β(s′, ω) down where ω is within ξ of
+    /// the best option at s′ and up where it is worse (descending β·(A_Ω + ξ)).
+    #[test]
+    fn termination_step_raises_beta_where_the_option_is_worse() {
+        let c = cfg(AlgoName::Optionem, 3);
+        let xi = c.algo.deliberation_cost;
+        let (mut up, mut down) = (0, 0);
+        for seed in 0..12 {
+            let mut l = ContinuousLearner::new(&c, 5, &space(), 20 + seed).unwrap();
+            let b = batch(1, 5, 3, 40 + seed);
+            let s = l.shapes.clone();
+            let mut wv = Workspace::new(&s.v);
+            let alpha = l.alpha.as_ref().unwrap();
+            let v = alpha[0].net.forward(&b.next_obs, 1, &mut wv).to_vec();
+            let o = b.options[0] as usize;
+            let adv = v[o] - v.iter().copied().fold(f32::MIN, f32::max);
+            let term = l.termination.as_mut().unwrap();
+            let beta = |t: &TrainNet| {
+                let mut w = Workspace::new(&s.v);
+                sigmoid(t.net.forward(&b.next_obs, 1, &mut w)[o])
+            };
+            let before = beta(term);
+            termination_step(term, &mut l.alpha.as_mut().unwrap()[0], &b, 3, xi);
+            let after = beta(l.termination.as_ref().unwrap());
+            if adv + xi > 0.0 {
+                assert!(after < before, "seed {seed}: A+ξ = {} > 0", adv + xi);
+                down += 1;
+            } else {
+                assert!(after > before, "seed {seed}: A+ξ = {} < 0", adv + xi);
+                up += 1;
+            }
+        }
+        assert!(up > 0 && down > 0, "both cases seen: {up} up, {down} down");
     }
 
     #[test]

@@ -23,6 +23,8 @@ pub(crate) struct TrainNet {
     lr: f32,
     /// Accumulated parameter gradient.
     pub(crate) grad: Vec<f32>,
+    /// A second gradient buffer, for a batch split over two threads.
+    pub(crate) grad2: Vec<f32>,
     /// Workspace of the main forward pass (the one backward follows).
     pub(crate) ws: Workspace,
     /// Workspace for a second forward pass (next states, targets).
@@ -57,6 +59,7 @@ impl TrainNet {
             }),
             lr,
             grad: vec![0.0; n],
+            grad2: vec![0.0; n],
             ws: Workspace::new(&spec),
             ws2: Workspace::new(&spec),
             gout: Vec::new(),
@@ -81,6 +84,11 @@ impl TrainNet {
         self.grad.fill(0.0);
         self.net
             .backward(&mut self.ws, &self.gout, &mut self.grad, None);
+        self.apply_grad();
+    }
+
+    /// One clipped optimizer step with the gradient in `grad`.
+    pub(crate) fn apply_grad(&mut self) {
         if self.clip > 0.0 {
             clip_grad_norm(&mut self.grad, self.clip);
         }
