@@ -178,8 +178,8 @@ struct PolicyHalf<'a> {
     scale: f32,
 }
 
-/// The deterministic policy gradient of `rows`, ADDED into `grads.0` (the policy's); M_θ¹'s
-/// parameter gradient lands in `grads.1` and is thrown away (the critic does not move).
+/// The deterministic policy gradient of `rows`, ADDED into `grads.0` (the policy's); `grads.1`
+/// is M_θ¹'s scratch (the critic does not move: only its input gradient is computed).
 fn policy_half(
     policy: &Mlp,
     theta1: &Mlp,
@@ -203,8 +203,7 @@ fn policy_half(
         gq[j * s.k + rows.options[j] as usize] = -rows.scale;
     }
     let mut gin = vec![0.0; m * (s.obs + s.act)];
-    q_grad.fill(0.0);
-    theta1.backward(ws_q, &gq, q_grad, Some(&mut gin));
+    theta1.backward_input(ws_q, &gq, q_grad, &mut gin);
     let mut gpi = vec![0.0; m * s.k * s.act];
     for j in 0..m {
         let off = j * s.k * s.act + rows.options[j] as usize * s.act;

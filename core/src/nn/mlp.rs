@@ -226,7 +226,32 @@ impl Mlp {
         ws: &mut Workspace,
         grad_out: &[f32],
         grad_params: &mut [f32],
+        grad_input: Option<&mut [f32]>,
+    ) {
+        self.backward_impl(ws, grad_out, grad_params, grad_input, true);
+    }
+
+    /// [`backward`](Self::backward) for the input gradient alone (a critic differentiated in
+    /// its action, as the deterministic policy gradient does): skips the weight and bias
+    /// gradients, about a third of the work. `scratch` (the parameters' length) receives only
+    /// partial LayerNorm gradients, to be thrown away.
+    pub fn backward_input(
+        &self,
+        ws: &mut Workspace,
+        grad_out: &[f32],
+        scratch: &mut [f32],
+        grad_input: &mut [f32],
+    ) {
+        self.backward_impl(ws, grad_out, scratch, Some(grad_input), false);
+    }
+
+    fn backward_impl(
+        &self,
+        ws: &mut Workspace,
+        grad_out: &[f32],
+        grad_params: &mut [f32],
         mut grad_input: Option<&mut [f32]>,
+        weights: bool,
     ) {
         let batch = ws
             .batch
@@ -284,13 +309,15 @@ impl Mlp {
                 &cur[..batch * d.fan_out]
             };
             let x = &acts[l][..batch * d.fan_in];
-            let (dw, rest) = grad_params[layer.offset..].split_at_mut(d.fan_out * d.fan_in);
-            if l == 0 && *sparse_input {
-                kernels::weight_grad_sparse(dw, delta, x, d);
-            } else {
-                kernels::weight_grad_dense(dw, delta, x, d);
+            if weights {
+                let (dw, rest) = grad_params[layer.offset..].split_at_mut(d.fan_out * d.fan_in);
+                if l == 0 && *sparse_input {
+                    kernels::weight_grad_sparse(dw, delta, x, d);
+                } else {
+                    kernels::weight_grad_dense(dw, delta, x, d);
+                }
+                kernels::bias_grad(&mut rest[..d.fan_out], delta, d.fan_out);
             }
-            kernels::bias_grad(&mut rest[..d.fan_out], delta, d.fan_out);
             let w = &self.params[layer.w()];
             if l == 0 {
                 if let Some(gi) = grad_input.as_deref_mut() {

@@ -209,6 +209,20 @@ fn input_gradients_match_finite_differences() {
 }
 
 #[test]
+fn input_only_backward_gives_the_same_input_gradient() {
+    for ln in [false, true] {
+        let p = Problem::dense(spec(9, &[12, 10], 4, ln), 7, 21);
+        let (_, full, _) = p.analytic();
+        let mut ws = Workspace::new(p.net.spec());
+        p.net.forward(&p.x, p.batch, &mut ws);
+        let mut scratch = vec![0.0; p.net.num_params()];
+        let mut gx = vec![0.0; p.x.len()];
+        p.net.backward_input(&mut ws, &p.c, &mut scratch, &mut gx);
+        assert_eq!(gx, full, "layer norm {ln}");
+    }
+}
+
+#[test]
 fn large_batch_gradients_use_the_blocked_products() {
     // Every dimension above nalgebra's small-matrix threshold, so matrixmultiply and the
     // strided transposes carry the whole pass.
