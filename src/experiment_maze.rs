@@ -161,6 +161,83 @@ fn config(spec: &MazeSpec, v: Variant, run: usize) -> Result<Config> {
     Ok(cfg)
 }
 
+/// The returns of every episode of run `dir` (its metrics.csv).
+fn csv_returns(dir: &std::path::Path) -> Result<Vec<f64>> {
+    let path = dir.join("metrics.csv");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines
+        .next()
+        .context("empty metrics.csv")?
+        .split(',')
+        .collect();
+    let col = header
+        .iter()
+        .position(|h| *h == "return")
+        .context("metrics.csv has no return column")?;
+    lines
+        .map(|l| {
+            l.split(',')
+                .nth(col)
+                .context("short row")?
+                .parse::<f64>()
+                .with_context(|| format!("a return in {}", path.display()))
+        })
+        .collect()
+}
+
+/// The learning-curve plot of the return, mean ± sd over runs smoothed over 10 episodes.
+fn plot_returns(spec: &MazeSpec, labels: &[String], per_variant: &[Vec<Vec<f64>>]) -> Result<()> {
+    let smoothed: Vec<(Vec<f64>, Vec<f64>)> = per_variant
+        .iter()
+        .map(|runs| {
+            let episodes = runs.iter().map(Vec::len).min().unwrap_or(0);
+            let (mut mean, mut sd) = (Vec::new(), Vec::new());
+            for e in 0..episodes {
+                let xs: Vec<f64> = runs.iter().map(|r| r[e]).collect();
+                let (m, s) = mean_sd(&xs);
+                mean.push(m);
+                sd.push(s);
+            }
+            (smooth(&mean, 10), smooth(&sd, 10))
+        })
+        .collect();
+    let curves: Vec<Curve<'_>> = labels
+        .iter()
+        .zip(&smoothed)
+        .map(|(l, (m, s))| Curve {
+            label: l,
+            mean: m,
+            sd: s,
+        })
+        .collect();
+    plot::learning_curves(
+        &spec.out_dir.join(format!("{}-returns.png", spec.env)),
+        &format!(
+            "{}: return per episode (mean ± sd over {} runs, smoothed over 10)",
+            spec.env, spec.runs
+        ),
+        "return",
+        &curves,
+    )
+}
+
+/// Draws the learning curves again from the runs' CSVs under `spec.out_dir`, without
+/// training (for a plot changed after the runs).
+pub fn replot(spec: &MazeSpec) -> Result<()> {
+    let labels: Vec<String> = spec.variants.iter().map(Variant::label).collect();
+    let per_variant = labels
+        .iter()
+        .map(|l| {
+            (0..spec.runs)
+                .map(|r| csv_returns(&spec.out_dir.join(l).join(format!("run{r}"))))
+                .collect::<Result<Vec<_>>>()
+        })
+        .collect::<Result<Vec<_>>>()?;
+    plot_returns(spec, &labels, &per_variant)
+}
+
 /// Runs the experiment, writes the plots and the JSON; returns the summaries.
 pub fn run(spec: &MazeSpec) -> Result<Vec<MazeSummary>> {
     let Some(layout) = env::maze_layout(&spec.env) else {
@@ -204,28 +281,15 @@ pub fn run(spec: &MazeSpec) -> Result<Vec<MazeSummary>> {
 
     std::fs::create_dir_all(&spec.out_dir)?;
     let labels: Vec<String> = summaries.iter().map(|(s, _)| s.variant.label()).collect();
-    let smoothed: Vec<(Vec<f64>, Vec<f64>)> = summaries
+    let per_variant: Vec<Vec<Vec<f64>>> = summaries
         .iter()
-        .map(|(s, _)| (smooth(&s.curve.0, 10), smooth(&s.curve.1, 10)))
-        .collect();
-    let curves: Vec<Curve<'_>> = labels
-        .iter()
-        .zip(&smoothed)
-        .map(|(l, (m, s))| Curve {
-            label: l,
-            mean: m,
-            sd: s,
+        .map(|(_, runs)| {
+            runs.iter()
+                .map(|r| r.episodes.iter().map(|e| e.ret as f64).collect())
+                .collect()
         })
         .collect();
-    plot::learning_curves(
-        &spec.out_dir.join(format!("{}-returns.png", spec.env)),
-        &format!(
-            "{}: return per episode (mean ± sd over {} runs, smoothed over 10)",
-            spec.env, spec.runs
-        ),
-        "return",
-        &curves,
-    )?;
+    plot_returns(spec, &labels, &per_variant)?;
     // The option map of run 0 (option identities differ between runs) of every OptionEM
     // variant, on run 0's maze.
     for (s, runs) in &summaries {

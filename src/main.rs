@@ -247,6 +247,9 @@ struct ExperimentArgs {
     /// on the mazes).
     #[arg(long, value_delimiter = ',')]
     algos: Option<Vec<String>>,
+    /// Mazes: draw the learning curves again from the runs' CSVs under --out, without training.
+    #[arg(long)]
+    replot: bool,
     /// Mazes: the numbers of options of OptionEM and option-critic.
     #[arg(long, value_delimiter = ',', default_value = "2,4,8")]
     options: Vec<usize>,
@@ -659,6 +662,9 @@ fn run_experiment(args: ExperimentArgs) -> Result<()> {
                 .unwrap_or_else(|| PathBuf::from("docs/results/point-maze.json")),
             jobs,
         };
+        if args.replot {
+            return hec::experiment_maze::replot(&spec);
+        }
         let rows = hec::experiment_maze::run(&spec)?;
         println!("{}", hec::experiment_maze::table(&rows));
         return Ok(());

@@ -115,6 +115,7 @@ pub fn learning_curves(
             .draw()
             .map_err(err)?;
     }
+    // Every band first, then every line, so that no band veils another curve's line.
     for (i, c) in curves.iter().enumerate() {
         let colour = COLOURS[i % COLOURS.len()];
         let upper: Vec<(f64, f64)> = c
@@ -136,9 +137,12 @@ pub fn learning_curves(
         chart
             .draw_series(std::iter::once(Polygon::new(
                 band,
-                colour.mix(0.18).filled(),
+                colour.mix(0.12).filled(),
             )))
             .map_err(err)?;
+    }
+    for (i, c) in curves.iter().enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
         let series = chart
             .draw_series(LineSeries::new(
                 c.mean.iter().enumerate().map(|(x, &m)| (x as f64, m)),
