@@ -18,6 +18,24 @@ pub fn planning(
     Ok(value)
 }
 
+/// Runs a peer benchmark script (`what` names it in errors) and returns the last JSON line
+/// it printed.
+pub fn run_peer(cmd: &mut std::process::Command, what: &str) -> Result<serde_json::Value> {
+    let out = cmd
+        .output()
+        .with_context(|| format!("running {what} ({:?})", cmd.get_program()))?;
+    if !out.status.success() {
+        anyhow::bail!("{what} failed: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .with_context(|| format!("{what} printed no JSON"))?;
+    Ok(serde_json::from_str(line)?)
+}
+
 /// Writes pretty JSON, creating the directory.
 pub fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
     if let Some(dir) = path.parent() {

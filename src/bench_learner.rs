@@ -3,7 +3,7 @@
 //! (`bench/peers/torch_learner.py`, CPU, the same thread count), run one after the other in
 //! the same command on the same machine. Both sides update on batches made once up front.
 
-use anyhow::{bail, Context, Result};
+use anyhow::Result;
 use hec_core::agent::{self, Learner};
 use hec_core::config::{AlgoName, Config};
 use hec_core::env::{ActionSpace, EnvSpec};
@@ -103,28 +103,14 @@ fn torch_rate(algo: AlgoName, n: usize, a: &LearnerBenchArgs) -> Result<Option<s
         return Ok(None);
     };
     let hidden: Vec<String> = a.hidden.iter().map(|h| h.to_string()).collect();
-    let out = std::process::Command::new(python)
-        .arg(&a.torch_script)
+    let mut cmd = std::process::Command::new(python);
+    cmd.arg(&a.torch_script)
         .args(["--algo", algo.as_str(), "--batch", &n.to_string()])
         .args(["--seconds", &a.seconds.to_string()])
         .args(["--threads", &a.threads.to_string()])
         .args(["--options", &a.options.to_string()])
-        .args(["--hidden", &hidden.join(",")])
-        .output()
-        .with_context(|| format!("running {}", python.display()))?;
-    if !out.status.success() {
-        bail!(
-            "the PyTorch peer failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    let text = String::from_utf8_lossy(&out.stdout);
-    let line = text
-        .lines()
-        .rev()
-        .find(|l| l.trim_start().starts_with('{'))
-        .context("the PyTorch peer printed no JSON")?;
-    Ok(Some(serde_json::from_str(line)?))
+        .args(["--hidden", &hidden.join(",")]);
+    crate::bench::run_peer(&mut cmd, "the PyTorch peer").map(Some)
 }
 
 /// Every case, PyTorch first then hec, into one JSON document.

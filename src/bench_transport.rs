@@ -85,28 +85,14 @@ fn nth(t: &[pb::Chunk; 3], writer: usize, n: u64, item_steps: usize) -> pb::Chun
 
 /// Runs the Reverb anchor and returns its JSON line.
 fn reverb(a: &TransportArgs, python: &PathBuf) -> Result<serde_json::Value> {
-    let out = std::process::Command::new(python)
-        .arg(&a.reverb_script)
+    let mut cmd = std::process::Command::new(python);
+    cmd.arg(&a.reverb_script)
         .args(["--obs", &a.obs.to_string(), "--act", &a.act.to_string()])
         .args(["--seconds", &a.seconds.to_string()])
         .args(["--writers", &a.writers.to_string()])
         .args(["--batch", &a.batch.to_string()])
-        .args(["--item-steps", &a.item_steps.to_string()])
-        .output()
-        .with_context(|| format!("running {}", python.display()))?;
-    if !out.status.success() {
-        bail!(
-            "the Reverb anchor failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    let text = String::from_utf8_lossy(&out.stdout);
-    let line = text
-        .lines()
-        .rev()
-        .find(|l| l.trim_start().starts_with('{'))
-        .context("the Reverb anchor printed no JSON")?;
-    Ok(serde_json::from_str(line)?)
+        .args(["--item-steps", &a.item_steps.to_string()]);
+    crate::bench::run_peer(&mut cmd, "the Reverb anchor")
 }
 
 async fn grpc_writer(

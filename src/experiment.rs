@@ -150,6 +150,24 @@ pub fn episodes_to(curve: &[f64], threshold: f64) -> Option<usize> {
         .map(|i| i + 1)
 }
 
+/// Sets `key` of the JSON object in `path` to `value`, keeping its other keys (a missing or
+/// unreadable file starts empty), and writes it back.
+pub fn merge_json(path: &Path, key: &str, value: Value) -> Result<()> {
+    let mut doc: Map<String, Value> = std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    doc.insert(key.into(), value);
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent)?;
+    }
+    std::fs::write(
+        path,
+        serde_json::to_string_pretty(&Value::Object(doc))? + "\n",
+    )
+    .with_context(|| format!("writing {}", path.display()))
+}
+
 /// Runs every configuration (embedded mode, `jobs` at a time), writing run `i`'s CSV and
 /// checkpoint under `dirs[i]`; the results in the order of `configs`.
 pub fn run_parallel(
@@ -302,10 +320,6 @@ pub fn run(spec: &ExperimentSpec) -> Result<Vec<(AlgoName, AlgoSummary)>> {
         )?;
     }
 
-    let mut doc: Map<String, Value> = std::fs::read_to_string(&spec.json_path)
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or_default();
     let mut algos = Map::new();
     for (algo, s, _) in &summaries {
         algos.insert(
@@ -319,8 +333,9 @@ pub fn run(spec: &ExperimentSpec) -> Result<Vec<(AlgoName, AlgoSummary)>> {
             }),
         );
     }
-    doc.insert(
-        setting.into(),
+    merge_json(
+        &spec.json_path,
+        setting,
         json!({
             "runs": spec.runs,
             "episodes": spec.episodes,
@@ -328,15 +343,7 @@ pub fn run(spec: &ExperimentSpec) -> Result<Vec<(AlgoName, AlgoSummary)>> {
             "threshold": oc_final.map(|f| 1.1 * f),
             "algos": algos,
         }),
-    );
-    if let Some(parent) = spec.json_path.parent() {
-        std::fs::create_dir_all(parent)?;
-    }
-    std::fs::write(
-        &spec.json_path,
-        serde_json::to_string_pretty(&Value::Object(doc))? + "\n",
-    )
-    .with_context(|| format!("writing {}", spec.json_path.display()))?;
+    )?;
     Ok(summaries.into_iter().map(|(a, s, _)| (a, s)).collect())
 }
 

@@ -5,13 +5,13 @@
 //! and the map of where each option is active for OptionEM.
 
 use crate::embedded::RunResult;
-use crate::experiment::{entropy, mean_sd, run_parallel, smooth};
+use crate::experiment::{entropy, mean_sd, merge_json, run_parallel, smooth};
 use crate::plot::{self, Curve};
 use anyhow::{bail, Context, Result};
 use hec_core::config::{AlgoName, Config};
 use hec_core::env::point_maze::MazeMap;
 use hec_core::env::{self, MazeLayout};
-use serde_json::{json, Map, Value};
+use serde_json::{json, Map};
 use std::path::PathBuf;
 
 /// One algorithm with one number of options.
@@ -90,8 +90,6 @@ pub struct MazeSummary {
     pub final_episodes: usize,
     /// Entropy (nats) of the share of final-episode steps in each option.
     pub option_entropy: f64,
-    /// Return per episode, mean and sd across runs.
-    pub curve: (Vec<f64>, Vec<f64>),
     /// Wall-clock seconds per run, mean.
     pub seconds_per_run: f64,
 }
@@ -130,13 +128,6 @@ fn summarise(variant: Variant, runs: &[&RunResult]) -> MazeSummary {
             }
         }
     }
-    let (mut mean, mut sd) = (Vec::new(), Vec::new());
-    for e in 0..episodes {
-        let xs: Vec<f64> = runs.iter().map(|r| r.episodes[e].ret as f64).collect();
-        let (m, s) = mean_sd(&xs);
-        mean.push(m);
-        sd.push(s);
-    }
     MazeSummary {
         variant,
         return_mean,
@@ -145,7 +136,6 @@ fn summarise(variant: Variant, runs: &[&RunResult]) -> MazeSummary {
         success_sd,
         final_episodes: last,
         option_entropy: entropy(&usage),
-        curve: (mean, sd),
         seconds_per_run: runs.iter().map(|r| r.seconds).sum::<f64>() / runs.len().max(1) as f64,
     }
 }
@@ -318,10 +308,6 @@ pub fn run(spec: &MazeSpec) -> Result<Vec<MazeSummary>> {
         )?;
     }
 
-    let mut doc: Map<String, Value> = std::fs::read_to_string(&spec.json_path)
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or_default();
     let mut variants = Map::new();
     for (s, _) in &summaries {
         variants.insert(
@@ -339,8 +325,9 @@ pub fn run(spec: &MazeSpec) -> Result<Vec<MazeSummary>> {
         );
     }
     let sample = configs.first().context("no runs")?;
-    doc.insert(
-        spec.env.clone(),
+    merge_json(
+        &spec.json_path,
+        &spec.env,
         json!({
             "runs": spec.runs,
             "episodes": spec.episodes,
@@ -353,15 +340,7 @@ pub fn run(spec: &MazeSpec) -> Result<Vec<MazeSummary>> {
             "learning_starts": sample.train.learning_starts,
             "variants": variants,
         }),
-    );
-    if let Some(parent) = spec.json_path.parent() {
-        std::fs::create_dir_all(parent)?;
-    }
-    std::fs::write(
-        &spec.json_path,
-        serde_json::to_string_pretty(&Value::Object(doc))? + "\n",
-    )
-    .with_context(|| format!("writing {}", spec.json_path.display()))?;
+    )?;
     Ok(summaries.into_iter().map(|(s, _)| s).collect())
 }
 

@@ -167,6 +167,23 @@ pub fn learning_curves(
     Ok(())
 }
 
+/// The blue of a cell where `used` of its `total` steps were in the panel's option.
+fn share_colour(used: u64, total: u64) -> RGBColor {
+    let share = used as f64 / total as f64;
+    let fade = |full: u8| (255.0 - (255.0 - full as f64) * share).round() as u8;
+    RGBColor(fade(30), fade(80), fade(220))
+}
+
+/// Percentage of all steps in `counts[cell][option]` spent in option `o`.
+fn option_percent(counts: &[Vec<u64>], o: usize) -> f64 {
+    let used: u64 = counts
+        .iter()
+        .map(|row| row.get(o).copied().unwrap_or(0))
+        .sum();
+    let all: u64 = counts.iter().map(|row| row.iter().sum::<u64>()).sum();
+    100.0 * used as f64 / all.max(1) as f64
+}
+
 /// Where each option is active: one grid panel per option; a cell's blue is the share of the
 /// steps in that cell spent in that option. `counts[cell][option]`; the goal cell is green.
 pub fn option_map(path: &Path, title: &str, counts: &[Vec<u64>], goal: usize) -> Result<()> {
@@ -210,9 +227,7 @@ pub fn option_map(path: &Path, title: &str, counts: &[Vec<u64>], goal: usize) ->
             } else if total == 0 {
                 RGBColor(235, 235, 235)
             } else {
-                let share = row.get(o).copied().unwrap_or(0) as f64 / total as f64;
-                let fade = |full: u8| (255.0 - (255.0 - full as f64) * share).round() as u8;
-                RGBColor(fade(30), fade(80), fade(220))
+                share_colour(row.get(o).copied().unwrap_or(0), total)
             };
             root.draw(&Rectangle::new(
                 [(x + 1, y + 1), (x + cell - 1, y + cell - 1)],
@@ -221,20 +236,9 @@ pub fn option_map(path: &Path, title: &str, counts: &[Vec<u64>], goal: usize) ->
             .map_err(err)?;
         }
         if text {
-            let used: u64 = counts
-                .iter()
-                .map(|row| row.get(o).copied().unwrap_or(0))
-                .sum();
-            let all: u64 = counts
-                .iter()
-                .map(|row| row.iter().sum::<u64>())
-                .sum::<u64>()
-                .max(1);
+            let percent = option_percent(counts, o);
             root.draw(&Text::new(
-                format!(
-                    "option {o}: {:.0}% of steps",
-                    100.0 * used as f64 / all as f64
-                ),
+                format!("option {o}: {percent:.0}% of steps"),
                 (x0, top + panel + 6),
                 ("sans-serif", 15),
             ))
@@ -280,10 +284,7 @@ pub fn maze_option_map(path: &Path, title: &str, counts: &[Vec<u64>], map: &Maze
                 } else if total == 0 {
                     RGBColor(235, 235, 235)
                 } else {
-                    let used = row.and_then(|v| v.get(o)).copied().unwrap_or(0);
-                    let share = used as f64 / total as f64;
-                    let fade = |full: u8| (255.0 - (255.0 - full as f64) * share).round() as u8;
-                    RGBColor(fade(30), fade(80), fade(220))
+                    share_colour(row.and_then(|v| v.get(o)).copied().unwrap_or(0), total)
                 };
                 // Rows of bins grow with y; draw y upwards.
                 let (x, y) = (x0 + c as i32 * px, top + (rows - 1 - r) as i32 * px);
@@ -295,17 +296,9 @@ pub fn maze_option_map(path: &Path, title: &str, counts: &[Vec<u64>], map: &Maze
             }
         }
         if text {
-            let used: u64 = counts
-                .iter()
-                .map(|row| row.get(o).copied().unwrap_or(0))
-                .sum();
-            let all: u64 = counts
-                .iter()
-                .map(|row| row.iter().sum::<u64>())
-                .sum::<u64>()
-                .max(1);
+            let percent = option_percent(counts, o);
             root.draw(&Text::new(
-                format!("option {o}: {:.0}%", 100.0 * used as f64 / all as f64),
+                format!("option {o}: {percent:.0}%"),
                 (x0, top + ph + 6),
                 ("sans-serif", 15),
             ))

@@ -23,7 +23,7 @@
 //! targets move by τ every u steps (TD3: every p steps), after which the planning algorithms
 //! ask the memory to re-plan.
 
-use super::net::{load_into, masked_argmax, masked_max, termination_step, TrainNet};
+use super::net::{load_into, loss_weight, masked_argmax, masked_max, termination_step, TrainNet};
 use super::{AgentError, Checkpoint, DataNeed, Learner, ParamSet, Policy, UpdateReport};
 use crate::config::{AlgoName, Config, TrainOn};
 use crate::env::ActionSpace;
@@ -301,11 +301,7 @@ impl Regression<'_> {
             }
             let idx = j * k + b.options[j] as usize;
             let d = out[idx] - y[j];
-            let w = match (self.asymmetric, d > 0.0) {
-                (false, _) => 1.0,
-                (true, true) => 2.0,
-                (true, false) => 0.5,
-            };
+            let w = loss_weight(self.asymmetric, d);
             sse += d * d;
             count += 1;
             used += 1;

@@ -232,6 +232,16 @@ pub(crate) fn termination_step(
     }
 }
 
+/// The weight of a regression error `d` (prediction − target): 1, or with GEM's asymmetric
+/// loss 2 for an over-estimate and 0.5 for an under-estimate.
+pub(crate) fn loss_weight(asymmetric: bool, d: f32) -> f32 {
+    match (asymmetric, d > 0.0) {
+        (false, _) => 1.0,
+        (true, true) => 2.0,
+        (true, false) => 0.5,
+    }
+}
+
 /// Index of the largest entry of `values` among the options set in `mask`.
 pub(crate) fn masked_argmax(values: &[f32], mask: u64) -> usize {
     let mut best = None::<(usize, f32)>;

@@ -5,8 +5,8 @@
 //! gradient on A_Ω + ξ every q steps; soft target updates with τ and a re-plan every u steps.
 
 use super::net::{
-    expected_policy_gradient, load_into, masked_max, policy_gradient, softmax_t, termination_step,
-    TrainNet,
+    expected_policy_gradient, load_into, loss_weight, masked_max, policy_gradient, softmax_t,
+    termination_step, TrainNet,
 };
 use super::{AgentError, Checkpoint, DataNeed, Learner, ParamSet, UpdateReport};
 use crate::config::{Config, PolicyGradient, TrainOn};
@@ -125,17 +125,7 @@ impl OptionEm {
         let (k, na) = (self.k, self.actions);
         let a = &self.cfg.algo;
         let r = if i == 0 { &b.r1 } else { &b.r2 };
-        let weight = |d: f32| {
-            if a.asymmetric_loss {
-                if d > 0.0 {
-                    2.0
-                } else {
-                    0.5
-                }
-            } else {
-                1.0
-            }
-        };
+        let weight = |d: f32| loss_weight(a.asymmetric_loss, d);
         let (mut sse, mut count) = (0.0, 0);
 
         // M_θ^i(s, ω, a) → R^i.
