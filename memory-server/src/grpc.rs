@@ -44,6 +44,7 @@ pub fn status_of(e: RequestError) -> Status {
         },
         RequestError::Targets(m) => Status::invalid_argument(m),
         RequestError::Stopped(s) => Status::unavailable(s.to_string()),
+        e @ RequestError::Unavailable(_) => Status::unavailable(e.to_string()),
     }
 }
 

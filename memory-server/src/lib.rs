@@ -14,6 +14,8 @@
 //! - `validate`: the checks an incoming chunk must pass before anything is stored.
 //! - [`grpc`] and [`shm`]: the gRPC and iceoryx2 shared-memory front ends, both feeding
 //!   the one [`MemoryHandle`].
+//! - [`persist`]: snapshots and the log of acknowledged chunks in a data directory, and
+//!   recovery from them.
 //! - [`error`]: [`MemoryError`], one variant per way an input can be wrong, each message
 //!   naming the field and the values (they become gRPC `INVALID_ARGUMENT` messages).
 //! - [`bench`](mod@bench): [`bench_planning`], the O(T) planner against the O(T²) definition.
@@ -32,6 +34,7 @@ pub mod config;
 pub mod error;
 pub mod grpc;
 pub mod limiter;
+pub mod persist;
 pub mod service;
 pub mod shm;
 pub mod table;
@@ -41,9 +44,10 @@ pub use bench::{bench_planning, PlanningBench};
 pub use config::MemoryConfig;
 pub use error::MemoryError;
 pub use limiter::RateLimiter;
+pub use persist::{Durability, PersistConfig, PersistError, RecoveryReport};
 pub use service::{
-    spawn, BootstrapFactory, InsertAck, MemoryHandle, MemoryStats, RequestError, ServiceConfig,
-    Stopped,
+    spawn, spawn_persistent, BootstrapFactory, InsertAck, MemoryHandle, MemoryStats, RequestError,
+    ServiceConfig, SpawnError, Stopped,
 };
 pub use table::{
     EpisodicMemory, InsertOutcome, NearTransition, PlannedStep, ReplanStats, TrajectorySummary,

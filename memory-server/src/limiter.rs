@@ -72,6 +72,12 @@ impl RateLimiter {
         }
     }
 
+    /// Records `n` transitions a recovered memory already holds: they owe no samples.
+    pub fn restored(&mut self, n: usize) {
+        self.inserted += n as u64;
+        self.covered += n as f64;
+    }
+
     /// Records one sampled learner step.
     pub fn sampled(&mut self) {
         self.covered += 1.0 / self.ratio;

@@ -4,6 +4,7 @@
 //! transport shares one ingest, sampling and re-planning path.
 
 use crate::limiter::RateLimiter;
+use crate::persist::{PersistConfig, PersistError, RecoveryReport, Store};
 use crate::{EpisodicMemory, MemoryConfig, MemoryError, ReplanStats};
 use hec_core::agent::ParamSet;
 use hec_core::trajectory::{Batch, Bootstrap, Chunk};
@@ -84,10 +85,25 @@ pub enum RequestError {
     /// The service is gone.
     #[error(transparent)]
     Stopped(#[from] Stopped),
+    /// The chunk could not be made durable (the data directory failed); nothing is
+    /// acknowledged until the server is restarted.
+    #[error("the memory cannot persist chunks: {0}")]
+    Unavailable(String),
+}
+
+/// Why the service did not start.
+#[derive(Debug, thiserror::Error)]
+pub enum SpawnError {
+    /// A bad configuration.
+    #[error(transparent)]
+    Config(#[from] MemoryError),
+    /// The data directory could not be recovered.
+    #[error(transparent)]
+    Persist(#[from] PersistError),
 }
 
 /// Where an insert's acknowledgement goes.
-type InsertReply = oneshot::Sender<Result<InsertAck, MemoryError>>;
+type InsertReply = oneshot::Sender<Result<InsertAck, RequestError>>;
 
 enum Command {
     Insert {
@@ -112,6 +128,10 @@ enum Command {
     },
     /// A read-only look at the table (queries of memory contents).
     Query(Box<dyn FnOnce(&EpisodicMemory) + Send>),
+    /// A final snapshot, then the service stops.
+    Shutdown {
+        reply: oneshot::Sender<Result<(), String>>,
+    },
 }
 
 /// A cloneable handle on the memory service.
@@ -132,12 +152,19 @@ impl MemoryHandle {
 
     /// Stores a chunk (waits while the rate limiter holds inserts back).
     pub async fn insert(&self, chunk: Chunk) -> Result<InsertAck, RequestError> {
-        Ok(self
-            .call(|reply| Command::Insert {
-                chunk: Box::new(chunk),
-                reply,
-            })
-            .await??)
+        self.call(|reply| Command::Insert {
+            chunk: Box::new(chunk),
+            reply,
+        })
+        .await?
+    }
+
+    /// Takes a final snapshot (with persistence on) and stops the service; later calls get
+    /// [`Stopped`].
+    pub async fn shutdown(&self) -> Result<(), RequestError> {
+        self.call(|reply| Command::Shutdown { reply })
+            .await?
+            .map_err(RequestError::Unavailable)
     }
 
     /// Stores chunks in order, queueing them all before waiting for the first acknowledgement
@@ -162,7 +189,7 @@ impl MemoryHandle {
                 i,
                 match rx {
                     Some(rx) => match rx.await {
-                        Ok(r) => r.map_err(RequestError::from),
+                        Ok(r) => r,
                         Err(_) => Err(Stopped.into()),
                     },
                     None => Err(Stopped.into()),
@@ -223,18 +250,98 @@ struct Service {
     pending_inserts: VecDeque<(Box<Chunk>, InsertReply)>,
     pending_samples: VecDeque<(usize, usize, oneshot::Sender<Vec<Batch>>)>,
     pending_recent: Option<(usize, oneshot::Sender<Batch>)>,
+    /// The data directory, with persistence on.
+    store: Option<Store>,
+    /// The target nets the memory plans with, for the snapshots.
+    last_targets: Option<ParamSet>,
+    /// Stored chunks whose log records await the next commit before their acknowledgement.
+    unsynced: Vec<(InsertReply, InsertAck)>,
+    /// Set when the data directory failed: inserts are refused from then on.
+    write_error: Option<String>,
+    stopping: Option<oneshot::Sender<Result<(), String>>>,
 }
 
 impl Service {
-    fn try_insert(&mut self, chunk: &Chunk) -> Result<InsertAck, MemoryError> {
+    /// Validates, logs (with persistence on) and stores `chunk`; the acknowledgement goes out
+    /// at once, or after the next [`commit`](Self::commit) when it must be durable first.
+    fn insert_and_reply(&mut self, chunk: &Chunk, reply: InsertReply) {
+        if let Some(e) = &self.write_error {
+            let _ = reply.send(Err(RequestError::Unavailable(e.clone())));
+            return;
+        }
+        let next_step = match self.memory.check(chunk) {
+            Ok(n) => n,
+            Err(e) => {
+                let _ = reply.send(Err(e.into()));
+                return;
+            }
+        };
+        if let Some(store) = &mut self.store {
+            if let Err(e) = store.append(chunk) {
+                tracing::error!(error = %e, "cannot log a chunk; refusing inserts from now on");
+                self.write_error = Some(e.to_string());
+                let _ = reply.send(Err(RequestError::Unavailable(e.to_string())));
+                return;
+            }
+        }
         let before = self.memory.len();
         let targets = self.targets.as_deref_mut().map(|t| t as &mut dyn Bootstrap);
-        self.memory.insert(chunk, targets)?;
+        self.memory.store_checked(chunk, next_step, targets);
         self.limiter.inserted(chunk.len(), before);
-        Ok(InsertAck {
+        let ack = InsertAck {
             stored: chunk.len(),
             size: self.memory.len(),
-        })
+        };
+        if self.store.is_some() {
+            self.unsynced.push((reply, ack));
+        } else {
+            let _ = reply.send(Ok(ack));
+        }
+    }
+
+    /// Makes the logged chunks durable and acknowledges them; takes a snapshot when one is
+    /// due.
+    fn commit(&mut self) {
+        let Some(store) = &mut self.store else {
+            return;
+        };
+        let committed = store.commit();
+        let failed = match committed {
+            Ok(()) => None,
+            Err(e) => {
+                tracing::error!(error = %e, "cannot sync the log; refusing inserts from now on");
+                self.write_error = Some(e.to_string());
+                Some(e.to_string())
+            }
+        };
+        for (reply, ack) in self.unsynced.drain(..) {
+            let _ = reply.send(match &failed {
+                None => Ok(ack),
+                Some(e) => Err(RequestError::Unavailable(e.clone())),
+            });
+        }
+        if failed.is_none() && store.snapshot_due() {
+            if let Err(e) = store.snapshot(&self.memory, self.last_targets.as_ref()) {
+                tracing::error!(error = %e, "snapshot failed; the log still holds every chunk");
+            }
+        }
+    }
+
+    /// Commits, writes the final snapshot and answers the shutdown request.
+    fn finish(&mut self) {
+        self.commit();
+        let result = match self.store.take() {
+            Some(store) => store
+                .close(&self.memory, self.last_targets.as_ref())
+                .map_err(|e| e.to_string()),
+            None => Ok(()),
+        };
+        if let Err(e) = &result {
+            tracing::error!(error = %e, "final snapshot failed; the log still holds every chunk");
+        }
+        if let Some(reply) = self.stopping.take() {
+            let _ = reply.send(result);
+        }
     }
 
     fn fresh(&self) -> u64 {
@@ -247,7 +354,7 @@ impl Service {
             let mut progressed = false;
             while !self.pending_inserts.is_empty() && self.limiter.can_insert(self.memory.len()) {
                 let (chunk, reply) = self.pending_inserts.pop_front().expect("non-empty");
-                let _ = reply.send(self.try_insert(&chunk));
+                self.insert_and_reply(&chunk, reply);
                 progressed = true;
             }
             while !self.pending_samples.is_empty() && self.limiter.can_sample(self.memory.len()) {
@@ -285,7 +392,7 @@ impl Service {
         match cmd {
             Command::Insert { chunk, reply } => {
                 if self.pending_inserts.is_empty() && self.limiter.can_insert(self.memory.len()) {
-                    let _ = reply.send(self.try_insert(&chunk));
+                    self.insert_and_reply(&chunk, reply);
                 } else {
                     self.pending_inserts.push_back((chunk, reply));
                 }
@@ -302,6 +409,7 @@ impl Service {
                     stats
                 });
                 if result.is_ok() {
+                    self.last_targets = Some(*params.clone());
                     self.stats.replans += 1;
                     self.stats.replan_version = params.version;
                     self.stats.replan_seconds = started.elapsed().as_secs_f64();
@@ -319,35 +427,105 @@ impl Service {
                 let _ = reply.send(s);
             }
             Command::Query(f) => f(&self.memory),
+            Command::Shutdown { reply } => {
+                self.stopping = Some(reply);
+                return;
+            }
         }
         self.drain();
     }
 }
 
-/// Starts the memory service on the current tokio runtime.
+/// Starts the memory service on the current tokio runtime, without persistence.
 pub fn spawn(
     cfg: ServiceConfig,
     factory: BootstrapFactory,
 ) -> Result<(MemoryHandle, tokio::task::JoinHandle<()>), MemoryError> {
     let memory = EpisodicMemory::new(cfg.memory.clone())?;
+    Ok(start(cfg, factory, memory, None, None))
+}
+
+/// Starts the memory service with its table kept in `persist.dir`: what the directory holds
+/// is recovered first (see [`persist`](crate::persist)), and every acknowledgement from then
+/// on is durable as `persist.durability` says.
+pub fn spawn_persistent(
+    cfg: ServiceConfig,
+    factory: BootstrapFactory,
+    persist: PersistConfig,
+) -> Result<(MemoryHandle, tokio::task::JoinHandle<()>, RecoveryReport), SpawnError> {
+    cfg.memory.validate()?;
+    let recovered = Store::open(persist, &cfg.memory, &*factory)?;
+    let (handle, task) = start(
+        cfg,
+        factory,
+        recovered.memory,
+        Some(recovered.store),
+        recovered.targets,
+    );
+    Ok((handle, task, recovered.report))
+}
+
+fn start(
+    cfg: ServiceConfig,
+    factory: BootstrapFactory,
+    memory: EpisodicMemory,
+    store: Option<Store>,
+    targets: Option<(ParamSet, Box<dyn Bootstrap>)>,
+) -> (MemoryHandle, tokio::task::JoinHandle<()>) {
     let (tx, mut rx) = mpsc::channel(cfg.queue.max(1));
+    let mut limiter = RateLimiter::new(cfg.ratio, cfg.min_size, cfg.slack);
+    // A recovered memory past `min_size` owes no samples for what it already holds.
+    limiter.restored(memory.len());
+    let (last_targets, targets) = match targets {
+        Some((p, b)) => (Some(p), Some(b)),
+        None => (None, None),
+    };
     let mut service = Service {
         started: Instant::now(),
         memory,
-        limiter: RateLimiter::new(cfg.ratio, cfg.min_size, cfg.slack),
+        limiter,
         factory,
-        targets: None,
+        targets,
         rng: ChaCha8Rng::seed_from_u64(cfg.seed),
         cursor: 0,
         stats: MemoryStats::default(),
         pending_inserts: VecDeque::new(),
         pending_samples: VecDeque::new(),
         pending_recent: None,
+        store,
+        last_targets,
+        unsynced: Vec::new(),
+        write_error: None,
+        stopping: None,
     };
+    // Every command that is already queued is served before one commit (group commit):
+    // one fsync covers all the chunks that arrived together.
+    const GROUP: usize = 1024;
     let task = tokio::spawn(async move {
-        while let Some(cmd) = rx.recv().await {
+        let mut tick = tokio::time::interval(std::time::Duration::from_secs(1));
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        loop {
+            let cmd = tokio::select! {
+                c = rx.recv() => c,
+                _ = tick.tick() => {
+                    service.commit();
+                    continue;
+                }
+            };
+            let Some(cmd) = cmd else { break };
             service.handle(cmd);
+            while service.stopping.is_none() && service.unsynced.len() < GROUP {
+                match rx.try_recv() {
+                    Ok(cmd) => service.handle(cmd),
+                    Err(_) => break,
+                }
+            }
+            service.commit();
+            if service.stopping.is_some() {
+                break;
+            }
         }
+        service.finish();
     });
-    Ok((MemoryHandle { tx }, task))
+    (MemoryHandle { tx }, task)
 }

@@ -19,6 +19,7 @@ use crate::validate::{check_shape, check_steps};
 
 mod inspect;
 mod query;
+mod snapshot;
 
 use crate::{MemoryConfig, MemoryError};
 pub use query::{NearTransition, TrajectorySummary};
@@ -190,6 +191,13 @@ impl EpisodicMemory {
         chunk: &Chunk,
         targets: Option<&mut dyn Bootstrap>,
     ) -> Result<InsertOutcome, MemoryError> {
+        let next_step = self.check(chunk)?;
+        Ok(self.store_checked(chunk, next_step, targets))
+    }
+
+    /// Runs every check [`insert`](Self::insert) runs, storing nothing: `Ok` means the insert
+    /// would succeed. Returns the step the trajectory would expect next.
+    pub fn check(&self, chunk: &Chunk) -> Result<u32, MemoryError> {
         let n = check_shape(&self.cfg, chunk)?;
         let id = chunk.trajectory;
         match self.index.get(&id) {
@@ -224,6 +232,22 @@ impl EpisodicMemory {
                 len: n,
             })?;
         check_steps(&self.cfg, chunk)?;
+        Ok(next_step)
+    }
+
+    /// [`insert`](Self::insert) of a chunk [`check`](Self::check) passed.
+    ///
+    /// # Panics
+    ///
+    /// If `targets` fills its output with other lengths than it was given.
+    pub(crate) fn store_checked(
+        &mut self,
+        chunk: &Chunk,
+        next_step: u32,
+        targets: Option<&mut dyn Bootstrap>,
+    ) -> InsertOutcome {
+        let n = chunk.len();
+        let id = chunk.trajectory;
         // Evaluate before touching storage: a failing net leaves the memory as it was.
         let version = resolve(
             targets,
@@ -277,14 +301,14 @@ impl EpisodicMemory {
         info.finished = chunk.ends_trajectory();
         let (head, finished) = (info.head, info.finished);
         let replanned = walk(&mut self.slots, &mut self.scratch, head, &self.cfg);
-        Ok(InsertOutcome {
+        InsertOutcome {
             trajectory: id,
             first_seq,
             stored: n,
             evicted,
             replanned,
             finished,
-        })
+        }
     }
 
     /// Fills `out` (cleared first) with `n` transitions drawn uniformly, with replacement,

@@ -1,0 +1,665 @@
+//! Durability of the memory: periodic snapshots of the whole table plus an append-only log of
+//! every chunk acknowledged since, so that a restart (after `kill -9` as much as after a clean
+//! stop) has every acknowledged transition exactly once.
+//!
+//! ## Files (in the data directory)
+//!
+//! - `snapshot-G.snap`: the table as it was when log generation `G` began, written to
+//!   `snapshot-G.tmp`, fsynced, renamed, and the directory fsynced. Layout: magic
+//!   `HECSNAP1`, payload length, CRC-32 of the payload, payload (generation, the memory's
+//!   configuration, the target nets the memory plans with, the table).
+//! - `wal-G.log`: the chunks stored since snapshot `G` began, one checksummed record each, in
+//!   the order they were stored (see `wal`).
+//!
+//! A chunk is acknowledged only after its record is written and, in the default
+//! [`Durability::Sync`] mode, fsynced (records of chunks that arrive together share one
+//! fsync). The newest `keep` snapshots are kept, and every log from the oldest of them on.
+//!
+//! ## Recovery
+//!
+//! The newest snapshot that reads back whole (magic, length, checksum, configuration, and the
+//! table's own invariants) is loaded; every one newer that does not is reported and renamed
+//! `*.corrupt`. Then every log from its generation on is replayed in order through the
+//! ordinary insert. The last record of the newest log may be torn by the crash (it was never
+//! acknowledged): it is dropped and reported. A damaged record is corruption:
+//! replay stops there, the file is renamed `*.corrupt`, and the report says so. After
+//! recovery a fresh snapshot is written and a new log begun.
+
+pub(crate) mod codec;
+pub(crate) mod wal;
+
+use crate::{EpisodicMemory, MemoryConfig};
+use codec::{DecodeError, Reader, Writer};
+use hec_core::agent::ParamSet;
+use hec_core::trajectory::{Bootstrap, Chunk};
+use prost::Message;
+use serde::{Deserialize, Serialize};
+use std::fs::{self, File, OpenOptions};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+pub use codec::DecodeError as PersistDecodeError;
+
+/// First eight bytes of every snapshot file.
+const SNAP_MAGIC: &[u8; 8] = b"HECSNAP1";
+/// Magic, payload length, checksum.
+const SNAP_HEADER: usize = 8 + 8 + 4;
+
+/// When an acknowledgement is sent.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Durability {
+    /// After the chunk's log record is fsynced: survives a crash of the process and of the
+    /// machine.
+    #[default]
+    Sync,
+    /// After the record is handed to the operating system (fsync at most once a second):
+    /// survives a crash of the process (`kill -9`), not of the machine.
+    Buffered,
+}
+
+/// Where and how often the memory persists itself.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PersistConfig {
+    /// The data directory (created if missing).
+    pub dir: PathBuf,
+    /// When acknowledgements are sent.
+    pub durability: Durability,
+    /// Snapshot after this many transitions inserted since the last snapshot.
+    pub snapshot_every: u64,
+    /// Snapshot after this many seconds if anything was inserted since the last one.
+    pub snapshot_seconds: f64,
+    /// Snapshots kept (at least 1; 2 or more lets a corrupt newest one fall back).
+    pub keep: usize,
+}
+
+impl PersistConfig {
+    /// Defaults for `dir`: sync acknowledgements, a snapshot every 200 000 transitions or 60 s,
+    /// the newest 2 kept.
+    pub fn new(dir: impl Into<PathBuf>) -> Self {
+        Self {
+            dir: dir.into(),
+            durability: Durability::Sync,
+            snapshot_every: 200_000,
+            snapshot_seconds: 60.0,
+            keep: 2,
+        }
+    }
+}
+
+/// A persistence failure.
+#[derive(Debug, thiserror::Error)]
+pub enum PersistError {
+    /// A file operation failed.
+    #[error("{op} {path}: {source}")]
+    Io {
+        /// What was being done.
+        op: &'static str,
+        /// The file.
+        path: PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// The data directory holds a memory of another shape than the configured one.
+    #[error("{path} was written by a memory with {what}; start with the same settings or move the data directory away")]
+    Mismatch {
+        /// The snapshot.
+        path: PathBuf,
+        /// What differs.
+        what: String,
+    },
+    /// The data cannot be recovered without losing acknowledged chunks.
+    #[error("cannot recover {dir}: {reason}")]
+    Unrecoverable {
+        /// The data directory.
+        dir: PathBuf,
+        /// Why.
+        reason: String,
+    },
+}
+
+fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> PersistError + 'a {
+    move |source| PersistError::Io {
+        op,
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// What recovery found and did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RecoveryReport {
+    /// The snapshot loaded (None: started empty).
+    pub snapshot: Option<PathBuf>,
+    /// Transitions the snapshot held.
+    pub from_snapshot: usize,
+    /// Log records replayed.
+    pub replayed_chunks: u64,
+    /// Transitions they held.
+    pub replayed_transitions: u64,
+    /// Bytes of an incomplete last record dropped (never acknowledged).
+    pub torn_tail_bytes: u64,
+    /// Files found damaged, each with what was wrong; they are renamed `*.corrupt`.
+    pub corrupt: Vec<String>,
+}
+
+/// A snapshot read back.
+#[derive(Debug)]
+pub struct LoadedSnapshot {
+    /// Its log generation.
+    pub generation: u64,
+    /// The target nets the memory planned with (None: none yet).
+    pub targets: Option<ParamSet>,
+    /// The table.
+    pub memory: EpisodicMemory,
+}
+
+fn config_fields(w: &mut Writer, cfg: &MemoryConfig) {
+    w.u64(cfg.capacity as u64);
+    w.u64(cfg.obs_dim as u64);
+    w.u64(cfg.action_dim as u64);
+    w.u64(cfg.num_options as u64);
+    w.f32(cfg.gamma);
+    w.u8(cfg.floor as u8);
+}
+
+/// The bytes of a snapshot file of `memory` at `generation`.
+pub fn encode_snapshot(
+    memory: &EpisodicMemory,
+    targets: Option<&ParamSet>,
+    generation: u64,
+) -> Vec<u8> {
+    let mut w = Writer {
+        buf: vec![0; SNAP_HEADER],
+    };
+    w.buf[..8].copy_from_slice(SNAP_MAGIC);
+    w.u64(generation);
+    config_fields(&mut w, memory.config());
+    match targets {
+        None => w.u8(0),
+        Some(t) => {
+            w.u8(1);
+            w.bytes(&hec_proto::v1::ParamSet::from(t.clone()).encode_to_vec());
+        }
+    }
+    memory.encode_state(&mut w);
+    let payload_len = (w.buf.len() - SNAP_HEADER) as u64;
+    let crc = crc32fast::hash(&w.buf[SNAP_HEADER..]);
+    w.buf[8..16].copy_from_slice(&payload_len.to_le_bytes());
+    w.buf[16..20].copy_from_slice(&crc.to_le_bytes());
+    w.buf
+}
+
+/// Why a snapshot could not be loaded.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SnapshotError {
+    /// The bytes are damaged or not a snapshot.
+    #[error("corrupt snapshot: {0}")]
+    Corrupt(String),
+    /// A whole snapshot of a memory of another shape.
+    #[error("{0}")]
+    Mismatch(String),
+}
+
+impl From<DecodeError> for SnapshotError {
+    fn from(e: DecodeError) -> Self {
+        Self::Corrupt(e.0)
+    }
+}
+
+/// Reads a snapshot file's bytes for a memory of `cfg` (its `max_chunk` and `replan_batch`
+/// are the caller's; the rest must match the snapshot's).
+pub fn decode_snapshot(bytes: &[u8], cfg: &MemoryConfig) -> Result<LoadedSnapshot, SnapshotError> {
+    if bytes.len() < SNAP_HEADER || &bytes[..8] != SNAP_MAGIC {
+        return Err(SnapshotError::Corrupt(
+            "not a hec snapshot (bad magic)".into(),
+        ));
+    }
+    let len = u64::from_le_bytes(bytes[8..16].try_into().expect("8 bytes"));
+    let crc = u32::from_le_bytes(bytes[16..20].try_into().expect("4 bytes"));
+    let payload = &bytes[SNAP_HEADER..];
+    if payload.len() as u64 != len {
+        return Err(SnapshotError::Corrupt(format!(
+            "header says {len} payload bytes, the file has {} (truncated?)",
+            payload.len()
+        )));
+    }
+    if crc32fast::hash(payload) != crc {
+        return Err(SnapshotError::Corrupt("checksum mismatch".into()));
+    }
+    let mut r = Reader::new(payload);
+    let generation = r.u64("generation")?;
+    let mut saved = Writer::default();
+    let stored = MemoryConfig {
+        capacity: r.u64("capacity")? as usize,
+        obs_dim: r.u64("obs_dim")? as usize,
+        action_dim: r.u64("action_dim")? as usize,
+        num_options: r.u64("num_options")? as usize,
+        gamma: r.f32("gamma")?,
+        floor: r.u8("floor")? != 0,
+        ..cfg.clone()
+    };
+    config_fields(&mut saved, &stored);
+    let mut want = Writer::default();
+    config_fields(&mut want, cfg);
+    if saved.buf != want.buf {
+        return Err(SnapshotError::Mismatch(format!(
+            "capacity {}, obs_dim {}, action_dim {}, {} options, gamma {}, floor {} (configured: capacity {}, obs_dim {}, action_dim {}, {} options, gamma {}, floor {})",
+            stored.capacity, stored.obs_dim, stored.action_dim, stored.num_options, stored.gamma, stored.floor,
+            cfg.capacity, cfg.obs_dim, cfg.action_dim, cfg.num_options, cfg.gamma, cfg.floor
+        )));
+    }
+    let targets = match r.u8("targets flag")? {
+        0 => None,
+        1 => {
+            let bytes = r.bytes("targets")?;
+            let pb = hec_proto::v1::ParamSet::decode(bytes)
+                .map_err(|e| SnapshotError::Corrupt(format!("targets: {e}")))?;
+            Some(
+                ParamSet::try_from(pb)
+                    .map_err(|e| SnapshotError::Corrupt(format!("targets: {e}")))?,
+            )
+        }
+        v => return Err(SnapshotError::Corrupt(format!("targets flag {v}"))),
+    };
+    let memory = EpisodicMemory::decode_state(cfg.clone(), &mut r)?;
+    r.finish("snapshot")?;
+    Ok(LoadedSnapshot {
+        generation,
+        targets,
+        memory,
+    })
+}
+
+/// Files of one kind in the directory, by generation, newest first.
+fn list(dir: &Path, prefix: &str, suffix: &str) -> Result<Vec<(u64, PathBuf)>, PersistError> {
+    let mut out = Vec::new();
+    for entry in fs::read_dir(dir).map_err(io("reading", dir))? {
+        let entry = entry.map_err(io("reading", dir))?;
+        let name = entry.file_name();
+        let Some(name) = name.to_str() else { continue };
+        if let Some(gen) = name
+            .strip_prefix(prefix)
+            .and_then(|n| n.strip_suffix(suffix))
+            .and_then(|n| n.parse::<u64>().ok())
+        {
+            out.push((gen, entry.path()));
+        }
+    }
+    out.sort_by(|a, b| b.0.cmp(&a.0));
+    Ok(out)
+}
+
+fn snapshot_path(dir: &Path, gen: u64) -> PathBuf {
+    dir.join(format!("snapshot-{gen:020}.snap"))
+}
+
+fn wal_path(dir: &Path, gen: u64) -> PathBuf {
+    dir.join(format!("wal-{gen:020}.log"))
+}
+
+fn sync_dir(dir: &Path) -> Result<(), PersistError> {
+    File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(io("fsyncing", dir))
+}
+
+fn mark_corrupt(path: &Path) {
+    let mut to = path.as_os_str().to_owned();
+    to.push(".corrupt");
+    if let Err(e) = fs::rename(path, &to) {
+        tracing::error!(path = %path.display(), error = %e, "could not rename a corrupt file");
+    }
+}
+
+/// Writes a snapshot file durably, then drops what it makes obsolete.
+fn write_snapshot(dir: &Path, gen: u64, bytes: &[u8], keep: usize) -> Result<(), PersistError> {
+    let path = snapshot_path(dir, gen);
+    let tmp = path.with_extension("tmp");
+    let mut f = File::create(&tmp).map_err(io("creating", &tmp))?;
+    f.write_all(bytes).map_err(io("writing", &tmp))?;
+    f.sync_all().map_err(io("fsyncing", &tmp))?;
+    drop(f);
+    fs::rename(&tmp, &path).map_err(io("renaming", &tmp))?;
+    sync_dir(dir)?;
+    let snaps = list(dir, "snapshot-", ".snap")?;
+    for (_, old) in snaps.iter().skip(keep.max(1)) {
+        fs::remove_file(old).map_err(io("removing", old))?;
+    }
+    let oldest_kept = snaps
+        .iter()
+        .take(keep.max(1))
+        .map(|s| s.0)
+        .min()
+        .unwrap_or(gen);
+    for (g, old) in list(dir, "wal-", ".log")? {
+        if g < oldest_kept {
+            fs::remove_file(&old).map_err(io("removing", &old))?;
+        }
+    }
+    Ok(())
+}
+
+/// The memory's files: the open log and the snapshot schedule.
+pub struct Store {
+    cfg: PersistConfig,
+    gen: u64,
+    wal_path: PathBuf,
+    wal: BufWriter<File>,
+    record: Writer,
+    dirty: bool,
+    last_sync: Instant,
+    since_snapshot: u64,
+    last_snapshot: Instant,
+    writer: Option<std::thread::JoinHandle<Result<(), PersistError>>>,
+}
+
+impl std::fmt::Debug for Store {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Store")
+            .field("dir", &self.cfg.dir)
+            .field("generation", &self.gen)
+            .finish()
+    }
+}
+
+/// What [`Store::open`] hands the service.
+pub struct Recovered {
+    /// The files, with a fresh log open.
+    pub store: Store,
+    /// The table as it was.
+    pub memory: EpisodicMemory,
+    /// The target nets it planned with, and their bootstrap.
+    pub targets: Option<(ParamSet, Box<dyn Bootstrap>)>,
+    /// What was found.
+    pub report: RecoveryReport,
+}
+
+/// Builds the bootstrap of a target parameter set.
+pub type MakeBootstrap<'a> = &'a dyn Fn(&ParamSet) -> Result<Box<dyn Bootstrap>, String>;
+
+impl Store {
+    /// Opens (creating if needed) the data directory, recovers the memory it holds, writes a
+    /// fresh snapshot of it and begins a new log.
+    pub fn open(
+        cfg: PersistConfig,
+        memory_cfg: &MemoryConfig,
+        make: MakeBootstrap<'_>,
+    ) -> Result<Recovered, PersistError> {
+        let dir = cfg.dir.clone();
+        fs::create_dir_all(&dir).map_err(io("creating", &dir))?;
+        for entry in fs::read_dir(&dir).map_err(io("reading", &dir))?.flatten() {
+            if entry.path().extension().is_some_and(|e| e == "tmp") {
+                let _ = fs::remove_file(entry.path());
+            }
+        }
+        let mut report = RecoveryReport::default();
+        let snaps = list(&dir, "snapshot-", ".snap")?;
+        let wals = list(&dir, "wal-", ".log")?;
+        let newest_gen = snaps.iter().chain(&wals).map(|f| f.0).max();
+        let mut base: Option<LoadedSnapshot> = None;
+        for (gen, path) in &snaps {
+            let bytes = fs::read(path).map_err(io("reading", path))?;
+            match decode_snapshot(&bytes, memory_cfg) {
+                Ok(s) if s.generation == *gen => {
+                    report.snapshot = Some(path.clone());
+                    base = Some(s);
+                    break;
+                }
+                Ok(s) => {
+                    report.corrupt.push(format!(
+                        "{}: holds generation {}, its name says {gen}",
+                        path.display(),
+                        s.generation
+                    ));
+                }
+                Err(SnapshotError::Mismatch(what)) => {
+                    return Err(PersistError::Mismatch {
+                        path: path.clone(),
+                        what,
+                    })
+                }
+                Err(SnapshotError::Corrupt(e)) => {
+                    report.corrupt.push(format!("{}: {e}", path.display()));
+                }
+            }
+            tracing::error!(path = %path.display(), "snapshot unreadable; falling back to the previous one");
+            mark_corrupt(path);
+        }
+        let (base_gen, mut memory, mut targets) = match base {
+            Some(s) => {
+                let t = match s.targets {
+                    Some(p) => Some((
+                        p.clone(),
+                        make(&p).map_err(|e| PersistError::Unrecoverable {
+                            dir: dir.clone(),
+                            reason: format!("the snapshot's target nets do not load: {e}"),
+                        })?,
+                    )),
+                    None => None,
+                };
+                (s.generation, s.memory, t)
+            }
+            None => {
+                // Generation 1 is only ever begun on an empty directory, so its log replays
+                // from an empty memory; without it (or a snapshot) acknowledged data is gone.
+                let fresh = snaps.is_empty() && wals.is_empty();
+                if !fresh && !wals.iter().any(|w| w.0 == 1) {
+                    return Err(PersistError::Unrecoverable {
+                        dir,
+                        reason: format!(
+                            "no snapshot reads back ({}) and the log from generation 1 is gone",
+                            report.corrupt.join("; ")
+                        ),
+                    });
+                }
+                (
+                    0,
+                    EpisodicMemory::new(memory_cfg.clone()).map_err(|e| {
+                        PersistError::Unrecoverable {
+                            dir: dir.clone(),
+                            reason: e.to_string(),
+                        }
+                    })?,
+                    None,
+                )
+            }
+        };
+        report.from_snapshot = memory.len();
+        let newest_wal = wals.first().map(|w| w.0);
+        let mut to_replay: Vec<&(u64, PathBuf)> = wals.iter().filter(|w| w.0 >= base_gen).collect();
+        to_replay.reverse();
+        for (gen, path) in to_replay {
+            let bytes = fs::read(path).map_err(io("reading", path))?;
+            if bytes.len() < wal::WAL_HEADER && Some(*gen) == newest_wal {
+                // Created by the crash's last moment, before its header was written.
+                report.torn_tail_bytes += bytes.len() as u64;
+                continue;
+            }
+            let contents = match wal::read(&bytes, *gen) {
+                Ok(c) => c,
+                Err(e) => {
+                    report.corrupt.push(format!("{}: {e}", path.display()));
+                    mark_corrupt(path);
+                    break;
+                }
+            };
+            for chunk in &contents.chunks {
+                let t = targets
+                    .as_mut()
+                    .map(|(_, b)| b.as_mut() as &mut dyn Bootstrap);
+                match memory.insert(chunk, t) {
+                    Ok(o) => {
+                        report.replayed_chunks += 1;
+                        report.replayed_transitions += o.stored as u64;
+                    }
+                    Err(e) => report.corrupt.push(format!(
+                        "{}: a logged chunk does not apply: {e}",
+                        path.display()
+                    )),
+                }
+            }
+            match contents.stop {
+                None => {}
+                Some(wal::Stop::TornTail { offset }) if Some(*gen) == newest_wal => {
+                    report.torn_tail_bytes += (bytes.len() - offset) as u64;
+                    tracing::warn!(path = %path.display(), bytes = bytes.len() - offset, "dropped the log's torn last record (never acknowledged)");
+                }
+                Some(stop) => {
+                    report
+                        .corrupt
+                        .push(format!("{}: log damaged: {stop:?}", path.display()));
+                    tracing::error!(path = %path.display(), ?stop, "log damaged; replay stops here");
+                    mark_corrupt(path);
+                    break;
+                }
+            }
+        }
+        let gen = newest_gen.map_or(1, |g| g + 1);
+        let bytes = encode_snapshot(&memory, targets.as_ref().map(|t| &t.0), gen);
+        let (wal_path, wal) = open_wal(&dir, gen)?;
+        write_snapshot(&dir, gen, &bytes, cfg.keep)?;
+        let store = Store {
+            gen,
+            wal_path,
+            wal,
+            record: Writer::default(),
+            dirty: false,
+            last_sync: Instant::now(),
+            since_snapshot: 0,
+            last_snapshot: Instant::now(),
+            writer: None,
+            cfg,
+        };
+        Ok(Recovered {
+            store,
+            memory,
+            targets,
+            report,
+        })
+    }
+
+    /// Appends `chunk` to the log (buffered: [`commit`](Self::commit) makes it durable).
+    pub fn append(&mut self, chunk: &Chunk) -> Result<(), PersistError> {
+        self.record.buf.clear();
+        wal::encode_record(chunk, &mut self.record);
+        self.wal
+            .write_all(&self.record.buf)
+            .map_err(io("writing", &self.wal_path))?;
+        self.dirty = true;
+        self.since_snapshot += chunk.len() as u64;
+        Ok(())
+    }
+
+    /// Makes every appended record durable as the [`Durability`] mode promises.
+    pub fn commit(&mut self) -> Result<(), PersistError> {
+        if !self.dirty {
+            return Ok(());
+        }
+        self.wal.flush().map_err(io("writing", &self.wal_path))?;
+        let sync = match self.cfg.durability {
+            Durability::Sync => true,
+            Durability::Buffered => self.last_sync.elapsed() >= Duration::from_secs(1),
+        };
+        if sync {
+            self.wal
+                .get_ref()
+                .sync_data()
+                .map_err(io("fsyncing", &self.wal_path))?;
+            self.last_sync = Instant::now();
+        }
+        self.dirty = false;
+        Ok(())
+    }
+
+    /// Is a snapshot due?
+    pub fn snapshot_due(&self) -> bool {
+        self.since_snapshot >= self.cfg.snapshot_every
+            || (self.since_snapshot > 0
+                && self.last_snapshot.elapsed().as_secs_f64() >= self.cfg.snapshot_seconds)
+    }
+
+    /// Begins a new log generation and writes the snapshot of `memory` for it on a thread
+    /// (the previous write, if still going, is waited for first).
+    pub fn snapshot(
+        &mut self,
+        memory: &EpisodicMemory,
+        targets: Option<&ParamSet>,
+    ) -> Result<(), PersistError> {
+        self.join_writer();
+        self.commit()?;
+        let gen = self.gen + 1;
+        let bytes = encode_snapshot(memory, targets, gen);
+        let (path, wal) = open_wal(&self.cfg.dir, gen)?;
+        let old = std::mem::replace(&mut self.wal, wal);
+        old.into_inner()
+            .map_err(|e| PersistError::Io {
+                op: "closing",
+                path: self.wal_path.clone(),
+                source: e.into_error(),
+            })?
+            .sync_all()
+            .map_err(io("fsyncing", &self.wal_path))?;
+        self.wal_path = path;
+        self.gen = gen;
+        self.since_snapshot = 0;
+        self.last_snapshot = Instant::now();
+        let (dir, keep) = (self.cfg.dir.clone(), self.cfg.keep);
+        self.writer = Some(std::thread::spawn(move || {
+            write_snapshot(&dir, gen, &bytes, keep)
+        }));
+        Ok(())
+    }
+
+    fn join_writer(&mut self) {
+        if let Some(w) = self.writer.take() {
+            match w.join() {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => {
+                    tracing::error!(error = %e, "snapshot failed; the log still holds every chunk")
+                }
+                Err(_) => tracing::error!("the snapshot writer panicked"),
+            }
+        }
+    }
+
+    /// A final snapshot, written before returning (a clean stop).
+    pub fn close(
+        mut self,
+        memory: &EpisodicMemory,
+        targets: Option<&ParamSet>,
+    ) -> Result<(), PersistError> {
+        self.snapshot(memory, targets)?;
+        if let Some(w) = self.writer.take() {
+            w.join().unwrap_or_else(|_| {
+                Err(PersistError::Io {
+                    op: "writing",
+                    path: self.cfg.dir.clone(),
+                    source: std::io::Error::other("snapshot writer panicked"),
+                })
+            })?;
+        }
+        Ok(())
+    }
+
+    /// The current log generation.
+    pub fn generation(&self) -> u64 {
+        self.gen
+    }
+}
+
+fn open_wal(dir: &Path, gen: u64) -> Result<(PathBuf, BufWriter<File>), PersistError> {
+    let path = wal_path(dir, gen);
+    let mut f = OpenOptions::new()
+        .create(true)
+        .truncate(true)
+        .write(true)
+        .open(&path)
+        .map_err(io("creating", &path))?;
+    f.write_all(&wal::header(gen))
+        .map_err(io("writing", &path))?;
+    f.sync_all().map_err(io("fsyncing", &path))?;
+    sync_dir(dir)?;
+    Ok((path, BufWriter::with_capacity(1 << 20, f)))
+}

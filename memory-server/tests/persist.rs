@@ -1,0 +1,315 @@
+//! Persistence: snapshots read back as the table they were taken of; a service restarted on
+//! its data directory (after a crash as after a clean stop) holds every acknowledged chunk
+//! exactly once; damaged files are detected, reported and never loaded.
+
+mod common;
+
+use common::{chunk, config, FakeTargets};
+use hec_core::agent::ParamSet;
+use hec_core::trajectory::{Chunk, TERMINAL};
+use hec_memory::persist::{decode_snapshot, encode_snapshot, SnapshotError};
+use hec_memory::{
+    spawn_persistent, EpisodicMemory, MemoryConfig, MemoryHandle, PersistConfig, PersistError,
+    PlannedStep, RecoveryReport, RequestError, ServiceConfig,
+};
+use proptest::prelude::*;
+use std::path::Path;
+
+type Dump = (u64, usize, usize, Vec<(Chunk, Vec<PlannedStep>)>);
+
+/// Everything observable of a table.
+fn dump(m: &EpisodicMemory) -> Dump {
+    let mut ids: Vec<u64> = m.summaries().iter().map(|s| s.id).collect();
+    ids.sort_unstable();
+    (
+        m.inserted_total(),
+        m.len(),
+        m.tracked_trajectories(),
+        ids.iter()
+            .map(|&id| (m.trajectory(id).unwrap(), m.planned(id).unwrap()))
+            .collect(),
+    )
+}
+
+/// A table with interleaved, partly evicted, partly finished trajectories planned by fake
+/// targets of version 3.
+fn filled(capacity: usize, rounds: u32) -> EpisodicMemory {
+    let mut m = EpisodicMemory::new(config(capacity)).unwrap();
+    let mut t = FakeTargets::new(3);
+    for r in 0..rounds {
+        for traj in 0..6u64 {
+            let end = if r + 1 == rounds && traj % 2 == 0 {
+                TERMINAL
+            } else {
+                0
+            };
+            m.insert(&chunk(traj, r * 5, 5, end), Some(&mut t)).unwrap();
+        }
+    }
+    m
+}
+
+fn targets(version: u64) -> ParamSet {
+    ParamSet {
+        version,
+        nets: vec![hec_core::agent::NamedParams {
+            name: "theta".into(),
+            params: vec![0.25, -1.0],
+        }],
+    }
+}
+
+#[test]
+fn a_snapshot_reads_back_as_the_same_table() {
+    for (capacity, rounds) in [(1000, 3), (47, 9), (30, 1)] {
+        let m = filled(capacity, rounds);
+        let bytes = encode_snapshot(&m, Some(&targets(3)), 9);
+        let s = decode_snapshot(&bytes, &config(capacity)).unwrap();
+        assert_eq!(s.generation, 9);
+        assert_eq!(s.targets, Some(targets(3)));
+        assert_eq!(dump(&s.memory), dump(&m));
+        s.memory.check_invariants().unwrap();
+        // The loaded table goes on exactly as the original would.
+        let (mut a, mut b) = (m, s.memory);
+        let mut t = FakeTargets::new(4);
+        for traj in [1u64, 3, 5, 77] {
+            let first = a
+                .trajectory(traj)
+                .map_or(0, |c| c.first_step + c.len() as u32);
+            let c = chunk(traj, first, 4, 0);
+            assert_eq!(
+                a.insert(&c, Some(&mut t)).map(|o| o.stored),
+                b.insert(&c, Some(&mut t)).map(|o| o.stored)
+            );
+        }
+        assert_eq!(a.replan(&mut t).transitions, b.replan(&mut t).transitions);
+        assert_eq!(dump(&a), dump(&b));
+    }
+}
+
+#[test]
+fn a_snapshot_of_another_shape_is_a_mismatch_not_corruption() {
+    let m = filled(100, 2);
+    let bytes = encode_snapshot(&m, None, 1);
+    for cfg in [
+        config(101),
+        MemoryConfig {
+            obs_dim: 3,
+            ..config(100)
+        },
+        MemoryConfig {
+            gamma: 0.9,
+            ..config(100)
+        },
+    ] {
+        assert!(matches!(
+            decode_snapshot(&bytes, &cfg),
+            Err(SnapshotError::Mismatch(_))
+        ));
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
+
+    /// A truncated snapshot, or one with any byte changed, is refused.
+    #[test]
+    fn a_damaged_snapshot_is_never_loaded(cut in 0usize..1_000_000, at in 0usize..1_000_000, x in 1u8..=255) {
+        let m = filled(40, 3);
+        let bytes = encode_snapshot(&m, Some(&targets(2)), 5);
+        let cut = cut % bytes.len();
+        prop_assert!(decode_snapshot(&bytes[..cut], &config(40)).is_err());
+        let mut b = bytes.clone();
+        b[at % bytes.len()] ^= x;
+        prop_assert!(decode_snapshot(&b, &config(40)).is_err());
+    }
+
+    /// A payload changed behind a recomputed checksum (what a bug, not a disk, would write):
+    /// loading it gives an error or a table that passes every invariant, never a panic.
+    #[test]
+    fn a_forged_snapshot_never_panics(edits in proptest::collection::vec((0usize..1_000_000, any::<u8>()), 1..8)) {
+        let m = filled(40, 3);
+        let mut b = encode_snapshot(&m, None, 5);
+        for (at, v) in edits {
+            let i = 20 + at % (b.len() - 20);
+            b[i] = v;
+        }
+        let crc = crc32fast::hash(&b[20..]);
+        b[16..20].copy_from_slice(&crc.to_le_bytes());
+        if let Ok(s) = decode_snapshot(&b, &config(40)) {
+            prop_assert!(s.memory.check_invariants().is_ok());
+        }
+    }
+
+    #[test]
+    fn arbitrary_bytes_are_no_snapshot(mut bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
+        if bytes.len() >= 8 {
+            bytes[..8].copy_from_slice(b"HECSNAP1");
+        }
+        prop_assert!(decode_snapshot(&bytes, &config(40)).is_err());
+    }
+}
+
+fn service_config() -> ServiceConfig {
+    ServiceConfig {
+        memory: config(10_000),
+        ratio: 1.0,
+        min_size: 1,
+        slack: 1_000_000,
+        seed: 1,
+        queue: 64,
+    }
+}
+
+fn factory() -> hec_memory::BootstrapFactory {
+    Box::new(|p: &ParamSet| Ok(Box::new(FakeTargets::new(p.version))))
+}
+
+fn start(dir: &Path) -> (MemoryHandle, tokio::task::JoinHandle<()>, RecoveryReport) {
+    let mut p = PersistConfig::new(dir);
+    p.snapshot_every = 40;
+    spawn_persistent(service_config(), factory(), p).expect("memory")
+}
+
+async fn contents(h: &MemoryHandle) -> Dump {
+    h.query(|m| dump(m)).await.unwrap()
+}
+
+#[tokio::test]
+async fn a_crashed_service_restarts_with_every_acknowledged_chunk_once() {
+    let dir = tempdir("crash");
+    let (h, task, report) = start(&dir);
+    assert_eq!(report, RecoveryReport::default());
+    for r in 0..12u32 {
+        for traj in 0..5u64 {
+            let end = if r == 11 && traj < 2 { TERMINAL } else { 0 };
+            h.insert(chunk(traj, r * 3, 3, end)).await.unwrap();
+        }
+        if r == 6 {
+            h.set_targets(targets(7)).await.unwrap();
+        }
+    }
+    let before = contents(&h).await;
+    // A crash: the task dies with no final snapshot.
+    task.abort();
+    let _ = task.await;
+    drop(h);
+    let (h, _task, report) = start(&dir);
+    assert!(report.snapshot.is_some(), "{report:?}");
+    assert!(
+        report.replayed_chunks > 0,
+        "snapshots every 40 leave a log tail: {report:?}"
+    );
+    assert!(report.corrupt.is_empty(), "{report:?}");
+    assert_eq!(contents(&h).await, before);
+    // An acknowledged chunk sent again (its ack lost in the crash) is refused, not doubled.
+    let again = h.insert(chunk(4, 33, 3, 0)).await.unwrap_err();
+    assert!(
+        matches!(
+            again,
+            RequestError::Invalid(hec_memory::MemoryError::OutOfOrder { expected: 36, .. })
+        ),
+        "{again:?}"
+    );
+    // The unfinished trajectories go on where they were.
+    h.insert(chunk(4, 36, 3, TERMINAL)).await.unwrap();
+    h.shutdown().await.unwrap();
+    let after_stop = {
+        let (h2, _t, report) = start(&dir);
+        assert_eq!(
+            report.replayed_chunks, 0,
+            "a clean stop leaves nothing to replay"
+        );
+        contents(&h2).await
+    };
+    assert_eq!(after_stop.0, before.0 + 3);
+}
+
+#[tokio::test]
+async fn a_corrupt_newest_snapshot_falls_back_to_the_previous_one() {
+    let dir = tempdir("fallback");
+    let (h, task, _) = start(&dir);
+    for r in 0..30u32 {
+        h.insert(chunk(r as u64 % 4, (r / 4) * 5, 5, 0))
+            .await
+            .unwrap();
+    }
+    let before = contents(&h).await;
+    task.abort();
+    let _ = task.await;
+    let mut snaps = files(&dir, ".snap");
+    assert!(snaps.len() >= 2, "{snaps:?}");
+    let newest = snaps.pop().unwrap();
+    let bytes = std::fs::read(&newest).unwrap();
+    std::fs::write(&newest, &bytes[..bytes.len() / 2]).unwrap();
+    let (h, _task, report) = start(&dir);
+    assert_eq!(report.corrupt.len(), 1, "{report:?}");
+    assert!(report.corrupt[0].contains("truncated"), "{report:?}");
+    assert_ne!(report.snapshot.as_deref(), Some(newest.as_path()));
+    assert_eq!(contents(&h).await, before);
+    assert!(
+        files(&dir, ".corrupt").len() == 1,
+        "the damaged file is set aside"
+    );
+}
+
+#[tokio::test]
+async fn a_damaged_log_record_is_reported_and_nothing_after_it_loaded() {
+    let dir = tempdir("damaged-log");
+    let mut p = PersistConfig::new(&dir);
+    p.snapshot_every = u64::MAX;
+    let (h, task, _) = spawn_persistent(service_config(), factory(), p.clone()).unwrap();
+    for traj in 0..6u64 {
+        h.insert(chunk(traj, 0, 4, 0)).await.unwrap();
+    }
+    task.abort();
+    let _ = task.await;
+    let log = files(&dir, ".log").pop().unwrap();
+    let mut bytes = std::fs::read(&log).unwrap();
+    let n = bytes.len();
+    bytes[n / 2] ^= 0x10;
+    std::fs::write(&log, &bytes).unwrap();
+    let (h, _task, report) = spawn_persistent(service_config(), factory(), p).unwrap();
+    assert_eq!(report.corrupt.len(), 1, "{report:?}");
+    assert!(report.replayed_chunks < 6);
+    let stored = h.stats().await.unwrap().size;
+    assert_eq!(stored as u64, report.replayed_chunks * 4);
+}
+
+#[test]
+fn a_data_directory_of_another_shape_is_refused() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let dir = tempdir("shape");
+    rt.block_on(async {
+        let (h, _t, _) = start(&dir);
+        h.insert(chunk(1, 0, 3, 0)).await.unwrap();
+        h.shutdown().await.unwrap();
+        let mut other = service_config();
+        other.memory.obs_dim = 5;
+        let err = spawn_persistent(other, factory(), PersistConfig::new(&dir)).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                hec_memory::SpawnError::Persist(PersistError::Mismatch { .. })
+            ),
+            "{err}"
+        );
+    });
+}
+
+fn tempdir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("hec-persist-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn files(dir: &Path, suffix: &str) -> Vec<std::path::PathBuf> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.to_string_lossy().ends_with(suffix))
+        .collect();
+    v.sort();
+    v
+}
