@@ -35,8 +35,11 @@ pub fn learner(
     out: Option<PathBuf>,
     metrics: Option<SocketAddr>,
     shm_namespace: Option<&str>,
+    security: &crate::security::SecurityArgs,
 ) -> Result<()> {
     cfg.validate()?;
+    let server_security = security.server()?;
+    let client_security = security.client()?;
     runtime()?.block_on(async {
         let environment = env::make(&cfg.env, 0)
             .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
@@ -67,10 +70,12 @@ pub fn learner(
         let _keep = reporter;
         let (stop_tx, stop_rx) = watch::channel(false);
         let mut server_stop = stop_rx.clone();
+        let gate = server_security.gate.clone();
         let server = tokio::spawn(
-            hec_proto::server()
+            server_security
+                .builder()?
                 .add_service(health)
-                .add_service(ParamsGrpc::new(param_rx).into_server())
+                .add_service(ParamsGrpc::new(param_rx).into_gated(gate))
                 .serve_with_incoming_shutdown(hec_proto::incoming(listener), async move {
                     let _ = server_stop.changed().await;
                 }),
@@ -89,7 +94,7 @@ pub fn learner(
             if *stop_rx.borrow() {
                 break None;
             }
-            let memory_client = match GrpcMemory::connect(memory.to_string(), 4).await {
+            let memory_client = match GrpcMemory::connect_with(memory.to_string(), 4, &client_security).await {
                 Ok(m) => m,
                 Err(e) => {
                     tracing::warn!(error = %e, "memory server unreachable; retrying");
@@ -189,7 +194,7 @@ type SinkCounters = (Arc<AtomicU64>, Arc<AtomicU64>, Arc<AtomicU64>);
 
 /// One environment loop's transport.
 enum Sink {
-    Grpc(GrpcSink),
+    Grpc(Box<GrpcSink>),
     Shm(ShmSink),
 }
 
@@ -237,6 +242,8 @@ pub struct ActorArgs {
     /// Write every finished episode here (the embedded mode's metrics CSV, one file per
     /// environment loop: `<stem>-<env index>.csv` when `envs` > 1).
     pub episodes_csv: Option<PathBuf>,
+    /// Token and TLS towards the memory server and the learner.
+    pub security: hec_proto::security::ClientSecurity,
 }
 
 /// Runs `args.envs` environment loops until they finish their episodes or a signal arrives.
@@ -266,7 +273,9 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
                     hec_proto::shm::chunk_bytes_bound(chunk_len, spec.obs_dim, spec.actions.dim());
                 Sink::Shm(ShmSink::new(&args.shm_namespace, max_bytes, 256)?)
             } else {
-                Sink::Grpc(GrpcSink::new(args.memory.clone(), 256))
+                Sink::Grpc(Box::new(
+                    GrpcSink::new(args.memory.clone(), 256).with_security(args.security.clone()),
+                ))
             });
         }
         if let Some(addr) = args.metrics {
@@ -335,7 +344,7 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
                 let mut params = if args.params == "shm" {
                     hec_actor::shm::subscribe(&args.shm_namespace)?
                 } else {
-                    GrpcParams::spawn(args.params.clone())
+                    GrpcParams::spawn_with(args.params.clone(), args.security.clone())
                 };
                 let actor_cfg = ActorConfig {
                     actor_id: id,

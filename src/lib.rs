@@ -27,4 +27,5 @@ pub mod experiment_maze;
 pub mod metrics;
 pub mod plot;
 pub mod query;
+pub mod security;
 pub mod serve;

@@ -37,6 +37,12 @@ enum Command {
         /// Seconds to wait for an answer.
         #[arg(long, default_value_t = 3.0)]
         timeout: f64,
+        /// Clients: PEM certificate of the CA to trust (the server speaks TLS).
+        #[arg(long, env = "HEC_TLS_CA")]
+        tls_ca: Option<PathBuf>,
+        /// Clients: the name the server's certificate must carry.
+        #[arg(long, env = "HEC_TLS_DOMAIN")]
+        tls_domain: Option<String>,
     },
     /// Benchmarks, written as JSON under docs/bench/.
     Bench {
@@ -94,6 +100,10 @@ struct MemoryServerArgs {
     /// Also take chunks over iceoryx2 shared memory (actors on this host, `--transport shm`).
     #[command(flatten)]
     shm: ShmArgs,
+    #[command(flatten)]
+    security: hec::security::SecurityArgs,
+    #[command(flatten)]
+    persist: hec::security::PersistArgs,
 }
 
 /// The shared-memory switch of the memory server and the learner.
@@ -142,6 +152,8 @@ struct LearnerArgs {
     /// Also publish parameters over iceoryx2 shared memory (actors with `--params shm`).
     #[command(flatten)]
     shm: ShmArgs,
+    #[command(flatten)]
+    security: hec::security::SecurityArgs,
 }
 
 #[derive(clap::Args, Debug)]
@@ -184,6 +196,8 @@ struct ActorCliArgs {
     /// Serve Prometheus metrics on this address (GET /metrics).
     #[arg(long)]
     metrics: Option<std::net::SocketAddr>,
+    #[command(flatten)]
+    security: hec::security::SecurityArgs,
 }
 
 #[derive(clap::Args, Debug)]
@@ -191,6 +205,8 @@ struct QueryArgs {
     /// The memory server.
     #[arg(long, default_value = "http://127.0.0.1:50051")]
     addr: String,
+    #[command(flatten)]
+    security: hec::security::SecurityArgs,
     #[command(subcommand)]
     what: QueryCommand,
 }
@@ -428,7 +444,14 @@ fn main() -> Result<()> {
             let algo = AlgoName::parse(&args.algo)?;
             let text = read_config(&args.config)?;
             let cfg = Config::load_for(Some(algo), args.env.as_deref(), text.as_deref())?;
-            hec::serve::memory_server(&cfg, args.listen, args.metrics, args.shm.namespace())
+            hec::serve::memory_server(
+                &cfg,
+                args.listen,
+                args.metrics,
+                args.shm.namespace(),
+                &args.security,
+                &args.persist,
+            )
         }
         Command::Learner(args) => {
             let cfg = load(&args.algo, &args.config, args.env.as_deref())?;
@@ -439,6 +462,7 @@ fn main() -> Result<()> {
                 args.out,
                 args.metrics,
                 args.shm.namespace(),
+                &args.security,
             )
         }
         Command::Actor(args) => {
@@ -459,6 +483,7 @@ fn main() -> Result<()> {
                     },
                     episodes: args.episodes,
                     metrics: args.metrics,
+                    security: args.security.client()?,
                 },
             )
         }
@@ -483,10 +508,26 @@ fn main() -> Result<()> {
                 },
                 QueryCommand::Nearest { obs, k } => Query::Nearest(obs, k),
             };
-            println!("{}", hec::query::run(&args.addr, q)?);
+            println!(
+                "{}",
+                hec::query::run(&args.addr, q, &args.security.reader()?)?
+            );
             Ok(())
         }
-        Command::Health { addr, timeout } => hec::query::health(&addr, timeout),
+        Command::Health {
+            addr,
+            timeout,
+            tls_ca,
+            tls_domain,
+        } => hec::query::health(
+            &addr,
+            timeout,
+            &hec_proto::security::ClientSecurity {
+                token: None,
+                tls_ca,
+                tls_domain,
+            },
+        ),
         Command::Bench { what } => match what {
             BenchCommand::Planning {
                 transitions,

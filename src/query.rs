@@ -31,14 +31,19 @@ pub enum Query {
 }
 
 /// Runs `query` against the memory at `addr` and returns what to print (JSON).
-pub fn run(addr: &str, query: Query) -> Result<String> {
+pub fn run(
+    addr: &str,
+    query: Query,
+    security: &hec_proto::security::ClientSecurity,
+) -> Result<String> {
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .context("building the runtime")?;
     rt.block_on(async {
         let mut c = MemoryClient::new(
-            hec_proto::connect(addr.to_string())
+            security
+                .connect(addr)
                 .await
                 .with_context(|| format!("connecting to {addr}"))?,
         )
@@ -119,7 +124,11 @@ fn summaries(r: pb::ListTrajectoriesReply) -> serde_json::Value {
 }
 
 /// Asks the standard gRPC health service at `addr` for the overall status; Ok when SERVING.
-pub fn health(addr: &str, timeout_s: f64) -> Result<()> {
+pub fn health(
+    addr: &str,
+    timeout_s: f64,
+    security: &hec_proto::security::ClientSecurity,
+) -> Result<()> {
     use tonic_health::pb::health_check_response::ServingStatus;
     use tonic_health::pb::{health_client::HealthClient, HealthCheckRequest};
     let rt = tokio::runtime::Builder::new_current_thread()
@@ -128,7 +137,7 @@ pub fn health(addr: &str, timeout_s: f64) -> Result<()> {
         .context("building the runtime")?;
     rt.block_on(async {
         let check = async {
-            let mut c = HealthClient::new(hec_proto::connect(addr.to_string()).await?);
+            let mut c = HealthClient::new(security.connect(addr).await?);
             let r = c
                 .check(HealthCheckRequest {
                     service: String::new(),

@@ -9,13 +9,19 @@ use std::net::SocketAddr;
 
 /// Runs the memory server for `cfg` on `listen`.
 /// With `shm_namespace`, chunks are also taken over iceoryx2 shared memory in that namespace.
+/// With a data directory in `persist`, the memory is recovered from it first and every
+/// acknowledgement is durable; `security` sets tokens, TLS and limits.
 pub fn memory_server(
     cfg: &Config,
     listen: SocketAddr,
     metrics: Option<SocketAddr>,
     shm_namespace: Option<&str>,
+    security: &crate::security::SecurityArgs,
+    persist: &crate::security::PersistArgs,
 ) -> Result<()> {
     cfg.validate()?;
+    let server_security = security.server()?;
+    let persist = persist.config()?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -24,7 +30,28 @@ pub fn memory_server(
         let environment = env::make(&cfg.env, 0)
             .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
         let spec = environment.spec();
-        let (handle, _task) = hec_memory::spawn(memory_service_config(cfg, &spec), bootstrap_factory(cfg, &spec))?;
+        let service = memory_service_config(cfg, &spec);
+        let (handle, task) = match persist {
+            None => hec_memory::spawn(service, bootstrap_factory(cfg, &spec))?,
+            Some(p) => {
+                let dir = p.dir.clone();
+                let (h, t, report) = hec_memory::spawn_persistent(service, bootstrap_factory(cfg, &spec), p)
+                    .with_context(|| format!("recovering the memory in {}", dir.display()))?;
+                tracing::info!(
+                    dir = %dir.display(),
+                    snapshot = ?report.snapshot,
+                    from_snapshot = report.from_snapshot,
+                    replayed_chunks = report.replayed_chunks,
+                    replayed_transitions = report.replayed_transitions,
+                    torn_tail_bytes = report.torn_tail_bytes,
+                    "memory recovered"
+                );
+                for c in &report.corrupt {
+                    tracing::error!(problem = %c, "damaged file found in the data directory (set aside as *.corrupt)");
+                }
+                (h, t)
+            }
+        };
         let shm = match shm_namespace {
             Some(ns) => Some(
                 hec_memory::shm::serve(handle.clone(), ns, tokio::runtime::Handle::current())
@@ -49,7 +76,7 @@ pub fn memory_server(
         // Graceful shutdown waits for open calls; an insert the rate limiter holds back (no
         // learner sampling any more) would wait for ever, so it gets two seconds.
         let (signalled_tx, signalled) = tokio::sync::oneshot::channel::<()>();
-        let server = hec_memory::grpc::serve(handle, listener, async move {
+        let server = hec_memory::grpc::serve_secure(handle.clone(), listener, server_security, async move {
             shutdown_signal().await;
             let _ = signalled_tx.send(());
         });
@@ -66,6 +93,11 @@ pub fn memory_server(
         if let Some(shm) = shm {
             shm.stop()?;
         }
+        // The final snapshot: a restart then has no log to replay.
+        if let Err(e) = handle.shutdown().await {
+            tracing::error!(error = %e, "final snapshot failed; the log still holds every chunk");
+        }
+        let _ = task.await;
         tracing::info!("memory server stopped");
         anyhow::Ok(())
     })

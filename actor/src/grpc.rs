@@ -6,6 +6,7 @@
 use crate::{ActorError, LatestParams, TrajectorySink};
 use hec_core::agent::ParamSet;
 use hec_core::trajectory::Chunk;
+use hec_proto::security::{AuthChannel, ClientSecurity};
 use hec_proto::v1::memory_client::MemoryClient;
 use hec_proto::v1::params_client::ParamsClient;
 use hec_proto::v1::{self as pb};
@@ -14,7 +15,6 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::watch;
-use tonic::transport::Channel;
 use tonic::Code;
 
 pub use hec_proto::MAX_MESSAGE_BYTES;
@@ -22,7 +22,8 @@ pub use hec_proto::MAX_MESSAGE_BYTES;
 /// Pushes chunks to a memory server.
 pub struct GrpcSink {
     addr: String,
-    client: Option<MemoryClient<Channel>>,
+    security: ClientSecurity,
+    client: Option<MemoryClient<AuthChannel>>,
     buffer: VecDeque<pb::Chunk>,
     max_buffered: usize,
     /// Chunks dropped because the buffer was full while the server was away.
@@ -39,6 +40,7 @@ impl GrpcSink {
     pub fn new(addr: String, max_buffered: usize) -> Self {
         Self {
             addr,
+            security: ClientSecurity::default(),
             client: None,
             buffer: VecDeque::new(),
             max_buffered: max_buffered.max(1),
@@ -48,9 +50,15 @@ impl GrpcSink {
         }
     }
 
-    async fn client(&mut self) -> Option<&mut MemoryClient<Channel>> {
+    /// Presents `security`'s token, over TLS if it says so.
+    pub fn with_security(mut self, security: ClientSecurity) -> Self {
+        self.security = security;
+        self
+    }
+
+    async fn client(&mut self) -> Option<&mut MemoryClient<AuthChannel>> {
         if self.client.is_none() {
-            match hec_proto::connect(self.addr.clone()).await {
+            match self.security.connect(&self.addr).await {
                 Ok(c) => {
                     self.client = Some(
                         MemoryClient::new(c)
@@ -76,6 +84,13 @@ impl GrpcSink {
                 Ok(_) => {
                     self.buffer.pop_front();
                     self.acked.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(s) if matches!(s.code(), Code::Unauthenticated | Code::PermissionDenied) => {
+                    // Retrying with the same token cannot help: stop and say so.
+                    return Err(ActorError::Push(format!(
+                        "the memory server refused this actor's token: {}",
+                        s.message()
+                    )));
                 }
                 Err(s) if s.code() == Code::InvalidArgument => {
                     // A chunk this actor built wrongly: a bug, not a transient fault.
@@ -127,6 +142,11 @@ impl GrpcParams {
     /// Subscribes to the learner's `hec.v1.Params` at `addr` in the background, resubscribing
     /// with backoff whenever the learner goes away.
     pub fn spawn(addr: String) -> LatestParams {
+        Self::spawn_with(addr, ClientSecurity::default())
+    }
+
+    /// [`spawn`](Self::spawn) presenting `security`'s token, over TLS if it says so.
+    pub fn spawn_with(addr: String, security: ClientSecurity) -> LatestParams {
         let (tx, rx) = watch::channel(Arc::new(ParamSet::default()));
         tokio::spawn(async move {
             let mut backoff = Duration::from_millis(50);
@@ -134,7 +154,7 @@ impl GrpcParams {
                 if tx.is_closed() {
                     return;
                 }
-                if let Ok(c) = hec_proto::connect(addr.clone()).await {
+                if let Ok(c) = security.connect(&addr).await {
                     let mut c = ParamsClient::new(c).max_decoding_message_size(MAX_MESSAGE_BYTES);
                     if let Ok(resp) = c
                         .subscribe(pb::SubscribeRequest {

@@ -5,6 +5,7 @@
 use crate::{LearnerError, MemoryClient};
 use hec_core::agent::ParamSet;
 use hec_core::trajectory::Batch;
+use hec_proto::security::{require, AuthChannel, ClientSecurity, Gate, Role};
 use hec_proto::v1::memory_client::MemoryClient as PbMemoryClient;
 use hec_proto::v1::params_server::{Params, ParamsServer};
 use hec_proto::v1::{self as pb};
@@ -13,7 +14,6 @@ use std::sync::Arc;
 use tokio::sync::{mpsc, watch, Mutex};
 use tokio_stream::wrappers::ReceiverStream;
 use tokio_stream::Stream;
-use tonic::transport::Channel;
 use tonic::{Request, Response, Status};
 
 pub use hec_proto::MAX_MESSAGE_BYTES;
@@ -30,7 +30,7 @@ struct Prefetch {
 
 /// The memory server, seen from the learner over gRPC.
 pub struct GrpcMemory {
-    client: PbMemoryClient<Channel>,
+    client: PbMemoryClient<AuthChannel>,
     prefetch: Mutex<Option<Prefetch>>,
     depth: usize,
 }
@@ -39,7 +39,17 @@ impl GrpcMemory {
     /// Connects to the memory server at `addr` (e.g. `http://127.0.0.1:50051`), keeping up
     /// to `depth` sampled replies in flight.
     pub async fn connect(addr: String, depth: usize) -> Result<Self, LearnerError> {
-        let client = PbMemoryClient::new(hec_proto::connect(addr).await.map_err(memory_err)?)
+        Self::connect_with(addr, depth, &ClientSecurity::default()).await
+    }
+
+    /// [`connect`](Self::connect) presenting `security`'s token, over TLS if it says so.
+    pub async fn connect_with(
+        addr: String,
+        depth: usize,
+        security: &ClientSecurity,
+    ) -> Result<Self, LearnerError> {
+        let channel = security.connect(&addr).await.map_err(memory_err)?;
+        let client = PbMemoryClient::new(channel)
             .max_decoding_message_size(MAX_MESSAGE_BYTES)
             .max_encoding_message_size(MAX_MESSAGE_BYTES);
         Ok(Self {
@@ -140,6 +150,15 @@ impl ParamsGrpc {
             .max_decoding_message_size(MAX_MESSAGE_BYTES)
             .max_encoding_message_size(MAX_MESSAGE_BYTES)
     }
+
+    /// [`into_server`](Self::into_server) behind `gate`: subscribing needs the read (or
+    /// write) token.
+    pub fn into_gated(
+        self,
+        gate: Gate,
+    ) -> tonic::service::interceptor::InterceptedService<ParamsServer<Self>, Gate> {
+        tonic::service::interceptor::InterceptedService::new(self.into_server(), gate)
+    }
 }
 
 type ParamStream = Pin<Box<dyn Stream<Item = Result<pb::ParamSet, Status>> + Send + 'static>>;
@@ -152,6 +171,7 @@ impl Params for ParamsGrpc {
         &self,
         request: Request<pb::SubscribeRequest>,
     ) -> Result<Response<Self::SubscribeStream>, Status> {
+        require(&request, Role::Read)?;
         let mut after = request.into_inner().after_version;
         let mut rx = self.rx.clone();
         // Only the newest snapshot matters to an actor: a slow subscriber skips versions
@@ -182,8 +202,9 @@ impl Params for ParamsGrpc {
 
     async fn get_latest(
         &self,
-        _request: Request<pb::GetLatestRequest>,
+        request: Request<pb::GetLatestRequest>,
     ) -> Result<Response<pb::ParamSet>, Status> {
+        require(&request, Role::Read)?;
         let latest = self.rx.borrow().clone();
         Ok(Response::new(pb::ParamSet::from((*latest).clone())))
     }

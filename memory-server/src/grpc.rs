@@ -7,10 +7,12 @@ use crate::service::{MemoryHandle, RequestError};
 use crate::MemoryError;
 use hec_core::agent::ParamSet;
 use hec_core::trajectory::Chunk;
+use hec_proto::security::{require, Role, ServerSecurity};
 use hec_proto::v1::memory_server::{Memory, MemoryServer};
 use hec_proto::v1::{self as pb};
 use std::future::Future;
 use std::pin::Pin;
+use std::sync::Arc;
 use tokio::net::TcpListener;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::ReceiverStream;
@@ -23,12 +25,21 @@ pub use hec_proto::MAX_MESSAGE_BYTES;
 #[derive(Clone, Debug)]
 pub struct MemoryGrpc {
     handle: MemoryHandle,
+    security: Arc<ServerSecurity>,
 }
 
 impl MemoryGrpc {
-    /// Serves `handle` over gRPC.
+    /// Serves `handle` over gRPC with no authentication and the default limits.
     pub fn new(handle: MemoryHandle) -> Self {
-        Self { handle }
+        Self::with_security(handle, ServerSecurity::default())
+    }
+
+    /// Serves `handle` with `security`'s roles, deadline and limits.
+    pub fn with_security(handle: MemoryHandle, security: ServerSecurity) -> Self {
+        Self {
+            handle,
+            security: Arc::new(security),
+        }
     }
 }
 
@@ -96,6 +107,7 @@ impl Memory for MemoryGrpc {
         &self,
         request: Request<Streaming<pb::Chunk>>,
     ) -> Result<Response<Self::PushStream>, Status> {
+        require(&request, Role::Write)?;
         let mut inbound = request.into_inner();
         let handle = self.handle.clone();
         let (tx, rx) = mpsc::channel(64);
@@ -126,9 +138,12 @@ impl Memory for MemoryGrpc {
     }
 
     async fn insert(&self, request: Request<pb::Chunk>) -> Result<Response<pb::PushAck>, Status> {
+        require(&request, Role::Write)?;
         let chunk = request.into_inner();
         let (traj, first) = (chunk.trajectory, chunk.first_step);
         let chunk = Chunk::try_from(chunk).map_err(|e| Status::invalid_argument(e.0))?;
+        // No deadline: once handed to the service the chunk is stored or refused whole, and
+        // a rate-limited insert is the actors' back-pressure.
         let a = self.handle.insert(chunk).await.map_err(status_of)?;
         Ok(Response::new(ack(traj, first, a.stored, a.size)))
     }
@@ -137,13 +152,18 @@ impl Memory for MemoryGrpc {
         &self,
         request: Request<pb::SampleRequest>,
     ) -> Result<Response<pb::SampleReply>, Status> {
+        require(&request, Role::Write)?;
         let r = request.into_inner();
         check_sample(&r)?;
         let batches = self
-            .handle
-            .sample(r.batch_size as usize, r.batches.max(1) as usize)
-            .await
-            .map_err(unavailable)?;
+            .security
+            .within(async {
+                self.handle
+                    .sample(r.batch_size as usize, r.batches.max(1) as usize)
+                    .await
+                    .map_err(unavailable)
+            })
+            .await?;
         Ok(Response::new(pb::SampleReply {
             batches: batches.into_iter().map(Into::into).collect(),
         }))
@@ -153,6 +173,7 @@ impl Memory for MemoryGrpc {
         &self,
         request: Request<pb::SampleRequest>,
     ) -> Result<Response<Self::SampleStreamStream>, Status> {
+        require(&request, Role::Write)?;
         let r = request.into_inner();
         check_sample(&r)?;
         let handle = self.handle.clone();
@@ -183,8 +204,12 @@ impl Memory for MemoryGrpc {
         &self,
         request: Request<pb::RecentRequest>,
     ) -> Result<Response<pb::Batch>, Status> {
+        require(&request, Role::Write)?;
         let max = request.into_inner().max.max(1) as usize;
-        let b = self.handle.recent(max).await.map_err(unavailable)?;
+        let b = self
+            .security
+            .within(async { self.handle.recent(max).await.map_err(unavailable) })
+            .await?;
         Ok(Response::new(b.into()))
     }
 
@@ -192,6 +217,7 @@ impl Memory for MemoryGrpc {
         &self,
         request: Request<pb::ParamSet>,
     ) -> Result<Response<pb::ReplanReply>, Status> {
+        require(&request, Role::Write)?;
         let params =
             ParamSet::try_from(request.into_inner()).map_err(|e| Status::invalid_argument(e.0))?;
         let s = self.handle.set_targets(params).await.map_err(status_of)?;
@@ -205,8 +231,9 @@ impl Memory for MemoryGrpc {
 
     async fn stats(
         &self,
-        _request: Request<pb::StatsRequest>,
+        request: Request<pb::StatsRequest>,
     ) -> Result<Response<pb::StatsReply>, Status> {
+        require(&request, Role::Read)?;
         let s = self.handle.stats().await.map_err(unavailable)?;
         let up = s.uptime_seconds.max(1e-9);
         Ok(Response::new(pb::StatsReply {
@@ -228,6 +255,7 @@ impl Memory for MemoryGrpc {
         &self,
         request: Request<pb::GetTrajectoryRequest>,
     ) -> Result<Response<pb::Trajectory>, Status> {
+        require(&request, Role::Read)?;
         let id = request.into_inner().id;
         let found = self
             .handle
@@ -254,6 +282,7 @@ impl Memory for MemoryGrpc {
         &self,
         request: Request<pb::ListTrajectoriesRequest>,
     ) -> Result<Response<pb::ListTrajectoriesReply>, Status> {
+        require(&request, Role::Read)?;
         let r = request.into_inner();
         let offset = page_offset(&r.page_token)?;
         let page = if r.page_size == 0 {
@@ -295,6 +324,7 @@ impl Memory for MemoryGrpc {
         &self,
         request: Request<pb::TopKRequest>,
     ) -> Result<Response<pb::ListTrajectoriesReply>, Status> {
+        require(&request, Role::Read)?;
         let k = request.into_inner().k.clamp(1, 10_000) as usize;
         let mut all = self
             .handle
@@ -317,6 +347,7 @@ impl Memory for MemoryGrpc {
         &self,
         request: Request<pb::NearestRequest>,
     ) -> Result<Response<pb::NearestReply>, Status> {
+        require(&request, Role::Read)?;
         let r = request.into_inner();
         if r.obs.iter().any(|x| !x.is_finite()) {
             return Err(Status::invalid_argument("obs: every value must be finite"));
@@ -372,12 +403,23 @@ fn check_sample(r: &pb::SampleRequest) -> Result<(), Status> {
     Ok(())
 }
 
-/// Serves the memory (with health and reflection) on `listener` until `shutdown` resolves.
+/// Serves the memory (with health and reflection) on `listener` until `shutdown` resolves,
+/// with no authentication and the default limits.
 pub async fn serve(
     handle: MemoryHandle,
     listener: TcpListener,
     shutdown: impl Future<Output = ()> + Send,
-) -> Result<(), tonic::transport::Error> {
+) -> Result<(), hec_proto::security::SecurityError> {
+    serve_secure(handle, listener, ServerSecurity::default(), shutdown).await
+}
+
+/// [`serve`] with `security`: tokens, TLS, message size, streams per connection, deadline.
+pub async fn serve_secure(
+    handle: MemoryHandle,
+    listener: TcpListener,
+    security: ServerSecurity,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<(), hec_proto::security::SecurityError> {
     let (reporter, health) = tonic_health::server::health_reporter();
     reporter.set_serving::<MemoryServer<MemoryGrpc>>().await;
     let reflection = tonic_reflection::server::Builder::configure()
@@ -385,13 +427,19 @@ pub async fn serve(
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1()
         .expect("the embedded descriptor sets are valid");
-    let memory = MemoryServer::new(MemoryGrpc::new(handle))
-        .max_decoding_message_size(MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(MAX_MESSAGE_BYTES);
-    hec_proto::server()
+    let limit = security.max_message_bytes;
+    let gate = security.gate.clone();
+    let mut builder = security.builder()?;
+    let memory = MemoryServer::new(MemoryGrpc::with_security(handle, security))
+        .max_decoding_message_size(limit)
+        .max_encoding_message_size(limit);
+    builder
         .add_service(health)
         .add_service(reflection)
-        .add_service(memory)
+        .add_service(tonic::service::interceptor::InterceptedService::new(
+            memory, gate,
+        ))
         .serve_with_incoming_shutdown(hec_proto::incoming(listener), shutdown)
-        .await
+        .await?;
+    Ok(())
 }

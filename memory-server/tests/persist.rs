@@ -172,7 +172,7 @@ fn start(dir: &Path) -> (MemoryHandle, tokio::task::JoinHandle<()>, RecoveryRepo
 }
 
 async fn contents(h: &MemoryHandle) -> Dump {
-    h.query(|m| dump(m)).await.unwrap()
+    h.query(dump).await.unwrap()
 }
 
 #[tokio::test]

@@ -12,6 +12,7 @@
 //! - `From`/`Into` conversions between the wire and core types.
 //! - [`shm`]: the same-host transport over iceoryx2 shared memory.
 
+pub mod security;
 pub mod shm;
 
 /// Generated from `hec.proto`.
@@ -39,13 +40,8 @@ pub const STREAM_WINDOW: u32 = 4 << 20;
 pub const CONNECTION_WINDOW: u32 = 16 << 20;
 
 /// A channel to `addr` with hec's windows and TCP_NODELAY.
-pub async fn connect(addr: String) -> Result<tonic::transport::Channel, tonic::transport::Error> {
-    tonic::transport::Endpoint::from_shared(addr)?
-        .tcp_nodelay(true)
-        .initial_stream_window_size(STREAM_WINDOW)
-        .initial_connection_window_size(CONNECTION_WINDOW)
-        .connect()
-        .await
+pub async fn connect(addr: String) -> Result<security::AuthChannel, security::SecurityError> {
+    security::ClientSecurity::default().connect(&addr).await
 }
 
 /// A server builder with hec's windows.

@@ -1,0 +1,332 @@
+//! Who may call what, and over what: bearer tokens checked by a tonic interceptor, TLS with
+//! rustls from PEM files, and the server's limits.
+//!
+//! Two tokens. The **write** token lets a caller change or consume the memory (push and
+//! insert chunks, sample, take recent transitions, re-plan) and read everything; the **read**
+//! token only reads (stats, trajectories, top-k, nearest, the learner's parameters). A call
+//! without a token, or with one the server does not know, gets `UNAUTHENTICATED`; a read
+//! token on a write gets `PERMISSION_DENIED`. Health and reflection stay open, for probes and
+//! for discovering the API. A server with no token configured lets everyone do everything.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+use tonic::metadata::{Ascii, MetadataValue};
+use tonic::service::interceptor::InterceptedService;
+use tonic::service::Interceptor;
+use tonic::transport::{
+    Certificate, Channel, ClientTlsConfig, Endpoint, Identity, ServerTlsConfig,
+};
+use tonic::{Request, Status};
+
+/// What a caller's token allows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Role {
+    /// Queries only.
+    Read,
+    /// Everything.
+    Write,
+}
+
+/// Byte-wise comparison whose time does not depend on where the strings differ.
+fn same(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// The server side's interceptor: finds the caller's [`Role`] from `authorization: Bearer
+/// <token>` and puts it in the request's extensions for [`require`].
+#[derive(Clone, Debug, Default)]
+pub struct Gate {
+    write: Option<Arc<str>>,
+    read: Option<Arc<str>>,
+}
+
+impl Gate {
+    /// A gate for these tokens (None: no write token, so no authentication at all).
+    pub fn new(write: Option<String>, read: Option<String>) -> Self {
+        Self {
+            write: write.map(Into::into),
+            read: read.map(Into::into),
+        }
+    }
+
+    /// Whether any token is required.
+    pub fn enabled(&self) -> bool {
+        self.write.is_some()
+    }
+
+    /// The role of a presented `authorization` header value.
+    pub fn role_of(&self, header: Option<&str>) -> Result<Role, Status> {
+        let Some(write) = &self.write else {
+            return Ok(Role::Write);
+        };
+        let Some(header) = header else {
+            return Err(Status::unauthenticated(
+                "missing `authorization: Bearer <token>` metadata",
+            ));
+        };
+        let token = header
+            .strip_prefix("Bearer ")
+            .or_else(|| header.strip_prefix("bearer "))
+            .ok_or_else(|| Status::unauthenticated("authorization must be `Bearer <token>`"))?
+            .trim();
+        if same(token.as_bytes(), write.as_bytes()) {
+            Ok(Role::Write)
+        } else if self
+            .read
+            .as_ref()
+            .is_some_and(|r| same(token.as_bytes(), r.as_bytes()))
+        {
+            Ok(Role::Read)
+        } else {
+            Err(Status::unauthenticated("unknown token"))
+        }
+    }
+}
+
+impl Interceptor for Gate {
+    fn call(&mut self, mut request: Request<()>) -> Result<Request<()>, Status> {
+        let header = request
+            .metadata()
+            .get("authorization")
+            .map(|v| {
+                v.to_str()
+                    .map_err(|_| Status::unauthenticated("authorization is not ASCII"))
+            })
+            .transpose()?;
+        let role = self.role_of(header)?;
+        request.extensions_mut().insert(role);
+        Ok(request)
+    }
+}
+
+/// Checks that the caller of `request` (as the [`Gate`] found) may act as `needed`. A request
+/// that did not pass a gate (in-process tests) counts as a writer.
+pub fn require<T>(request: &Request<T>, needed: Role) -> Result<(), Status> {
+    match request.extensions().get::<Role>() {
+        Some(&role) if role < needed => Err(Status::permission_denied(
+            "the read token cannot change the memory: this call needs the write token",
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// The client side's interceptor: adds the token, if any.
+#[derive(Clone, Debug, Default)]
+pub struct Bearer {
+    header: Option<MetadataValue<Ascii>>,
+}
+
+impl Interceptor for Bearer {
+    fn call(&mut self, mut request: Request<()>) -> Result<Request<()>, Status> {
+        if let Some(h) = &self.header {
+            request.metadata_mut().insert("authorization", h.clone());
+        }
+        Ok(request)
+    }
+}
+
+/// A channel that presents a token on every call.
+pub type AuthChannel = InterceptedService<Channel, Bearer>;
+
+/// How a client reaches a server: its token and, for TLS, the CA that signed the server's
+/// certificate.
+#[derive(Clone, Debug, Default)]
+pub struct ClientSecurity {
+    /// Token to present (None: none).
+    pub token: Option<String>,
+    /// PEM file of the CA to trust; set, the connection uses TLS.
+    pub tls_ca: Option<PathBuf>,
+    /// Name the server's certificate must carry (default: the address's host).
+    pub tls_domain: Option<String>,
+}
+
+/// Errors of setting up a secure connection or server.
+#[derive(Debug, thiserror::Error)]
+pub enum SecurityError {
+    /// A file could not be read.
+    #[error("reading {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A token that cannot travel in a header, or is empty.
+    #[error("the token in {0} is empty or holds characters a header cannot carry")]
+    BadToken(String),
+    /// The transport refused the settings or the connection failed.
+    #[error(transparent)]
+    Transport(#[from] tonic::transport::Error),
+    /// The address is not a URI.
+    #[error("bad address `{0}`")]
+    BadAddress(String),
+}
+
+/// Reads a token file (surrounding whitespace dropped).
+pub fn read_token(path: &Path) -> Result<String, SecurityError> {
+    let t = std::fs::read_to_string(path).map_err(|source| SecurityError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let t = t.trim().to_string();
+    if t.is_empty() || MetadataValue::<Ascii>::try_from(format!("Bearer {t}")).is_err() {
+        return Err(SecurityError::BadToken(path.display().to_string()));
+    }
+    Ok(t)
+}
+
+fn read(path: &Path) -> Result<Vec<u8>, SecurityError> {
+    std::fs::read(path).map_err(|source| SecurityError::Read {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+impl ClientSecurity {
+    /// The interceptor presenting this token.
+    pub fn bearer(&self) -> Result<Bearer, SecurityError> {
+        let header = match &self.token {
+            None => None,
+            Some(t) => Some(
+                MetadataValue::try_from(format!("Bearer {t}"))
+                    .map_err(|_| SecurityError::BadToken("the token".into()))?,
+            ),
+        };
+        Ok(Bearer { header })
+    }
+
+    /// The endpoint for `addr` (an `http://` address becomes `https://` under TLS).
+    pub fn endpoint(&self, addr: &str) -> Result<Endpoint, SecurityError> {
+        let addr = match (&self.tls_ca, addr.strip_prefix("http://")) {
+            (Some(_), Some(rest)) => format!("https://{rest}"),
+            _ => addr.to_string(),
+        };
+        let mut e = Endpoint::from_shared(addr.clone())
+            .map_err(|_| SecurityError::BadAddress(addr.clone()))?
+            .tcp_nodelay(true)
+            .initial_stream_window_size(crate::STREAM_WINDOW)
+            .initial_connection_window_size(crate::CONNECTION_WINDOW)
+            .http2_keep_alive_interval(Duration::from_secs(10))
+            .keep_alive_timeout(Duration::from_secs(20))
+            .connect_timeout(Duration::from_secs(5));
+        if let Some(ca) = &self.tls_ca {
+            let mut tls = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(read(ca)?));
+            if let Some(d) = &self.tls_domain {
+                tls = tls.domain_name(d.clone());
+            }
+            e = e.tls_config(tls)?;
+        }
+        Ok(e)
+    }
+
+    /// Connects to `addr`.
+    pub async fn connect(&self, addr: &str) -> Result<AuthChannel, SecurityError> {
+        let bearer = self.bearer()?;
+        let channel = self.endpoint(addr)?.connect().await?;
+        Ok(InterceptedService::new(channel, bearer))
+    }
+}
+
+/// A server's security and limits.
+#[derive(Clone, Debug)]
+pub struct ServerSecurity {
+    /// The interceptor with the accepted tokens.
+    pub gate: Gate,
+    /// PEM files of the server's certificate chain and key; set, the server speaks only TLS.
+    pub tls: Option<(PathBuf, PathBuf)>,
+    /// Largest message accepted or sent, in bytes (larger ones get `OUT_OF_RANGE`).
+    pub max_message_bytes: usize,
+    /// Concurrent calls (HTTP/2 streams) one client connection may hold open.
+    pub max_streams_per_connection: u32,
+    /// Longest a unary call may take before `DEADLINE_EXCEEDED` (a client's shorter
+    /// `grpc-timeout` wins).
+    pub deadline: Duration,
+    /// A connection whose peer does not answer an HTTP/2 ping for this long is closed (a
+    /// stopped or vanished client cannot hold streams open).
+    pub keepalive: Duration,
+}
+
+impl Default for ServerSecurity {
+    fn default() -> Self {
+        Self {
+            gate: Gate::default(),
+            tls: None,
+            max_message_bytes: crate::MAX_MESSAGE_BYTES,
+            max_streams_per_connection: 256,
+            deadline: Duration::from_secs(60),
+            keepalive: Duration::from_secs(10),
+        }
+    }
+}
+
+impl ServerSecurity {
+    /// A tonic server builder with these limits and TLS.
+    pub fn builder(&self) -> Result<tonic::transport::Server, SecurityError> {
+        let mut b = crate::server()
+            .max_concurrent_streams(self.max_streams_per_connection)
+            .http2_keepalive_interval(Some(self.keepalive))
+            .http2_keepalive_timeout(Some(self.keepalive * 2));
+        if let Some((cert, key)) = &self.tls {
+            b = b.tls_config(
+                ServerTlsConfig::new().identity(Identity::from_pem(read(cert)?, read(key)?)),
+            )?;
+        }
+        Ok(b)
+    }
+
+    /// Runs a unary call's body under the deadline.
+    pub async fn within<T>(
+        &self,
+        body: impl std::future::Future<Output = Result<T, Status>>,
+    ) -> Result<T, Status> {
+        tokio::time::timeout(self.deadline, body)
+            .await
+            .unwrap_or_else(|_| {
+                Err(Status::deadline_exceeded(format!(
+                    "the call took longer than the server's deadline of {:?}",
+                    self.deadline
+                )))
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn roles_from_tokens() {
+        let g = Gate::new(Some("w-secret".into()), Some("r-secret".into()));
+        assert_eq!(g.role_of(Some("Bearer w-secret")).unwrap(), Role::Write);
+        assert_eq!(g.role_of(Some("Bearer r-secret")).unwrap(), Role::Read);
+        for bad in [
+            None,
+            Some("Bearer nope"),
+            Some("w-secret"),
+            Some("Bearer w-secre"),
+            Some("Bearer "),
+        ] {
+            assert_eq!(
+                g.role_of(bad).unwrap_err().code(),
+                tonic::Code::Unauthenticated,
+                "{bad:?}"
+            );
+        }
+        let open = Gate::default();
+        assert_eq!(open.role_of(None).unwrap(), Role::Write);
+    }
+
+    #[test]
+    fn the_read_role_cannot_write() {
+        let mut r = Request::new(());
+        r.extensions_mut().insert(Role::Read);
+        assert_eq!(
+            require(&r, Role::Write).unwrap_err().code(),
+            tonic::Code::PermissionDenied
+        );
+        assert!(require(&r, Role::Read).is_ok());
+        r.extensions_mut().insert(Role::Write);
+        assert!(require(&r, Role::Write).is_ok());
+    }
+}

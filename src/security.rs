@@ -1,0 +1,152 @@
+//! The command line's security and durability switches, shared by every process: which
+//! tokens a server accepts and a client presents, TLS files, the server's limits, and the
+//! memory server's data directory.
+
+use anyhow::{bail, Result};
+use hec_proto::security::{read_token, ClientSecurity, Gate, ServerSecurity};
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Tokens, TLS and limits (flattened into `memory-server`, `learner`, `actor`, `query`).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct SecurityArgs {
+    /// File holding the write token: servers require it for every write (push, insert,
+    /// sample, re-plan); clients present it. Unset: no authentication.
+    #[arg(long, env = "HEC_TOKEN_FILE")]
+    pub token_file: Option<PathBuf>,
+    /// File holding the read-only token: servers accept it for queries and parameter
+    /// subscriptions only; `hec query` presents it when given.
+    #[arg(long, env = "HEC_READ_TOKEN_FILE")]
+    pub read_token_file: Option<PathBuf>,
+    /// Servers: PEM certificate chain; with --tls-key the server speaks only TLS.
+    #[arg(long, env = "HEC_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// Servers: PEM private key of --tls-cert.
+    #[arg(long, env = "HEC_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// Clients: PEM certificate of the CA to trust; set, connections use TLS.
+    #[arg(long, env = "HEC_TLS_CA")]
+    pub tls_ca: Option<PathBuf>,
+    /// Clients: the name the server's certificate must carry (default: the address's host).
+    #[arg(long, env = "HEC_TLS_DOMAIN")]
+    pub tls_domain: Option<String>,
+    /// Servers: largest message accepted or sent, in MiB.
+    #[arg(long, default_value_t = 64)]
+    pub max_message_mib: usize,
+    /// Servers: concurrent calls one client connection may hold open.
+    #[arg(long, default_value_t = 256)]
+    pub max_streams: u32,
+    /// Servers: seconds a unary call may take before DEADLINE_EXCEEDED.
+    #[arg(long, default_value_t = 60.0)]
+    pub deadline_s: f64,
+    /// Servers: seconds between HTTP/2 pings; a peer silent for twice this is dropped.
+    #[arg(long, default_value_t = 10.0)]
+    pub keepalive_s: f64,
+}
+
+impl SecurityArgs {
+    fn tokens(&self) -> Result<(Option<String>, Option<String>)> {
+        let write = self.token_file.as_deref().map(read_token).transpose()?;
+        let read = self
+            .read_token_file
+            .as_deref()
+            .map(read_token)
+            .transpose()?;
+        if read.is_some() && write.is_none() {
+            bail!("--read-token-file needs --token-file too (without a write token nothing is authenticated)");
+        }
+        Ok((write, read))
+    }
+
+    /// What a server enforces.
+    pub fn server(&self) -> Result<ServerSecurity> {
+        let (write, read) = self.tokens()?;
+        if [self.deadline_s, self.keepalive_s]
+            .iter()
+            .any(|v| v.is_nan() || *v <= 0.0)
+        {
+            bail!("--deadline-s and --keepalive-s must be positive");
+        }
+        if self.max_message_mib == 0 || self.max_message_mib > 1024 {
+            bail!("--max-message-mib must be 1 to 1024");
+        }
+        Ok(ServerSecurity {
+            gate: Gate::new(write, read),
+            tls: self.tls_cert.clone().zip(self.tls_key.clone()),
+            max_message_bytes: self.max_message_mib << 20,
+            max_streams_per_connection: self.max_streams.max(1),
+            deadline: Duration::from_secs_f64(self.deadline_s),
+            keepalive: Duration::from_secs_f64(self.keepalive_s),
+        })
+    }
+
+    /// What a client presents: the write token (actors, the learner).
+    pub fn client(&self) -> Result<ClientSecurity> {
+        let (write, _) = self.tokens()?;
+        Ok(ClientSecurity {
+            token: write,
+            tls_ca: self.tls_ca.clone(),
+            tls_domain: self.tls_domain.clone(),
+        })
+    }
+
+    /// What a reading client presents: the read token if given, else the write token.
+    pub fn reader(&self) -> Result<ClientSecurity> {
+        let (write, read) = self.tokens()?;
+        Ok(ClientSecurity {
+            token: read.or(write),
+            tls_ca: self.tls_ca.clone(),
+            tls_domain: self.tls_domain.clone(),
+        })
+    }
+}
+
+/// The memory server's data directory and snapshot schedule.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct PersistArgs {
+    /// Keep the memory in this directory: snapshots plus a log of every acknowledged chunk,
+    /// recovered on start. Unset: the memory lives in RAM only.
+    #[arg(long, env = "HEC_DATA_DIR")]
+    pub data_dir: Option<PathBuf>,
+    /// When an acknowledgement is sent: `sync` (after fsync) or `buffered` (after the write
+    /// reaches the OS: survives kill -9, not a power loss).
+    #[arg(long, default_value = "sync")]
+    pub durability: String,
+    /// Snapshot after this many inserted transitions.
+    #[arg(long, default_value_t = 200_000)]
+    pub snapshot_every: u64,
+    /// ... or after this many seconds with anything new.
+    #[arg(long, default_value_t = 60.0)]
+    pub snapshot_seconds: f64,
+    /// Snapshots kept.
+    #[arg(long, default_value_t = 2)]
+    pub keep_snapshots: usize,
+}
+
+impl PersistArgs {
+    /// The persistence settings, if a data directory was given.
+    pub fn config(&self) -> Result<Option<hec_memory::PersistConfig>> {
+        let Some(dir) = &self.data_dir else {
+            return Ok(None);
+        };
+        let durability = match self.durability.as_str() {
+            "sync" => hec_memory::Durability::Sync,
+            "buffered" => hec_memory::Durability::Buffered,
+            other => bail!("unknown --durability `{other}` (expected sync or buffered)"),
+        };
+        if self.snapshot_every == 0
+            || self.snapshot_seconds.is_nan()
+            || self.snapshot_seconds <= 0.0
+            || self.keep_snapshots == 0
+        {
+            bail!("--snapshot-every, --snapshot-seconds and --keep-snapshots must be positive");
+        }
+        Ok(Some(hec_memory::PersistConfig {
+            dir: dir.clone(),
+            durability,
+            snapshot_every: self.snapshot_every,
+            snapshot_seconds: self.snapshot_seconds,
+            keep: self.keep_snapshots,
+        }))
+    }
+}
