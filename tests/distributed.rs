@@ -6,30 +6,9 @@ use hec_proto::v1::memory_client::MemoryClient;
 use hec_proto::v1::{self as pb};
 mod common;
 
-use common::free_port;
-use std::process::{Child, Command, Stdio};
+use common::{free_port, spawn};
+use std::process::Command;
 use std::time::{Duration, Instant};
-
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn spawn(args: &[&str]) -> Proc {
-    Proc(
-        Command::new(env!("CARGO_BIN_EXE_hec"))
-            .args(args)
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("hec starts"),
-    )
-}
 
 fn scrape(addr: &str) -> String {
     use std::io::{Read, Write};

@@ -1,6 +1,68 @@
 //! Helpers shared by the end-to-end tests.
 
+#![allow(dead_code)]
+
+use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU16, Ordering};
+
+/// A child process killed (SIGKILL) and reaped when dropped, whatever the test did.
+pub(crate) struct Proc(pub(crate) Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl Proc {
+    /// Sends `signal` (`-9`, `-STOP`, `-CONT`, …) with kill(1).
+    pub(crate) fn signal(&self, signal: &str) {
+        let ok = Command::new("kill")
+            .args([signal, &self.0.id().to_string()])
+            .status()
+            .expect("kill runs")
+            .success();
+        assert!(ok, "kill {signal} {}", self.0.id());
+    }
+
+    /// Resident memory of the process in MiB (VmRSS), and its peak (VmHWM).
+    pub(crate) fn rss_mib(&self) -> (f64, f64) {
+        let status = std::fs::read_to_string(format!("/proc/{}/status", self.0.id()))
+            .expect("the process is alive");
+        let field = |name: &str| {
+            status
+                .lines()
+                .find_map(|l| l.strip_prefix(name))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+                .map(|kb| kb / 1024.0)
+                .unwrap_or(0.0)
+        };
+        (field("VmRSS:"), field("VmHWM:"))
+    }
+}
+
+/// Starts `hec` with `args`, its output discarded (warnings and errors to `log` if given).
+pub(crate) fn spawn_logged(args: &[&str], log: Option<&std::path::Path>) -> Proc {
+    let stderr = match log {
+        Some(p) => Stdio::from(std::fs::File::create(p).expect("log file")),
+        None => Stdio::null(),
+    };
+    Proc(
+        Command::new(env!("CARGO_BIN_EXE_hec"))
+            .args(args)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::null())
+            .stderr(stderr)
+            .spawn()
+            .expect("hec starts"),
+    )
+}
+
+/// Starts `hec` with `args`, its output discarded.
+pub(crate) fn spawn(args: &[&str]) -> Proc {
+    spawn_logged(args, None)
+}
 
 /// A loopback port that is free now, taken below Linux's ephemeral range (32768–60999) so
 /// that no outgoing connection of the processes under test can grab it before they bind it.
