@@ -212,8 +212,11 @@ async fn kill_9_during_heavy_ingest_loses_no_acknowledged_chunk_and_doubles_none
         stats.inserted
     );
     let mut stored_total = 0u64;
+    let ledgers: Vec<Ledger> = ledgers
+        .iter()
+        .map(|l| std::mem::take(&mut *l.lock().unwrap()))
+        .collect();
     for l in &ledgers {
-        let l = l.lock().unwrap();
         let mut ids: Vec<u64> = l.acked.keys().copied().collect();
         ids.extend(l.in_flight.map(|f| f.0));
         ids.sort_unstable();
@@ -256,7 +259,6 @@ async fn kill_9_during_heavy_ingest_loses_no_acknowledged_chunk_and_doubles_none
     // The pushers' open chunks, sent again: stored if they were not, refused as already
     // there if they were; then every trajectory finishes.
     for l in &ledgers {
-        let l = l.lock().unwrap();
         if let Some((id, first)) = l.in_flight {
             match c
                 .insert(pb::Chunk::from(chunk(id, first, obs_dim, k)))
