@@ -1,8 +1,8 @@
 //! Actor-critic (one option): online TD(0) critic V(s) and a softmax policy following
 //! ∇ log π(a|s)·δ with an entropy bonus, δ = r + γV(s′) − V(s).
 
-use super::net::{policy_gradient, TrainNet};
-use super::{Checkpoint, DataNeed, Learner, ParamSet, UpdateReport};
+use super::net::{policy_gradient, restore_state, save_state, TrainNet};
+use super::{AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport};
 use crate::config::Config;
 use crate::nn::MlpSpec;
 use crate::trajectory::{Batch, TERMINAL};
@@ -132,5 +132,14 @@ impl Learner for ActorCritic {
             },
             targets: ParamSet::default(),
         }
+    }
+
+    fn state(&self) -> LearnerState {
+        save_state("ac", self.steps, &[&self.value, &self.policy], None)
+    }
+
+    fn restore(&mut self, state: &LearnerState) -> Result<(), AgentError> {
+        self.steps = restore_state(state, "ac", &mut [&mut self.value, &mut self.policy], None)?;
+        Ok(())
     }
 }

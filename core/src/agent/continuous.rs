@@ -23,8 +23,13 @@
 //! targets move by τ every u steps (TD3: every p steps), after which the planning algorithms
 //! ask the memory to re-plan.
 
-use super::net::{load_into, loss_weight, masked_argmax, masked_max, termination_step, TrainNet};
-use super::{AgentError, Checkpoint, DataNeed, Learner, ParamSet, Policy, UpdateReport};
+use super::net::{
+    load_into, loss_weight, masked_argmax, masked_max, restore_state, save_state, termination_step,
+    TrainNet,
+};
+use super::{
+    AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, Policy, UpdateReport,
+};
 use crate::config::{AlgoName, Config, TrainOn};
 use crate::env::ActionSpace;
 use crate::nn::{sigmoid, Mlp, MlpSpec, Workspace};
@@ -689,6 +694,27 @@ impl Learner for ContinuousLearner {
                 nets: self.nets().iter().map(|t| t.target_params()).collect(),
             },
         }
+    }
+
+    fn state(&self) -> LearnerState {
+        save_state(
+            self.algo.as_str(),
+            self.steps,
+            &self.nets(),
+            Some(&self.rng),
+        )
+    }
+
+    fn restore(&mut self, state: &LearnerState) -> Result<(), AgentError> {
+        let algo = self.algo.as_str();
+        let mut rng = self.rng.clone();
+        let steps = {
+            let mut nets = self.nets_mut();
+            restore_state(state, algo, &mut nets, Some(&mut rng))?
+        };
+        self.rng = rng;
+        self.steps = steps;
+        Ok(())
     }
 }
 

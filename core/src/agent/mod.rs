@@ -17,6 +17,8 @@ mod net;
 pub mod oc;
 pub mod optionem;
 mod policy;
+#[cfg(test)]
+mod state_tests;
 
 pub use policy::DiscretePolicy;
 
@@ -43,6 +45,9 @@ pub enum AgentError {
         /// Length received.
         got: usize,
     },
+    /// A saved learner state does not fit this learner.
+    #[error("saved learner state does not fit: {0}")]
+    State(String),
     /// The environment's action space does not suit the algorithm.
     #[error("{algo} does not support this action space: {space}")]
     Unsupported {
@@ -144,6 +149,35 @@ pub struct Checkpoint {
     pub targets: ParamSet,
 }
 
+/// The whole training state of one net: online and target parameters and the optimiser's
+/// moments and step count.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NetState {
+    /// Net name.
+    pub name: String,
+    /// Online parameters.
+    pub online: Vec<f32>,
+    /// Target parameters.
+    pub target: Vec<f32>,
+    /// Adam's state (None: plain SGD).
+    pub adam: Option<crate::nn::Adam>,
+}
+
+/// Everything a learner needs to continue a run where it stopped: every net's
+/// [`NetState`], the step counter (the three timescales p, q and u, and the parameter
+/// version, all derive from it) and the generator of the update's noise, if it has one.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct LearnerState {
+    /// Algorithm (`optionem`, `oc`, `ac`, `gem`, `td3`).
+    pub algo: String,
+    /// Learner steps taken.
+    pub steps: u64,
+    /// Every net, in the learner's order.
+    pub nets: Vec<NetState>,
+    /// The update's random generator (target smoothing, exploration of the policy step).
+    pub rng: Option<rand_chacha::ChaCha8Rng>,
+}
+
 /// The updating side of an agent.
 pub trait Learner: Send {
     /// What the next step consumes.
@@ -158,6 +192,11 @@ pub trait Learner: Send {
     fn target_params(&self) -> Option<ParamSet>;
     /// Every net, online and target.
     fn checkpoint(&self) -> Checkpoint;
+    /// The whole training state, for a learner that must continue after a restart.
+    fn state(&self) -> LearnerState;
+    /// Continues from `state` (taken from a learner of the same algorithm and shapes); on
+    /// error nothing is changed.
+    fn restore(&mut self, state: &LearnerState) -> Result<(), AgentError>;
 }
 
 /// The fixed options of the configured environment, when the fixed-options setting is on.

@@ -118,6 +118,97 @@ impl TrainNet {
     }
 }
 
+impl TrainNet {
+    /// Online, target and optimiser state.
+    pub(crate) fn state(&self) -> super::NetState {
+        super::NetState {
+            name: self.name.to_string(),
+            online: self.net.params().to_vec(),
+            target: self.target.params().to_vec(),
+            adam: self.adam.clone(),
+        }
+    }
+
+    /// Checks that `s` fits this net (name, lengths, optimiser).
+    fn check_state(&self, s: &super::NetState) -> Result<(), AgentError> {
+        let n = self.net.num_params();
+        let bad = |what: String| Err(AgentError::State(format!("net `{}`: {what}", self.name)));
+        if s.name != self.name {
+            return bad(format!("saved net is `{}`", s.name));
+        }
+        if s.online.len() != n || s.target.len() != n {
+            return bad(format!(
+                "{} parameters, saved {} online and {} target",
+                n,
+                s.online.len(),
+                s.target.len()
+            ));
+        }
+        match (&self.adam, &s.adam) {
+            (Some(_), Some(a)) if a.num_params() != n => {
+                bad(format!("Adam state for {} parameters", a.num_params()))
+            }
+            (Some(_), None) | (None, Some(_)) => bad("saved with another optimiser".into()),
+            _ => Ok(()),
+        }
+    }
+}
+
+/// The state of a learner made of `nets` (and `rng`).
+pub(crate) fn save_state(
+    algo: &str,
+    steps: u64,
+    nets: &[&TrainNet],
+    rng: Option<&rand_chacha::ChaCha8Rng>,
+) -> super::LearnerState {
+    super::LearnerState {
+        algo: algo.to_string(),
+        steps,
+        nets: nets.iter().map(|n| n.state()).collect(),
+        rng: rng.cloned(),
+    }
+}
+
+/// Loads `state` into `nets` (and `rng`), all checked before anything changes; returns the
+/// saved step count.
+pub(crate) fn restore_state(
+    state: &super::LearnerState,
+    algo: &str,
+    nets: &mut [&mut TrainNet],
+    rng: Option<&mut rand_chacha::ChaCha8Rng>,
+) -> Result<u64, AgentError> {
+    if state.algo != algo {
+        return Err(AgentError::State(format!(
+            "saved by `{}`, this learner is `{algo}`",
+            state.algo
+        )));
+    }
+    if state.nets.len() != nets.len() {
+        return Err(AgentError::State(format!(
+            "{} nets saved, this learner has {}",
+            state.nets.len(),
+            nets.len()
+        )));
+    }
+    for (net, s) in nets.iter().zip(&state.nets) {
+        net.check_state(s)?;
+    }
+    if rng.is_some() != state.rng.is_some() {
+        return Err(AgentError::State(
+            "random generator saved or missing".into(),
+        ));
+    }
+    for (net, s) in nets.iter_mut().zip(&state.nets) {
+        net.net.params_mut().copy_from_slice(&s.online);
+        net.target.params_mut().copy_from_slice(&s.target);
+        net.adam.clone_from(&s.adam);
+    }
+    if let (Some(r), Some(saved)) = (rng, &state.rng) {
+        r.clone_from(saved);
+    }
+    Ok(state.steps)
+}
+
 /// Loads `params` into `net`, checking the length.
 pub(crate) fn load_into(net: &mut Mlp, name: &str, params: &[f32]) -> Result<(), AgentError> {
     if params.len() != net.num_params() {

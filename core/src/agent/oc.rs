@@ -4,8 +4,8 @@
 //! the intra-option policies follow ∇ log π(a|s, ω)·(Q_U(s, ω, a) − Q_Ω(s, ω)); the
 //! terminations descend β(s′, ω)·(Q_Ω(s′, ω) − max Q_Ω(s′, ·) + ξ).
 
-use super::net::{masked_max, policy_gradient, TrainNet};
-use super::{Checkpoint, DataNeed, Learner, ParamSet, UpdateReport};
+use super::net::{masked_max, policy_gradient, restore_state, save_state, TrainNet};
+use super::{AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport};
 use crate::config::Config;
 use crate::env::FixedOptions;
 use crate::nn::{sigmoid, MlpSpec};
@@ -203,5 +203,29 @@ impl Learner for OptionCritic {
             },
             targets: ParamSet::default(),
         }
+    }
+
+    fn state(&self) -> LearnerState {
+        save_state(
+            "oc",
+            self.steps,
+            &[&self.q_u, &self.q_omega, &self.policy, &self.termination],
+            None,
+        )
+    }
+
+    fn restore(&mut self, state: &LearnerState) -> Result<(), AgentError> {
+        self.steps = restore_state(
+            state,
+            "oc",
+            &mut [
+                &mut self.q_u,
+                &mut self.q_omega,
+                &mut self.policy,
+                &mut self.termination,
+            ],
+            None,
+        )?;
+        Ok(())
     }
 }

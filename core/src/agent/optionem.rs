@@ -8,7 +8,8 @@ use super::net::{
     expected_policy_gradient, load_into, loss_weight, masked_max, policy_gradient, softmax_t,
     termination_step, TrainNet,
 };
-use super::{AgentError, Checkpoint, DataNeed, Learner, ParamSet, UpdateReport};
+use super::net::{restore_state, save_state};
+use super::{AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport};
 use crate::config::{Config, PolicyGradient, TrainOn};
 use crate::env::FixedOptions;
 use crate::nn::{sigmoid, Mlp, MlpSpec, Workspace};
@@ -331,6 +332,22 @@ impl Learner for OptionEm {
             },
             targets: self.target_params().unwrap_or_default(),
         }
+    }
+
+    fn state(&self) -> LearnerState {
+        save_state("optionem", self.steps, &self.all_nets(), None)
+    }
+
+    fn restore(&mut self, state: &LearnerState) -> Result<(), AgentError> {
+        let [t0, t1] = &mut self.theta;
+        let [a0, a1] = &mut self.alpha;
+        self.steps = restore_state(
+            state,
+            "optionem",
+            &mut [t0, t1, a0, a1, &mut self.policy, &mut self.termination],
+            None,
+        )?;
+        Ok(())
     }
 }
 

@@ -29,7 +29,7 @@ impl Default for AdamConfig {
 }
 
 /// Adam (Kingma & Ba) with bias correction, computed as `torch.optim.Adam` does.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Adam {
     /// First-moment estimate, one per parameter.
     m: Vec<f32>,
@@ -42,6 +42,11 @@ pub struct Adam {
 }
 
 impl Adam {
+    /// Parameters this optimiser keeps moments for.
+    pub fn num_params(&self) -> usize {
+        self.m.len()
+    }
+
     /// An optimiser for `num_params` parameters with zeroed moments.
     pub fn new(num_params: usize, cfg: AdamConfig) -> Self {
         Self {
