@@ -26,17 +26,39 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
         .context("building the runtime")
 }
 
-/// Runs the learner against the memory server at `memory` and serves parameters on `listen`
-/// until Ctrl-C or SIGTERM; writes a checkpoint into `out` at the end.
-pub fn learner(
-    cfg: &Config,
-    memory: &str,
-    listen: SocketAddr,
-    out: Option<PathBuf>,
-    metrics: Option<SocketAddr>,
-    shm_namespace: Option<&str>,
-    security: &crate::security::SecurityArgs,
-) -> Result<()> {
+/// Learner settings from the command line.
+#[derive(Clone, Debug)]
+pub struct LearnerOptions {
+    /// The memory server.
+    pub memory: String,
+    /// Where `hec.v1.Params` is served.
+    pub listen: SocketAddr,
+    /// Where the final nets-only checkpoint.json goes.
+    pub out: Option<PathBuf>,
+    /// Serve Prometheus metrics here.
+    pub metrics: Option<SocketAddr>,
+    /// Also publish parameters over shared memory in this iceoryx2 namespace.
+    pub shm_namespace: Option<String>,
+    /// Tokens, TLS and limits.
+    pub security: crate::security::SecurityArgs,
+    /// Periodic whole-state checkpoints, resumed from on start.
+    pub checkpoint: Option<hec_learner::checkpoint::CheckpointConfig>,
+}
+
+/// Runs the learner against the memory server at `o.memory` and serves parameters on
+/// `o.listen` until Ctrl-C or SIGTERM; resumes from and writes checkpoints as `o` says.
+pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
+    let LearnerOptions {
+        memory,
+        listen,
+        out,
+        metrics,
+        shm_namespace,
+        security,
+        checkpoint,
+    } = o.clone();
+    let shm_namespace = shm_namespace.as_deref();
+    let memory = memory.as_str();
     cfg.validate()?;
     let server_security = security.server()?;
     let client_security = security.client()?;
@@ -45,6 +67,18 @@ pub fn learner(
             .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
         let spec = environment.spec();
         let mut learner = agent::build_learner(cfg, &spec, cfg.seed)?;
+        if let Some(c) = &checkpoint {
+            let loaded = hec_learner::checkpoint::load_newest(&c.dir)?;
+            for problem in &loaded.corrupt {
+                tracing::error!(%problem, "damaged learner checkpoint set aside");
+            }
+            if let Some((path, state)) = loaded.newest {
+                learner.restore(&state).with_context(|| {
+                    format!("{} does not fit this learner (another algorithm, environment or net size?)", path.display())
+                })?;
+                tracing::info!(path = %path.display(), steps = learner.steps(), "learner resumed from its checkpoint");
+            }
+        }
         let (param_tx, param_rx) = watch::channel(Arc::new(learner.acting_params()));
         if let Some(addr) = metrics {
             let rx = param_rx.clone();
@@ -104,7 +138,7 @@ pub fn learner(
                 }
             };
             backoff = Duration::from_millis(100);
-            match hec_learner::run(learner.as_mut(), &memory_client, &mut publisher, loop_cfg, stop_rx.clone()).await {
+            match hec_learner::run_checkpointed(learner.as_mut(), &memory_client, &mut publisher, loop_cfg, stop_rx.clone(), checkpoint.as_ref()).await {
                 Ok(s) => break Some(s),
                 Err(e) => {
                     // The memory went away mid-run: reconnect and go on with the same nets.

@@ -146,6 +146,16 @@ struct LearnerArgs {
     /// Where the checkpoint goes when the learner stops.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Save the whole training state (nets, targets, Adam, step counter, generator) here
+    /// every --checkpoint-every-s and at the end, and resume from the newest on start.
+    #[arg(long, env = "HEC_CHECKPOINT_DIR")]
+    checkpoint_dir: Option<PathBuf>,
+    /// Seconds between checkpoints.
+    #[arg(long, default_value_t = 30.0)]
+    checkpoint_every_s: f64,
+    /// Checkpoints kept.
+    #[arg(long, default_value_t = 2)]
+    keep_checkpoints: usize,
     /// Serve Prometheus metrics on this address (GET /metrics).
     #[arg(long)]
     metrics: Option<std::net::SocketAddr>,
@@ -455,14 +465,30 @@ fn main() -> Result<()> {
         }
         Command::Learner(args) => {
             let cfg = load(&args.algo, &args.config, args.env.as_deref())?;
+            let checkpoint = match args.checkpoint_dir {
+                None => None,
+                Some(dir) => {
+                    if args.checkpoint_every_s.is_nan() || args.checkpoint_every_s <= 0.0 {
+                        anyhow::bail!("--checkpoint-every-s must be positive");
+                    }
+                    Some(hec_learner::checkpoint::CheckpointConfig {
+                        dir,
+                        every: std::time::Duration::from_secs_f64(args.checkpoint_every_s),
+                        keep: args.keep_checkpoints.max(1),
+                    })
+                }
+            };
             hec::distributed::learner(
                 &cfg,
-                &args.memory,
-                args.listen,
-                args.out,
-                args.metrics,
-                args.shm.namespace(),
-                &args.security,
+                &hec::distributed::LearnerOptions {
+                    memory: args.memory,
+                    listen: args.listen,
+                    out: args.out,
+                    metrics: args.metrics,
+                    shm_namespace: args.shm.namespace().map(str::to_string),
+                    security: args.security,
+                    checkpoint,
+                },
             )
         }
         Command::Actor(args) => {

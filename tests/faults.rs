@@ -469,3 +469,108 @@ async fn consumers_that_stop_reading_do_not_grow_the_server() {
     assert!(s.size <= s.capacity);
     drop(held);
 }
+
+fn checkpoints(dir: &Path) -> Vec<u64> {
+    let mut v: Vec<u64> = std::fs::read_dir(dir)
+        .map(|d| {
+            d.flatten()
+                .filter_map(|e| {
+                    e.file_name()
+                        .to_str()?
+                        .strip_prefix("learner-")?
+                        .strip_suffix(".ckpt")?
+                        .parse()
+                        .ok()
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort_unstable();
+    v
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_learner_resumes_from_its_checkpoint_and_actors_follow() {
+    let deadline = Instant::now() + Duration::from_secs(180);
+    let dir = tempdir("learner");
+    let ckpt = dir.join("ckpt");
+    let (mp, lp) = (free_port(), free_port());
+    let (mem_listen, params_listen) = (format!("127.0.0.1:{mp}"), format!("127.0.0.1:{lp}"));
+    let (mem, params) = (
+        format!("http://{mem_listen}"),
+        format!("http://{params_listen}"),
+    );
+    let metrics = format!("127.0.0.1:{}", free_port());
+    let _memory = spawn(&["memory-server", "--listen", &mem_listen]);
+    let learner_args = [
+        "learner",
+        "--memory",
+        &mem,
+        "--listen",
+        &params_listen,
+        "--checkpoint-dir",
+        ckpt.to_str().unwrap(),
+        "--checkpoint-every-s",
+        "0.5",
+    ];
+    let learner = spawn_logged(&learner_args, Some(&dir.join("learner1.log")));
+    let _actor = spawn(&[
+        "actor",
+        "--memory",
+        &mem,
+        "--params",
+        &params,
+        "--metrics",
+        &metrics,
+    ]);
+    // Train until a checkpoint past a few hundred steps is on disk.
+    let saved = loop {
+        if let Some(&s) = checkpoints(&ckpt).last().filter(|&&s| s >= 300) {
+            break s;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no checkpoint past 300 steps: {:?}",
+            checkpoints(&ckpt)
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    };
+    let before = hec::distributed::latest_version(&params)
+        .await
+        .expect("learner up");
+    assert!(before >= saved);
+    learner.signal("-9");
+    drop(learner);
+    let learner = spawn_logged(&learner_args, Some(&dir.join("learner2.log")));
+    // The restarted learner starts from its checkpoint, not from 0...
+    let first = loop {
+        if let Ok(v) = hec::distributed::latest_version(&params).await {
+            break v;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the restarted learner did not come up"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    assert!(
+        first >= saved,
+        "resumed at version {first}, the newest checkpoint was {saved}"
+    );
+    // ...goes on past where the killed one was, and the actor takes its parameters.
+    loop {
+        let v = hec::distributed::latest_version(&params).await.unwrap_or(0);
+        let acting = scrape_counter(&metrics, "hec_actor_param_version").await;
+        if v > before && acting > before as f64 {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "learner at {v}, actor at {acting}, killed at {before}"
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    let log = std::fs::read_to_string(dir.join("learner2.log")).unwrap_or_default();
+    assert!(!log.contains("ERROR"), "{log}");
+    drop(learner);
+}

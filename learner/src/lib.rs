@@ -13,6 +13,7 @@
 //! - [`ParamPublisher`]: where parameters go; implemented for a tokio `watch` channel.
 //! - [`run`]: the loop.
 
+pub mod checkpoint;
 pub mod grpc;
 
 use hec_core::agent::{DataNeed, Learner, ParamSet};
@@ -108,7 +109,84 @@ pub async fn run<M: MemoryClient, P: ParamPublisher>(
     memory: &M,
     publisher: &mut P,
     cfg: LoopConfig,
+    shutdown: watch::Receiver<bool>,
+) -> Result<LoopSummary, LearnerError> {
+    run_checkpointed(learner, memory, publisher, cfg, shutdown, None).await
+}
+
+/// Writes checkpoints in the background, one at a time.
+struct Saver<'a> {
+    cfg: &'a checkpoint::CheckpointConfig,
+    last: std::time::Instant,
+    writing: Option<tokio::task::JoinHandle<()>>,
+}
+
+impl Saver<'_> {
+    fn due(&self) -> bool {
+        self.last.elapsed() >= self.cfg.every
+            && self.writing.as_ref().is_none_or(|w| w.is_finished())
+    }
+
+    fn save(&mut self, learner: &dyn Learner) {
+        let state = learner.state();
+        let (dir, keep) = (self.cfg.dir.clone(), self.cfg.keep);
+        self.last = std::time::Instant::now();
+        self.writing = Some(tokio::task::spawn_blocking(
+            move || match checkpoint::write(&dir, &state, keep) {
+                Ok(p) => tracing::debug!(path = %p.display(), "learner checkpoint written"),
+                Err(e) => tracing::error!(error = %e, "learner checkpoint failed"),
+            },
+        ));
+    }
+
+    async fn finish(&mut self, learner: &dyn Learner) {
+        if let Some(w) = self.writing.take() {
+            let _ = w.await;
+        }
+        self.save(learner);
+        if let Some(w) = self.writing.take() {
+            let _ = w.await;
+        }
+    }
+}
+
+/// [`run`], saving the learner's whole state every `checkpoint.every` (in the background,
+/// the loop does not wait) and once more when it stops.
+pub async fn run_checkpointed<M: MemoryClient, P: ParamPublisher>(
+    learner: &mut dyn Learner,
+    memory: &M,
+    publisher: &mut P,
+    cfg: LoopConfig,
     mut shutdown: watch::Receiver<bool>,
+    checkpoint: Option<&checkpoint::CheckpointConfig>,
+) -> Result<LoopSummary, LearnerError> {
+    let mut saver = checkpoint.map(|cfg| Saver {
+        cfg,
+        last: std::time::Instant::now(),
+        writing: None,
+    });
+    let result = run_loop(
+        learner,
+        memory,
+        publisher,
+        cfg,
+        &mut shutdown,
+        saver.as_mut(),
+    )
+    .await;
+    if let Some(s) = saver.as_mut() {
+        s.finish(learner).await;
+    }
+    result
+}
+
+async fn run_loop<M: MemoryClient, P: ParamPublisher>(
+    learner: &mut dyn Learner,
+    memory: &M,
+    publisher: &mut P,
+    cfg: LoopConfig,
+    shutdown: &mut watch::Receiver<bool>,
+    mut saver: Option<&mut Saver<'_>>,
 ) -> Result<LoopSummary, LearnerError> {
     let mut summary = LoopSummary::default();
     publisher.publish(learner.acting_params());
@@ -144,6 +222,9 @@ pub async fn run<M: MemoryClient, P: ParamPublisher>(
             publisher.publish(learner.acting_params());
             summary.published += 1;
             last_publish = learner.steps();
+        }
+        if let Some(s) = saver.as_deref_mut().filter(|s| s.due()) {
+            s.save(learner);
         }
     }
     summary.steps = learner.steps();

@@ -1,0 +1,225 @@
+//! Learner checkpoints on disk: the whole [`LearnerState`] (nets, targets, Adam, step
+//! counter, generator) as `learner-<steps>.ckpt`, written to a temporary file, fsynced and
+//! renamed, the newest `keep` kept. Layout: magic `HECLRN01`, payload length (u64 LE),
+//! CRC-32 of the payload (u32 LE), payload (the state as JSON, whose floats round-trip
+//! exactly). A file that fails any check is reported, renamed `*.corrupt`, and the next
+//! older one is used.
+
+use hec_core::agent::LearnerState;
+use std::fs::{self, File};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+const MAGIC: &[u8; 8] = b"HECLRN01";
+const HEADER: usize = 20;
+
+/// Where and how often the learner saves itself.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CheckpointConfig {
+    /// Directory of the checkpoint files (created if missing).
+    pub dir: PathBuf,
+    /// Time between checkpoints while training.
+    pub every: Duration,
+    /// Checkpoints kept (at least 1).
+    pub keep: usize,
+}
+
+/// A checkpoint that cannot be written or read.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// A file operation failed.
+    #[error("{op} {path}: {source}")]
+    Io {
+        /// What was being done.
+        op: &'static str,
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The bytes are not a whole checkpoint.
+    #[error("corrupt checkpoint: {0}")]
+    Corrupt(String),
+}
+
+fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> CheckpointError + 'a {
+    move |source| CheckpointError::Io {
+        op,
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// The bytes of a checkpoint file of `state`.
+pub fn encode(state: &LearnerState) -> Vec<u8> {
+    let payload = serde_json::to_vec(state).expect("a learner state serialises");
+    let mut out = Vec::with_capacity(HEADER + payload.len());
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    out.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+    out.extend_from_slice(&payload);
+    out
+}
+
+/// Reads the bytes of a checkpoint file.
+pub fn decode(bytes: &[u8]) -> Result<LearnerState, CheckpointError> {
+    if bytes.len() < HEADER || &bytes[..8] != MAGIC {
+        return Err(CheckpointError::Corrupt(
+            "not a hec learner checkpoint (bad magic)".into(),
+        ));
+    }
+    let len = u64::from_le_bytes(bytes[8..16].try_into().expect("8 bytes"));
+    let crc = u32::from_le_bytes(bytes[16..20].try_into().expect("4 bytes"));
+    let payload = &bytes[HEADER..];
+    if payload.len() as u64 != len {
+        return Err(CheckpointError::Corrupt(format!(
+            "header says {len} bytes, the file holds {} (truncated?)",
+            payload.len()
+        )));
+    }
+    if crc32fast::hash(payload) != crc {
+        return Err(CheckpointError::Corrupt("checksum mismatch".into()));
+    }
+    serde_json::from_slice(payload).map_err(|e| CheckpointError::Corrupt(e.to_string()))
+}
+
+fn list(dir: &Path) -> Result<Vec<(u64, PathBuf)>, CheckpointError> {
+    let mut out = Vec::new();
+    for entry in fs::read_dir(dir).map_err(io("reading", dir))? {
+        let entry = entry.map_err(io("reading", dir))?;
+        let name = entry.file_name();
+        let Some(steps) = name
+            .to_str()
+            .and_then(|n| n.strip_prefix("learner-"))
+            .and_then(|n| n.strip_suffix(".ckpt"))
+            .and_then(|n| n.parse::<u64>().ok())
+        else {
+            continue;
+        };
+        out.push((steps, entry.path()));
+    }
+    out.sort_by_key(|f| std::cmp::Reverse(f.0));
+    Ok(out)
+}
+
+/// Writes `state` durably into `dir` and drops all but the newest `keep` checkpoints.
+pub fn write(dir: &Path, state: &LearnerState, keep: usize) -> Result<PathBuf, CheckpointError> {
+    fs::create_dir_all(dir).map_err(io("creating", dir))?;
+    let path = dir.join(format!("learner-{:020}.ckpt", state.steps));
+    let tmp = path.with_extension("tmp");
+    let mut f = File::create(&tmp).map_err(io("creating", &tmp))?;
+    f.write_all(&encode(state)).map_err(io("writing", &tmp))?;
+    f.sync_all().map_err(io("fsyncing", &tmp))?;
+    drop(f);
+    fs::rename(&tmp, &path).map_err(io("renaming", &tmp))?;
+    File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(io("fsyncing", dir))?;
+    for (_, old) in list(dir)?.iter().skip(keep.max(1)) {
+        fs::remove_file(old).map_err(io("removing", old))?;
+    }
+    Ok(path)
+}
+
+/// What [`load_newest`] found.
+#[derive(Debug)]
+pub struct Loaded {
+    /// The checkpoint used, and its state (None: the directory holds none that reads back).
+    pub newest: Option<(PathBuf, LearnerState)>,
+    /// Damaged files skipped (renamed `*.corrupt`), each with what was wrong.
+    pub corrupt: Vec<String>,
+}
+
+/// The newest checkpoint in `dir` that reads back whole.
+pub fn load_newest(dir: &Path) -> Result<Loaded, CheckpointError> {
+    let mut out = Loaded {
+        newest: None,
+        corrupt: Vec::new(),
+    };
+    if !dir.exists() {
+        return Ok(out);
+    }
+    for (_, path) in list(dir)? {
+        let bytes = fs::read(&path).map_err(io("reading", &path))?;
+        match decode(&bytes) {
+            Ok(state) => {
+                out.newest = Some((path, state));
+                break;
+            }
+            Err(e) => {
+                tracing::error!(path = %path.display(), error = %e, "learner checkpoint unreadable; trying the previous one");
+                out.corrupt.push(format!("{}: {e}", path.display()));
+                let mut to = path.as_os_str().to_owned();
+                to.push(".corrupt");
+                let _ = fs::rename(&path, to);
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hec_core::agent::NetState;
+    use proptest::prelude::*;
+
+    fn state(steps: u64) -> LearnerState {
+        LearnerState {
+            algo: "optionem".into(),
+            steps,
+            nets: vec![NetState {
+                name: "theta1".into(),
+                online: vec![0.1, -2.5e-8, f32::MIN_POSITIVE, 3.0],
+                target: vec![1.0 / 3.0, 0.0, -0.0, 7.5],
+                adam: None,
+            }],
+            rng: None,
+        }
+    }
+
+    fn tempdir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("hec-ckpt-{name}-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&d);
+        d
+    }
+
+    #[test]
+    fn round_trips_exactly_and_keeps_the_newest() {
+        let dir = tempdir("keep");
+        for s in [10, 20, 30] {
+            write(&dir, &state(s), 2).unwrap();
+        }
+        assert_eq!(list(&dir).unwrap().len(), 2);
+        let l = load_newest(&dir).unwrap();
+        let (_, got) = l.newest.unwrap();
+        assert_eq!(got.steps, 30);
+        assert_eq!(got.nets, state(30).nets, "floats round-trip bit for bit");
+    }
+
+    #[test]
+    fn a_damaged_newest_checkpoint_falls_back_to_the_previous_one() {
+        let dir = tempdir("fallback");
+        write(&dir, &state(10), 2).unwrap();
+        let p = write(&dir, &state(20), 2).unwrap();
+        let mut b = fs::read(&p).unwrap();
+        let n = b.len();
+        b[n - 5] ^= 0x20;
+        fs::write(&p, &b).unwrap();
+        let l = load_newest(&dir).unwrap();
+        assert_eq!(l.newest.unwrap().1.steps, 10);
+        assert_eq!(l.corrupt.len(), 1);
+    }
+
+    proptest! {
+        #[test]
+        fn damaged_bytes_are_refused(cut in 0usize..10_000, at in 0usize..10_000, x in 1u8..=255) {
+            let b = encode(&state(5));
+            prop_assert!(decode(&b[..cut % b.len()]).is_err());
+            let mut f = b.clone();
+            f[at % b.len()] ^= x;
+            prop_assert!(decode(&f).is_err());
+        }
+    }
+}
