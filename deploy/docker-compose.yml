@@ -23,8 +23,15 @@ x-hec: &hec
 services:
   memory:
     <<: *hec
+    # Snapshots and the log of acknowledged chunks in the `data` volume: a restarted memory
+    # server (crash included) has every acknowledged chunk back.
     command: ["memory-server", "--config", "/etc/hec/hec.toml", "--listen", "0.0.0.0:50051",
-              "--metrics", "0.0.0.0:9101", "--shm"]
+              "--metrics", "0.0.0.0:9101", "--shm", "--data-dir", "/data/memory"]
+    volumes:
+      - ${HEC_CONFIG:-./hec.toml}:/etc/hec/hec.toml:ro
+      - iox-shm:/dev/shm
+      - iox-tmp:/tmp/iceoryx2
+      - data:/data
     ports: ["127.0.0.1:${HEC_MEMORY_PORT:-50051}:50051", "127.0.0.1:${HEC_MEMORY_METRICS_PORT:-9101}:9101"]
     healthcheck:
       test: ["CMD", "/usr/local/bin/hec", "health", "--addr", "http://127.0.0.1:50051"]
@@ -36,7 +43,7 @@ services:
     <<: *hec
     command: ["learner", "--config", "/etc/hec/hec.toml", "--memory", "http://memory:50051",
               "--listen", "0.0.0.0:50052", "--metrics", "0.0.0.0:9102", "--shm",
-              "--out", "/data/learner"]
+              "--out", "/data/learner", "--checkpoint-dir", "/data/learner-checkpoints"]
     ports: ["127.0.0.1:${HEC_LEARNER_PORT:-50052}:50052", "127.0.0.1:${HEC_LEARNER_METRICS_PORT:-9102}:9102"]
     volumes:
       - ${HEC_CONFIG:-./hec.toml}:/etc/hec/hec.toml:ro

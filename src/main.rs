@@ -390,6 +390,28 @@ enum BenchCommand {
         #[arg(long, default_value = "docs/bench/learner.json")]
         out: PathBuf,
     },
+    /// A memory server process under many concurrent actor Push streams on loopback:
+    /// acknowledged and lost chunks, acknowledgement latency, resident memory.
+    Load {
+        /// Concurrent Push streams (one connection each).
+        #[arg(long, default_value_t = 64)]
+        streams: usize,
+        /// Seconds of load.
+        #[arg(long, default_value_t = 180.0)]
+        seconds: f64,
+        /// Memory capacity in transitions.
+        #[arg(long, default_value_t = 200_000)]
+        capacity: usize,
+        /// Chunks each stream keeps in flight.
+        #[arg(long, default_value_t = 4)]
+        in_flight: usize,
+        /// Acknowledge after fsync (`sync`) or after the OS has the write (`buffered`).
+        #[arg(long, default_value = "sync")]
+        durability: String,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/load.json")]
+        out: PathBuf,
+    },
     /// A full re-plan of the memory with OptionEM's target nets, network pass included.
     Replan {
         /// Transitions in the memory.
@@ -594,6 +616,25 @@ fn main() -> Result<()> {
                     reverb_python,
                     reverb_script,
                     out,
+                })?;
+                println!("{}", serde_json::to_string_pretty(&v)?);
+                Ok(())
+            }
+            BenchCommand::Load {
+                streams,
+                seconds,
+                capacity,
+                in_flight,
+                durability,
+                out,
+            } => {
+                let v = hec::bench_load::load(&hec::bench_load::LoadArgs {
+                    streams,
+                    seconds,
+                    capacity,
+                    in_flight,
+                    durability,
+                    out: Some(out),
                 })?;
                 println!("{}", serde_json::to_string_pretty(&v)?);
                 Ok(())

@@ -52,15 +52,15 @@ impl SecurityArgs {
             .as_deref()
             .map(read_token)
             .transpose()?;
-        if read.is_some() && write.is_none() {
-            bail!("--read-token-file needs --token-file too (without a write token nothing is authenticated)");
-        }
         Ok((write, read))
     }
 
     /// What a server enforces.
     pub fn server(&self) -> Result<ServerSecurity> {
         let (write, read) = self.tokens()?;
+        if read.is_some() && write.is_none() {
+            bail!("--read-token-file needs --token-file too (without a write token nothing is authenticated)");
+        }
         if [self.deadline_s, self.keepalive_s]
             .iter()
             .any(|v| v.is_nan() || *v <= 0.0)
@@ -112,8 +112,9 @@ pub struct PersistArgs {
     /// reaches the OS: survives kill -9, not a power loss).
     #[arg(long, default_value = "sync")]
     pub durability: String,
-    /// Snapshot after this many inserted transitions.
-    #[arg(long, default_value_t = 200_000)]
+    /// Snapshot after this many inserted transitions (the log replayed at a restart is at
+    /// most this long).
+    #[arg(long, default_value_t = 1_000_000)]
     pub snapshot_every: u64,
     /// ... or after this many seconds with anything new.
     #[arg(long, default_value_t = 60.0)]

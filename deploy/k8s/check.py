@@ -128,6 +128,12 @@ for key, name in want.items():
     for f in ("--transport", "--envs"):
         if flag(args, f) != flag(cargs, f):
             errors.append(f"{key}: {f} {flag(args, f)} but compose {flag(cargs, f)}")
+    for f in ("--data-dir", "--checkpoint-dir"):
+        if (f in cargs) != (f in args):
+            errors.append(f"{key}: {f} in only one of compose and the base")
+        mounts = [m["mountPath"] for m in c.get("volumeMounts", [])]
+        if f in args and not any(flag(args, f).startswith(m + "/") for m in mounts):
+            errors.append(f"{key}: {f} {flag(args, f)} is on no mounted volume")
     if ("--shm" in cargs) != ("--shm" in args) and name == "memory":
         errors.append(f"{key}: --shm differs from compose")
     listen, metrics = port(flag(args, "--listen")), port(flag(args, "--metrics"))

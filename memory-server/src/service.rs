@@ -476,6 +476,7 @@ fn start(
     let mut limiter = RateLimiter::new(cfg.ratio, cfg.min_size, cfg.slack);
     // A recovered memory past `min_size` owes no samples for what it already holds.
     limiter.restored(memory.len());
+    let cursor = memory.inserted_total();
     let (last_targets, targets) = match targets {
         Some((p, b)) => (Some(p), Some(b)),
         None => (None, None),
@@ -487,7 +488,9 @@ fn start(
         factory,
         targets,
         rng: ChaCha8Rng::seed_from_u64(cfg.seed),
-        cursor: 0,
+        // A recovered memory's transitions were taken before the restart (or never will be):
+        // on-policy learners go on with what arrives from now on.
+        cursor,
         stats: MemoryStats::default(),
         pending_inserts: VecDeque::new(),
         pending_samples: VecDeque::new(),

@@ -110,7 +110,11 @@ fn a_snapshot_of_another_shape_is_a_mismatch_not_corruption() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
+    // 200 cases in CI; PROPTEST_CASES sets more for a fuzzing campaign (docs/reliability.md).
+    #![proptest_config(ProptestConfig {
+        cases: std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(200),
+        ..ProptestConfig::default()
+    })]
 
     /// A truncated snapshot, or one with any byte changed, is refused.
     #[test]

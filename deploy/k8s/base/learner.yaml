@@ -26,7 +26,8 @@ spec:
         - name: learner
           image: hec
           args: ["learner", "--config", "/etc/hec/hec.toml", "--memory", "http://hec-memory:50051",
-                 "--listen", "0.0.0.0:50052", "--metrics", "0.0.0.0:9102"]
+                 "--listen", "0.0.0.0:50052", "--metrics", "0.0.0.0:9102",
+                 "--checkpoint-dir", "/data/learner-checkpoints"]
           ports:
             - {name: grpc, containerPort: 50052}
             - {name: metrics, containerPort: 9102}
@@ -37,6 +38,11 @@ spec:
             limits: {cpu: "2", memory: 2Gi}
           volumeMounts:
             - {name: config, mountPath: /etc/hec}
+            - {name: checkpoints, mountPath: /data}
       volumes:
         - name: config
           configMap: {name: hec-config}
+        # Survives container restarts in the pod; for rescheduling onto another node, replace
+        # it with a PersistentVolumeClaim in an overlay.
+        - name: checkpoints
+          emptyDir: {}

@@ -26,7 +26,7 @@ spec:
         - name: memory
           image: hec
           args: ["memory-server", "--config", "/etc/hec/hec.toml", "--listen", "0.0.0.0:50051",
-                 "--metrics", "0.0.0.0:9101", "--shm"]
+                 "--metrics", "0.0.0.0:9101", "--shm", "--data-dir", "/data/memory"]
           ports:
             - {name: grpc, containerPort: 50051}
             - {name: metrics, containerPort: 9101}

@@ -75,13 +75,13 @@ pub struct PersistConfig {
 }
 
 impl PersistConfig {
-    /// Defaults for `dir`: sync acknowledgements, a snapshot every 200 000 transitions or 60 s,
+    /// Defaults for `dir`: sync acknowledgements, a snapshot every 1 000 000 transitions or 60 s,
     /// the newest 2 kept.
     pub fn new(dir: impl Into<PathBuf>) -> Self {
         Self {
             dir: dir.into(),
             durability: Durability::Sync,
-            snapshot_every: 200_000,
+            snapshot_every: 1_000_000,
             snapshot_seconds: 60.0,
             keep: 2,
         }
@@ -590,7 +590,15 @@ impl Store {
         self.join_writer();
         self.commit()?;
         let gen = self.gen + 1;
+        let started = Instant::now();
         let bytes = encode_snapshot(memory, targets, gen);
+        tracing::debug!(
+            generation = gen,
+            transitions = memory.len(),
+            bytes = bytes.len(),
+            encode_ms = started.elapsed().as_secs_f64() * 1e3,
+            "snapshot encoded"
+        );
         let (path, wal) = open_wal(&self.cfg.dir, gen)?;
         let old = std::mem::replace(&mut self.wal, wal);
         old.into_inner()
