@@ -183,6 +183,24 @@ async fn render(
         "Target version of the last re-plan.",
         s.replan_version as f64,
     );
+    counter(
+        &mut out,
+        "hec_memory_snapshots_total",
+        "Snapshots of the table begun (with --data-dir).",
+        s.snapshots as f64,
+    );
+    gauge(
+        &mut out,
+        "hec_memory_log_generation",
+        "Generation of the log of acknowledged chunks (with --data-dir).",
+        s.log_generation as f64,
+    );
+    gauge(
+        &mut out,
+        "hec_memory_write_failed",
+        "1 when the data directory failed and inserts are refused until a restart.",
+        f64::from(u8::from(s.write_failed)),
+    );
     if let Some(c) = shm {
         use std::sync::atomic::Ordering::Relaxed;
         counter(

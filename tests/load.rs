@@ -1,12 +1,12 @@
 //! Load and soak on loopback: a memory server process with its data directory (every
-//! acknowledgement durable) under 64 concurrent actor Push streams for two minutes, through
+//! acknowledgement durable) under 64 concurrent actor Push streams for three minutes, through
 //! `hec bench load`. Nothing acknowledged is lost, the server stored exactly what was
 //! acknowledged, and its resident memory stops growing once the ring is full.
 
 use std::process::Command;
 
 #[test]
-fn sixty_four_streams_for_two_minutes_lose_nothing_and_stay_bounded() {
+fn sixty_four_streams_for_three_minutes_lose_nothing_and_stay_bounded() {
     let out = std::env::temp_dir().join(format!("hec-load-test-{}.json", std::process::id()));
     let status = Command::new(env!("CARGO_BIN_EXE_hec"))
         .args([
@@ -15,7 +15,7 @@ fn sixty_four_streams_for_two_minutes_lose_nothing_and_stay_bounded() {
             "--streams",
             "64",
             "--seconds",
-            "120",
+            "180",
             "--capacity",
             "100000",
         ])

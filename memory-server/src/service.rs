@@ -57,6 +57,12 @@ pub struct MemoryStats {
     pub option_usage: Vec<u64>,
     /// Seconds since the service started.
     pub uptime_seconds: f64,
+    /// Snapshots begun since start (0 without persistence).
+    pub snapshots: u64,
+    /// The current log generation (0 without persistence).
+    pub log_generation: u64,
+    /// The data directory failed: inserts are refused until a restart.
+    pub write_failed: bool,
 }
 
 /// What an insert returns once stored.
@@ -424,6 +430,11 @@ impl Service {
                 s.inserted = self.memory.inserted_total();
                 s.option_usage = self.memory.option_usage();
                 s.uptime_seconds = self.started.elapsed().as_secs_f64();
+                if let Some(store) = &self.store {
+                    s.log_generation = store.generation();
+                    s.snapshots = store.snapshots();
+                }
+                s.write_failed = self.write_error.is_some();
                 let _ = reply.send(s);
             }
             Command::Query(f) => f(&self.memory),

@@ -194,6 +194,12 @@ async fn a_crashed_service_restarts_with_every_acknowledged_chunk_once() {
         }
     }
     let before = contents(&h).await;
+    let st = h.stats().await.unwrap();
+    assert!(
+        st.snapshots >= 3 && st.log_generation == 1 + st.snapshots,
+        "{st:?}"
+    );
+    assert!(!st.write_failed);
     // A crash: the task dies with no final snapshot.
     task.abort();
     let _ = task.await;

@@ -353,6 +353,7 @@ pub struct Store {
     since_snapshot: u64,
     last_snapshot: Instant,
     writer: Option<std::thread::JoinHandle<Result<(), PersistError>>>,
+    snapshots: u64,
 }
 
 impl std::fmt::Debug for Store {
@@ -530,6 +531,7 @@ impl Store {
             since_snapshot: 0,
             last_snapshot: Instant::now(),
             writer: None,
+            snapshots: 0,
             cfg,
         };
         Ok(Recovered {
@@ -613,6 +615,7 @@ impl Store {
         self.gen = gen;
         self.since_snapshot = 0;
         self.last_snapshot = Instant::now();
+        self.snapshots += 1;
         let (dir, keep) = (self.cfg.dir.clone(), self.cfg.keep);
         self.writer = Some(std::thread::spawn(move || {
             write_snapshot(&dir, gen, &bytes, keep)
@@ -649,6 +652,11 @@ impl Store {
             })?;
         }
         Ok(())
+    }
+
+    /// Snapshots begun since this store was opened (the one of recovery not counted).
+    pub fn snapshots(&self) -> u64 {
+        self.snapshots
     }
 
     /// The current log generation.
