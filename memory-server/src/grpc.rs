@@ -299,7 +299,8 @@ impl Memory for MemoryGrpc {
             r.option.is_none_or(|o| o < 64 && s.options & (1 << o) != 0)
                 && r.min_reward.is_none_or(|lo| s.total_reward >= lo)
                 && r.max_reward.is_none_or(|hi| s.total_reward <= hi)
-                && r.recent.is_none_or(|n| s.last_seq + n >= newest)
+                && r.recent
+                    .is_none_or(|n| s.last_seq.saturating_add(n) >= newest)
         });
         // Newest first, then by id, so pages are stable between calls on a quiet memory.
         all.sort_by(|a, b| b.last_seq.cmp(&a.last_seq).then(a.id.cmp(&b.id)));

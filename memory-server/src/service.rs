@@ -328,7 +328,9 @@ impl Service {
         }
         if failed.is_none() && store.snapshot_due() {
             if let Err(e) = store.snapshot(&self.memory, self.last_targets.as_ref()) {
-                tracing::error!(error = %e, "snapshot failed; the log still holds every chunk");
+                // The data directory is failing: stop acknowledging until a restart.
+                tracing::error!(error = %e, "snapshot failed; refusing inserts from now on (the log holds every chunk acknowledged so far)");
+                self.write_error = Some(e.to_string());
             }
         }
     }

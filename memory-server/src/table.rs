@@ -198,7 +198,26 @@ impl EpisodicMemory {
     /// Runs every check [`insert`](Self::insert) runs, storing nothing: `Ok` means the insert
     /// would succeed. Returns the step the trajectory would expect next.
     pub fn check(&self, chunk: &Chunk) -> Result<u32, MemoryError> {
-        let n = check_shape(&self.cfg, chunk)?;
+        self.check_limited(chunk, self.cfg.max_chunk)
+    }
+
+    /// [`insert`](Self::insert) of a chunk that was acknowledged before a restart: every
+    /// check but `max_chunk`, which the restarted server may have lowered.
+    pub(crate) fn insert_replayed(
+        &mut self,
+        chunk: &Chunk,
+        targets: Option<&mut dyn Bootstrap>,
+    ) -> Result<InsertOutcome, MemoryError> {
+        let next_step = self.check_limited(chunk, usize::MAX)?;
+        Ok(self.store_checked(chunk, next_step, targets))
+    }
+
+    fn check_limited(&self, chunk: &Chunk, max_chunk: usize) -> Result<u32, MemoryError> {
+        let limits = MemoryConfig {
+            max_chunk,
+            ..self.cfg.clone()
+        };
+        let n = check_shape(&limits, chunk)?;
         let id = chunk.trajectory;
         match self.index.get(&id) {
             None if chunk.first_step != 0 => {

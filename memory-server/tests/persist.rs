@@ -323,3 +323,71 @@ fn files(dir: &Path, suffix: &str) -> Vec<std::path::PathBuf> {
     v.sort();
     v
 }
+
+#[tokio::test]
+async fn a_torn_tail_is_cut_off_so_that_later_restarts_read_the_log_whole() {
+    let dir = tempdir("torn");
+    let mut p = PersistConfig::new(&dir);
+    p.snapshot_every = u64::MAX;
+    let (h, task, _) = spawn_persistent(service_config(), factory(), p.clone()).unwrap();
+    for traj in 0..5u64 {
+        h.insert(chunk(traj, 0, 4, 0)).await.unwrap();
+    }
+    task.abort();
+    let _ = task.await;
+    // A crash in the middle of writing the last record: a prefix of it is on disk.
+    let log = files(&dir, ".log").pop().unwrap();
+    let bytes = std::fs::read(&log).unwrap();
+    std::fs::write(&log, &bytes[..bytes.len() - 7]).unwrap();
+    let (h, task, report) = spawn_persistent(service_config(), factory(), p.clone()).unwrap();
+    assert!(report.torn_tail_bytes > 0, "{report:?}");
+    assert!(report.corrupt.is_empty(), "{report:?}");
+    assert_eq!(report.replayed_chunks, 4);
+    let once = contents(&h).await;
+    task.abort();
+    let _ = task.await;
+    // The next start finds the older log whole, not damaged.
+    let (h, _task, report) = spawn_persistent(service_config(), factory(), p).unwrap();
+    assert!(report.corrupt.is_empty(), "{report:?}");
+    assert_eq!(report.torn_tail_bytes, 0);
+    assert_eq!(contents(&h).await, once);
+}
+
+#[tokio::test]
+async fn a_missing_or_damaged_older_log_refuses_to_start() {
+    let dir = tempdir("gap");
+    let (h, task, _) = start(&dir);
+    for r in 0..30u32 {
+        h.insert(chunk(r as u64 % 4, (r / 4) * 5, 5, 0))
+            .await
+            .unwrap();
+    }
+    task.abort();
+    let _ = task.await;
+    // Fall back to the older snapshot, whose logs must all be there.
+    let newest = files(&dir, ".snap").pop().unwrap();
+    std::fs::remove_file(&newest).unwrap();
+    let logs = files(&dir, ".log");
+    assert!(logs.len() >= 2, "{logs:?}");
+    let saved = std::fs::read(&logs[0]).unwrap();
+    let mut damaged = saved.clone();
+    let n = damaged.len();
+    damaged[n - 10] ^= 0x55;
+    std::fs::write(&logs[0], &damaged).unwrap();
+    let err = spawn_persistent(service_config(), factory(), PersistConfig::new(&dir)).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            hec_memory::SpawnError::Persist(PersistError::Unrecoverable { .. })
+        ),
+        "{err}"
+    );
+    std::fs::remove_file(&logs[0]).unwrap();
+    let err = spawn_persistent(service_config(), factory(), PersistConfig::new(&dir)).unwrap_err();
+    assert!(err.to_string().contains("not consecutive"), "{err}");
+    // Put back, it recovers.
+    std::fs::write(&logs[0], &saved).unwrap();
+    let (_h, _t, report) =
+        spawn_persistent(service_config(), factory(), PersistConfig::new(&dir)).unwrap();
+    assert!(report.corrupt.is_empty(), "{report:?}");
+}

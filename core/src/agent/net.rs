@@ -202,6 +202,11 @@ pub(crate) fn restore_state(
         net.net.params_mut().copy_from_slice(&s.online);
         net.target.params_mut().copy_from_slice(&s.target);
         net.adam.clone_from(&s.adam);
+        // The moments continue; the learning rate is this run's configuration.
+        let lr = net.lr;
+        if let Some(a) = &mut net.adam {
+            a.set_lr(lr);
+        }
     }
     if let (Some(r), Some(saved)) = (rng, &state.rng) {
         r.clone_from(saved);

@@ -21,9 +21,11 @@
 //! table's own invariants) is loaded; every one newer that does not is reported and renamed
 //! `*.corrupt`. Then every log from its generation on is replayed in order through the
 //! ordinary insert. The last record of the newest log may be torn by the crash (it was never
-//! acknowledged): it is dropped and reported. A damaged record is corruption:
-//! replay stops there, the file is renamed `*.corrupt`, and the report says so. After
-//! recovery a fresh snapshot is written and a new log begun.
+//! acknowledged): it is dropped, reported, and cut off the file. A damaged record is
+//! corruption: in the newest log replay stops there, the file is renamed `*.corrupt` and the
+//! report says so; in an older log (or with a log generation missing) the server refuses to
+//! start, since later logs hold acknowledged chunks it could not replay. After recovery a
+//! fresh snapshot is written and a new log begun.
 
 pub(crate) mod codec;
 pub(crate) mod wal;
@@ -348,7 +350,10 @@ pub struct Store {
     wal_path: PathBuf,
     wal: BufWriter<File>,
     record: Writer,
+    /// Records appended but not yet handed to the OS.
     dirty: bool,
+    /// Records handed to the OS but not yet fsynced.
+    unsynced: bool,
     last_sync: Instant,
     since_snapshot: u64,
     last_snapshot: Instant,
@@ -471,26 +476,53 @@ impl Store {
         let newest_wal = wals.first().map(|w| w.0);
         let mut to_replay: Vec<&(u64, PathBuf)> = wals.iter().filter(|w| w.0 >= base_gen).collect();
         to_replay.reverse();
+        // Every generation from the snapshot's on has a log (each one is created before
+        // anything is acknowledged into it): a gap means acknowledged chunks are gone.
+        let unbroken = to_replay
+            .iter()
+            .enumerate()
+            .all(|(i, w)| w.0 == base_gen.max(1) + i as u64);
+        if !to_replay.is_empty() && !unbroken {
+            let gens: Vec<u64> = to_replay.iter().map(|w| w.0).collect();
+            return Err(PersistError::Unrecoverable {
+                dir,
+                reason: format!(
+                    "the logs after snapshot generation {base_gen} are not consecutive ({gens:?}): acknowledged chunks would be missing; restore the missing log or move the directory away"
+                ),
+            });
+        }
+        let unrecoverable = |path: &Path, what: String| {
+            PersistError::Unrecoverable {
+            dir: dir.clone(),
+            reason: format!(
+                "{}: {what}; later logs hold acknowledged chunks that cannot be replayed past it (move the damaged file away to start without what it and the later logs hold)",
+                path.display()
+            ),
+        }
+        };
         for (gen, path) in to_replay {
             let bytes = fs::read(path).map_err(io("reading", path))?;
-            if bytes.len() < wal::WAL_HEADER && Some(*gen) == newest_wal {
+            let newest = Some(*gen) == newest_wal;
+            if bytes.len() < wal::WAL_HEADER && newest {
                 // Created by the crash's last moment, before its header was written.
                 report.torn_tail_bytes += bytes.len() as u64;
+                fs::remove_file(path).map_err(io("removing", path))?;
                 continue;
             }
             let contents = match wal::read(&bytes, *gen) {
                 Ok(c) => c,
-                Err(e) => {
+                Err(e) if newest => {
                     report.corrupt.push(format!("{}: {e}", path.display()));
                     mark_corrupt(path);
                     break;
                 }
+                Err(e) => return Err(unrecoverable(path, e.0)),
             };
             for chunk in &contents.chunks {
                 let t = targets
                     .as_mut()
                     .map(|(_, b)| b.as_mut() as &mut dyn Bootstrap);
-                match memory.insert(chunk, t) {
+                match memory.insert_replayed(chunk, t) {
                     Ok(o) => {
                         report.replayed_chunks += 1;
                         report.replayed_transitions += o.stored as u64;
@@ -503,9 +535,19 @@ impl Store {
             }
             match contents.stop {
                 None => {}
-                Some(wal::Stop::TornTail { offset }) if Some(*gen) == newest_wal => {
+                Some(wal::Stop::TornTail { offset }) if newest => {
                     report.torn_tail_bytes += (bytes.len() - offset) as u64;
                     tracing::warn!(path = %path.display(), bytes = bytes.len() - offset, "dropped the log's torn last record (never acknowledged)");
+                    // Cut it off, so that the log reads whole once a newer one follows it.
+                    let f = OpenOptions::new()
+                        .write(true)
+                        .open(path)
+                        .map_err(io("opening", path))?;
+                    f.set_len(offset as u64).map_err(io("truncating", path))?;
+                    f.sync_all().map_err(io("fsyncing", path))?;
+                }
+                Some(stop) if !newest => {
+                    return Err(unrecoverable(path, format!("log damaged: {stop:?}")));
                 }
                 Some(stop) => {
                     report
@@ -527,6 +569,7 @@ impl Store {
             wal,
             record: Writer::default(),
             dirty: false,
+            unsynced: false,
             last_sync: Instant::now(),
             since_snapshot: 0,
             last_snapshot: Instant::now(),
@@ -555,23 +598,26 @@ impl Store {
     }
 
     /// Makes every appended record durable as the [`Durability`] mode promises.
+    /// (Called at least once a second, so that buffered records reach the disk within about
+    /// a second even when no more arrive.)
     pub fn commit(&mut self) -> Result<(), PersistError> {
-        if !self.dirty {
-            return Ok(());
+        if self.dirty {
+            self.wal.flush().map_err(io("writing", &self.wal_path))?;
+            self.dirty = false;
+            self.unsynced = true;
         }
-        self.wal.flush().map_err(io("writing", &self.wal_path))?;
         let sync = match self.cfg.durability {
             Durability::Sync => true,
             Durability::Buffered => self.last_sync.elapsed() >= Duration::from_secs(1),
         };
-        if sync {
+        if self.unsynced && sync {
             self.wal
                 .get_ref()
                 .sync_data()
                 .map_err(io("fsyncing", &self.wal_path))?;
             self.last_sync = Instant::now();
+            self.unsynced = false;
         }
-        self.dirty = false;
         Ok(())
     }
 
@@ -601,16 +647,16 @@ impl Store {
             encode_ms = started.elapsed().as_secs_f64() * 1e3,
             "snapshot encoded"
         );
-        let (path, wal) = open_wal(&self.cfg.dir, gen)?;
-        let old = std::mem::replace(&mut self.wal, wal);
-        old.into_inner()
-            .map_err(|e| PersistError::Io {
-                op: "closing",
-                path: self.wal_path.clone(),
-                source: e.into_error(),
-            })?
+        // Everything that can fail comes before the switch, so that a failure leaves this
+        // store writing to its current log.
+        self.wal.flush().map_err(io("writing", &self.wal_path))?;
+        self.wal
+            .get_ref()
             .sync_all()
             .map_err(io("fsyncing", &self.wal_path))?;
+        let (path, wal) = open_wal(&self.cfg.dir, gen)?;
+        self.wal = wal;
+        self.unsynced = false;
         self.wal_path = path;
         self.gen = gen;
         self.since_snapshot = 0;
