@@ -35,8 +35,9 @@ above() { local v; v=$(metric "$1" "$2"); [ -n "$v" ] && awk -v v="$v" -v m="$3"
 wait_until "the memory fills" 180 above "$HEC_MEMORY_METRICS_PORT" hec_memory_size 2000
 wait_until "the learner publishes" 180 above "$HEC_LEARNER_METRICS_PORT" hec_learner_param_version 0
 wait_until "shm actors store chunks" 120 above "$HEC_MEMORY_METRICS_PORT" hec_memory_shm_stored_total 10
-$HEC query --addr "$MEM" stats | grep -q '"size"'
-$HEC query --addr "$MEM" top-k 3 | grep -q '"trajectories"'
+# Whole outputs first: `hec … | grep -q` would race grep's early exit against the writes.
+stats=$($HEC query --addr "$MEM" stats) && grep -q '"size"' <<<"$stats"
+top=$($HEC query --addr "$MEM" top-k 3) && grep -q '"trajectories"' <<<"$top"
 crash() { kill -9 "$(docker inspect -f '{{.State.Pid}}' "$1")"; }
 container() { compose ps -q "$1" | head -1; }
 crash "$(container actor-shm)"

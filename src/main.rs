@@ -556,11 +556,13 @@ fn main() -> Result<()> {
                 },
                 QueryCommand::Nearest { obs, k } => Query::Nearest(obs, k),
             };
-            println!(
-                "{}",
-                hec::query::run(&args.addr, q, &args.security.reader()?)?
-            );
-            Ok(())
+            let out = hec::query::run(&args.addr, q, &args.security.reader()?)?;
+            // A reader that stops early (`| head`, `| grep -q`) is not an error.
+            use std::io::Write;
+            match writeln!(std::io::stdout().lock(), "{out}") {
+                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+                r => Ok(r?),
+            }
         }
         Command::Health {
             addr,
