@@ -267,11 +267,13 @@ async fn kill_9_during_heavy_ingest_loses_no_acknowledged_chunk_and_doubles_none
                 Ok(_) => {}
                 Err(s) => {
                     assert_eq!(s.code(), Code::FailedPrecondition, "{s:?}");
+                    // Already stored: the memory expects the next chunk, or (for a
+                    // trajectory's last chunk) says the trajectory ended with it.
+                    let m = s.message();
                     assert!(
-                        s.message()
-                            .contains(&format!("expects step {}", first + CHUNK)),
-                        "{}",
-                        s.message()
+                        m.contains(&format!("expects step {}", first + CHUNK))
+                            || m.contains(&format!("already ended at step {}", first + CHUNK - 1)),
+                        "{m}"
                     );
                 }
             }
