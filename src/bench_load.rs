@@ -45,8 +45,8 @@ impl Drop for Server {
     }
 }
 
-/// (VmRSS, VmHWM) of `pid` in MiB.
-fn rss_mib(pid: u32) -> (f64, f64) {
+/// (VmRSS, VmHWM) of process `pid` in MiB, from /proc (zeros when it cannot be read).
+pub fn rss_mib(pid: u32) -> (f64, f64) {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
     let field = |name: &str| {
         status

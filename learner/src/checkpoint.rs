@@ -6,13 +6,12 @@
 //! older one is used.
 
 use hec_core::agent::LearnerState;
-use std::fs::{self, File};
-use std::io::Write;
+use hec_memory::persist::file::{self, io, FileError};
+use std::fs;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 const MAGIC: &[u8; 8] = b"HECLRN01";
-const HEADER: usize = 20;
 
 /// Where and how often the learner saves itself.
 #[derive(Clone, Debug, PartialEq)]
@@ -43,79 +42,40 @@ pub enum CheckpointError {
     Corrupt(String),
 }
 
-fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> CheckpointError + 'a {
-    move |source| CheckpointError::Io {
-        op,
-        path: path.to_path_buf(),
-        source,
+impl From<FileError> for CheckpointError {
+    fn from(e: FileError) -> Self {
+        CheckpointError::Io {
+            op: e.op,
+            path: e.path,
+            source: e.source,
+        }
     }
 }
 
 /// The bytes of a checkpoint file of `state`.
 pub fn encode(state: &LearnerState) -> Vec<u8> {
-    let payload = serde_json::to_vec(state).expect("a learner state serialises");
-    let mut out = Vec::with_capacity(HEADER + payload.len());
-    out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-    out.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
-    out.extend_from_slice(&payload);
+    let mut out = file::unsealed();
+    serde_json::to_writer(&mut out, state).expect("a learner state serialises");
+    file::seal(MAGIC, &mut out);
     out
 }
 
 /// Reads the bytes of a checkpoint file.
 pub fn decode(bytes: &[u8]) -> Result<LearnerState, CheckpointError> {
-    if bytes.len() < HEADER || &bytes[..8] != MAGIC {
-        return Err(CheckpointError::Corrupt(
-            "not a hec learner checkpoint (bad magic)".into(),
-        ));
-    }
-    let len = u64::from_le_bytes(bytes[8..16].try_into().expect("8 bytes"));
-    let crc = u32::from_le_bytes(bytes[16..20].try_into().expect("4 bytes"));
-    let payload = &bytes[HEADER..];
-    if payload.len() as u64 != len {
-        return Err(CheckpointError::Corrupt(format!(
-            "header says {len} bytes, the file holds {} (truncated?)",
-            payload.len()
-        )));
-    }
-    if crc32fast::hash(payload) != crc {
-        return Err(CheckpointError::Corrupt("checksum mismatch".into()));
-    }
+    let payload =
+        file::unseal(MAGIC, bytes, "learner checkpoint").map_err(CheckpointError::Corrupt)?;
     serde_json::from_slice(payload).map_err(|e| CheckpointError::Corrupt(e.to_string()))
 }
 
 fn list(dir: &Path) -> Result<Vec<(u64, PathBuf)>, CheckpointError> {
-    let mut out = Vec::new();
-    for entry in fs::read_dir(dir).map_err(io("reading", dir))? {
-        let entry = entry.map_err(io("reading", dir))?;
-        let name = entry.file_name();
-        let Some(steps) = name
-            .to_str()
-            .and_then(|n| n.strip_prefix("learner-"))
-            .and_then(|n| n.strip_suffix(".ckpt"))
-            .and_then(|n| n.parse::<u64>().ok())
-        else {
-            continue;
-        };
-        out.push((steps, entry.path()));
-    }
-    out.sort_by_key(|f| std::cmp::Reverse(f.0));
-    Ok(out)
+    Ok(file::list_numbered(dir, "learner-", ".ckpt")?)
 }
 
 /// Writes `state` durably into `dir` and drops all but the newest `keep` checkpoints.
 pub fn write(dir: &Path, state: &LearnerState, keep: usize) -> Result<PathBuf, CheckpointError> {
     fs::create_dir_all(dir).map_err(io("creating", dir))?;
     let path = dir.join(format!("learner-{:020}.ckpt", state.steps));
-    let tmp = path.with_extension("tmp");
-    let mut f = File::create(&tmp).map_err(io("creating", &tmp))?;
-    f.write_all(&encode(state)).map_err(io("writing", &tmp))?;
-    f.sync_all().map_err(io("fsyncing", &tmp))?;
-    drop(f);
-    fs::rename(&tmp, &path).map_err(io("renaming", &tmp))?;
-    File::open(dir)
-        .and_then(|d| d.sync_all())
-        .map_err(io("fsyncing", dir))?;
+    file::write_durably(&path, &encode(state))?;
     for (_, old) in list(dir)?.iter().skip(keep.max(1)) {
         fs::remove_file(old).map_err(io("removing", old))?;
     }

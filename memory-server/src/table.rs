@@ -213,11 +213,7 @@ impl EpisodicMemory {
     }
 
     fn check_limited(&self, chunk: &Chunk, max_chunk: usize) -> Result<u32, MemoryError> {
-        let limits = MemoryConfig {
-            max_chunk,
-            ..self.cfg.clone()
-        };
-        let n = check_shape(&limits, chunk)?;
+        let n = check_shape(&self.cfg, chunk, max_chunk)?;
         let id = chunk.trajectory;
         match self.index.get(&id) {
             None if chunk.first_step != 0 => {

@@ -6,8 +6,13 @@ use hec_core::trajectory::{all_options, Chunk, ALL_FLAGS, TERMINAL, TRUNCATED};
 
 use crate::{MemoryConfig, MemoryError};
 
-/// Dimensions, column lengths and chunk length. Returns the number of steps.
-pub(crate) fn check_shape(cfg: &MemoryConfig, chunk: &Chunk) -> Result<usize, MemoryError> {
+/// Dimensions, column lengths and chunk length (at most `max_chunk` steps: the config's, or
+/// none for chunks acknowledged before a restart). Returns the number of steps.
+pub(crate) fn check_shape(
+    cfg: &MemoryConfig,
+    chunk: &Chunk,
+    max_chunk: usize,
+) -> Result<usize, MemoryError> {
     if chunk.obs_dim != cfg.obs_dim {
         return Err(MemoryError::ObsDim {
             got: chunk.obs_dim,
@@ -47,10 +52,10 @@ pub(crate) fn check_shape(cfg: &MemoryConfig, chunk: &Chunk) -> Result<usize, Me
             trajectory: chunk.trajectory,
         });
     }
-    if steps > cfg.max_chunk {
+    if steps > max_chunk {
         return Err(MemoryError::ChunkTooLong {
             len: steps,
-            max_chunk: cfg.max_chunk,
+            max_chunk,
         });
     }
     if steps > cfg.capacity {

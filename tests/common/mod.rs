@@ -28,17 +28,9 @@ impl Proc {
 
     /// Resident memory of the process in MiB (VmRSS), and its peak (VmHWM).
     pub(crate) fn rss_mib(&self) -> (f64, f64) {
-        let status = std::fs::read_to_string(format!("/proc/{}/status", self.0.id()))
-            .expect("the process is alive");
-        let field = |name: &str| {
-            status
-                .lines()
-                .find_map(|l| l.strip_prefix(name))
-                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
-                .map(|kb| kb / 1024.0)
-                .unwrap_or(0.0)
-        };
-        (field("VmRSS:"), field("VmHWM:"))
+        let status = format!("/proc/{}/status", self.0.id());
+        assert!(std::path::Path::new(&status).exists(), "the process is alive");
+        hec::bench_load::rss_mib(self.0.id())
     }
 }
 

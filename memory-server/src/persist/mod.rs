@@ -28,6 +28,7 @@
 //! fresh snapshot is written and a new log begun.
 
 pub(crate) mod codec;
+pub mod file;
 pub(crate) mod wal;
 
 use crate::{EpisodicMemory, MemoryConfig};
@@ -45,8 +46,6 @@ pub use codec::DecodeError as PersistDecodeError;
 
 /// First eight bytes of every snapshot file.
 const SNAP_MAGIC: &[u8; 8] = b"HECSNAP1";
-/// Magic, payload length, checksum.
-const SNAP_HEADER: usize = 8 + 8 + 4;
 
 /// When an acknowledgement is sent.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -121,12 +120,19 @@ pub enum PersistError {
     },
 }
 
-fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> PersistError + 'a {
-    move |source| PersistError::Io {
-        op,
-        path: path.to_path_buf(),
-        source,
+impl From<file::FileError> for PersistError {
+    fn from(e: file::FileError) -> Self {
+        PersistError::Io {
+            op: e.op,
+            path: e.path,
+            source: e.source,
+        }
     }
+}
+
+fn io<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> PersistError + 'a {
+    let f = file::io(op, path);
+    move |e| f(e).into()
 }
 
 /// What recovery found and did.
@@ -173,9 +179,8 @@ pub fn encode_snapshot(
     generation: u64,
 ) -> Vec<u8> {
     let mut w = Writer {
-        buf: vec![0; SNAP_HEADER],
+        buf: file::unsealed(),
     };
-    w.buf[..8].copy_from_slice(SNAP_MAGIC);
     w.u64(generation);
     config_fields(&mut w, memory.config());
     match targets {
@@ -186,10 +191,7 @@ pub fn encode_snapshot(
         }
     }
     memory.encode_state(&mut w);
-    let payload_len = (w.buf.len() - SNAP_HEADER) as u64;
-    let crc = crc32fast::hash(&w.buf[SNAP_HEADER..]);
-    w.buf[8..16].copy_from_slice(&payload_len.to_le_bytes());
-    w.buf[16..20].copy_from_slice(&crc.to_le_bytes());
+    file::seal(SNAP_MAGIC, &mut w.buf);
     w.buf
 }
 
@@ -213,23 +215,7 @@ impl From<DecodeError> for SnapshotError {
 /// Reads a snapshot file's bytes for a memory of `cfg` (its `max_chunk` and `replan_batch`
 /// are the caller's; the rest must match the snapshot's).
 pub fn decode_snapshot(bytes: &[u8], cfg: &MemoryConfig) -> Result<LoadedSnapshot, SnapshotError> {
-    if bytes.len() < SNAP_HEADER || &bytes[..8] != SNAP_MAGIC {
-        return Err(SnapshotError::Corrupt(
-            "not a hec snapshot (bad magic)".into(),
-        ));
-    }
-    let len = u64::from_le_bytes(bytes[8..16].try_into().expect("8 bytes"));
-    let crc = u32::from_le_bytes(bytes[16..20].try_into().expect("4 bytes"));
-    let payload = &bytes[SNAP_HEADER..];
-    if payload.len() as u64 != len {
-        return Err(SnapshotError::Corrupt(format!(
-            "header says {len} payload bytes, the file has {} (truncated?)",
-            payload.len()
-        )));
-    }
-    if crc32fast::hash(payload) != crc {
-        return Err(SnapshotError::Corrupt("checksum mismatch".into()));
-    }
+    let payload = file::unseal(SNAP_MAGIC, bytes, "snapshot").map_err(SnapshotError::Corrupt)?;
     let mut r = Reader::new(payload);
     let generation = r.u64("generation")?;
     let mut saved = Writer::default();
@@ -276,21 +262,7 @@ pub fn decode_snapshot(bytes: &[u8], cfg: &MemoryConfig) -> Result<LoadedSnapsho
 
 /// Files of one kind in the directory, by generation, newest first.
 fn list(dir: &Path, prefix: &str, suffix: &str) -> Result<Vec<(u64, PathBuf)>, PersistError> {
-    let mut out = Vec::new();
-    for entry in fs::read_dir(dir).map_err(io("reading", dir))? {
-        let entry = entry.map_err(io("reading", dir))?;
-        let name = entry.file_name();
-        let Some(name) = name.to_str() else { continue };
-        if let Some(gen) = name
-            .strip_prefix(prefix)
-            .and_then(|n| n.strip_suffix(suffix))
-            .and_then(|n| n.parse::<u64>().ok())
-        {
-            out.push((gen, entry.path()));
-        }
-    }
-    out.sort_by_key(|f| std::cmp::Reverse(f.0));
-    Ok(out)
+    Ok(file::list_numbered(dir, prefix, suffix)?)
 }
 
 fn snapshot_path(dir: &Path, gen: u64) -> PathBuf {
@@ -299,12 +271,6 @@ fn snapshot_path(dir: &Path, gen: u64) -> PathBuf {
 
 fn wal_path(dir: &Path, gen: u64) -> PathBuf {
     dir.join(format!("wal-{gen:020}.log"))
-}
-
-fn sync_dir(dir: &Path) -> Result<(), PersistError> {
-    File::open(dir)
-        .and_then(|d| d.sync_all())
-        .map_err(io("fsyncing", dir))
 }
 
 fn mark_corrupt(path: &Path) {
@@ -317,14 +283,7 @@ fn mark_corrupt(path: &Path) {
 
 /// Writes a snapshot file durably, then drops what it makes obsolete.
 fn write_snapshot(dir: &Path, gen: u64, bytes: &[u8], keep: usize) -> Result<(), PersistError> {
-    let path = snapshot_path(dir, gen);
-    let tmp = path.with_extension("tmp");
-    let mut f = File::create(&tmp).map_err(io("creating", &tmp))?;
-    f.write_all(bytes).map_err(io("writing", &tmp))?;
-    f.sync_all().map_err(io("fsyncing", &tmp))?;
-    drop(f);
-    fs::rename(&tmp, &path).map_err(io("renaming", &tmp))?;
-    sync_dir(dir)?;
+    file::write_durably(&snapshot_path(dir, gen), bytes)?;
     let snaps = list(dir, "snapshot-", ".snap")?;
     for (_, old) in snaps.iter().skip(keep.max(1)) {
         fs::remove_file(old).map_err(io("removing", old))?;
@@ -722,6 +681,6 @@ fn open_wal(dir: &Path, gen: u64) -> Result<(PathBuf, BufWriter<File>), PersistE
     f.write_all(&wal::header(gen))
         .map_err(io("writing", &path))?;
     f.sync_all().map_err(io("fsyncing", &path))?;
-    sync_dir(dir)?;
+    file::sync_dir(dir)?;
     Ok((path, BufWriter::with_capacity(1 << 20, f)))
 }
