@@ -29,7 +29,10 @@ impl Proc {
     /// Resident memory of the process in MiB (VmRSS), and its peak (VmHWM).
     pub(crate) fn rss_mib(&self) -> (f64, f64) {
         let status = format!("/proc/{}/status", self.0.id());
-        assert!(std::path::Path::new(&status).exists(), "the process is alive");
+        assert!(
+            std::path::Path::new(&status).exists(),
+            "the process is alive"
+        );
         hec::bench_load::rss_mib(self.0.id())
     }
 }
