@@ -9,7 +9,6 @@ use hec_actor::shm::ShmSink;
 use hec_actor::ActorConfig;
 use hec_core::agent::{self, ParamSet};
 use hec_core::config::Config;
-use hec_core::env;
 use hec_learner::grpc::{GrpcMemory, ParamsGrpc};
 use hec_learner::LoopConfig;
 use std::net::SocketAddr;
@@ -63,9 +62,7 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
     let server_security = security.server()?;
     let client_security = security.client()?;
     runtime()?.block_on(async {
-        let environment = env::make(&cfg.env, 0)
-            .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
-        let spec = environment.spec();
+        let spec = crate::env_spec(cfg)?;
         let mut learner = agent::build_learner(cfg, &spec, cfg.seed)?;
         if let Some(c) = &checkpoint {
             let loaded = hec_learner::checkpoint::load_newest(&c.dir)?;
@@ -296,9 +293,7 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
         let mut tasks = tokio::task::JoinSet::new();
         let steps = Arc::new(AtomicU64::new(0));
         let version = Arc::new(AtomicU64::new(0));
-        let spec = env::make(&cfg.env, 0)
-            .with_context(|| format!("unknown environment `{}`", cfg.env.name))?
-            .spec();
+        let spec = crate::env_spec(cfg)?;
         let chunk_len = cfg.train.chunk_len.max(16);
         let mut sinks = Vec::new();
         for _ in 0..args.envs {
@@ -371,8 +366,7 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
             tasks.spawn(async move {
                 let id = args.actor_id * args.envs as u32 + i as u32;
                 let seed = cfg.seed ^ (u64::from(id) << 20);
-                let mut environment = env::make(&cfg.env, seed)
-                    .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
+                let mut environment = crate::make_env(&cfg, seed)?;
                 let spec = environment.spec();
                 let mut policy = agent::build_policy(&cfg, &spec)?;
                 let mut params = if args.params == "shm" {

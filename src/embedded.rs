@@ -110,8 +110,7 @@ pub fn csv_row(r: &EpisodeReport) -> String {
 async fn run_async(cfg: &Config, opts: &RunOptions) -> Result<RunResult> {
     let started = Instant::now();
     let seed = cfg.seed;
-    let mut environment = env::make(&cfg.env, seed ^ 0x5eed_e4f1)
-        .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
+    let mut environment = crate::make_env(cfg, seed ^ 0x5eed_e4f1)?;
     let spec = environment.spec();
     let k = cfg.num_options();
     let mut learner = agent::build_learner(cfg, &spec, seed)?;

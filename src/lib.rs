@@ -30,3 +30,26 @@ pub mod plot;
 pub mod query;
 pub mod security;
 pub mod serve;
+
+/// The configured environment's shape (an external `gym:` one's from its `[env.gym]` spec).
+pub fn env_spec(cfg: &hec_core::config::Config) -> anyhow::Result<hec_core::env::EnvSpec> {
+    hec_core::env::spec(&cfg.env)
+        .ok_or_else(|| anyhow::anyhow!("unknown environment `{}`", cfg.env.name))
+}
+
+/// Builds the configured built-in environment; an external `gym:` one runs only in the Python
+/// actor, which this says.
+pub fn make_env(
+    cfg: &hec_core::config::Config,
+    seed: u64,
+) -> anyhow::Result<Box<dyn hec_core::env::Env>> {
+    if let Some(id) = cfg.gym_id() {
+        anyhow::bail!(
+            "environment `gym:{id}` is a Gymnasium environment: it runs in the Python actor \
+             (pip install actor/python; hec-gym actor --env {id} ...), while hec memory-server \
+             and hec learner take its [env.gym] spec"
+        );
+    }
+    hec_core::env::make(&cfg.env, seed)
+        .ok_or_else(|| anyhow::anyhow!("unknown environment `{}`", cfg.env.name))
+}

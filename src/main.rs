@@ -28,6 +28,19 @@ enum Command {
     Actor(ActorCliArgs),
     /// Print memory contents and stats from a running memory server.
     Query(QueryArgs),
+    /// Print the whole configuration a run would use (the algorithm's defaults on the
+    /// environment, overridden by --config), as TOML every process and the Python actor read.
+    Config {
+        /// Environment (default: the config's env.name, else four-rooms).
+        #[arg(long)]
+        env: Option<String>,
+        /// Algorithm.
+        #[arg(long, default_value = "optionem")]
+        algo: String,
+        /// A TOML file overriding the algorithm's defaults.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// Ask a memory server or learner whether it is serving (the standard gRPC health
     /// service); exits 0 when it is (container health checks).
     Health {
@@ -534,6 +547,14 @@ fn main() -> Result<()> {
                     security: args.security.client()?,
                 },
             )
+        }
+        Command::Config { env, algo, config } => {
+            let cfg = load(&algo, &config, env.as_deref())?;
+            print!(
+                "{}",
+                toml::to_string(&cfg).context("writing the configuration as TOML")?
+            );
+            Ok(())
         }
         Command::Query(args) => {
             use hec::query::Query;

@@ -4,7 +4,6 @@
 use crate::embedded::{bootstrap_factory, memory_service_config};
 use anyhow::{Context, Result};
 use hec_core::config::Config;
-use hec_core::env;
 use std::net::SocketAddr;
 
 /// Runs the memory server for `cfg` on `listen`.
@@ -27,9 +26,7 @@ pub fn memory_server(
         .build()
         .context("building the runtime")?;
     rt.block_on(async {
-        let environment = env::make(&cfg.env, 0)
-            .with_context(|| format!("unknown environment `{}`", cfg.env.name))?;
-        let spec = environment.spec();
+        let spec = crate::env_spec(cfg)?;
         let service = memory_service_config(cfg, &spec);
         let (handle, task) = match persist {
             None => hec_memory::spawn(service, bootstrap_factory(cfg, &spec))?,

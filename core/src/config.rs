@@ -136,6 +136,89 @@ pub struct EnvConfig {
     pub four_rooms: FourRoomsConfig,
     /// Point-maze settings (point-umaze, point-wall).
     pub point_maze: PointMazeConfig,
+    /// The shape of an environment that runs outside Rust (`name = "gym:<id>"`: a Gymnasium
+    /// environment in the Python actor, `actor/python`); the memory server and learner need
+    /// only its shape.
+    pub gym: GymSpec,
+}
+
+/// Shape of an external (Gymnasium) environment: `hec-gym spec <id>` prints it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct GymSpec {
+    /// Length of the (flattened) observation vector.
+    pub obs_dim: usize,
+    /// Number of discrete actions; 0 for a continuous box (then `low` and `high`).
+    pub actions: usize,
+    /// Lower bounds of a continuous action box.
+    pub low: Vec<f32>,
+    /// Upper bounds of a continuous action box.
+    pub high: Vec<f32>,
+    /// Step cap of an episode (the environment's `max_episode_steps`).
+    pub max_steps: usize,
+}
+
+/// The prefix of an external environment's name.
+pub const GYM_PREFIX: &str = "gym:";
+
+impl GymSpec {
+    /// The environment's shape.
+    pub fn spec(&self) -> crate::env::EnvSpec {
+        crate::env::EnvSpec {
+            obs_dim: self.obs_dim,
+            actions: if self.low.is_empty() {
+                crate::env::ActionSpace::Discrete(self.actions)
+            } else {
+                crate::env::ActionSpace::Continuous {
+                    low: self.low.clone(),
+                    high: self.high.clone(),
+                }
+            },
+            max_steps: self.max_steps,
+        }
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        at_least_one("env.gym.obs_dim", self.obs_dim)?;
+        at_least_one("env.gym.max_steps", self.max_steps)?;
+        if self.low.is_empty() && self.high.is_empty() {
+            if self.actions < 2 {
+                return Err(invalid(
+                    "env.gym.actions",
+                    format!(
+                        "a discrete space needs at least 2 actions, got {} (or give low and high for a box)",
+                        self.actions
+                    ),
+                ));
+            }
+            return Ok(());
+        }
+        if self.actions != 0 {
+            return Err(invalid(
+                "env.gym.actions",
+                "must be 0 (or left out) for a continuous box with low and high",
+            ));
+        }
+        if self.low.len() != self.high.len() {
+            return Err(invalid(
+                "env.gym.high",
+                format!(
+                    "low has {} dimensions, high {}",
+                    self.low.len(),
+                    self.high.len()
+                ),
+            ));
+        }
+        for (d, (l, h)) in self.low.iter().zip(&self.high).enumerate() {
+            if !(l.is_finite() && h.is_finite() && h > l) {
+                return Err(invalid(
+                    "env.gym.low",
+                    format!("dimension {d}: need finite low < high, got [{l}, {h}]"),
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for EnvConfig {
@@ -145,6 +228,7 @@ impl Default for EnvConfig {
             fixed_options: false,
             four_rooms: FourRoomsConfig::default(),
             point_maze: PointMazeConfig::default(),
+            gym: GymSpec::default(),
         }
     }
 }
@@ -394,7 +478,15 @@ impl Config {
             .and_then(|n| n.as_str())
             .map(str::to_string);
         let env_name = env.map(str::to_string).or(env_from_file);
+        // An external environment is continuous when its spec gives an action box.
+        let gym_box = user
+            .get("env")
+            .and_then(|e| e.get("gym"))
+            .and_then(|g| g.get("low"))
+            .and_then(|l| l.as_array())
+            .is_some_and(|l| !l.is_empty());
         let mut base = match env_name.as_deref() {
+            Some(e) if e.starts_with(GYM_PREFIX) => Self::defaults_with(name, e, gym_box),
             Some(e) => Self::defaults_for_env(name, e),
             None => Self::defaults_for(name),
         };
@@ -415,7 +507,8 @@ impl Config {
         Ok(cfg)
     }
 
-    /// Whether the environment `env` has continuous actions.
+    /// Whether the built-in environment `env` has continuous actions (an external one's
+    /// spec says: [`Config::continuous`]).
     pub fn is_continuous_env(env: &str) -> bool {
         crate::env::maze_layout(env).is_some()
     }
@@ -425,9 +518,14 @@ impl Config {
     /// at 0.5, policy every 2 steps; TD3 moves its targets by τ = 0.005 at each policy step,
     /// the memory-planning algorithms by τ = 0.05 every 20 steps (then re-plan).
     pub fn defaults_for_env(algo: AlgoName, env: &str) -> Self {
+        Self::defaults_with(algo, env, Self::is_continuous_env(env))
+    }
+
+    /// [`Config::defaults_for_env`] for an environment whose action kind is `continuous`.
+    fn defaults_with(algo: AlgoName, env: &str, continuous: bool) -> Self {
         let mut cfg = Self::defaults_for(algo);
         cfg.env.name = env.to_string();
-        if Self::is_continuous_env(env) {
+        if continuous {
             let a = &mut cfg.algo;
             a.hidden = vec![400, 300];
             a.layer_norm = true;
@@ -480,15 +578,26 @@ impl Config {
 
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        if !ENV_NAMES.contains(&self.env.name.as_str()) {
-            return Err(invalid(
-                "env.name",
-                format!(
-                    "unknown environment `{}` (expected one of: {})",
-                    self.env.name,
-                    ENV_NAMES.join(", ")
-                ),
-            ));
+        let external = self.env.name.strip_prefix(GYM_PREFIX);
+        match external {
+            Some("") => {
+                return Err(invalid(
+                    "env.name",
+                    "`gym:` needs an environment id after it",
+                ))
+            }
+            Some(_) => self.env.gym.validate()?,
+            None if !ENV_NAMES.contains(&self.env.name.as_str()) => {
+                return Err(invalid(
+                    "env.name",
+                    format!(
+                        "unknown environment `{}` (expected one of: {}, or gym:<Gymnasium id> with an [env.gym] spec)",
+                        self.env.name,
+                        ENV_NAMES.join(", ")
+                    ),
+                ));
+            }
+            None => {}
         }
         let fr = &self.env.four_rooms;
         probability("env.four_rooms.slip", fr.slip)?;
@@ -501,7 +610,7 @@ impl Config {
         }
         at_least_one("env.four_rooms.max_steps", fr.max_steps)?;
         let a = &self.algo;
-        let continuous = Self::is_continuous_env(&self.env.name);
+        let continuous = self.continuous();
         if matches!(a.name, AlgoName::Gem | AlgoName::Td3) && !continuous {
             return Err(invalid(
                 "algo.name",
@@ -521,6 +630,12 @@ impl Config {
             ));
         }
         if self.env.fixed_options && continuous {
+            return Err(invalid(
+                "env.fixed_options",
+                "fixed options exist for four-rooms only",
+            ));
+        }
+        if self.env.fixed_options && external.is_some() {
             return Err(invalid(
                 "env.fixed_options",
                 "fixed options exist for four-rooms only",
@@ -618,7 +733,16 @@ impl Config {
 
     /// Whether the configured environment has continuous actions.
     pub fn continuous(&self) -> bool {
-        Self::is_continuous_env(&self.env.name)
+        if self.env.name.starts_with(GYM_PREFIX) {
+            !self.env.gym.low.is_empty()
+        } else {
+            Self::is_continuous_env(&self.env.name)
+        }
+    }
+
+    /// The external environment's id (`gym:<id>`), None for a built-in one.
+    pub fn gym_id(&self) -> Option<&str> {
+        self.env.name.strip_prefix(GYM_PREFIX)
     }
 }
 
@@ -628,6 +752,65 @@ mod tests {
 
     fn err_field(text: &str) -> String {
         Config::from_toml(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn external_environments_need_a_valid_spec() {
+        let gym = |spec: &str| format!("[env]\nname = \"gym:X-v1\"\n[env.gym]\n{spec}");
+        assert!(err_field(&gym("obs_dim = 4\nmax_steps = 10")).contains("env.gym.actions"));
+        assert!(err_field(&gym("actions = 2\nmax_steps = 10")).contains("env.gym.obs_dim"));
+        assert!(err_field(&gym("obs_dim = 4\nactions = 2")).contains("env.gym.max_steps"));
+        assert!(err_field(&gym(
+            "obs_dim = 4\nmax_steps = 9\nlow = [0.0]\nhigh = [0.0]"
+        ))
+        .contains("env.gym.low"));
+        assert!(err_field(&gym(
+            "obs_dim = 4\nmax_steps = 9\nlow = [0.0, 1.0]\nhigh = [2.0]"
+        ))
+        .contains("env.gym.high"));
+        assert!(err_field(&gym(
+            "obs_dim = 4\nmax_steps = 9\nactions = 3\nlow = [0.0]\nhigh = [1.0]"
+        ))
+        .contains("env.gym.actions"));
+        assert!(err_field("[env]\nname = \"gym:\"").contains("env.name"));
+        assert!(err_field(
+            &format!("{}\nactions = 2\n", gym("obs_dim = 4\nmax_steps = 9"))
+                .replace("[env]\n", "[env]\nfixed_options = true\n")
+        )
+        .contains("env.fixed_options"));
+
+        let discrete =
+            Config::from_toml(&gym("obs_dim = 4\nactions = 2\nmax_steps = 500")).unwrap();
+        assert!(!discrete.continuous());
+        assert_eq!(discrete.gym_id(), Some("X-v1"));
+        assert_eq!(discrete.algo.hidden, Config::default().algo.hidden);
+        let boxed = Config::load_for(
+            Some(AlgoName::Td3),
+            None,
+            Some(&gym(
+                "obs_dim = 31\nlow = [-1.0, -1.0]\nhigh = [1.0, 1.0]\nmax_steps = 1000",
+            )),
+        )
+        .unwrap();
+        assert!(boxed.continuous(), "a box makes it continuous control");
+        assert_eq!(
+            boxed.algo.hidden,
+            vec![400, 300],
+            "with the continuous defaults"
+        );
+        let spec = crate::env::spec(&boxed.env).unwrap();
+        assert_eq!(
+            (spec.obs_dim, spec.actions.dim(), spec.max_steps),
+            (31, 2, 1000)
+        );
+        assert!(Config::load_for(
+            Some(AlgoName::Td3),
+            None,
+            Some(&gym("obs_dim = 4\nactions = 2\nmax_steps = 9"))
+        )
+        .unwrap_err()
+        .to_string()
+        .contains("continuous"));
     }
 
     #[test]

@@ -767,6 +767,20 @@ impl ContinuousPolicy {
         }
         self.bounds.from_unit(&self.unit, action);
     }
+
+    /// M_α(s, ·) of every option, None without options.
+    pub fn option_values(&mut self, obs: &[f32]) -> Option<Vec<f32>> {
+        let net = self.option_value.as_ref()?;
+        Some(net.forward(obs, 1, &mut self.ws_value).to_vec())
+    }
+
+    /// β(s, ω), None without a termination net.
+    pub fn termination_prob(&mut self, obs: &[f32], option: u32) -> Option<f32> {
+        let net = self.termination.as_ref()?;
+        Some(sigmoid(
+            net.forward(obs, 1, &mut self.ws_term)[option as usize],
+        ))
+    }
 }
 
 impl Policy for ContinuousPolicy {

@@ -65,6 +65,35 @@ impl DiscretePolicy {
     }
 }
 
+impl DiscretePolicy {
+    /// M_α(s, ·) of every option, None without options (what π_Ω maximises).
+    pub fn option_values(&mut self, obs: &[f32]) -> Option<Vec<f32>> {
+        let net = self.option_value.as_ref()?;
+        Some(net.forward(obs, 1, &mut self.ws_value).to_vec())
+    }
+
+    /// π(·|s, ω): the softmax with temperature over `option`'s logits.
+    pub fn action_probs(&mut self, obs: &[f32], option: u32) -> Vec<f32> {
+        let logits = self.policy.forward(obs, 1, &mut self.ws_policy);
+        let o = option as usize;
+        let mut probs = vec![0.0; self.actions];
+        softmax_t(
+            &logits[o * self.actions..(o + 1) * self.actions],
+            self.temperature,
+            &mut probs,
+        );
+        probs
+    }
+
+    /// β(s, ω), None without a termination net.
+    pub fn termination_prob(&mut self, obs: &[f32], option: u32) -> Option<f32> {
+        let net = self.termination.as_ref()?;
+        Some(sigmoid(
+            net.forward(obs, 1, &mut self.ws_term)[option as usize],
+        ))
+    }
+}
+
 impl Policy for DiscretePolicy {
     fn load(&mut self, params: &ParamSet) -> Result<(), AgentError> {
         load_into(&mut self.policy, "policy", params.get("policy")?)?;

@@ -83,7 +83,8 @@ pub trait FixedOptions: Send + Sync {
     fn termination(&self, option: usize, obs: &[f32]) -> f32;
 }
 
-/// Builds the environment the configuration's `env.name` names, with its settings.
+/// Builds the built-in environment the configuration's `env.name` names, with its settings
+/// (None for an unknown name and for an external `gym:` environment, which runs in Python).
 pub fn make(cfg: &crate::config::EnvConfig, seed: u64) -> Option<Box<dyn Env>> {
     match cfg.name.as_str() {
         "four-rooms" => Some(Box::new(FourRooms::new(cfg.four_rooms.clone(), seed))),
@@ -99,6 +100,15 @@ pub fn make(cfg: &crate::config::EnvConfig, seed: u64) -> Option<Box<dyn Env>> {
         ))),
         _ => None,
     }
+}
+
+/// The shape of the configured environment: an external one's from its `[env.gym]` spec, a
+/// built-in one's from building it. None for an unknown name.
+pub fn spec(cfg: &crate::config::EnvConfig) -> Option<EnvSpec> {
+    if cfg.name.starts_with(crate::config::GYM_PREFIX) {
+        return Some(cfg.gym.spec());
+    }
+    make(cfg, 0).map(|e| e.spec())
 }
 
 /// The maze of a point-maze environment name, None for other environments.

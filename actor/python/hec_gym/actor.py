@@ -1,0 +1,245 @@
+"""The actor loop, as hec's Rust actors run it (actor/src/lib.rs): the newest parameters are
+polled before every step (never waited for), every field of the step record is kept (options,
+option starts, switches, the acting parameter version) and trajectories go to the memory in
+chunks over gRPC.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import envs
+from .client import ChunkSender, ParamsSubscriber, f32
+from .policy import ActingConfig, EnvShape, Policy
+from .proto import hec_pb2 as pb
+
+log = logging.getLogger("hec_gym")
+
+TERMINAL, TRUNCATED, OPTION_START, SWITCHED = 1, 2, 4, 8
+
+
+class ChunkBuilder:
+    """Consecutive steps of one trajectory, columnar, as ``hec.v1.Chunk`` wants them."""
+
+    def __init__(self, trajectory: int, first_step: int, shape: EnvShape):
+        self.trajectory = trajectory
+        self.first_step = first_step
+        self.shape = shape
+        self.obs, self.actions, self.rewards, self.next_obs = [], [], [], []
+        self.options, self.next_options, self.next_masks, self.flags, self.versions = [], [], [], [], []
+
+    def __len__(self) -> int:
+        return len(self.rewards)
+
+    def push(self, obs, option, action, reward, next_obs, next_option, next_mask, flags, version):
+        self.obs.append(obs)
+        self.options.append(option)
+        self.actions.append(action)
+        self.rewards.append(reward)
+        self.next_obs.append(next_obs)
+        self.next_options.append(next_option)
+        self.next_masks.append(next_mask)
+        self.flags.append(flags)
+        self.versions.append(version)
+
+    def message(self):
+        return pb.Chunk(
+            trajectory=self.trajectory,
+            first_step=self.first_step,
+            obs_dim=self.shape.obs_dim,
+            action_dim=self.shape.action_dim,
+            obs=f32(np.concatenate(self.obs)),
+            actions=f32(np.concatenate(self.actions)),
+            rewards=f32(self.rewards),
+            next_obs=f32(np.concatenate(self.next_obs)),
+            options=self.options,
+            next_options=self.next_options,
+            next_masks=self.next_masks,
+            flags=bytes(self.flags),
+            versions=self.versions,
+        )
+
+
+@dataclass
+class ActorSettings:
+    actor_id: int
+    episodes: int
+    learning_starts: int
+    chunk_len: int
+    seed: int
+    #: Record (obs[d] for d in trace_dims, option) for the final trace_last episodes.
+    trace_dims: tuple = ()
+    trace_last: int = 0
+
+
+@dataclass
+class ActorSummary:
+    steps: int = 0
+    episodes: int = 0
+    seconds: float = 0.0
+    acked_chunks: int = 0
+    rejected_chunks: int = 0
+    final_version: int = 0
+    params_received: int = 0
+    trace: list = field(default_factory=list)
+
+
+def all_options(k: int) -> int:
+    return (1 << k) - 1 if k < 64 else (1 << 64) - 1
+
+
+def run(env, policy: Policy, settings: ActorSettings, sender, params, on_episode=None) -> ActorSummary:
+    """Runs ``settings.episodes`` episodes of ``env``; ``sender.push`` takes each
+    ``hec.v1.Chunk``, ``params.poll(version)`` returns a newer ``(version, nets)`` or None,
+    ``on_episode`` gets a dict per finished episode."""
+    shape = policy.shape
+    k = policy.k
+    mask = all_options(k)
+    rng = np.random.default_rng(settings.seed)
+    summary = ActorSummary()
+    total = 0
+    chunk_len = max(1, settings.chunk_len)
+    trace_from = settings.episodes - settings.trace_last
+    started = time.monotonic()
+    low = np.asarray(shape.low, dtype=np.float32) if shape.continuous else None
+    high = np.asarray(shape.high, dtype=np.float32) if shape.continuous else None
+
+    def refresh():
+        snap = params.poll(policy.version)
+        if snap is not None:
+            policy.load(*snap)
+            summary.params_received += 1
+
+    def warm() -> bool:
+        return total < settings.learning_starts or not policy.nets
+
+    def pick_option(obs) -> int:
+        return policy.random_option(rng) if warm() else policy.choose_option(obs, rng)
+
+    for episode in range(settings.episodes):
+        refresh()
+        raw, _ = env.reset(seed=int(settings.seed * 1_000_003 + episode) if episode == 0 else None)
+        obs = envs.flatten(env, raw)
+        traj = (settings.actor_id << 40) | episode
+        chunk = ChunkBuilder(traj, 0, shape)
+        option = pick_option(obs)
+        option_start = True
+        report = {"episode": episode, "steps": 0, "return": 0.0, "option_steps": [0] * k, "switches": 0}
+        while True:
+            refresh()
+            if warm():
+                if shape.continuous:
+                    action = rng.uniform(low, high).astype(np.float32)
+                else:
+                    action = np.array([float(rng.integers(shape.actions))], dtype=np.float32)
+            else:
+                action = policy.act(obs, option, rng)
+            if episode >= trace_from and settings.trace_dims:
+                summary.trace.append([float(obs[d]) for d in settings.trace_dims] + [option])
+            raw, reward, terminated, truncated, _ = env.step(envs.to_env_action(env, action))
+            next_obs = envs.flatten(env, raw)
+            total += 1
+            report["steps"] += 1
+            report["return"] += float(reward)
+            report["option_steps"][option] += 1
+            flags = TERMINAL if terminated else (TRUNCATED if truncated else 0)
+            if option_start:
+                flags |= OPTION_START
+            next_option = option
+            # beta at s_{t+1}, also on a truncated step, whose bootstrap needs it.
+            if not terminated and (policy.terminates(next_obs, option, rng) if policy.nets else False):
+                flags |= SWITCHED
+                report["switches"] += 1
+                next_option = pick_option(next_obs)
+            chunk.push(obs, option, action, float(reward), next_obs, next_option, mask, flags, policy.version)
+            done = terminated or truncated
+            if done or len(chunk) >= chunk_len:
+                sender.push(chunk.message())
+                chunk = ChunkBuilder(traj, chunk.first_step + len(chunk), shape)
+            if done:
+                report["terminal"] = bool(terminated)
+                break
+            option_start = bool(flags & SWITCHED)
+            option = next_option
+            obs = next_obs
+        report["version"] = policy.version
+        report["total_steps"] = total
+        summary.episodes += 1
+        if on_episode is not None:
+            on_episode(report)
+    summary.steps = total
+    summary.seconds = time.monotonic() - started
+    summary.final_version = policy.version
+    return summary
+
+
+def run_remote(
+    env_id: str,
+    cfg: dict,
+    memory: str,
+    params_addr: str,
+    actor_id: int,
+    episodes: int,
+    seed: int = 0,
+    token: str | None = None,
+    env_kwargs: dict | None = None,
+    episodes_jsonl: str | None = None,
+    trace_dims: tuple = (),
+    trace_last: int = 0,
+    wait_params_s: float = 0.0,
+) -> ActorSummary:
+    """One actor process's work: builds the environment and policy from the resolved hec
+    configuration ``cfg``, subscribes to parameters, pushes to the memory, and waits for every
+    chunk's acknowledgement at the end."""
+    env = envs.make(env_id, **(env_kwargs or {}))
+    shape = envs.shape_of(env)
+    gym_spec = cfg.get("env", {}).get("gym")
+    if gym_spec is not None:
+        want = (int(gym_spec.get("obs_dim", 0)), int(gym_spec.get("actions", 0)), len(gym_spec.get("low", [])))
+        have = (shape.obs_dim, shape.actions, len(shape.low))
+        if want != have:
+            raise ValueError(
+                f"{env_id} has obs_dim {have[0]}, actions {have[1]}, box dims {have[2]}, but the "
+                f"configuration's [env.gym] says {want}: regenerate it with `hec-gym spec {env_id}`"
+            )
+    policy = Policy(ActingConfig.from_config(cfg), shape)
+    train = cfg.get("train", {})
+    settings = ActorSettings(
+        actor_id=actor_id,
+        episodes=episodes,
+        learning_starts=int(train.get("learning_starts", 0)),
+        chunk_len=max(int(train.get("chunk_len", 1)), 16),
+        seed=seed,
+        trace_dims=tuple(trace_dims),
+        trace_last=trace_last,
+    )
+    sender = ChunkSender(memory, token=token)
+    sub = ParamsSubscriber(params_addr, token=token)
+    if wait_params_s > 0 and not sub.wait(wait_params_s):
+        log.warning("no parameters from %s after %.0fs; acting with random actions", params_addr, wait_params_s)
+    out = open(episodes_jsonl, "a", encoding="utf-8") if episodes_jsonl else None
+
+    def on_episode(r):
+        r["actor"] = actor_id
+        if out:
+            out.write(json.dumps(r) + "\n")
+            out.flush()
+        log.info("episode %d: %d steps, return %.3f, version %d", r["episode"], r["steps"], r["return"], r["version"])
+
+    try:
+        summary = run(env, policy, settings, sender, sub, on_episode)
+        if not sender.close(timeout=60.0):
+            raise RuntimeError(f"chunks still unacknowledged by {memory} after 60 s")
+    finally:
+        sub.stop()
+        if out:
+            out.close()
+        env.close()
+    summary.acked_chunks = sender.acked
+    summary.rejected_chunks = sender.rejected
+    return summary

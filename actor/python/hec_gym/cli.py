@@ -1,0 +1,301 @@
+"""``hec-gym``: Gymnasium environments for hec.
+
+    hec-gym spec ENV                 the [env] section hec memory-server / learner take
+    hec-gym actor --env ENV ...      one actor process (push over gRPC, parameters over gRPC)
+    hec-gym query stats|topk|...     memory contents, from Python
+    hec-gym train ENV                memory server, learner and actors on this machine
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python < 3.11
+    import tomli as tomllib
+
+log = logging.getLogger("hec_gym")
+
+
+def _kwargs(text: str | None) -> dict:
+    if not text:
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise SystemExit(f"--env-kwargs is not JSON: {e}")
+    if not isinstance(value, dict):
+        raise SystemExit("--env-kwargs must be a JSON object")
+    return value
+
+
+def _token(path: str | None) -> str | None:
+    path = path or os.environ.get("HEC_TOKEN_FILE")
+    if not path:
+        return None
+    with open(path, encoding="utf-8") as f:
+        token = f.read().strip()
+    if not token:
+        raise SystemExit(f"token file {path} is empty")
+    return token
+
+
+def cmd_spec(args) -> int:
+    from . import envs
+
+    env = envs.make(args.env, **_kwargs(args.env_kwargs))
+    try:
+        shape = envs.shape_of(env)
+        steps = envs.max_steps_of(env, args.max_steps)
+    finally:
+        env.close()
+    sys.stdout.write(envs.spec_toml(args.env, shape, steps))
+    return 0
+
+
+def _load_config(path: str) -> dict:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except OSError as e:
+        raise SystemExit(f"reading config {path}: {e}")
+    except tomllib.TOMLDecodeError as e:
+        raise SystemExit(f"config {path} is not TOML: {e}")
+
+
+def cmd_actor(args) -> int:
+    from .actor import run_remote
+
+    cfg = _load_config(args.config)
+    if not 0 <= args.id < 1 << 16:
+        raise SystemExit("--id must be below 65536")
+    summary = run_remote(
+        env_id=args.env,
+        cfg=cfg,
+        memory=args.memory,
+        params_addr=args.params,
+        actor_id=args.id,
+        episodes=args.episodes,
+        seed=args.seed if args.seed is not None else args.id,
+        token=_token(args.token_file),
+        env_kwargs=_kwargs(args.env_kwargs),
+        episodes_jsonl=args.episodes_jsonl,
+        trace_dims=tuple(int(d) for d in args.trace_dims.split(",")) if args.trace_dims else (),
+        trace_last=args.trace_last,
+        wait_params_s=args.wait_params_s,
+    )
+    result = {
+        "actor": args.id,
+        "env": args.env,
+        "steps": summary.steps,
+        "episodes": summary.episodes,
+        "seconds": summary.seconds,
+        "steps_per_s": summary.steps / summary.seconds if summary.seconds > 0 else 0.0,
+        "acked_chunks": summary.acked_chunks,
+        "rejected_chunks": summary.rejected_chunks,
+        "final_version": summary.final_version,
+        "params_received": summary.params_received,
+    }
+    if args.trace_out and summary.trace:
+        with open(args.trace_out, "w", encoding="utf-8") as f:
+            json.dump(summary.trace, f)
+    print(json.dumps(result), flush=True)
+    return 1 if summary.rejected_chunks else 0
+
+
+def cmd_query(args) -> int:
+    from google.protobuf import json_format
+
+    from .client import MemoryClient
+
+    c = MemoryClient(args.memory, token=_token(args.token_file))
+    try:
+        if args.what == "stats":
+            out = [c.stats()]
+        elif args.what == "topk":
+            out = c.top_k(args.k)
+        elif args.what == "list":
+            out = c.list(option=args.option, min_reward=args.min_reward, recent=args.recent)
+        elif args.what == "trajectory":
+            if args.id is None:
+                raise SystemExit("trajectory needs --id")
+            out = [c.trajectory(args.id)]
+        else:  # nearest
+            if not args.obs:
+                raise SystemExit("nearest needs --obs x,y,...")
+            out = c.nearest([float(x) for x in args.obs.split(",")], args.k)
+    finally:
+        c.close()
+    for m in out:
+        print(json.dumps(json_format.MessageToDict(m, preserving_proto_field_name=True)))
+    return 0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_health(hec: str, addr: str, proc: subprocess.Popen, seconds: float = 60.0) -> None:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise SystemExit(f"{' '.join(proc.args[:2])} exited with {proc.returncode}")
+        r = subprocess.run([hec, "health", "--addr", f"http://{addr}", "--timeout", "1"], capture_output=True)
+        if r.returncode == 0:
+            return
+        time.sleep(0.2)
+    raise SystemExit(f"nothing serving on {addr} after {seconds:.0f}s")
+
+
+def cmd_train(args) -> int:
+    """Memory server, learner and ``--actors`` actor processes on loopback, until the actors
+    have run their episodes; the learner's nets end in ``--out``/checkpoint.json."""
+    from . import envs
+
+    hec = args.hec or shutil.which("hec")
+    if not hec:
+        raise SystemExit("no `hec` binary: pass --hec target/release/hec (cargo build --release)")
+    os.makedirs(args.out, exist_ok=True)
+    kwargs = _kwargs(args.env_kwargs)
+    env = envs.make(args.env, **kwargs)
+    try:
+        spec = envs.spec_toml(args.env, envs.shape_of(env), envs.max_steps_of(env, args.max_steps))
+    finally:
+        env.close()
+    user = ""
+    if args.config:
+        with open(args.config, encoding="utf-8") as f:
+            user = f.read()
+        if "env" in tomllib.loads(user):
+            raise SystemExit(f"{args.config} has an [env] section: hec-gym train writes it from the environment")
+    partial = os.path.join(args.out, "config.toml")
+    with open(partial, "w", encoding="utf-8") as f:
+        f.write(user + "\n" + spec)
+    resolved = os.path.join(args.out, "resolved.toml")
+    r = subprocess.run([hec, "config", "--algo", args.algo, "--config", partial], capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"hec config refused the configuration:\n{r.stderr}")
+    with open(resolved, "w", encoding="utf-8") as f:
+        f.write(r.stdout)
+    mem, par = f"127.0.0.1:{_free_port()}", f"127.0.0.1:{_free_port()}"
+    logs = {n: open(os.path.join(args.out, f"{n}.log"), "w") for n in ("memory", "learner")}
+    common = ["--algo", args.algo, "--config", resolved]
+    procs = []
+    try:
+        memory = subprocess.Popen([hec, "memory-server", "--listen", mem, *common], stderr=logs["memory"], stdout=logs["memory"])
+        procs.append(memory)
+        _wait_health(hec, mem, memory)
+        learner = subprocess.Popen(
+            [hec, "learner", "--memory", f"http://{mem}", "--listen", par, "--out", args.out, *common],
+            stderr=logs["learner"],
+            stdout=logs["learner"],
+        )
+        procs.append(learner)
+        _wait_health(hec, par, learner)
+        episodes = os.path.join(args.out, "episodes.jsonl")
+        actors = []
+        for i in range(args.actors):
+            cmd = [sys.executable, "-m", "hec_gym.cli", "actor", "--env", args.env, "--config", resolved,
+                   "--memory", mem, "--params", par, "--id", str(i + 1), "--episodes", str(args.episodes),
+                   "--episodes-jsonl", episodes]
+            if args.env_kwargs:
+                cmd += ["--env-kwargs", args.env_kwargs]
+            actors.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True))
+        procs.extend(actors)
+        failed = 0
+        for a in actors:
+            out, _ = a.communicate()
+            failed += a.returncode != 0
+            sys.stdout.write(out)
+        return 1 if failed else 0
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        for f in logs.values():
+            f.close()
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hec-gym", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("spec", help="print the [env] section hec memory-server and hec learner take")
+    s.add_argument("env", help="a Gymnasium id (CartPole-v1, hec/AntUMaze-v0, ...)")
+    s.add_argument("--env-kwargs", help="JSON object passed to gymnasium.make")
+    s.add_argument("--max-steps", type=int, help="step cap when the environment has none")
+    s.set_defaults(func=cmd_spec)
+
+    a = sub.add_parser("actor", help="run one actor process")
+    a.add_argument("--env", required=True)
+    a.add_argument("--config", required=True, help="the resolved configuration (`hec config` prints it)")
+    a.add_argument("--memory", default="127.0.0.1:50051")
+    a.add_argument("--params", default="127.0.0.1:50052")
+    a.add_argument("--id", type=int, default=1, help="actor id: the high bits of its trajectory ids")
+    a.add_argument("--episodes", type=int, default=100)
+    a.add_argument("--seed", type=int)
+    a.add_argument("--token-file", help="bearer token (or HEC_TOKEN_FILE)")
+    a.add_argument("--env-kwargs")
+    a.add_argument("--episodes-jsonl", help="append one JSON line per finished episode here")
+    a.add_argument("--trace-dims", help="observation indices to record with the option (e.g. 0,1)")
+    a.add_argument("--trace-last", type=int, default=0, help="record the final N episodes")
+    a.add_argument("--trace-out", help="where the trace goes (JSON)")
+    a.add_argument("--wait-params-s", type=float, default=0.0, help="wait this long for parameters first")
+    a.set_defaults(func=cmd_actor)
+
+    q = sub.add_parser("query", help="memory contents")
+    q.add_argument("what", choices=["stats", "topk", "list", "trajectory", "nearest"])
+    q.add_argument("--memory", default="127.0.0.1:50051")
+    q.add_argument("--token-file", help="a read or write token (or HEC_TOKEN_FILE)")
+    q.add_argument("--k", type=int, default=5)
+    q.add_argument("--id", type=int)
+    q.add_argument("--obs")
+    q.add_argument("--option", type=int)
+    q.add_argument("--min-reward", type=float)
+    q.add_argument("--recent", type=int)
+    q.set_defaults(func=cmd_query)
+
+    t = sub.add_parser("train", help="memory server, learner and actors on this machine")
+    t.add_argument("env")
+    t.add_argument("--algo", default="optionem")
+    t.add_argument("--config", help="TOML over the algorithm's defaults (no [env] section)")
+    t.add_argument("--actors", type=int, default=2)
+    t.add_argument("--episodes", type=int, default=100, help="episodes per actor")
+    t.add_argument("--hec", help="the hec binary (default: hec on PATH)")
+    t.add_argument("--out", default="runs/gym")
+    t.add_argument("--env-kwargs")
+    t.add_argument("--max-steps", type=int)
+    t.set_defaults(func=cmd_train)
+    return p
+
+
+def main(argv=None) -> int:
+    logging.basicConfig(level=os.environ.get("HEC_GYM_LOG", "WARNING"), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, RuntimeError) as e:
+        print(f"hec-gym: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

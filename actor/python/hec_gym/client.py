@@ -1,0 +1,301 @@
+"""gRPC clients of hec's services: :class:`MemoryClient` (queries and a pushing
+:class:`ChunkSender`) and :class:`ParamsSubscriber` (keeps the newest parameter snapshot).
+
+Addresses are ``host:port`` (an ``http://`` prefix is accepted). A bearer token (``--token-file``
+on the servers) is sent as ``authorization: Bearer <token>`` on every call.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import queue
+import threading
+import time
+
+import grpc
+import numpy as np
+
+from .proto import hec_pb2 as pb
+from .proto import hec_pb2_grpc as pb_grpc
+
+log = logging.getLogger("hec_gym")
+
+MAX_MESSAGE = 64 * 1024 * 1024
+#: Codes that mean the chunk itself is bad: it is dropped (and counted), never resent.
+REJECTED = (grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.FAILED_PRECONDITION, grpc.StatusCode.OUT_OF_RANGE)
+#: Codes after which retrying cannot help.
+FATAL = (grpc.StatusCode.UNAUTHENTICATED, grpc.StatusCode.PERMISSION_DENIED, grpc.StatusCode.UNIMPLEMENTED)
+
+
+def target(addr: str) -> str:
+    for prefix in ("http://", "grpc://"):
+        if addr.startswith(prefix):
+            return addr[len(prefix) :]
+    if addr.startswith("https://"):
+        raise ValueError("TLS addresses need --tls-ca; this client speaks plaintext gRPC only")
+    return addr
+
+
+def channel(addr: str) -> grpc.Channel:
+    return grpc.insecure_channel(
+        target(addr),
+        options=[
+            ("grpc.max_send_message_length", MAX_MESSAGE),
+            ("grpc.max_receive_message_length", MAX_MESSAGE),
+            ("grpc.keepalive_time_ms", 20_000),
+        ],
+    )
+
+
+def _metadata(token: str | None):
+    return (("authorization", f"Bearer {token}"),) if token else ()
+
+
+def f32(a) -> bytes:
+    return np.ascontiguousarray(a, dtype="<f4").tobytes()
+
+
+def params_of(msg) -> tuple:
+    """(version, {name: float32 vector}) of a ``hec.v1.ParamSet``."""
+    nets = {}
+    for n in msg.nets:
+        if len(n.params) % 4:
+            raise ValueError(f"net `{n.name}`: {len(n.params)} bytes is not a whole number of f32")
+        nets[n.name] = np.frombuffer(n.params, dtype="<f4").astype(np.float32)
+    return int(msg.version), nets
+
+
+class MemoryClient:
+    """Queries of ``hec.v1.Memory`` (what ``hec query`` does, from Python)."""
+
+    def __init__(self, addr: str, token: str | None = None, timeout: float = 10.0):
+        self.addr = addr
+        self.channel = channel(addr)
+        self.stub = pb_grpc.MemoryStub(self.channel)
+        self.metadata = _metadata(token)
+        self.timeout = timeout
+
+    def close(self) -> None:
+        self.channel.close()
+
+    def _call(self, method, request):
+        return method(request, timeout=self.timeout, metadata=self.metadata)
+
+    def stats(self):
+        return self._call(self.stub.Stats, pb.StatsRequest())
+
+    def trajectory(self, trajectory_id: int):
+        return self._call(self.stub.GetTrajectory, pb.GetTrajectoryRequest(id=trajectory_id))
+
+    def top_k(self, k: int = 10):
+        return list(self._call(self.stub.TopK, pb.TopKRequest(k=k)).trajectories)
+
+    def list(self, option=None, min_reward=None, max_reward=None, recent=None, page_size=100):
+        """Every matching trajectory summary, following the pages."""
+        out, token = [], ""
+        while True:
+            req = pb.ListTrajectoriesRequest(page_size=page_size, page_token=token)
+            if option is not None:
+                req.option = option
+            if min_reward is not None:
+                req.min_reward = min_reward
+            if max_reward is not None:
+                req.max_reward = max_reward
+            if recent is not None:
+                req.recent = recent
+            reply = self._call(self.stub.ListTrajectories, req)
+            out.extend(reply.trajectories)
+            token = reply.next_page_token
+            if not token:
+                return out
+
+    def nearest(self, obs, k: int = 5):
+        return list(self._call(self.stub.Nearest, pb.NearestRequest(obs=[float(x) for x in obs], k=k)).transitions)
+
+    def insert(self, chunk):
+        return self._call(self.stub.Insert, chunk)
+
+
+class ChunkSender:
+    """Pushes chunks over one ``Push`` stream from a background thread, in order, at most
+    ``window`` unacknowledged; on a lost connection it reconnects (with backoff) and resends every
+    unacknowledged chunk; a chunk the memory refuses (INVALID_ARGUMENT, FAILED_PRECONDITION,
+    OUT_OF_RANGE) is dropped, counted and logged, and the rest are resent."""
+
+    def __init__(self, addr: str, token: str | None = None, window: int = 2, buffer: int = 256):
+        self.addr = addr
+        #: Chunks pushed but not yet acknowledged at most (queued and in flight): with the
+        #: memory's rate limiter holding acknowledgements, this keeps the actor acting on fresh
+        #: parameters instead of running ahead of the learner.
+        self.window = max(1, window)
+        self.metadata = _metadata(token)
+        self.pending: queue.Queue = queue.Queue(maxsize=buffer)
+        self.inflight: collections.deque = collections.deque()
+        self.lock = threading.Lock()
+        self.acked = 0
+        self.rejected = 0
+        self.reconnects = 0
+        self.memory_size = 0
+        self.fatal: str | None = None
+        self.generation = 0
+        self._closing = False
+        self._idle = threading.Condition(self.lock)
+        self.thread = threading.Thread(target=self._run, name="hec-push", daemon=True)
+        self.thread.start()
+
+    def push(self, chunk) -> None:
+        """Queues a chunk; blocks while the buffer is full (backpressure)."""
+        with self.lock:
+            while len(self.inflight) + self.pending.qsize() >= self.window and not self.fatal:
+                self._idle.wait(0.1)
+            if self.fatal:
+                raise RuntimeError(f"pushing to {self.addr} failed: {self.fatal}")
+        self.pending.put(chunk)
+        with self.lock:
+            self._idle.notify_all()
+
+    def close(self, timeout: float = 30.0) -> bool:
+        """Waits until every queued chunk is acknowledged (True) or ``timeout`` passes."""
+        deadline = time.monotonic() + timeout
+        with self.lock:
+            while (self.inflight or not self.pending.empty()) and not self.fatal:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self._idle.wait(min(left, 0.1))
+            done = not self.inflight and self.pending.empty()
+            self._closing = True
+            self._idle.notify_all()
+        self.thread.join(timeout=5)
+        return done
+
+    def _requests(self, generation: int, resend):
+        yield from resend
+        while True:
+            with self.lock:
+                # Taking a chunk and checking that this stream is still the current one are
+                # one step, so a stream that has ended never takes a chunk the next one needs.
+                if self.generation != generation or self._closing:
+                    return
+                try:
+                    chunk = self.pending.get_nowait()
+                except queue.Empty:
+                    self._idle.wait(0.05)
+                    continue
+                self.inflight.append(chunk)
+            yield chunk
+
+    def _run(self) -> None:
+        backoff = 0.05
+        while True:
+            with self.lock:
+                if self._closing:
+                    return
+                self.generation += 1
+                generation = self.generation
+                resend = list(self.inflight)
+            ch = channel(self.addr)
+            stub = pb_grpc.MemoryStub(ch)
+            try:
+                for ack in stub.Push(self._requests(generation, resend), metadata=self.metadata):
+                    backoff = 0.05
+                    with self.lock:
+                        if self.inflight:
+                            self.inflight.popleft()
+                        self.acked += 1
+                        self.memory_size = ack.size
+                        self._idle.notify_all()
+                with self.lock:
+                    if self._closing:
+                        return
+            except grpc.RpcError as e:
+                code = e.code()
+                with self.lock:
+                    if code in REJECTED and self.inflight:
+                        bad = self.inflight.popleft()
+                        self.rejected += 1
+                        log.error("memory refused chunk (trajectory %d, first step %d): %s %s",
+                                  bad.trajectory, bad.first_step, code.name, e.details())
+                        self._idle.notify_all()
+                        continue
+                    if code in FATAL:
+                        self.fatal = f"{code.name}: {e.details()}"
+                        log.error("pushing stopped: %s", self.fatal)
+                        self._idle.notify_all()
+                        return
+                self.reconnects += 1
+                log.warning("push stream to %s lost (%s); resending in %.2fs", self.addr, code.name, backoff)
+                time.sleep(backoff)
+                backoff = min(backoff * 2, 2.0)
+            finally:
+                ch.close()
+
+
+class ParamsSubscriber:
+    """Subscribes to ``hec.v1.Params`` in a background thread and keeps the newest snapshot;
+    reconnects with backoff, asking only for versions newer than the one it has."""
+
+    def __init__(self, addr: str, token: str | None = None):
+        self.addr = addr
+        self.metadata = _metadata(token)
+        self.lock = threading.Lock()
+        self.latest = None  # (version, nets)
+        self.received = 0
+        self.errors = 0
+        self.fatal: str | None = None
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="hec-params", daemon=True)
+        self.thread.start()
+
+    def poll(self, after_version: int):
+        """The newest snapshot if newer than ``after_version`` (never waits)."""
+        with self.lock:
+            if self.latest is not None and self.latest[0] > after_version:
+                return self.latest
+        return None
+
+    def wait(self, timeout: float) -> bool:
+        """Waits up to ``timeout`` seconds for a first snapshot."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.poll(-1) is not None:
+                return True
+            time.sleep(0.05)
+        return False
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _run(self) -> None:
+        backoff = 0.05
+        while not self._stop.is_set():
+            ch = channel(self.addr)
+            stub = pb_grpc.ParamsStub(ch)
+            with self.lock:
+                after = self.latest[0] if self.latest else 0
+            try:
+                for msg in stub.Subscribe(pb.SubscribeRequest(after_version=after), metadata=self.metadata):
+                    if not msg.nets:
+                        continue
+                    snap = params_of(msg)
+                    with self.lock:
+                        if self.latest is None or snap[0] > self.latest[0]:
+                            self.latest = snap
+                        self.received += 1
+                    backoff = 0.05
+                    if self._stop.is_set():
+                        return
+            except grpc.RpcError as e:
+                if e.code() in FATAL:
+                    self.fatal = f"{e.code().name}: {e.details()}"
+                    log.error("parameter subscription stopped: %s", self.fatal)
+                    return
+                self.errors += 1
+            except ValueError as e:
+                self.errors += 1
+                log.error("bad parameter snapshot: %s", e)
+            finally:
+                ch.close()
+            self._stop.wait(backoff)
+            backoff = min(backoff * 2, 2.0)

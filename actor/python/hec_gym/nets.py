@@ -1,0 +1,98 @@
+"""The learner's MLPs in numpy, read from the flat parameter vectors hec broadcasts.
+
+Layout (core/src/nn/spec.rs): layer by layer from the input, ``W`` (fan_out x fan_in,
+column-major: the weights of one input feature are contiguous), ``b``, then LayerNorm ``gamma``
+and ``beta`` for hidden layers when enabled. Hidden layers are Linear -> [LayerNorm] -> ReLU, the
+last layer is Linear. LayerNorm uses the population variance and eps = 1e-5.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+LN_EPS = np.float32(1e-5)
+
+
+@dataclass(frozen=True)
+class MlpSpec:
+    """The architecture of one net."""
+
+    input: int
+    hidden: tuple
+    output: int
+    layer_norm: bool
+
+    @staticmethod
+    def multi_head(input: int, hidden, heads: int, head_dim: int, layer_norm: bool) -> "MlpSpec":
+        """One head of ``head_dim`` outputs per option, head-major."""
+        return MlpSpec(int(input), tuple(int(h) for h in hidden), int(heads * head_dim), bool(layer_norm))
+
+    def widths(self) -> list:
+        return [self.input, *self.hidden, self.output]
+
+    def num_params(self) -> int:
+        w = self.widths()
+        n = 0
+        for layer in range(len(w) - 1):
+            fan_in, fan_out = w[layer], w[layer + 1]
+            n += fan_out * fan_in + fan_out
+            if self.layer_norm and layer < len(w) - 2:
+                n += 2 * fan_out
+        return n
+
+
+class Mlp:
+    """A net with its parameters, evaluated in float32."""
+
+    def __init__(self, spec: MlpSpec, params):
+        params = np.asarray(params, dtype=np.float32)
+        if params.ndim != 1:
+            raise ValueError(f"parameters must be a flat vector, got shape {params.shape}")
+        if any(w <= 0 for w in spec.widths()):
+            raise ValueError(f"every layer needs a positive width, got {spec.widths()}")
+        expected = spec.num_params()
+        if params.size != expected:
+            raise ValueError(
+                f"net {spec.widths()} (layer_norm={spec.layer_norm}) has {expected} parameters, got {params.size}"
+            )
+        if not np.all(np.isfinite(params)):
+            raise ValueError("parameters hold NaN or infinity")
+        self.spec = spec
+        self.layers = []
+        w = spec.widths()
+        off = 0
+        last = len(w) - 2
+        for layer in range(len(w) - 1):
+            fan_in, fan_out = w[layer], w[layer + 1]
+            # Column-major fan_out x fan_in is row-major fan_in x fan_out: W^T, ready for x @ W^T.
+            wt = params[off : off + fan_in * fan_out].reshape(fan_in, fan_out)
+            off += fan_in * fan_out
+            b = params[off : off + fan_out]
+            off += fan_out
+            ln = None
+            if spec.layer_norm and layer < last:
+                ln = (params[off : off + fan_out], params[off + fan_out : off + 2 * fan_out])
+                off += 2 * fan_out
+            self.layers.append((wt, b, ln, layer < last))
+
+    def forward(self, x) -> np.ndarray:
+        """Outputs for one input vector (shape (input,)) or a batch (shape (n, input))."""
+        x = np.asarray(x, dtype=np.float32)
+        single = x.ndim == 1
+        if single:
+            x = x[None, :]
+        if x.shape[1] != self.spec.input:
+            raise ValueError(f"input has {x.shape[1]} features, the net takes {self.spec.input}")
+        for wt, b, ln, hidden in self.layers:
+            z = x @ wt + b
+            if hidden:
+                if ln is not None:
+                    gamma, beta = ln
+                    mean = z.mean(axis=1, keepdims=True)
+                    var = ((z - mean) ** 2).mean(axis=1, keepdims=True)
+                    z = gamma * ((z - mean) / np.sqrt(var + LN_EPS)) + beta
+                z = np.maximum(z, 0.0)
+            x = z.astype(np.float32, copy=False)
+        return x[0] if single else x

@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# The Python side of the tests: a virtual environment at .venv with the hec_gym package
+# (actor/python) and its test tools (numpy, grpcio, protobuf, gymnasium, grpcio-tools, pytest),
+# all from PyPI. Pass --mujoco to add MuJoCo and gymnasium-robotics (the Ant experiments).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+extras="dev"
+if [[ "${1:-}" == "--mujoco" ]]; then extras="dev,mujoco"; fi
+if [[ ! -x .venv/bin/python ]]; then
+  python3 -m venv .venv
+fi
+.venv/bin/python -m pip install --quiet --disable-pip-version-check -e "actor/python[$extras]"
+.venv/bin/python -c 'import hec_gym.actor, gymnasium, grpc, numpy; print("python env ready:", __import__("sys").version.split()[0])'

@@ -1,0 +1,499 @@
+//! The Python actor package (actor/python, `hec_gym`) against the Rust code: the same actions
+//! for the same parameters and inputs, its generated gRPC code matching proto/hec.proto, and a
+//! Gymnasium environment trained by the Rust memory server and learner through it.
+//!
+//! The Python interpreter is `$HEC_PYTHON`, else `.venv/bin/python` in the repository
+//! (`scripts/python-env.sh` makes it: numpy, grpcio, gymnasium, hec_gym).
+
+mod common;
+
+use common::{free_port, spawn_logged};
+use hec_core::agent::continuous::ContinuousPolicy;
+use hec_core::agent::{self, DiscretePolicy, Policy};
+use hec_core::config::{AlgoName, Config};
+use hec_core::env::ActionSpace;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde_json::{json, Value};
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The interpreter with hec_gym installed; a clear failure when there is none.
+fn python() -> PathBuf {
+    let p = std::env::var_os("HEC_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo().join(".venv/bin/python"));
+    let ok = Command::new(&p)
+        .args(["-c", "import hec_gym.actor, gymnasium, grpc, numpy"])
+        .stderr(Stdio::inherit())
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ok,
+        "no Python with hec_gym at {} (run scripts/python-env.sh, or set HEC_PYTHON)",
+        p.display()
+    );
+    p
+}
+
+fn tempdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("hec-py-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The `[env]` TOML of an external environment with this action space.
+fn gym_toml(obs_dim: usize, actions: &ActionSpace, extra: &str) -> String {
+    let space = match actions {
+        ActionSpace::Discrete(n) => format!("actions = {n}"),
+        ActionSpace::Continuous { low, high } => format!("low = {low:?}\nhigh = {high:?}"),
+    };
+    format!("{extra}\n[env]\nname = \"gym:Parity-v0\"\n[env.gym]\nobs_dim = {obs_dim}\n{space}\nmax_steps = 100\n")
+}
+
+struct Case {
+    name: &'static str,
+    algo: AlgoName,
+    obs_dim: usize,
+    actions: ActionSpace,
+    extra: &'static str,
+}
+
+/// What the Rust policy computes, in the shape hec_gym.parity prints.
+fn rust_side(case: &Case, cfg: &Config, params: &agent::ParamSet, obs: &[Vec<f32>]) -> Value {
+    let k = cfg.num_options();
+    let mut option_values = vec![];
+    let mut greedy = vec![];
+    let mut per_option = vec![];
+    let mut termination = vec![];
+    match &case.actions {
+        ActionSpace::Discrete(n) => {
+            let mut p = DiscretePolicy::new(cfg, case.obs_dim, *n, None);
+            p.load(params).unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(0);
+            for o in obs {
+                option_values.push(json!(p.option_values(o)));
+                greedy.push(json!(p.choose_option(o, &mut rng)));
+                per_option.push(json!((0..k as u32)
+                    .map(|w| p.action_probs(o, w))
+                    .collect::<Vec<_>>()));
+                termination.push(json!(p.termination_prob(o, 0).map(|_| (0..k as u32)
+                    .map(|w| p.termination_prob(o, w).unwrap())
+                    .collect::<Vec<_>>())));
+            }
+        }
+        space @ ActionSpace::Continuous { .. } => {
+            let mut p = ContinuousPolicy::new(cfg, case.obs_dim, space).unwrap();
+            p.load(params).unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(0);
+            for o in obs {
+                option_values.push(json!(p.option_values(o)));
+                greedy.push(json!(p.choose_option(o, &mut rng)));
+                per_option.push(json!((0..k as u32)
+                    .map(|w| {
+                        let mut a = vec![0.0; space.dim()];
+                        p.greedy(o, w, &mut a);
+                        a
+                    })
+                    .collect::<Vec<_>>()));
+                termination.push(json!(p.termination_prob(o, 0).map(|_| (0..k as u32)
+                    .map(|w| p.termination_prob(o, w).unwrap())
+                    .collect::<Vec<_>>())));
+            }
+        }
+    }
+    json!({"option_values": option_values, "greedy_option": greedy, "per_option": per_option, "termination": termination})
+}
+
+fn close(a: &Value, b: &Value, tol: f64, path: &str, greedy_gap_ok: &mut dyn FnMut(&str) -> bool) {
+    match (a, b) {
+        (Value::Array(x), Value::Array(y)) => {
+            assert_eq!(x.len(), y.len(), "{path}: lengths differ");
+            for (i, (p, q)) in x.iter().zip(y).enumerate() {
+                close(p, q, tol, &format!("{path}[{i}]"), greedy_gap_ok);
+            }
+        }
+        (Value::Number(x), Value::Number(y)) => {
+            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+            let ok = (x - y).abs() <= tol * (1.0 + x.abs().max(y.abs()));
+            assert!(ok || greedy_gap_ok(path), "{path}: Rust {x} vs Python {y}");
+        }
+        (Value::Null, Value::Null) => {}
+        _ => panic!("{path}: Rust {a} vs Python {b}"),
+    }
+}
+
+#[test]
+fn rust_and_python_act_alike_for_the_same_parameters_and_inputs() {
+    let py = python();
+    let box8 = ActionSpace::Continuous {
+        low: vec![-1.0, -2.0, 0.0, -0.5, -1.0, -3.0, 1.0, -1.0],
+        high: vec![1.0, 2.0, 5.0, 0.5, 1.0, -1.0, 2.0, 1.0],
+    };
+    let cases = [
+        Case {
+            name: "optionem-discrete",
+            algo: AlgoName::Optionem,
+            obs_dim: 4,
+            actions: ActionSpace::Discrete(3),
+            extra: "[algo]\nhidden = [16, 8]\ntemperature = 0.7\noption_epsilon = 0.0",
+        },
+        Case {
+            name: "optionem-discrete-ln",
+            algo: AlgoName::Optionem,
+            obs_dim: 6,
+            actions: ActionSpace::Discrete(2),
+            extra: "[algo]\nhidden = [12]\nlayer_norm = true\noption_epsilon = 0.0\noptions = 8",
+        },
+        Case {
+            name: "oc-discrete",
+            algo: AlgoName::Oc,
+            obs_dim: 5,
+            actions: ActionSpace::Discrete(4),
+            extra: "[algo]\nhidden = [10, 10]\noption_epsilon = 0.0\noptions = 2",
+        },
+        Case {
+            name: "ac-discrete",
+            algo: AlgoName::Ac,
+            obs_dim: 4,
+            actions: ActionSpace::Discrete(2),
+            extra: "[algo]\nhidden = [8]",
+        },
+        Case {
+            name: "optionem-ant",
+            algo: AlgoName::Optionem,
+            obs_dim: 31,
+            actions: box8.clone(),
+            extra: "[algo]\nhidden = [32, 16]\noption_epsilon = 0.0",
+        },
+        Case {
+            name: "oc-continuous",
+            algo: AlgoName::Oc,
+            obs_dim: 7,
+            actions: ActionSpace::Continuous {
+                low: vec![-1.0, -0.25],
+                high: vec![1.0, 0.25],
+            },
+            extra: "[algo]\nhidden = [16]\noption_epsilon = 0.0\noptions = 2",
+        },
+        Case {
+            name: "td3",
+            algo: AlgoName::Td3,
+            obs_dim: 31,
+            actions: box8.clone(),
+            extra: "[algo]\nhidden = [24, 24]",
+        },
+        Case {
+            name: "gem",
+            algo: AlgoName::Gem,
+            obs_dim: 31,
+            actions: box8,
+            extra: "[algo]\nhidden = [24, 24]",
+        },
+    ];
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut fixture = vec![];
+    let mut expected = vec![];
+    for case in &cases {
+        let text = gym_toml(case.obs_dim, &case.actions, case.extra);
+        let cfg = Config::load_for(Some(case.algo), None, Some(&text)).unwrap();
+        let spec = hec_core::env::spec(&cfg.env).unwrap();
+        let learner = agent::build_learner(&cfg, &spec, 3).unwrap();
+        let mut params = learner.acting_params();
+        params.version = 41;
+        // Away from the initialisation, so LayerNorm's γ and β and every bias matter.
+        for net in &mut params.nets {
+            for p in &mut net.params {
+                *p += 0.3 * (rng.gen::<f32>() - 0.5);
+            }
+        }
+        let obs: Vec<Vec<f32>> = (0..25)
+            .map(|_| {
+                (0..case.obs_dim)
+                    .map(|_| 4.0 * (rng.gen::<f32>() - 0.5))
+                    .collect()
+            })
+            .collect();
+        expected.push(rust_side(case, &cfg, &params, &obs));
+        let nets: serde_json::Map<String, Value> = params
+            .nets
+            .iter()
+            .map(|n| (n.name.clone(), json!(n.params)))
+            .collect();
+        let shape = match &case.actions {
+            ActionSpace::Discrete(n) => json!({"obs_dim": case.obs_dim, "actions": n}),
+            ActionSpace::Continuous { low, high } => {
+                json!({"obs_dim": case.obs_dim, "low": low, "high": high})
+            }
+        };
+        fixture.push(json!({
+            "name": case.name,
+            "config_toml": toml::to_string(&cfg).unwrap(),
+            "shape": shape,
+            "version": params.version,
+            "params": nets,
+            "obs": obs,
+        }));
+    }
+    let dir = tempdir("parity");
+    let path = dir.join("fixture.json");
+    std::fs::write(
+        &path,
+        serde_json::to_vec(&json!({"cases": fixture})).unwrap(),
+    )
+    .unwrap();
+    let out = Command::new(&py)
+        .args(["-m", "hec_gym.parity", path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "hec_gym.parity failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let got = got["cases"].as_array().unwrap();
+    assert_eq!(got.len(), cases.len());
+    for ((case, want), have) in cases.iter().zip(&expected).zip(got) {
+        assert_eq!(have["name"], case.name);
+        for key in ["option_values", "per_option", "termination"] {
+            close(
+                &want[key],
+                &have[key],
+                1e-4,
+                &format!("{}.{key}", case.name),
+                &mut |_| false,
+            );
+        }
+        // The greedy option may differ only where two option values tie to float tolerance.
+        let values = &want["option_values"];
+        for (i, (w, h)) in want["greedy_option"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(have["greedy_option"].as_array().unwrap())
+            .enumerate()
+        {
+            if w != h {
+                let v = &values[i];
+                let a = v[w.as_u64().unwrap() as usize].as_f64().unwrap();
+                let b = v[h.as_u64().unwrap() as usize].as_f64().unwrap();
+                assert!(
+                    (a - b).abs() < 1e-4,
+                    "{}: observation {i}: Rust picks option {w}, Python {h}",
+                    case.name
+                );
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn checked_in_grpc_code_matches_the_proto() {
+    let py = python();
+    let has_tools = Command::new(&py)
+        .args(["-c", "import grpc_tools"])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        has_tools,
+        "grpcio-tools is missing (pip install actor/python[dev])"
+    );
+    let out = Command::new(&py)
+        .args(["-m", "hec_gym._generate", "--check", "--proto"])
+        .arg(repo().join("proto/hec.proto"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Memory server and learner (Rust) and a Python actor on CartPole: trajectories arrive,
+/// parameters reach the actor, the memory holds every step the actor took.
+#[test]
+fn a_python_actor_trains_cartpole_with_the_rust_memory_and_learner() {
+    let py = python();
+    let dir = tempdir("cartpole");
+    let spec = Command::new(&py)
+        .args(["-m", "hec_gym.cli", "spec", "CartPole-v1"])
+        .output()
+        .unwrap();
+    assert!(
+        spec.status.success(),
+        "{}",
+        String::from_utf8_lossy(&spec.stderr)
+    );
+    let spec = String::from_utf8(spec.stdout).unwrap();
+    assert!(
+        spec.contains("obs_dim = 4") && spec.contains("actions = 2"),
+        "{spec}"
+    );
+    let partial = dir.join("partial.toml");
+    std::fs::write(
+        &partial,
+        format!("[train]\nlearning_starts = 300\n\n{spec}"),
+    )
+    .unwrap();
+    let resolved = Command::new(env!("CARGO_BIN_EXE_hec"))
+        .args([
+            "config",
+            "--algo",
+            "optionem",
+            "--config",
+            partial.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        resolved.status.success(),
+        "{}",
+        String::from_utf8_lossy(&resolved.stderr)
+    );
+    let config = dir.join("resolved.toml");
+    std::fs::write(&config, &resolved.stdout).unwrap();
+    let config = config.to_str().unwrap();
+
+    let (mp, lp) = (free_port(), free_port());
+    let mem = format!("127.0.0.1:{mp}");
+    let par = format!("127.0.0.1:{lp}");
+    let _memory = spawn_logged(
+        &["memory-server", "--listen", &mem, "--config", config],
+        Some(&dir.join("memory.log")),
+    );
+    let _learner = spawn_logged(
+        &[
+            "learner",
+            "--memory",
+            &format!("http://{mem}"),
+            "--listen",
+            &par,
+            "--config",
+            config,
+        ],
+        Some(&dir.join("learner.log")),
+    );
+    for addr in [&mem, &par] {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while !Command::new(env!("CARGO_BIN_EXE_hec"))
+            .args([
+                "health",
+                "--addr",
+                &format!("http://{addr}"),
+                "--timeout",
+                "1",
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .unwrap()
+            .success()
+        {
+            assert!(Instant::now() < deadline, "nothing serving on {addr}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+    let episodes = dir.join("episodes.jsonl");
+    let out = Command::new(&py)
+        .args([
+            "-m",
+            "hec_gym.cli",
+            "actor",
+            "--env",
+            "CartPole-v1",
+            "--config",
+            config,
+            "--memory",
+            &mem,
+            "--params",
+            &par,
+            "--id",
+            "7",
+            "--episodes",
+            "60",
+            "--episodes-jsonl",
+            episodes.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "actor failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: Value = serde_json::from_slice(out.stdout.trim_ascii()).unwrap();
+    let steps = summary["steps"].as_u64().unwrap();
+    assert_eq!(summary["episodes"], 60);
+    assert_eq!(summary["rejected_chunks"], 0);
+    assert!(summary["acked_chunks"].as_u64().unwrap() > 0);
+    assert!(
+        summary["params_received"].as_u64().unwrap() > 0,
+        "{summary}"
+    );
+    assert!(
+        summary["final_version"].as_u64().unwrap() > 0,
+        "parameters reached the actor: {summary}"
+    );
+
+    // Every step the actor took is in the memory, in trajectories of actor 7.
+    let stats = Command::new(&py)
+        .args(["-m", "hec_gym.cli", "query", "stats", "--memory", &mem])
+        .output()
+        .unwrap();
+    assert!(
+        stats.status.success(),
+        "{}",
+        String::from_utf8_lossy(&stats.stderr)
+    );
+    let stats: Value = serde_json::from_slice(stats.stdout.trim_ascii()).unwrap();
+    let size: u64 = stats["size"]
+        .as_str()
+        .map(|s| s.parse().unwrap())
+        .or(stats["size"].as_u64())
+        .unwrap();
+    assert_eq!(size, steps, "memory holds every step: {stats}");
+    let top = Command::new(&py)
+        .args([
+            "-m",
+            "hec_gym.cli",
+            "query",
+            "topk",
+            "--k",
+            "3",
+            "--memory",
+            &mem,
+        ])
+        .output()
+        .unwrap();
+    let top = String::from_utf8(top.stdout).unwrap();
+    let first: Value = serde_json::from_str(top.lines().next().expect("a top trajectory")).unwrap();
+    let id: u64 = first["id"].as_str().map(|s| s.parse().unwrap()).unwrap();
+    assert_eq!(id >> 40, 7, "trajectory ids carry the actor id");
+    // Episodes acted on by later parameter versions, reported per episode.
+    let lines = std::fs::read_to_string(&episodes).unwrap();
+    let versions: Vec<u64> = lines
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<Value>(l).unwrap()["version"]
+                .as_u64()
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(versions.len(), 60);
+    assert!(
+        versions.windows(2).all(|w| w[0] <= w[1]),
+        "versions never go back"
+    );
+    assert!(versions.last().unwrap() > &0);
+    let _ = std::fs::remove_dir_all(&dir);
+}
