@@ -8,6 +8,7 @@ use crate::embedded::RunResult;
 use crate::experiment::{entropy, mean_sd, merge_json, run_parallel, smooth};
 use crate::plot::{self, Curve};
 use anyhow::{bail, Context, Result};
+use hec_actor::EpisodeReport;
 use hec_core::config::{AlgoName, Config};
 use hec_core::env::point_maze::MazeMap;
 use hec_core::env::{self, MazeLayout};
@@ -94,35 +95,28 @@ pub struct MazeSummary {
     pub seconds_per_run: f64,
 }
 
-fn summarise(variant: Variant, runs: &[&RunResult]) -> MazeSummary {
-    let episodes = runs.iter().map(|r| r.episodes.len()).min().unwrap_or(0);
+/// A variant's summary from its runs' episode reports and wall-clock seconds.
+pub(crate) fn summarise(variant: Variant, runs: &[(&[EpisodeReport], f64)]) -> MazeSummary {
+    let episodes = runs.iter().map(|r| r.0.len()).min().unwrap_or(0);
     let last = (episodes / 5).max(10).min(episodes);
     let from = episodes - last;
     let returns: Vec<f64> = runs
         .iter()
-        .map(|&r| {
-            r.episodes[from..episodes]
-                .iter()
-                .map(|e| e.ret as f64)
-                .sum::<f64>()
-                / last.max(1) as f64
+        .map(|&(r, _)| {
+            r[from..episodes].iter().map(|e| e.ret as f64).sum::<f64>() / last.max(1) as f64
         })
         .collect();
     let success: Vec<f64> = runs
         .iter()
-        .map(|&r| {
-            r.episodes[from..episodes]
-                .iter()
-                .filter(|e| e.solved)
-                .count() as f64
-                / last.max(1) as f64
+        .map(|&(r, _)| {
+            r[from..episodes].iter().filter(|e| e.solved).count() as f64 / last.max(1) as f64
         })
         .collect();
     let (return_mean, return_sd) = mean_sd(&returns);
     let (success_mean, success_sd) = mean_sd(&success);
     let mut usage = vec![0u64; variant.options.max(1)];
-    for &r in runs {
-        for e in &r.episodes[from..episodes] {
+    for &(r, _) in runs {
+        for e in &r[from..episodes] {
             for (u, c) in usage.iter_mut().zip(&e.option_steps) {
                 *u += c;
             }
@@ -136,7 +130,7 @@ fn summarise(variant: Variant, runs: &[&RunResult]) -> MazeSummary {
         success_sd,
         final_episodes: last,
         option_entropy: entropy(&usage),
-        seconds_per_run: runs.iter().map(|r| r.seconds).sum::<f64>() / runs.len().max(1) as f64,
+        seconds_per_run: runs.iter().map(|r| r.1).sum::<f64>() / runs.len().max(1) as f64,
     }
 }
 
@@ -179,6 +173,24 @@ fn csv_returns(dir: &std::path::Path) -> Result<Vec<f64>> {
 
 /// The learning-curve plot of the return, mean ± sd over runs smoothed over 10 episodes.
 fn plot_returns(spec: &MazeSpec, labels: &[String], per_variant: &[Vec<Vec<f64>>]) -> Result<()> {
+    return_curves(
+        &spec.out_dir.join(format!("{}-returns.png", spec.env)),
+        &spec.env,
+        spec.runs,
+        labels,
+        per_variant,
+    )
+}
+
+/// Return curves of `per_variant[variant][run][episode]` into `path`: mean ± sd over runs,
+/// smoothed over 10 episodes, over the episodes every run has.
+pub(crate) fn return_curves(
+    path: &std::path::Path,
+    env: &str,
+    runs: usize,
+    labels: &[String],
+    per_variant: &[Vec<Vec<f64>>],
+) -> Result<()> {
     let smoothed: Vec<(Vec<f64>, Vec<f64>)> = per_variant
         .iter()
         .map(|runs| {
@@ -203,11 +215,8 @@ fn plot_returns(spec: &MazeSpec, labels: &[String], per_variant: &[Vec<Vec<f64>>
         })
         .collect();
     plot::learning_curves(
-        &spec.out_dir.join(format!("{}-returns.png", spec.env)),
-        &format!(
-            "{}: return per episode (mean ± sd over {} runs, smoothed over 10)",
-            spec.env, spec.runs
-        ),
+        path,
+        &format!("{env}: return per episode (mean ± sd over {runs} runs, smoothed over 10)"),
         "return",
         &curves,
     )
@@ -265,7 +274,9 @@ pub fn run(spec: &MazeSpec) -> Result<Vec<MazeSummary>> {
                 .filter(|((w, _), _)| *w == v)
                 .map(|(_, r)| r)
                 .collect();
-            (summarise(v, &runs), runs)
+            let reports: Vec<(&[EpisodeReport], f64)> =
+                runs.iter().map(|r| (&r.episodes[..], r.seconds)).collect();
+            (summarise(v, &reports), runs)
         })
         .collect();
 

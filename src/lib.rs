@@ -8,6 +8,7 @@
 //!   talking over in-process channels through the same interfaces the distributed mode uses.
 //! - [`experiment`]: many seeded runs of several algorithms (the paper's Four Rooms figure),
 //!   statistics, CSVs, plots and the results JSON.
+//! - [`experiment_ant`]: `hec experiment ant-maze`, the MuJoCo Ant tasks through Python actors.
 //! - [`metrics`]: the Prometheus text endpoint every process can serve.
 //! - [`plot`]: PNG plots (learning curves with a ±sd band, option maps on the grid).
 //! - [`distributed`]: `hec learner` and `hec actor`, the other two processes.
@@ -24,6 +25,7 @@ pub mod bench_transport;
 pub mod distributed;
 pub mod embedded;
 pub mod experiment;
+pub mod experiment_ant;
 pub mod experiment_maze;
 pub mod metrics;
 pub mod plot;

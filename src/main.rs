@@ -280,7 +280,7 @@ enum QueryCommand {
 
 #[derive(clap::Args, Debug)]
 struct ExperimentArgs {
-    /// Which experiment: four-rooms, point-umaze or point-wall.
+    /// Which experiment: four-rooms, point-umaze, point-wall or ant-maze.
     name: String,
     /// Algorithms, comma separated (default: optionem,oc,ac on four-rooms; optionem,oc,gem,td3
     /// on the mazes).
@@ -317,6 +317,22 @@ struct ExperimentArgs {
     /// Parallel runs (default: the number of cores).
     #[arg(long)]
     jobs: Option<usize>,
+    /// ant-maze: the Ant tasks, comma separated.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "ant-umaze,ant-smaze,ant-wall"
+    )]
+    ant_envs: Vec<String>,
+    /// ant-maze: the step cap of an episode.
+    #[arg(long, default_value_t = 1000)]
+    max_steps: usize,
+    /// ant-maze: walls of Ant-Wall.
+    #[arg(long, default_value_t = 2)]
+    walls: usize,
+    /// ant-maze: the Python with hec_gym[mujoco] (default: $HEC_PYTHON, else .venv/bin/python).
+    #[arg(long)]
+    python: Option<PathBuf>,
 }
 
 #[derive(Subcommand, Debug)]
@@ -746,12 +762,56 @@ fn train(args: TrainArgs) -> Result<()> {
     Ok(())
 }
 
+fn run_ant(args: ExperimentArgs) -> Result<()> {
+    let algos = args
+        .algos
+        .clone()
+        .unwrap_or_else(|| ["optionem", "oc", "gem", "td3"].map(String::from).to_vec())
+        .iter()
+        .map(|a| AlgoName::parse(a.trim()))
+        .collect::<Result<Vec<_>, _>>()?;
+    let (runs, episodes) = (args.runs.unwrap_or(2), args.episodes.unwrap_or(40));
+    if runs == 0 || episodes == 0 || args.max_steps == 0 {
+        bail!("--runs, --episodes and --max-steps must be at least 1");
+    }
+    if args.options.iter().any(|&k| k == 0 || k > 64) {
+        bail!("--options must lie in 1..=64");
+    }
+    let python = args
+        .python
+        .or_else(|| std::env::var_os("HEC_PYTHON").map(PathBuf::from))
+        .unwrap_or_else(|| PathBuf::from(".venv/bin/python"));
+    let spec = hec::experiment_ant::AntSpec {
+        envs: args.ant_envs.clone(),
+        variants: hec::experiment_maze::variants(&algos, &args.options),
+        runs,
+        episodes,
+        max_steps: args.max_steps,
+        walls: args.walls,
+        seed: args.seed,
+        config_toml: read_config(&args.config)?,
+        out_dir: args.out.unwrap_or_else(|| PathBuf::from("runs/ant-maze")),
+        json_path: args
+            .json
+            .unwrap_or_else(|| PathBuf::from("docs/results/ant-maze.json")),
+        python,
+        hec: std::env::current_exe().context("locating the hec binary")?,
+    };
+    for (env, rows) in hec::experiment_ant::run(&spec)? {
+        println!("## {env}\n\n{}", hec::experiment_maze::table(&rows));
+    }
+    Ok(())
+}
+
 fn run_experiment(args: ExperimentArgs) -> Result<()> {
+    if args.name == "ant-maze" {
+        return run_ant(args);
+    }
     let maze = match args.name.as_str() {
         "four-rooms" => false,
         "point-umaze" | "point-wall" => true,
         other => {
-            bail!("unknown experiment `{other}` (expected four-rooms, point-umaze or point-wall)")
+            bail!("unknown experiment `{other}` (expected four-rooms, point-umaze, point-wall or ant-maze)")
         }
     };
     let default_algos = if maze {

@@ -110,7 +110,8 @@ def run(env, policy: Policy, settings: ActorSettings, sender, params, on_episode
     high = np.asarray(shape.high, dtype=np.float32) if shape.continuous else None
 
     def refresh():
-        snap = params.poll(policy.version)
+        # Before the first load any snapshot will do, version 0 (the initial nets) included.
+        snap = params.poll(policy.version if policy.nets else -1)
         if snap is not None:
             policy.load(*snap)
             summary.params_received += 1
@@ -192,6 +193,7 @@ def run_remote(
     trace_dims: tuple = (),
     trace_last: int = 0,
     wait_params_s: float = 0.0,
+    learning_starts: int | None = None,
 ) -> ActorSummary:
     """One actor process's work: builds the environment and policy from the resolved hec
     configuration ``cfg``, subscribes to parameters, pushes to the memory, and waits for every
@@ -212,7 +214,7 @@ def run_remote(
     settings = ActorSettings(
         actor_id=actor_id,
         episodes=episodes,
-        learning_starts=int(train.get("learning_starts", 0)),
+        learning_starts=int(train.get("learning_starts", 0)) if learning_starts is None else learning_starts,
         chunk_len=max(int(train.get("chunk_len", 1)), 16),
         seed=seed,
         trace_dims=tuple(trace_dims),

@@ -17,7 +17,6 @@ import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 
 try:
@@ -64,6 +63,17 @@ def cmd_spec(args) -> int:
     return 0
 
 
+def cmd_layout(args) -> int:
+    from . import envs
+
+    env = envs.make(args.env, **_kwargs(args.env_kwargs))
+    try:
+        print(json.dumps(envs.layout(env)))
+    finally:
+        env.close()
+    return 0
+
+
 def _load_config(path: str) -> dict:
     try:
         with open(path, "rb") as f:
@@ -94,6 +104,7 @@ def cmd_actor(args) -> int:
         trace_dims=tuple(int(d) for d in args.trace_dims.split(",")) if args.trace_dims else (),
         trace_last=args.trace_last,
         wait_params_s=args.wait_params_s,
+        learning_starts=args.learning_starts,
     )
     result = {
         "actor": args.id,
@@ -244,6 +255,11 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--max-steps", type=int, help="step cap when the environment has none")
     s.set_defaults(func=cmd_spec)
 
+    m = sub.add_parser("layout", help="print a maze environment's layout as JSON")
+    m.add_argument("env")
+    m.add_argument("--env-kwargs", help="JSON object passed to gymnasium.make")
+    m.set_defaults(func=cmd_layout)
+
     a = sub.add_parser("actor", help="run one actor process")
     a.add_argument("--env", required=True)
     a.add_argument("--config", required=True, help="the resolved configuration (`hec config` prints it)")
@@ -259,6 +275,7 @@ def parser() -> argparse.ArgumentParser:
     a.add_argument("--trace-last", type=int, default=0, help="record the final N episodes")
     a.add_argument("--trace-out", help="where the trace goes (JSON)")
     a.add_argument("--wait-params-s", type=float, default=0.0, help="wait this long for parameters first")
+    a.add_argument("--learning-starts", type=int, help="random actions for this many steps (default: the config's)")
     a.set_defaults(func=cmd_actor)
 
     q = sub.add_parser("query", help="memory contents")

@@ -43,14 +43,14 @@ S_MAZE = [
     [1, 1, 1, 1, 1, 1, 1],
 ]
 
-#: Ant-Wall arena: rows 1..3 and columns 1..9 are free; start at column 1, goal at column 9.
-WALL_ROWS, WALL_COLS = 3, 9
+#: Ant-Wall arena: rows 1..3 and columns 1..7 are free; start at column 1, goal at column 7.
+WALL_ROWS, WALL_COLS = 3, 7
 
 
 def wall_maze(walls: int, wall_seed: int) -> list:
     """The Ant-Wall map: ``walls`` walls in distinct columns strictly between start and goal
     (never next to either), each closing its column but for one random gap."""
-    inner = list(range(3, WALL_COLS - 1))  # columns 3..7
+    inner = list(range(3, WALL_COLS - 1))  # columns 3..5
     if not 0 <= walls <= len(inner):
         raise ValueError(f"Ant-Wall takes 0 to {len(inner)} walls, got {walls}")
     rng = np.random.default_rng(wall_seed)
@@ -175,6 +175,17 @@ def to_env_action(env: gym.Env, action: np.ndarray):
     if isinstance(a, spaces.Discrete):
         return int(a.start) + int(action[0])
     return np.asarray(action, dtype=a.dtype)
+
+
+def layout(env: gym.Env) -> dict:
+    """The maze of a gymnasium-robotics maze environment: rows of ``#`` (block), ``.``, ``R``
+    (start), ``G`` (goal) from the top, and the map centre and cell size that place cell
+    (row i, column j) at ``x = (j + 0.5) * scale - x_center``, ``y = y_center - (i + 0.5) * scale``."""
+    m = env.unwrapped.maze
+    rows = []
+    for row in m.maze_map:
+        rows.append("".join({1: "#", 0: ".", "r": "R", "g": "G"}.get(c, ".") for c in row))
+    return {"rows": rows, "scale": float(m.maze_size_scaling), "x_center": float(m.x_map_center), "y_center": float(m.y_map_center)}
 
 
 def spec_toml(env_id: str, shape: EnvShape, max_steps: int) -> str:

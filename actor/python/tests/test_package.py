@@ -135,7 +135,7 @@ def test_wall_maze_places_walls_between_start_and_goal_with_one_gap():
         flat = [x for row in grid for x in row]
         assert flat.count("r") == 1 and flat.count("g") == 1
     with pytest.raises(ValueError, match="walls"):
-        envs.wall_maze(9, 0)
+        envs.wall_maze(4, 0)
 
 
 def test_spec_section_of_a_discrete_and_a_box_env():

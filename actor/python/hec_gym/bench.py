@@ -1,0 +1,177 @@
+"""``python -m hec_gym.bench``: Python actor throughput (environment steps per second of one
+actor process), written to docs/bench/python-actor.json.
+
+Per environment, in one run: the bare Gymnasium loop (random actions: what any Python RL code
+pays for the simulator), the same loop acting with hec's nets in numpy (options, terminations,
+actions; chunks built, sent nowhere), and the whole hec actor pushing over gRPC to a real
+``hec memory-server`` and taking parameters from a real ``hec learner``. The memory's rate limiter
+is kept open (``learning_starts`` above the steps measured) so that the actor, not the learner,
+sets the pace.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from . import envs
+from .actor import ActorSettings, run
+from .cli import _free_port, _wait_health
+from .policy import ActingConfig, Policy
+
+CASES = [
+    # (label, env id, env kwargs, TOML over the defaults, steps)
+    ("CartPole-v1, [100] nets, K = 4", "CartPole-v1", {}, "", 30000),
+    ("hec/AntUMaze-v0, [64, 64] nets, K = 4", "hec/AntUMaze-v0", {"max_episode_steps": 500}, "[algo]\nhidden = [64, 64]\n", 6000),
+    ("hec/AntUMaze-v0, [400, 300] nets, K = 4", "hec/AntUMaze-v0", {"max_episode_steps": 500}, "", 4000),
+]
+
+
+class _Null:
+    def push(self, chunk):
+        pass
+
+
+class _Fixed:
+    def __init__(self, snap):
+        self.snap = snap
+
+    def poll(self, version):
+        return self.snap if version < self.snap[0] else None
+
+
+def _resolved(hec: str, algo: str, user: str, spec: str, tmp: str, steps: int) -> str:
+    partial = os.path.join(tmp, "partial.toml")
+    with open(partial, "w") as f:
+        f.write(user + f"\n[train]\nlearning_starts = {10 * steps}\nmemory_capacity = {10 * steps}\n\n" + spec)
+    out = subprocess.run([hec, "config", "--algo", algo, "--config", partial], capture_output=True, text=True, check=True).stdout
+    path = os.path.join(tmp, "resolved.toml")
+    with open(path, "w") as f:
+        f.write(out)
+    return path
+
+
+def env_only(env_id, kwargs, steps, seed=0) -> float:
+    env = envs.make(env_id, **kwargs)
+    env.action_space.seed(seed)
+    env.reset(seed=seed)
+    t = time.perf_counter()
+    for _ in range(steps):
+        raw, _, term, trunc, _ = env.step(env.action_space.sample())
+        envs.flatten(env, raw)
+        if term or trunc:
+            env.reset()
+    dt = time.perf_counter() - t
+    env.close()
+    return steps / dt
+
+
+def nets_only(env_id, kwargs, cfg, steps, seed=0) -> tuple:
+    """Steps per second acting with random nets, chunks built and dropped; and the mean
+    episode length (to size the gRPC run alike)."""
+    env = envs.make(env_id, **kwargs)
+    policy = Policy(ActingConfig.from_config(cfg), envs.shape_of(env))
+    rng = np.random.default_rng(seed)
+    params = {n: (0.1 * rng.standard_normal(s.num_params())).astype(np.float32) for n, s in policy.specs.items()}
+    total, episodes, t = 0, 0, time.perf_counter()
+    while total < steps:
+        settings = ActorSettings(actor_id=1, episodes=1, learning_starts=0, chunk_len=16, seed=seed + episodes)
+        total += run(env, policy, settings, _Null(), _Fixed((1, params))).steps
+        episodes += 1
+    dt = time.perf_counter() - t
+    env.close()
+    return total / dt, total / episodes
+
+
+def full_actor(hec, env_id, kwargs, config, episodes, tmp, python) -> dict:
+    mem, par = f"127.0.0.1:{_free_port()}", f"127.0.0.1:{_free_port()}"
+    logs = open(os.path.join(tmp, "servers.log"), "w")
+    procs = []
+    try:
+        m = subprocess.Popen([hec, "memory-server", "--listen", mem, "--config", config], stderr=logs, stdout=logs)
+        procs.append(m)
+        _wait_health(hec, mem, m)
+        lp = subprocess.Popen([hec, "learner", "--memory", f"http://{mem}", "--listen", par, "--config", config], stderr=logs, stdout=logs)
+        procs.append(lp)
+        _wait_health(hec, par, lp)
+        out = subprocess.run(
+            [python, "-m", "hec_gym.cli", "actor", "--env", env_id, "--env-kwargs", json.dumps(kwargs), "--config", config,
+             "--memory", mem, "--params", par, "--episodes", str(episodes), "--learning-starts", "0", "--wait-params-s", "30"],
+            capture_output=True, text=True,
+        )
+        if out.returncode != 0:
+            raise RuntimeError(f"actor failed: {out.stderr[-2000:]}")
+        return json.loads(out.stdout.strip().splitlines()[-1])
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            p.wait(timeout=30)
+        logs.close()
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m hec_gym.bench", description=__doc__)
+    p.add_argument("--hec", required=True, help="the hec binary")
+    p.add_argument("--out", default="docs/bench/python-actor.json")
+    p.add_argument("--algo", default="optionem")
+    p.add_argument("--scale", type=float, default=1.0, help="multiply every case's steps")
+    args = p.parse_args(argv)
+    results = []
+    for label, env_id, kwargs, user, steps in CASES:
+        steps = max(100, int(steps * args.scale))
+        with tempfile.TemporaryDirectory() as tmp:
+            env = envs.make(env_id, **kwargs)
+            spec = envs.spec_toml(env_id, envs.shape_of(env), envs.max_steps_of(env))
+            env.close()
+            config = _resolved(args.hec, args.algo, user, spec, tmp, steps)
+            try:
+                import tomllib
+            except ModuleNotFoundError:
+                import tomli as tomllib
+            with open(config, "rb") as f:
+                cfg = tomllib.load(f)
+            bare = env_only(env_id, kwargs, steps)
+            nets, mean_len = nets_only(env_id, kwargs, cfg, steps)
+            episodes = max(1, round(steps / mean_len))
+            actor = full_actor(args.hec, env_id, kwargs, config, episodes, tmp, sys.executable)
+        row = {
+            "ratio_nets_to_gymnasium_loop": nets / bare,
+            "case": label,
+            "env": env_id,
+            "hidden": cfg["algo"]["hidden"],
+            "options": cfg["algo"]["options"],
+            "gymnasium_loop_steps_per_s": bare,
+            "with_hec_nets_steps_per_s": nets,
+            "hec_actor_grpc_steps_per_s": actor["steps_per_s"],
+            "actor_steps": actor["steps"],
+            "acked_chunks": actor["acked_chunks"],
+            "params_version_acting": actor["final_version"],
+            "ratio_actor_to_gymnasium_loop": actor["steps_per_s"] / bare,
+        }
+        print(json.dumps(row), flush=True)
+        results.append(row)
+    doc = {
+        "what": "environment steps per second of one Python actor process (hec_gym): the bare Gymnasium loop with random actions, the loop acting with hec's nets in numpy, and the whole actor pushing 16-step chunks over gRPC to hec memory-server (rate limiter open) with parameters from hec learner; ratio = whole actor / bare loop",
+        "command": "python -m hec_gym.bench --hec target/debug/hec",
+        "algo": args.algo,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "cases": results,
+    }
+    with open(args.out, "w") as f:
+        json.dump(doc, f, indent=1)
+        f.write("\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
