@@ -24,6 +24,10 @@ pub const ANT_ENVS: &[(&str, &str)] = &[
     ("ant-wall", "hec/AntWall-v0"),
 ];
 
+/// Walls Ant-Wall takes at most (one per column between start and goal, never next to
+/// either: `hec_gym.envs.wall_maze`).
+pub const MAX_WALLS: usize = 3;
+
 /// What to run.
 #[derive(Clone, Debug)]
 pub struct AntSpec {

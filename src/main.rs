@@ -777,6 +777,22 @@ fn run_ant(args: ExperimentArgs) -> Result<()> {
     if args.options.iter().any(|&k| k == 0 || k > 64) {
         bail!("--options must lie in 1..=64");
     }
+    for env in &args.ant_envs {
+        if !hec::experiment_ant::ANT_ENVS.iter().any(|(n, _)| n == env) {
+            let names: Vec<&str> = hec::experiment_ant::ANT_ENVS
+                .iter()
+                .map(|(n, _)| *n)
+                .collect();
+            bail!("unknown Ant task `{env}` (expected {})", names.join(", "));
+        }
+    }
+    if args.walls > hec::experiment_ant::MAX_WALLS {
+        bail!(
+            "--walls: Ant-Wall takes at most {} walls, got {}",
+            hec::experiment_ant::MAX_WALLS,
+            args.walls
+        );
+    }
     let python = args
         .python
         .or_else(|| std::env::var_os("HEC_PYTHON").map(PathBuf::from))

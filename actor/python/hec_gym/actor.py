@@ -11,6 +11,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 
+import gymnasium as gym
 import numpy as np
 
 from . import envs
@@ -84,6 +85,8 @@ class ActorSummary:
     seconds: float = 0.0
     acked_chunks: int = 0
     rejected_chunks: int = 0
+    out_of_order_chunks: int = 0
+    duplicate_chunks: int = 0
     final_version: int = 0
     params_received: int = 0
     trace: list = field(default_factory=list)
@@ -95,7 +98,8 @@ def all_options(k: int) -> int:
 
 def run(env, policy: Policy, settings: ActorSettings, sender, params, on_episode=None) -> ActorSummary:
     """Runs ``settings.episodes`` episodes of ``env``; ``sender.push`` takes each
-    ``hec.v1.Chunk``, ``params.poll(version)`` returns a newer ``(version, nets)`` or None,
+    ``hec.v1.Chunk``, ``params.poll(seen)`` returns ``(seq, version, nets)`` of a snapshot
+    newer than sequence number ``seen`` (0 at first) or None,
     ``on_episode`` gets a dict per finished episode."""
     shape = policy.shape
     k = policy.k
@@ -109,11 +113,15 @@ def run(env, policy: Policy, settings: ActorSettings, sender, params, on_episode
     low = np.asarray(shape.low, dtype=np.float32) if shape.continuous else None
     high = np.asarray(shape.high, dtype=np.float32) if shape.continuous else None
 
+    seen = 0
+
     def refresh():
-        # Before the first load any snapshot will do, version 0 (the initial nets) included.
-        snap = params.poll(policy.version if policy.nets else -1)
+        nonlocal seen
+        snap = params.poll(seen)
         if snap is not None:
-            policy.load(*snap)
+            seq, version, nets = snap
+            policy.load(version, nets)
+            seen = seq
             summary.params_received += 1
 
     def warm() -> bool:
@@ -198,17 +206,37 @@ def run_remote(
     """One actor process's work: builds the environment and policy from the resolved hec
     configuration ``cfg``, subscribes to parameters, pushes to the memory, and waits for every
     chunk's acknowledgement at the end."""
+    env_cfg = cfg.get("env", {})
+    if env_cfg.get("name") != f"gym:{env_id}":
+        raise ValueError(
+            f"the configuration is for env.name = {env_cfg.get('name')!r}, not gym:{env_id}: "
+            f"make it from `hec-gym spec {env_id}`"
+        )
+    gym_spec = env_cfg.get("gym", {})
     env = envs.make(env_id, **(env_kwargs or {}))
+    spec_steps = int(gym_spec.get("max_steps", 0))
+    try:
+        env_steps = envs.max_steps_of(env)
+    except ValueError:
+        # No cap of its own: the spec's, so that no episode outgrows the memory's chunks.
+        env = gym.wrappers.TimeLimit(env, max_episode_steps=spec_steps)
+        env_steps = spec_steps
     shape = envs.shape_of(env)
-    gym_spec = cfg.get("env", {}).get("gym")
-    if gym_spec is not None:
-        want = (int(gym_spec.get("obs_dim", 0)), int(gym_spec.get("actions", 0)), len(gym_spec.get("low", [])))
-        have = (shape.obs_dim, shape.actions, len(shape.low))
-        if want != have:
-            raise ValueError(
-                f"{env_id} has obs_dim {have[0]}, actions {have[1]}, box dims {have[2]}, but the "
-                f"configuration's [env.gym] says {want}: regenerate it with `hec-gym spec {env_id}`"
-            )
+    problems = []
+    if shape.obs_dim != int(gym_spec.get("obs_dim", 0)):
+        problems.append(f"obs_dim {shape.obs_dim} (spec {gym_spec.get('obs_dim')})")
+    if shape.actions != int(gym_spec.get("actions", 0)):
+        problems.append(f"{shape.actions} discrete actions (spec {gym_spec.get('actions', 0)})")
+    low, high = gym_spec.get("low", []), gym_spec.get("high", [])
+    if len(low) != len(shape.low) or not (np.allclose(low, shape.low) and np.allclose(high, shape.high)):
+        problems.append(f"action box {list(shape.low)}..{list(shape.high)} (spec {low}..{high})")
+    if env_steps != spec_steps:
+        problems.append(f"a step cap of {env_steps} (spec {spec_steps})")
+    if problems:
+        env.close()
+        raise ValueError(
+            f"{env_id} has " + ", ".join(problems) + f": regenerate the [env.gym] section with `hec-gym spec {env_id}`"
+        )
     policy = Policy(ActingConfig.from_config(cfg), shape)
     train = cfg.get("train", {})
     settings = ActorSettings(
@@ -244,4 +272,6 @@ def run_remote(
         env.close()
     summary.acked_chunks = sender.acked
     summary.rejected_chunks = sender.rejected
+    summary.out_of_order_chunks = sender.out_of_order
+    summary.duplicate_chunks = sender.duplicates
     return summary

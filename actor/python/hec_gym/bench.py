@@ -44,8 +44,8 @@ class _Fixed:
     def __init__(self, snap):
         self.snap = snap
 
-    def poll(self, version):
-        return self.snap if version < self.snap[0] else None
+    def poll(self, seen):
+        return (1, *self.snap) if seen < 1 else None
 
 
 def _resolved(hec: str, algo: str, user: str, spec: str, tmp: str, steps: int) -> str:

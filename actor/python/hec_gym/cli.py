@@ -115,6 +115,8 @@ def cmd_actor(args) -> int:
         "steps_per_s": summary.steps / summary.seconds if summary.seconds > 0 else 0.0,
         "acked_chunks": summary.acked_chunks,
         "rejected_chunks": summary.rejected_chunks,
+        "out_of_order_chunks": summary.out_of_order_chunks,
+        "duplicate_chunks": summary.duplicate_chunks,
         "final_version": summary.final_version,
         "params_received": summary.params_received,
     }

@@ -134,7 +134,14 @@ class ChunkSender:
         self.inflight: collections.deque = collections.deque()
         self.lock = threading.Lock()
         self.acked = 0
+        #: Refused as bad (INVALID_ARGUMENT, OUT_OF_RANGE): dropped.
         self.rejected = 0
+        #: Refused as out of order (FAILED_PRECONDITION) when first sent: dropped (the rest of
+        #: an episode a restarted memory never saw begin).
+        self.out_of_order = 0
+        #: Resent after a lost connection and found already stored (FAILED_PRECONDITION on a
+        #: resend: the memory stored it but the acknowledgement was lost).
+        self.duplicates = 0
         self.reconnects = 0
         self.memory_size = 0
         self.fatal: str | None = None
@@ -148,9 +155,14 @@ class ChunkSender:
         """Queues a chunk; blocks while the buffer is full (backpressure)."""
         with self.lock:
             while len(self.inflight) + self.pending.qsize() >= self.window and not self.fatal:
+                if not self.thread.is_alive():
+                    self.fatal = self.fatal or "the sender thread stopped"
+                    break
                 self._idle.wait(0.1)
             if self.fatal:
                 raise RuntimeError(f"pushing to {self.addr} failed: {self.fatal}")
+            if self._closing:
+                raise RuntimeError("push after close")
         self.pending.put(chunk)
         with self.lock:
             self._idle.notify_all()
@@ -171,7 +183,7 @@ class ChunkSender:
         return done
 
     def _requests(self, generation: int, resend):
-        yield from resend
+        yield from (c for c, _ in resend)
         while True:
             with self.lock:
                 # Taking a chunk and checking that this stream is still the current one are
@@ -183,10 +195,19 @@ class ChunkSender:
                 except queue.Empty:
                     self._idle.wait(0.05)
                     continue
-                self.inflight.append(chunk)
+                self.inflight.append([chunk, False])
             yield chunk
 
     def _run(self) -> None:
+        try:
+            self._stream_loop()
+        except Exception as e:  # never leave push() waiting on a dead thread
+            with self.lock:
+                self.fatal = f"sender thread failed: {e!r}"
+                self._idle.notify_all()
+            log.exception("chunk sender failed")
+
+    def _stream_loop(self) -> None:
         backoff = 0.05
         while True:
             with self.lock:
@@ -194,6 +215,8 @@ class ChunkSender:
                     return
                 self.generation += 1
                 generation = self.generation
+                for entry in self.inflight:
+                    entry[1] = True  # resent: it may have been stored before the break
                 resend = list(self.inflight)
             ch = channel(self.addr)
             stub = pb_grpc.MemoryStub(ch)
@@ -213,10 +236,17 @@ class ChunkSender:
                 code = e.code()
                 with self.lock:
                     if code in REJECTED and self.inflight:
-                        bad = self.inflight.popleft()
-                        self.rejected += 1
-                        log.error("memory refused chunk (trajectory %d, first step %d): %s %s",
-                                  bad.trajectory, bad.first_step, code.name, e.details())
+                        bad, resent = self.inflight.popleft()
+                        if code == grpc.StatusCode.FAILED_PRECONDITION and resent:
+                            self.duplicates += 1
+                        elif code == grpc.StatusCode.FAILED_PRECONDITION:
+                            self.out_of_order += 1
+                            log.warning("memory refused chunk (trajectory %d, first step %d) as out of order: %s",
+                                        bad.trajectory, bad.first_step, e.details())
+                        else:
+                            self.rejected += 1
+                            log.error("memory refused chunk (trajectory %d, first step %d): %s %s",
+                                      bad.trajectory, bad.first_step, code.name, e.details())
                         self._idle.notify_all()
                         continue
                     if code in FATAL:
@@ -241,6 +271,7 @@ class ParamsSubscriber:
         self.metadata = _metadata(token)
         self.lock = threading.Lock()
         self.latest = None  # (version, nets)
+        self.seq = 0
         self.received = 0
         self.errors = 0
         self.fatal: str | None = None
@@ -248,18 +279,20 @@ class ParamsSubscriber:
         self.thread = threading.Thread(target=self._run, name="hec-params", daemon=True)
         self.thread.start()
 
-    def poll(self, after_version: int):
-        """The newest snapshot if newer than ``after_version`` (never waits)."""
+    def poll(self, seen: int):
+        """``(seq, version, nets)`` of the newest snapshot if its sequence number is above
+        ``seen`` (0: none seen yet), else None; never waits. Sequence numbers count accepted
+        snapshots, so a restarted learner's lower versions still reach the actor."""
         with self.lock:
-            if self.latest is not None and self.latest[0] > after_version:
-                return self.latest
+            if self.latest is not None and self.seq > seen:
+                return (self.seq, *self.latest)
         return None
 
     def wait(self, timeout: float) -> bool:
         """Waits up to ``timeout`` seconds for a first snapshot."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if self.poll(-1) is not None:
+            if self.poll(0) is not None:
                 return True
             time.sleep(0.05)
         return False
@@ -272,17 +305,22 @@ class ParamsSubscriber:
         while not self._stop.is_set():
             ch = channel(self.addr)
             stub = pb_grpc.ParamsStub(ch)
-            with self.lock:
-                after = self.latest[0] if self.latest else 0
+            # From 0 on every (re)connect, as the Rust actors subscribe: a learner restarted
+            # without a checkpoint counts its versions from 0 again.
+            first = True
             try:
-                for msg in stub.Subscribe(pb.SubscribeRequest(after_version=after), metadata=self.metadata):
+                for msg in stub.Subscribe(pb.SubscribeRequest(after_version=0), metadata=self.metadata):
                     if not msg.nets:
                         continue
                     snap = params_of(msg)
                     with self.lock:
-                        if self.latest is None or snap[0] > self.latest[0]:
+                        # The first snapshot of a stream is the server's newest, whatever its
+                        # version; later ones only when newer.
+                        if first or self.latest is None or snap[0] > self.latest[0]:
                             self.latest = snap
+                            self.seq += 1
                         self.received += 1
+                    first = False
                     backoff = 0.05
                     if self._stop.is_set():
                         return

@@ -80,14 +80,12 @@ class DistanceReward(gym.Wrapper):
         return obs, -d / self.scale, terminated, truncated, info
 
 
-def _ant(maze_map, max_episode_steps: int = 1000, **kwargs):
+def _ant(maze_map, **kwargs):
     from gymnasium_robotics.envs.maze.ant_maze_v5 import AntMazeEnv
 
     kwargs.setdefault("include_cfrc_ext_in_observation", False)
     env = AntMazeEnv(maze_map=maze_map, continuing_task=False, reward_type="sparse", **kwargs)
-    scale = env.maze.maze_size_scaling
-    env = gym.wrappers.TimeLimit(env, max_episode_steps=max_episode_steps)
-    return DistanceReward(env, scale)
+    return DistanceReward(env, env.maze.maze_size_scaling)
 
 
 def make_ant_umaze(**kwargs):
@@ -110,7 +108,8 @@ def register() -> None:
         ("hec/AntWall-v0", make_ant_wall),
     ):
         if name not in gym.registry:
-            gym.register(id=name, entry_point=entry, max_episode_steps=None)
+            # gym.make(..., max_episode_steps=N) replaces the cap of 1000.
+            gym.register(id=name, entry_point=entry, max_episode_steps=1000)
 
 
 register()

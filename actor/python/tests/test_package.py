@@ -97,8 +97,58 @@ class _Sink:
 
 
 class _NoParams:
-    def poll(self, version):
+    def poll(self, seen):
         return None
+
+
+class _Fixed:
+    def __init__(self, version, nets):
+        self.snap = (1, version, nets)
+
+    def poll(self, seen):
+        return self.snap if seen < 1 else None
+
+
+def _steps(chunks):
+    """Per-step records of one trajectory's chunks."""
+    out = []
+    for c in chunks:
+        n = len(c.rewards) // 4
+        obs = np.frombuffer(c.obs, "<f4").reshape(n, c.obs_dim)
+        nxt = np.frombuffer(c.next_obs, "<f4").reshape(n, c.obs_dim)
+        for i in range(n):
+            out.append((obs[i], nxt[i], c.options[i], c.next_options[i], c.flags[i], c.versions[i]))
+    return out
+
+
+def test_options_switch_and_start_consistently_with_the_rust_loop():
+    env = gym.make("CartPole-v1")
+    p = Policy(cfg(option_epsilon=0.3), envs.shape_of(env))
+    rng = np.random.default_rng(4)
+    nets = random_params(p, rng)
+    nets["termination"][-4:] = [3.0, -3.0, 0.0, 1.0]  # the output biases: some options end often
+    from hec_gym.actor import ActorSettings
+
+    sink = _Sink()
+    run(env, p, ActorSettings(actor_id=1, episodes=30, learning_starts=0, chunk_len=7, seed=2), sink, _Fixed(9, nets))
+    by_traj = {}
+    for c in sink.chunks:
+        by_traj.setdefault(c.trajectory, []).append(c)
+    switches = 0
+    for chunks in by_traj.values():
+        steps = _steps(chunks)
+        for t, (obs, nxt, o, no, flags, version) in enumerate(steps):
+            assert version == 9
+            assert bool(flags & OPTION_START) == (t == 0 or bool(steps[t - 1][4] & SWITCHED))
+            if t > 0:
+                assert o == steps[t - 1][3], "the next option is the one that runs"
+                np.testing.assert_array_equal(obs, steps[t - 1][1])
+            if not flags & SWITCHED:
+                assert no == o
+            else:
+                switches += 1
+                assert not flags & TERMINAL, "no switch on a terminal step"
+    assert switches > 50
 
 
 def test_the_loop_pushes_every_step_in_order_and_flags_the_end():

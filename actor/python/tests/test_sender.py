@@ -114,6 +114,55 @@ def test_no_server_yet_then_one_arrives():
         server.stop(0)
 
 
+class OrderedMemory(pb_grpc.MemoryServicer):
+    """Like hec's memory: a chunk must continue its trajectory (else FAILED_PRECONDITION); the
+    stream breaks right after storing chunk number `break_at`, before its acknowledgement."""
+
+    def __init__(self, break_at):
+        self.next_step = {}
+        self.stored = []
+        self.break_at = set(break_at)
+
+    def Push(self, request_iterator, context):
+        for chunk in request_iterator:
+            if chunk.first_step != self.next_step.get(chunk.trajectory, 0):
+                context.abort(grpc.StatusCode.FAILED_PRECONDITION, "already past this step")
+            self.next_step[chunk.trajectory] = chunk.first_step + 1
+            self.stored.append((chunk.trajectory, chunk.first_step))
+            if len(self.stored) in self.break_at:
+                self.break_at.discard(len(self.stored))
+                context.abort(grpc.StatusCode.UNAVAILABLE, "gone before the ack")
+            yield pb.PushAck(trajectory=chunk.trajectory, stored=1, size=len(self.stored))
+
+
+def test_a_resent_chunk_that_was_stored_counts_as_a_duplicate_not_a_rejection():
+    mem = OrderedMemory(break_at=[2, 5])
+    server, addr = serve(mem)
+    try:
+        s = ChunkSender(addr, window=3)
+        for i in range(8):
+            s.push(pb.Chunk(trajectory=1, first_step=i))
+        assert s.close(timeout=30)
+        assert mem.stored == [(1, i) for i in range(8)]
+        assert s.rejected == 0 and s.out_of_order == 0 and s.duplicates == 2
+    finally:
+        server.stop(0)
+
+
+def test_push_after_close_raises():
+    server, addr = serve(FlakyMemory())
+    try:
+        s = ChunkSender(addr)
+        assert s.close(timeout=5)
+        try:
+            s.push(pb.Chunk(trajectory=1))
+            raise AssertionError("push after close must raise")
+        except RuntimeError as e:
+            assert "after close" in str(e)
+    finally:
+        server.stop(0)
+
+
 def test_unauthenticated_stops_pushing_with_the_reason():
     class Locked(pb_grpc.MemoryServicer):
         def Push(self, request_iterator, context):
@@ -134,27 +183,40 @@ def test_unauthenticated_stops_pushing_with_the_reason():
         server.stop(0)
 
 
-def test_params_subscriber_keeps_the_newest_and_skips_empty_placeholders():
+def test_params_subscriber_keeps_the_newest_and_follows_a_restarted_learner():
     class Params(pb_grpc.ParamsServicer):
-        def Subscribe(self, request, context):
-            yield pb.ParamSet(version=0)  # the placeholder with no nets
-            for v in (1, 2, 3):
-                yield pb.ParamSet(version=v, nets=[pb.NamedParams(name="policy", params=b"\x00\x00\x80\x3f" * 2)])
-            time.sleep(5)
+        def __init__(self, versions):
+            self.versions = versions
 
+        def Subscribe(self, request, context):
+            assert request.after_version == 0, "every (re)connect asks from 0"
+            yield pb.ParamSet(version=0)  # the placeholder with no nets
+            for v in self.versions:
+                yield pb.ParamSet(version=v, nets=[pb.NamedParams(name="policy", params=b"\x00\x00\x80\x3f" * 2)])
+            time.sleep(1)
+            context.abort(grpc.StatusCode.UNAVAILABLE, "learner restarting")
+
+    servicer = Params([1, 2, 3])
     server = grpc.server(futures.ThreadPoolExecutor(max_workers=4))
-    pb_grpc.add_ParamsServicer_to_server(Params(), server)
+    pb_grpc.add_ParamsServicer_to_server(servicer, server)
     port = server.add_insecure_port("127.0.0.1:0")
     server.start()
     try:
         sub = ParamsSubscriber(f"127.0.0.1:{port}")
         assert sub.wait(10)
         deadline = time.monotonic() + 10
-        while sub.poll(-1)[0] < 3 and time.monotonic() < deadline:
-            time.sleep(0.05)
-        version, nets = sub.poll(-1)
+        while sub.poll(0)[1] < 3 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        seq, version, nets = sub.poll(0)
         assert version == 3 and nets["policy"].tolist() == [1.0, 1.0]
-        assert sub.poll(3) is None
+        assert sub.poll(seq) is None, "nothing newer yet"
+        # The learner comes back without a checkpoint: versions from 1 again reach the actor.
+        servicer.versions = [1]
+        deadline = time.monotonic() + 10
+        while sub.poll(seq) is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        new = sub.poll(seq)
+        assert new is not None and new[1] == 1 and new[0] > seq
         sub.stop()
     finally:
         server.stop(0)
