@@ -319,13 +319,9 @@ fn checked_in_grpc_code_matches_the_proto() {
     );
 }
 
-/// Memory server and learner (Rust) and a Python actor on CartPole: trajectories arrive,
-/// parameters reach the actor, the memory holds every step the actor took.
-#[test]
-fn a_python_actor_trains_cartpole_with_the_rust_memory_and_learner() {
-    let py = python();
-    let dir = tempdir("cartpole");
-    let spec = Command::new(&py)
+/// The resolved configuration of OptionEM on CartPole-v1 (300 warm-up steps), in `dir`.
+fn cartpole_config(py: &PathBuf, dir: &std::path::Path) -> String {
+    let spec = Command::new(py)
         .args(["-m", "hec_gym.cli", "spec", "CartPole-v1"])
         .output()
         .unwrap();
@@ -362,7 +358,33 @@ fn a_python_actor_trains_cartpole_with_the_rust_memory_and_learner() {
     );
     let config = dir.join("resolved.toml");
     std::fs::write(&config, &resolved.stdout).unwrap();
-    let config = config.to_str().unwrap();
+    config.to_str().unwrap().to_string()
+}
+
+fn wait_serving(addr: &str, tls: &[&str]) {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !Command::new(env!("CARGO_BIN_EXE_hec"))
+        .args(["health", "--addr", addr, "--timeout", "1"])
+        .args(tls)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .unwrap()
+        .success()
+    {
+        assert!(Instant::now() < deadline, "nothing serving on {addr}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// Memory server and learner (Rust) and a Python actor on CartPole: trajectories arrive,
+/// parameters reach the actor, the memory holds every step the actor took.
+#[test]
+fn a_python_actor_trains_cartpole_with_the_rust_memory_and_learner() {
+    let py = python();
+    let dir = tempdir("cartpole");
+    let config = cartpole_config(&py, &dir);
+    let config = config.as_str();
 
     let (mp, lp) = (free_port(), free_port());
     let mem = format!("127.0.0.1:{mp}");
@@ -384,24 +406,7 @@ fn a_python_actor_trains_cartpole_with_the_rust_memory_and_learner() {
         Some(&dir.join("learner.log")),
     );
     for addr in [&mem, &par] {
-        let deadline = Instant::now() + Duration::from_secs(60);
-        while !Command::new(env!("CARGO_BIN_EXE_hec"))
-            .args([
-                "health",
-                "--addr",
-                &format!("http://{addr}"),
-                "--timeout",
-                "1",
-            ])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status()
-            .unwrap()
-            .success()
-        {
-            assert!(Instant::now() < deadline, "nothing serving on {addr}");
-            std::thread::sleep(Duration::from_millis(200));
-        }
+        wait_serving(&format!("http://{addr}"), &[]);
     }
     let episodes = dir.join("episodes.jsonl");
     let out = Command::new(&py)
@@ -495,5 +500,105 @@ fn a_python_actor_trains_cartpole_with_the_rust_memory_and_learner() {
         "versions never go back"
     );
     assert!(versions.last().unwrap() > &0);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The same stack with a write token and TLS on both servers: the Python actor trains through
+/// them with --token-file and --tls-ca; a query without the token is refused by name.
+#[test]
+fn a_python_actor_speaks_tls_with_a_token() {
+    let py = python();
+    let dir = tempdir("tls");
+    let config = cartpole_config(&py, &dir);
+    let certs = repo().join("memory-server/tests/certs");
+    let (cert, key, ca) = (
+        certs.join("server.pem"),
+        certs.join("server.key"),
+        certs.join("ca.pem"),
+    );
+    let (cert, key, ca) = (
+        cert.to_str().unwrap(),
+        key.to_str().unwrap(),
+        ca.to_str().unwrap(),
+    );
+    let token = dir.join("token");
+    std::fs::write(&token, "python-actor-test-token\n").unwrap();
+    let token = token.to_str().unwrap();
+    let (mp, lp) = (free_port(), free_port());
+    let (mem, par) = (format!("127.0.0.1:{mp}"), format!("127.0.0.1:{lp}"));
+    let tls = ["--token-file", token, "--tls-cert", cert, "--tls-key", key];
+    let health_tls = ["--tls-ca", ca, "--tls-domain", "localhost"];
+    let _memory = spawn_logged(
+        &[
+            &["memory-server", "--listen", &mem, "--config", &config][..],
+            &tls,
+        ]
+        .concat(),
+        Some(&dir.join("memory.log")),
+    );
+    wait_serving(&format!("https://{mem}"), &health_tls);
+    let memory_url = format!("https://{mem}");
+    let _learner = spawn_logged(
+        &[
+            &[
+                "learner",
+                "--memory",
+                &memory_url,
+                "--listen",
+                &par,
+                "--config",
+                &config,
+                "--tls-ca",
+                ca,
+            ][..],
+            &tls,
+        ]
+        .concat(),
+        Some(&dir.join("learner.log")),
+    );
+    wait_serving(&format!("https://{par}"), &health_tls);
+    let out = Command::new(&py)
+        .args([
+            "-m",
+            "hec_gym.cli",
+            "actor",
+            "--env",
+            "CartPole-v1",
+            "--config",
+            &config,
+        ])
+        .args([
+            "--memory",
+            &memory_url,
+            "--params",
+            &format!("https://{par}"),
+        ])
+        .args(["--token-file", token, "--tls-ca", ca, "--episodes", "30"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "actor failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: Value = serde_json::from_slice(out.stdout.trim_ascii()).unwrap();
+    assert!(summary["acked_chunks"].as_u64().unwrap() > 0, "{summary}");
+    assert!(summary["final_version"].as_u64().unwrap() > 0, "{summary}");
+    let refused = Command::new(&py)
+        .args([
+            "-m",
+            "hec_gym.cli",
+            "query",
+            "stats",
+            "--memory",
+            &mem,
+            "--tls-ca",
+            ca,
+        ])
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(err.contains("UNAUTHENTICATED"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -202,6 +202,7 @@ def run_remote(
     trace_last: int = 0,
     wait_params_s: float = 0.0,
     learning_starts: int | None = None,
+    tls=None,
 ) -> ActorSummary:
     """One actor process's work: builds the environment and policy from the resolved hec
     configuration ``cfg``, subscribes to parameters, pushes to the memory, and waits for every
@@ -248,8 +249,8 @@ def run_remote(
         trace_dims=tuple(trace_dims),
         trace_last=trace_last,
     )
-    sender = ChunkSender(memory, token=token)
-    sub = ParamsSubscriber(params_addr, token=token)
+    sender = ChunkSender(memory, token=token, tls=tls)
+    sub = ParamsSubscriber(params_addr, token=token, tls=tls)
     if wait_params_s > 0 and not sub.wait(wait_params_s):
         log.warning("no parameters from %s after %.0fs; acting with random actions", params_addr, wait_params_s)
     out = open(episodes_jsonl, "a", encoding="utf-8") if episodes_jsonl else None

@@ -24,6 +24,8 @@ try:
 except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib
 
+from .client import Tls
+
 log = logging.getLogger("hec_gym")
 
 
@@ -105,6 +107,7 @@ def cmd_actor(args) -> int:
         trace_last=args.trace_last,
         wait_params_s=args.wait_params_s,
         learning_starts=args.learning_starts,
+        tls=Tls.from_files(args.tls_ca, args.tls_domain),
     )
     result = {
         "actor": args.id,
@@ -132,7 +135,7 @@ def cmd_query(args) -> int:
 
     from .client import MemoryClient
 
-    c = MemoryClient(args.memory, token=_token(args.token_file))
+    c = MemoryClient(args.memory, token=_token(args.token_file), tls=Tls.from_files(args.tls_ca, args.tls_domain))
     try:
         if args.what == "stats":
             out = [c.stats()]
@@ -271,6 +274,8 @@ def parser() -> argparse.ArgumentParser:
     a.add_argument("--episodes", type=int, default=100)
     a.add_argument("--seed", type=int)
     a.add_argument("--token-file", help="bearer token (or HEC_TOKEN_FILE)")
+    a.add_argument("--tls-ca", help="PEM certificate of the CA to trust: the servers speak TLS (or HEC_TLS_CA)")
+    a.add_argument("--tls-domain", help="the name the servers' certificates must carry (or HEC_TLS_DOMAIN)")
     a.add_argument("--env-kwargs")
     a.add_argument("--episodes-jsonl", help="append one JSON line per finished episode here")
     a.add_argument("--trace-dims", help="observation indices to record with the option (e.g. 0,1)")
@@ -284,6 +289,8 @@ def parser() -> argparse.ArgumentParser:
     q.add_argument("what", choices=["stats", "topk", "list", "trajectory", "nearest"])
     q.add_argument("--memory", default="127.0.0.1:50051")
     q.add_argument("--token-file", help="a read or write token (or HEC_TOKEN_FILE)")
+    q.add_argument("--tls-ca", help="PEM certificate of the CA to trust (or HEC_TLS_CA)")
+    q.add_argument("--tls-domain", help="the name the server's certificate must carry (or HEC_TLS_DOMAIN)")
     q.add_argument("--k", type=int, default=5)
     q.add_argument("--id", type=int)
     q.add_argument("--obs")
@@ -309,10 +316,15 @@ def parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     logging.basicConfig(level=os.environ.get("HEC_GYM_LOG", "WARNING"), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     args = parser().parse_args(argv)
+    import grpc
+
     try:
         return args.func(args)
     except (ValueError, RuntimeError) as e:
         print(f"hec-gym: {e}", file=sys.stderr)
+        return 2
+    except grpc.RpcError as e:
+        print(f"hec-gym: {e.code().name}: {e.details()}", file=sys.stderr)
         return 2
 
 

@@ -1,17 +1,22 @@
 """gRPC clients of hec's services: :class:`MemoryClient` (queries and a pushing
 :class:`ChunkSender`) and :class:`ParamsSubscriber` (keeps the newest parameter snapshot).
 
-Addresses are ``host:port`` (an ``http://`` prefix is accepted). A bearer token (``--token-file``
-on the servers) is sent as ``authorization: Bearer <token>`` on every call.
+Addresses are ``host:port`` (an ``http://`` or, with TLS, ``https://`` prefix is accepted). A
+bearer token (``--token-file`` on the servers) is sent as ``authorization: Bearer <token>`` on
+every call; with :class:`Tls` (``--tls-ca``) the channel speaks TLS and checks the server's
+certificate.
 """
 
 from __future__ import annotations
 
 import collections
 import logging
+import os
 import queue
 import threading
 import time
+
+from dataclasses import dataclass
 
 import grpc
 import numpy as np
@@ -28,24 +33,51 @@ REJECTED = (grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.FAILED_PRECONDITIO
 FATAL = (grpc.StatusCode.UNAUTHENTICATED, grpc.StatusCode.PERMISSION_DENIED, grpc.StatusCode.UNIMPLEMENTED)
 
 
-def target(addr: str) -> str:
-    for prefix in ("http://", "grpc://"):
+@dataclass(frozen=True)
+class Tls:
+    """Client TLS, as hec's ``--tls-ca`` / ``--tls-domain``: the CA certificate (PEM) to trust
+    and the name the server's certificate must carry (default: the address's host)."""
+
+    ca_pem: bytes
+    domain: str | None = None
+
+    @staticmethod
+    def from_files(ca: str | None, domain: str | None = None) -> "Tls | None":
+        ca = ca or os.environ.get("HEC_TLS_CA")
+        domain = domain or os.environ.get("HEC_TLS_DOMAIN")
+        if not ca:
+            return None
+        try:
+            with open(ca, "rb") as f:
+                pem = f.read()
+        except OSError as e:
+            raise ValueError(f"reading the TLS CA {ca}: {e}") from None
+        if b"BEGIN CERTIFICATE" not in pem:
+            raise ValueError(f"{ca} holds no PEM certificate")
+        return Tls(pem, domain)
+
+
+def target(addr: str, tls: "Tls | None" = None) -> str:
+    for prefix in ("http://", "grpc://", "https://"):
         if addr.startswith(prefix):
+            if prefix == "https://" and tls is None:
+                raise ValueError(f"{addr} speaks TLS: pass --tls-ca (the CA certificate to trust)")
             return addr[len(prefix) :]
-    if addr.startswith("https://"):
-        raise ValueError("TLS addresses need --tls-ca; this client speaks plaintext gRPC only")
     return addr
 
 
-def channel(addr: str) -> grpc.Channel:
-    return grpc.insecure_channel(
-        target(addr),
-        options=[
-            ("grpc.max_send_message_length", MAX_MESSAGE),
-            ("grpc.max_receive_message_length", MAX_MESSAGE),
-            ("grpc.keepalive_time_ms", 20_000),
-        ],
-    )
+def channel(addr: str, tls: "Tls | None" = None) -> grpc.Channel:
+    options = [
+        ("grpc.max_send_message_length", MAX_MESSAGE),
+        ("grpc.max_receive_message_length", MAX_MESSAGE),
+        ("grpc.keepalive_time_ms", 20_000),
+    ]
+    if tls is None:
+        return grpc.insecure_channel(target(addr), options=options)
+    if tls.domain:
+        options.append(("grpc.ssl_target_name_override", tls.domain))
+    creds = grpc.ssl_channel_credentials(root_certificates=tls.ca_pem)
+    return grpc.secure_channel(target(addr, tls), creds, options=options)
 
 
 def _metadata(token: str | None):
@@ -69,9 +101,9 @@ def params_of(msg) -> tuple:
 class MemoryClient:
     """Queries of ``hec.v1.Memory`` (what ``hec query`` does, from Python)."""
 
-    def __init__(self, addr: str, token: str | None = None, timeout: float = 10.0):
+    def __init__(self, addr: str, token: str | None = None, timeout: float = 10.0, tls: Tls | None = None):
         self.addr = addr
-        self.channel = channel(addr)
+        self.channel = channel(addr, tls)
         self.stub = pb_grpc.MemoryStub(self.channel)
         self.metadata = _metadata(token)
         self.timeout = timeout
@@ -123,8 +155,9 @@ class ChunkSender:
     unacknowledged chunk; a chunk the memory refuses (INVALID_ARGUMENT, FAILED_PRECONDITION,
     OUT_OF_RANGE) is dropped, counted and logged, and the rest are resent."""
 
-    def __init__(self, addr: str, token: str | None = None, window: int = 2, buffer: int = 256):
+    def __init__(self, addr: str, token: str | None = None, window: int = 2, buffer: int = 256, tls: Tls | None = None):
         self.addr = addr
+        self.tls = tls
         #: Chunks pushed but not yet acknowledged at most (queued and in flight): with the
         #: memory's rate limiter holding acknowledgements, this keeps the actor acting on fresh
         #: parameters instead of running ahead of the learner.
@@ -218,7 +251,7 @@ class ChunkSender:
                 for entry in self.inflight:
                     entry[1] = True  # resent: it may have been stored before the break
                 resend = list(self.inflight)
-            ch = channel(self.addr)
+            ch = channel(self.addr, self.tls)
             stub = pb_grpc.MemoryStub(ch)
             try:
                 for ack in stub.Push(self._requests(generation, resend), metadata=self.metadata):
@@ -266,8 +299,9 @@ class ParamsSubscriber:
     """Subscribes to ``hec.v1.Params`` in a background thread and keeps the newest snapshot;
     reconnects with backoff, asking only for versions newer than the one it has."""
 
-    def __init__(self, addr: str, token: str | None = None):
+    def __init__(self, addr: str, token: str | None = None, tls: Tls | None = None):
         self.addr = addr
+        self.tls = tls
         self.metadata = _metadata(token)
         self.lock = threading.Lock()
         self.latest = None  # (version, nets)
@@ -303,7 +337,7 @@ class ParamsSubscriber:
     def _run(self) -> None:
         backoff = 0.05
         while not self._stop.is_set():
-            ch = channel(self.addr)
+            ch = channel(self.addr, self.tls)
             stub = pb_grpc.ParamsStub(ch)
             # From 0 on every (re)connect, as the Rust actors subscribe: a learner restarted
             # without a checkpoint counts its versions from 0 again.
