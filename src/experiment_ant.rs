@@ -134,24 +134,13 @@ fn spawn(hec: &Path, args: &[&str], log: &Path) -> Result<Guard> {
     ))
 }
 
-fn wait_serving(hec: &Path, addr: &str, proc: &mut Guard) -> Result<()> {
+fn wait_serving(addr: &str, proc: &mut Guard) -> Result<()> {
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         if let Some(status) = proc.0.try_wait()? {
             bail!("the server for {addr} exited ({status})");
         }
-        let ok = Command::new(hec)
-            .args([
-                "health",
-                "--addr",
-                &format!("http://{addr}"),
-                "--timeout",
-                "1",
-            ])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status()?
-            .success();
+        let ok = crate::query::health(&format!("http://{addr}"), 1.0, &Default::default()).is_ok();
         if ok {
             return Ok(());
         }
@@ -162,8 +151,9 @@ fn wait_serving(hec: &Path, addr: &str, proc: &mut Guard) -> Result<()> {
     }
 }
 
-/// One run's episodes, seconds, and trace `(x, y, option)` of its final episodes.
+/// One run's configuration, episodes, seconds, and trace `(x, y, option)` of its final episodes.
 struct AntRun {
+    config: Config,
     episodes: Vec<EpisodeReport>,
     seconds: f64,
     steps_per_s: f64,
@@ -207,7 +197,7 @@ fn run_one(spec: &AntSpec, env: &str, v: Variant, run: usize, dir: &Path) -> Res
         ],
         &dir.join("memory.log"),
     )?;
-    wait_serving(&spec.hec, &mem, &mut memory)?;
+    wait_serving(&mem, &mut memory)?;
     let mut learner = spawn(
         &spec.hec,
         &[
@@ -223,7 +213,7 @@ fn run_one(spec: &AntSpec, env: &str, v: Variant, run: usize, dir: &Path) -> Res
         ],
         &dir.join("learner.log"),
     )?;
-    wait_serving(&spec.hec, &par, &mut learner)?;
+    wait_serving(&par, &mut learner)?;
     let episodes_path = dir.join("episodes.jsonl");
     let _ = std::fs::remove_file(&episodes_path);
     let trace_path = dir.join("trace.json");
@@ -297,6 +287,7 @@ fn run_one(spec: &AntSpec, env: &str, v: Variant, run: usize, dir: &Path) -> Res
         Err(_) => vec![],
     };
     Ok(AntRun {
+        config: cfg,
         episodes,
         seconds,
         steps_per_s: summary["steps_per_s"].as_f64().unwrap_or(0.0),
@@ -428,39 +419,25 @@ pub fn run(spec: &AntSpec) -> Result<Vec<(String, Vec<MazeSummary>)>> {
         let mut variants = Map::new();
         for (s, (_, runs)) in summaries.iter().zip(&per_variant) {
             let sps: Vec<f64> = runs.iter().map(|r| r.steps_per_s).collect();
-            variants.insert(
-                s.variant.label(),
-                json!({
-                    "algo": s.variant.algo.as_str(),
-                    "options": s.variant.options,
-                    "return_mean": s.return_mean,
-                    "return_sd": s.return_sd,
-                    "success_mean": s.success_mean,
-                    "success_sd": s.success_sd,
-                    "option_entropy": s.option_entropy,
-                    "seconds_per_run": s.seconds_per_run,
-                    "actor_steps_per_s": mean_sd(&sps).0,
-                    "final_returns": runs.iter().map(|r| {
-                        let n = s.final_episodes.min(r.episodes.len());
-                        r.episodes[r.episodes.len() - n..].iter().map(|e| e.ret as f64).sum::<f64>() / n.max(1) as f64
-                    }).collect::<Vec<_>>(),
-                }),
-            );
+            let n = s.final_episodes;
+            let final_returns: Vec<f64> = runs
+                .iter()
+                .map(|r| {
+                    let tail = &r.episodes[r.episodes.len() - n.min(r.episodes.len())..];
+                    tail.iter().map(|e| e.ret as f64).sum::<f64>() / tail.len().max(1) as f64
+                })
+                .collect();
+            let mut v = s.json();
+            v["actor_steps_per_s"] = json!(mean_sd(&sps).0);
+            v["final_returns"] = json!(final_returns);
+            variants.insert(s.variant.label(), v);
         }
-        let sample = config(
-            spec,
-            spec.variants[0],
-            0,
-            &hec_gym(
-                spec,
-                &[
-                    "spec",
-                    gym_id(env)?,
-                    "--env-kwargs",
-                    &env_kwargs(spec, env, 0),
-                ],
-            )?,
-        )?;
+        // Every run of a task shares the settings reported here; the first run's config.
+        let sample = &per_variant
+            .first()
+            .and_then(|(_, runs)| runs.first())
+            .context("no runs")?
+            .config;
         merge_json(
             &spec.json_path,
             env,

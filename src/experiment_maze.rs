@@ -95,6 +95,22 @@ pub struct MazeSummary {
     pub seconds_per_run: f64,
 }
 
+impl MazeSummary {
+    /// The summary as the results JSON holds it.
+    pub(crate) fn json(&self) -> serde_json::Value {
+        json!({
+            "algo": self.variant.algo.as_str(),
+            "options": self.variant.options,
+            "return_mean": self.return_mean,
+            "return_sd": self.return_sd,
+            "success_mean": self.success_mean,
+            "success_sd": self.success_sd,
+            "option_entropy": self.option_entropy,
+            "seconds_per_run": self.seconds_per_run,
+        })
+    }
+}
+
 /// A variant's summary from its runs' episode reports and wall-clock seconds.
 pub(crate) fn summarise(variant: Variant, runs: &[(&[EpisodeReport], f64)]) -> MazeSummary {
     let episodes = runs.iter().map(|r| r.0.len()).min().unwrap_or(0);
@@ -321,19 +337,7 @@ pub fn run(spec: &MazeSpec) -> Result<Vec<MazeSummary>> {
 
     let mut variants = Map::new();
     for (s, _) in &summaries {
-        variants.insert(
-            s.variant.label(),
-            json!({
-                "algo": s.variant.algo.as_str(),
-                "options": s.variant.options,
-                "return_mean": s.return_mean,
-                "return_sd": s.return_sd,
-                "success_mean": s.success_mean,
-                "success_sd": s.success_sd,
-                "option_entropy": s.option_entropy,
-                "seconds_per_run": s.seconds_per_run,
-            }),
-        );
+        variants.insert(s.variant.label(), s.json());
     }
     let sample = configs.first().context("no runs")?;
     merge_json(

@@ -606,15 +606,19 @@ fn main() -> Result<()> {
             timeout,
             tls_ca,
             tls_domain,
-        } => hec::query::health(
-            &addr,
-            timeout,
-            &hec_proto::security::ClientSecurity {
-                token: None,
-                tls_ca,
-                tls_domain,
-            },
-        ),
+        } => {
+            hec::query::health(
+                &addr,
+                timeout,
+                &hec_proto::security::ClientSecurity {
+                    token: None,
+                    tls_ca,
+                    tls_domain,
+                },
+            )?;
+            println!("SERVING");
+            Ok(())
+        }
         Command::Bench { what } => match what {
             BenchCommand::Planning {
                 transitions,

@@ -150,7 +150,6 @@ pub fn health(
             .await
             .with_context(|| format!("{addr} did not answer within {timeout_s} s"))??;
         if status == ServingStatus::Serving as i32 {
-            println!("SERVING");
             Ok(())
         } else {
             anyhow::bail!("{addr} is not serving (status {status})")

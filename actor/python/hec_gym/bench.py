@@ -24,7 +24,7 @@ import numpy as np
 
 from . import envs
 from .actor import ActorSettings, run
-from .cli import _free_port, _wait_health
+from .cli import local_servers, tomllib
 from .policy import ActingConfig, Policy
 
 CASES = [
@@ -92,30 +92,15 @@ def nets_only(env_id, kwargs, cfg, steps, seed=0) -> tuple:
 
 
 def full_actor(hec, env_id, kwargs, config, episodes, tmp, python) -> dict:
-    mem, par = f"127.0.0.1:{_free_port()}", f"127.0.0.1:{_free_port()}"
-    logs = open(os.path.join(tmp, "servers.log"), "w")
-    procs = []
-    try:
-        m = subprocess.Popen([hec, "memory-server", "--listen", mem, "--config", config], stderr=logs, stdout=logs)
-        procs.append(m)
-        _wait_health(hec, mem, m)
-        lp = subprocess.Popen([hec, "learner", "--memory", f"http://{mem}", "--listen", par, "--config", config], stderr=logs, stdout=logs)
-        procs.append(lp)
-        _wait_health(hec, par, lp)
+    with local_servers(hec, ["--config", config], tmp) as (mem, par):
         out = subprocess.run(
             [python, "-m", "hec_gym.cli", "actor", "--env", env_id, "--env-kwargs", json.dumps(kwargs), "--config", config,
              "--memory", mem, "--params", par, "--episodes", str(episodes), "--learning-starts", "0", "--wait-params-s", "30"],
             capture_output=True, text=True,
         )
-        if out.returncode != 0:
-            raise RuntimeError(f"actor failed: {out.stderr[-2000:]}")
-        return json.loads(out.stdout.strip().splitlines()[-1])
-    finally:
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            p.wait(timeout=30)
-        logs.close()
+    if out.returncode != 0:
+        raise RuntimeError(f"actor failed: {out.stderr[-2000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main(argv=None) -> int:
@@ -133,10 +118,6 @@ def main(argv=None) -> int:
             spec = envs.spec_toml(env_id, envs.shape_of(env), envs.max_steps_of(env))
             env.close()
             config = _resolved(args.hec, args.algo, user, spec, tmp, steps)
-            try:
-                import tomllib
-            except ModuleNotFoundError:
-                import tomli as tomllib
             with open(config, "rb") as f:
                 cfg = tomllib.load(f)
             bare = env_only(env_id, kwargs, steps)

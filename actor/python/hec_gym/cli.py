@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
@@ -206,46 +207,62 @@ def cmd_train(args) -> int:
         raise SystemExit(f"hec config refused the configuration:\n{r.stderr}")
     with open(resolved, "w", encoding="utf-8") as f:
         f.write(r.stdout)
-    mem, par = f"127.0.0.1:{_free_port()}", f"127.0.0.1:{_free_port()}"
-    logs = {n: open(os.path.join(args.out, f"{n}.log"), "w") for n in ("memory", "learner")}
     common = ["--algo", args.algo, "--config", resolved]
+    with local_servers(hec, common, args.out, learner_args=["--out", args.out]) as (mem, par):
+        episodes = os.path.join(args.out, "episodes.jsonl")
+        actors = []
+        try:
+            for i in range(args.actors):
+                cmd = [sys.executable, "-m", "hec_gym.cli", "actor", "--env", args.env, "--config", resolved,
+                       "--memory", mem, "--params", par, "--id", str(i + 1), "--episodes", str(args.episodes),
+                       "--episodes-jsonl", episodes]
+                if args.env_kwargs:
+                    cmd += ["--env-kwargs", args.env_kwargs]
+                actors.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True))
+            failed = 0
+            for a in actors:
+                out, _ = a.communicate()
+                failed += a.returncode != 0
+                sys.stdout.write(out)
+            return 1 if failed else 0
+        finally:
+            _stop(actors)
+
+
+def _stop(procs) -> None:
+    """SIGTERM, newest first, then SIGKILL after 30 s."""
+    for p in reversed(procs):
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+@contextlib.contextmanager
+def local_servers(hec: str, common: list, log_dir: str, learner_args: list = ()):
+    """``hec memory-server`` and ``hec learner`` on free loopback ports, each started with
+    ``common`` (the algorithm and configuration flags) and logging into ``log_dir``; yields
+    ``(memory, params)`` addresses once both serve, and stops both on exit."""
+    mem, par = f"127.0.0.1:{_free_port()}", f"127.0.0.1:{_free_port()}"
+    logs = {n: open(os.path.join(log_dir, f"{n}.log"), "w") for n in ("memory", "learner")}
     procs = []
     try:
         memory = subprocess.Popen([hec, "memory-server", "--listen", mem, *common], stderr=logs["memory"], stdout=logs["memory"])
         procs.append(memory)
         _wait_health(hec, mem, memory)
         learner = subprocess.Popen(
-            [hec, "learner", "--memory", f"http://{mem}", "--listen", par, "--out", args.out, *common],
+            [hec, "learner", "--memory", f"http://{mem}", "--listen", par, *learner_args, *common],
             stderr=logs["learner"],
             stdout=logs["learner"],
         )
         procs.append(learner)
         _wait_health(hec, par, learner)
-        episodes = os.path.join(args.out, "episodes.jsonl")
-        actors = []
-        for i in range(args.actors):
-            cmd = [sys.executable, "-m", "hec_gym.cli", "actor", "--env", args.env, "--config", resolved,
-                   "--memory", mem, "--params", par, "--id", str(i + 1), "--episodes", str(args.episodes),
-                   "--episodes-jsonl", episodes]
-            if args.env_kwargs:
-                cmd += ["--env-kwargs", args.env_kwargs]
-            actors.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True))
-        procs.extend(actors)
-        failed = 0
-        for a in actors:
-            out, _ = a.communicate()
-            failed += a.returncode != 0
-            sys.stdout.write(out)
-        return 1 if failed else 0
+        yield mem, par
     finally:
-        for p in reversed(procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        _stop(procs)
         for f in logs.values():
             f.close()
 
