@@ -261,6 +261,11 @@ pub fn load(a: &LoadArgs) -> Result<serde_json::Value> {
         // After the ring filled (the first third of the run), resident memory must not grow.
         let third = rss_samples.iter().find(|s| s.0 >= seconds / 3.0).map_or(0.0, |s| s.1);
         let last = rss_samples.last().map_or(0.0, |s| s.1);
+        let max_after = rss_samples
+            .iter()
+            .filter(|s| s.0 >= seconds / 3.0)
+            .map(|s| s.1)
+            .fold(0.0, f64::max);
         anyhow::Ok(serde_json::json!({
             "streams": a.streams,
             "seconds": (seconds * 10.0).round() / 10.0,
@@ -279,6 +284,7 @@ pub fn load(a: &LoadArgs) -> Result<serde_json::Value> {
             "idle_rss_mb": idle_rss.round(),
             "rss_mb_at_one_third": third.round(),
             "rss_mb_at_end": last.round(),
+            "rss_mb_max_after_one_third": max_after.round(),
             "peak_rss_mb": peak.round(),
             "durability": a.durability,
             "build": if cfg!(debug_assertions) { "dev" } else { "release" },

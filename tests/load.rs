@@ -39,9 +39,15 @@ fn sixty_four_streams_for_three_minutes_lose_nothing_and_stay_bounded() {
         "stored exactly what was acknowledged: {r}"
     );
     assert_eq!(n("server_size"), 100_000.0, "the ring filled: {r}");
-    // Bounded by the capacity: no growth after the first third beyond allocator noise, and a
-    // peak of the table, one snapshot image of it and the streams' buffers.
+    // Bounded by the capacity: no growth after the first third beyond allocator noise (sampled
+    // every half second, so a table-sized allocation per snapshot, one every few seconds here,
+    // would show), and a peak of the table, the one snapshot image of it and the streams'
+    // buffers.
     assert!(n("rss_mb_at_end") <= n("rss_mb_at_one_third") + 64.0, "{r}");
+    assert!(
+        n("rss_mb_max_after_one_third") <= n("rss_mb_at_one_third") + 64.0,
+        "{r}"
+    );
     assert!(n("peak_rss_mb") < 1024.0, "{r}");
     assert!(n("p99_ms") >= n("p50_ms"));
     let _ = std::fs::remove_file(out);

@@ -7,7 +7,7 @@ mod common;
 use common::{chunk, config, FakeTargets};
 use hec_core::agent::ParamSet;
 use hec_core::trajectory::{Chunk, TERMINAL};
-use hec_memory::persist::{decode_snapshot, encode_snapshot, SnapshotError};
+use hec_memory::persist::{decode_snapshot, encode_snapshot, encode_snapshot_into, SnapshotError};
 use hec_memory::{
     spawn_persistent, EpisodicMemory, MemoryConfig, MemoryHandle, PersistConfig, PersistError,
     PlannedStep, RecoveryReport, RequestError, ServiceConfig,
@@ -84,6 +84,26 @@ fn a_snapshot_reads_back_as_the_same_table() {
         }
         assert_eq!(a.replan(&mut t).transitions, b.replan(&mut t).transitions);
         assert_eq!(dump(&a), dump(&b));
+    }
+}
+
+#[test]
+fn a_reused_snapshot_buffer_holds_exactly_the_new_snapshot() {
+    // The server encodes every snapshot into the buffer of the previous one: what was there
+    // (a larger table, other targets) must leave no trace.
+    let mut buf = encode_snapshot(&filled(1000, 3), Some(&targets(3)), 4);
+    buf.extend_from_slice(&[0xAB; 64]);
+    let before = buf.capacity();
+    for (m, t, gen) in [
+        (filled(47, 9), None, 5),
+        (filled(30, 1), Some(targets(7)), 6),
+    ] {
+        encode_snapshot_into(&m, t.as_ref(), gen, &mut buf);
+        assert_eq!(buf, encode_snapshot(&m, t.as_ref(), gen));
+        let s = decode_snapshot(&buf, m.config()).unwrap();
+        assert_eq!((s.generation, s.targets), (gen, t));
+        assert_eq!(dump(&s.memory), dump(&m));
+        assert_eq!(buf.capacity(), before, "the allocation is kept");
     }
 }
 

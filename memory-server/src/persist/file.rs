@@ -36,6 +36,12 @@ pub fn unsealed() -> Vec<u8> {
     vec![0; HEADER]
 }
 
+/// [`unsealed`] in an existing buffer: cleared to the header's room, its allocation kept.
+pub fn unsealed_into(buf: &mut Vec<u8>) {
+    buf.clear();
+    buf.resize(HEADER, 0);
+}
+
 /// Fills the header of `buf` (made by [`unsealed`], payload appended) for `magic`.
 pub fn seal(magic: &[u8; 8], buf: &mut [u8]) {
     let len = (buf.len() - HEADER) as u64;

@@ -178,9 +178,24 @@ pub fn encode_snapshot(
     targets: Option<&ParamSet>,
     generation: u64,
 ) -> Vec<u8> {
+    let mut buf = Vec::new();
+    encode_snapshot_into(memory, targets, generation, &mut buf);
+    buf
+}
+
+/// [`encode_snapshot`] into `buf` (cleared first), so that a server reuses one buffer for
+/// every snapshot instead of allocating (and fragmenting its heap with) a table-sized one
+/// each time.
+pub fn encode_snapshot_into(
+    memory: &EpisodicMemory,
+    targets: Option<&ParamSet>,
+    generation: u64,
+    buf: &mut Vec<u8>,
+) {
     let mut w = Writer {
-        buf: file::unsealed(),
+        buf: std::mem::take(buf),
     };
+    file::unsealed_into(&mut w.buf);
     w.u64(generation);
     config_fields(&mut w, memory.config());
     match targets {
@@ -192,7 +207,7 @@ pub fn encode_snapshot(
     }
     memory.encode_state(&mut w);
     file::seal(SNAP_MAGIC, &mut w.buf);
-    w.buf
+    *buf = w.buf;
 }
 
 /// Why a snapshot could not be loaded.
@@ -316,7 +331,10 @@ pub struct Store {
     last_sync: Instant,
     since_snapshot: u64,
     last_snapshot: Instant,
-    writer: Option<std::thread::JoinHandle<Result<(), PersistError>>>,
+    /// The snapshot being written, and the buffer it is written from (handed back so that
+    /// the next snapshot reuses it: one table-sized buffer for the life of the store).
+    writer: Option<std::thread::JoinHandle<(Vec<u8>, Result<(), PersistError>)>>,
+    snapshot_buf: Vec<u8>,
     snapshots: u64,
 }
 
@@ -533,6 +551,7 @@ impl Store {
             since_snapshot: 0,
             last_snapshot: Instant::now(),
             writer: None,
+            snapshot_buf: bytes,
             snapshots: 0,
             cfg,
         };
@@ -597,15 +616,6 @@ impl Store {
         self.join_writer();
         self.commit()?;
         let gen = self.gen + 1;
-        let started = Instant::now();
-        let bytes = encode_snapshot(memory, targets, gen);
-        tracing::debug!(
-            generation = gen,
-            transitions = memory.len(),
-            bytes = bytes.len(),
-            encode_ms = started.elapsed().as_secs_f64() * 1e3,
-            "snapshot encoded"
-        );
         // Everything that can fail comes before the switch, so that a failure leaves this
         // store writing to its current log.
         self.wal.flush().map_err(io("writing", &self.wal_path))?;
@@ -614,6 +624,16 @@ impl Store {
             .sync_all()
             .map_err(io("fsyncing", &self.wal_path))?;
         let (path, wal) = open_wal(&self.cfg.dir, gen)?;
+        let started = Instant::now();
+        let mut bytes = std::mem::take(&mut self.snapshot_buf);
+        encode_snapshot_into(memory, targets, gen, &mut bytes);
+        tracing::debug!(
+            generation = gen,
+            transitions = memory.len(),
+            bytes = bytes.len(),
+            encode_ms = started.elapsed().as_secs_f64() * 1e3,
+            "snapshot encoded"
+        );
         self.wal = wal;
         self.unsynced = false;
         self.wal_path = path;
@@ -623,7 +643,8 @@ impl Store {
         self.snapshots += 1;
         let (dir, keep) = (self.cfg.dir.clone(), self.cfg.keep);
         self.writer = Some(std::thread::spawn(move || {
-            write_snapshot(&dir, gen, &bytes, keep)
+            let written = write_snapshot(&dir, gen, &bytes, keep);
+            (bytes, written)
         }));
         Ok(())
     }
@@ -631,9 +652,11 @@ impl Store {
     fn join_writer(&mut self) {
         if let Some(w) = self.writer.take() {
             match w.join() {
-                Ok(Ok(())) => {}
-                Ok(Err(e)) => {
-                    tracing::error!(error = %e, "snapshot failed; the log still holds every chunk")
+                Ok((buf, written)) => {
+                    self.snapshot_buf = buf;
+                    if let Err(e) = written {
+                        tracing::error!(error = %e, "snapshot failed; the log still holds every chunk")
+                    }
                 }
                 Err(_) => tracing::error!("the snapshot writer panicked"),
             }
@@ -648,7 +671,7 @@ impl Store {
     ) -> Result<(), PersistError> {
         self.snapshot(memory, targets)?;
         if let Some(w) = self.writer.take() {
-            w.join().unwrap_or_else(|_| {
+            w.join().map(|(_, written)| written).unwrap_or_else(|_| {
                 Err(PersistError::Io {
                     op: "writing",
                     path: self.cfg.dir.clone(),
