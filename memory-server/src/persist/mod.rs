@@ -317,6 +317,9 @@ fn write_snapshot(dir: &Path, gen: u64, bytes: &[u8], keep: usize) -> Result<(),
     Ok(())
 }
 
+/// What the snapshot writer thread hands back: its buffer, and whether the write succeeded.
+type SnapshotWritten = (Vec<u8>, Result<(), PersistError>);
+
 /// The memory's files: the open log and the snapshot schedule.
 pub struct Store {
     cfg: PersistConfig,
@@ -333,7 +336,7 @@ pub struct Store {
     last_snapshot: Instant,
     /// The snapshot being written, and the buffer it is written from (handed back so that
     /// the next snapshot reuses it: one table-sized buffer for the life of the store).
-    writer: Option<std::thread::JoinHandle<(Vec<u8>, Result<(), PersistError>)>>,
+    writer: Option<std::thread::JoinHandle<SnapshotWritten>>,
     snapshot_buf: Vec<u8>,
     snapshots: u64,
 }
