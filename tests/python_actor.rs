@@ -15,7 +15,7 @@ use hec_core::env::ActionSpace;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -39,6 +39,23 @@ fn python() -> PathBuf {
         p.display()
     );
     p
+}
+
+/// `python -m module args...`: its standard output, once it has succeeded (its standard error
+/// is the failure's message).
+fn run_module(py: &Path, module: &str, args: &[&str]) -> Vec<u8> {
+    let out = Command::new(py)
+        .args(["-m", module])
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "python -m {module} {} failed: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out.stdout
 }
 
 fn tempdir(name: &str) -> PathBuf {
@@ -248,16 +265,8 @@ fn rust_and_python_act_alike_for_the_same_parameters_and_inputs() {
         serde_json::to_vec(&json!({"cases": fixture})).unwrap(),
     )
     .unwrap();
-    let out = Command::new(&py)
-        .args(["-m", "hec_gym.parity", path.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "hec_gym.parity failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let got: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let out = run_module(&py, "hec_gym.parity", &[path.to_str().unwrap()]);
+    let got: Value = serde_json::from_slice(&out).unwrap();
     let got = got["cases"].as_array().unwrap();
     assert_eq!(got.len(), cases.len());
     for ((case, want), have) in cases.iter().zip(&expected).zip(got) {
@@ -320,17 +329,8 @@ fn checked_in_grpc_code_matches_the_proto() {
 }
 
 /// The resolved configuration of OptionEM on CartPole-v1 (300 warm-up steps), in `dir`.
-fn cartpole_config(py: &PathBuf, dir: &std::path::Path) -> String {
-    let spec = Command::new(py)
-        .args(["-m", "hec_gym.cli", "spec", "CartPole-v1"])
-        .output()
-        .unwrap();
-    assert!(
-        spec.status.success(),
-        "{}",
-        String::from_utf8_lossy(&spec.stderr)
-    );
-    let spec = String::from_utf8(spec.stdout).unwrap();
+fn cartpole_config(py: &Path, dir: &Path) -> String {
+    let spec = String::from_utf8(run_module(py, "hec_gym.cli", &["spec", "CartPole-v1"])).unwrap();
     assert!(
         spec.contains("obs_dim = 4") && spec.contains("actions = 2"),
         "{spec}"
@@ -409,10 +409,10 @@ fn a_python_actor_trains_cartpole_with_the_rust_memory_and_learner() {
         wait_serving(&format!("http://{addr}"), &[]);
     }
     let episodes = dir.join("episodes.jsonl");
-    let out = Command::new(&py)
-        .args([
-            "-m",
-            "hec_gym.cli",
+    let out = run_module(
+        &py,
+        "hec_gym.cli",
+        &[
             "actor",
             "--env",
             "CartPole-v1",
@@ -428,15 +428,9 @@ fn a_python_actor_trains_cartpole_with_the_rust_memory_and_learner() {
             "60",
             "--episodes-jsonl",
             episodes.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "actor failed: {}",
-        String::from_utf8_lossy(&out.stderr)
+        ],
     );
-    let summary: Value = serde_json::from_slice(out.stdout.trim_ascii()).unwrap();
+    let summary: Value = serde_json::from_slice(out.trim_ascii()).unwrap();
     let steps = summary["steps"].as_u64().unwrap();
     assert_eq!(summary["episodes"], 60);
     assert_eq!(summary["rejected_chunks"], 0);
@@ -451,16 +445,8 @@ fn a_python_actor_trains_cartpole_with_the_rust_memory_and_learner() {
     );
 
     // Every step the actor took is in the memory, in trajectories of actor 7.
-    let stats = Command::new(&py)
-        .args(["-m", "hec_gym.cli", "query", "stats", "--memory", &mem])
-        .output()
-        .unwrap();
-    assert!(
-        stats.status.success(),
-        "{}",
-        String::from_utf8_lossy(&stats.stderr)
-    );
-    let stats: Value = serde_json::from_slice(stats.stdout.trim_ascii()).unwrap();
+    let stats = run_module(&py, "hec_gym.cli", &["query", "stats", "--memory", &mem]);
+    let stats: Value = serde_json::from_slice(stats.trim_ascii()).unwrap();
     let size: u64 = stats["size"]
         .as_str()
         .map(|s| s.parse().unwrap())
@@ -557,31 +543,29 @@ fn a_python_actor_speaks_tls_with_a_token() {
         Some(&dir.join("learner.log")),
     );
     wait_serving(&format!("https://{par}"), &health_tls);
-    let out = Command::new(&py)
-        .args([
-            "-m",
-            "hec_gym.cli",
+    let params_url = format!("https://{par}");
+    let out = run_module(
+        &py,
+        "hec_gym.cli",
+        &[
             "actor",
             "--env",
             "CartPole-v1",
             "--config",
             &config,
-        ])
-        .args([
             "--memory",
             &memory_url,
             "--params",
-            &format!("https://{par}"),
-        ])
-        .args(["--token-file", token, "--tls-ca", ca, "--episodes", "30"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "actor failed: {}",
-        String::from_utf8_lossy(&out.stderr)
+            &params_url,
+            "--token-file",
+            token,
+            "--tls-ca",
+            ca,
+            "--episodes",
+            "30",
+        ],
     );
-    let summary: Value = serde_json::from_slice(out.stdout.trim_ascii()).unwrap();
+    let summary: Value = serde_json::from_slice(out.trim_ascii()).unwrap();
     assert!(summary["acked_chunks"].as_u64().unwrap() > 0, "{summary}");
     assert!(summary["final_version"].as_u64().unwrap() > 0, "{summary}");
     let refused = Command::new(&py)
