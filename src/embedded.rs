@@ -92,6 +92,9 @@ pub fn csv_header(k: usize) -> String {
     for o in 0..k {
         h.push_str(&format!(",option{o}_steps"));
     }
+    for o in 0..k {
+        h.push_str(&format!(",option{o}_segments"));
+    }
     h
 }
 
@@ -101,7 +104,7 @@ pub fn csv_row(r: &EpisodeReport) -> String {
         "{},{},{},{},{},{}",
         r.episode, r.steps, r.ret, r.solved as u8, r.version, r.switches
     );
-    for c in &r.option_steps {
+    for c in r.option_steps.iter().chain(&r.option_segments) {
         s.push_str(&format!(",{c}"));
     }
     s

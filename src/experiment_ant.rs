@@ -270,6 +270,8 @@ fn run_one(spec: &AntSpec, env: &str, v: Variant, run: usize, dir: &Path) -> Res
                     .map(|x| x.as_u64().unwrap_or(0))
                     .collect(),
                 switches: e["switches"].as_u64().unwrap_or(0),
+                // The Python actor reports no segments per option.
+                option_segments: Vec::new(),
                 version: e["version"].as_u64().unwrap_or(0),
                 solved: e["terminal"].as_bool().unwrap_or(false),
             })

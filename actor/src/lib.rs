@@ -117,6 +117,9 @@ pub struct EpisodeReport {
     pub option_steps: Vec<u64>,
     /// Option terminations (switches).
     pub switches: u64,
+    /// Option segments started in each option: one at the episode's start and one after
+    /// every termination (a re-pick of the same option starts a new segment).
+    pub option_segments: Vec<u64>,
     /// Parameter version acting at the episode's end.
     pub version: u64,
     /// The episode reached a terminal state (not the step cap).
@@ -191,6 +194,7 @@ pub async fn run<S: TrajectorySink, P: ParamSource>(
             ret: 0.0,
             option_steps: vec![0; k],
             switches: 0,
+            option_segments: vec![0; k],
             version: policy.version(),
             solved: false,
         };
@@ -225,6 +229,9 @@ pub async fn run<S: TrajectorySink, P: ParamSource>(
             report.steps += 1;
             report.ret += out.reward;
             report.option_steps[option as usize] += 1;
+            if option_start {
+                report.option_segments[option as usize] += 1;
+            }
             let mut flags = 0u8;
             if out.terminal {
                 flags |= TERMINAL;

@@ -31,6 +31,10 @@ pub enum AlgoName {
     Optionem,
     /// Option-critic (Bacon, Harb and Precup 2017).
     Oc,
+    /// Flexible option-critic / multi-updates option-critic (Klissarov and Precup 2021):
+    /// option-critic whose updates reach every option consistent with the experience, mixed
+    /// with the sampled option by `algo.eta`.
+    Moc,
     /// Actor-critic (one option).
     Ac,
     /// GEM, "bootstrappedEM" (Hu et al. 2021): OptionEM with one option and no termination,
@@ -46,13 +50,14 @@ impl AlgoName {
         match s {
             "optionem" => Ok(Self::Optionem),
             "oc" => Ok(Self::Oc),
+            "moc" => Ok(Self::Moc),
             "ac" => Ok(Self::Ac),
             "gem" => Ok(Self::Gem),
             "td3" => Ok(Self::Td3),
             other => Err(ConfigError::Invalid {
                 field: "algo.name",
                 problem: format!(
-                    "unknown algorithm `{other}` (expected optionem, oc, ac, gem or td3)"
+                    "unknown algorithm `{other}` (expected optionem, oc, moc, ac, gem or td3)"
                 ),
             }),
         }
@@ -63,6 +68,7 @@ impl AlgoName {
         match self {
             Self::Optionem => "optionem",
             Self::Oc => "oc",
+            Self::Moc => "moc",
             Self::Ac => "ac",
             Self::Gem => "gem",
             Self::Td3 => "td3",
@@ -75,14 +81,14 @@ impl AlgoName {
         match self {
             Self::Optionem | Self::Gem | Self::Td3 => true,
             // Continuous option-critic learns off-policy from replay (deterministic policies).
-            Self::Oc => continuous,
+            Self::Oc | Self::Moc => continuous,
             Self::Ac => false,
         }
     }
 
     /// Whether the algorithm has options (K > 1 possible, π_Ω, terminations).
     pub fn has_options(self) -> bool {
-        matches!(self, Self::Optionem | Self::Oc)
+        matches!(self, Self::Optionem | Self::Oc | Self::Moc)
     }
 }
 
@@ -112,6 +118,27 @@ pub enum PolicyGradient {
     Sampled,
     /// Σ_a ∇π(a|s,ω)·M_θ¹(s,ω,a): the same gradient's expectation over every action.
     Expected,
+}
+
+/// Which option value the termination gradient's advantage A_Ω(s′, ω) = Q_Ω(s′, ω) − V_Ω(s′)
+/// uses for Q_Ω.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TerminationQ {
+    /// The option-value head: M_α¹(s′, ω) (OptionEM), Q_Ω(s′, ω) (option-critic).
+    Head,
+    /// Equation 1: Σ_a π(a|s′, ω)·M_θ¹(s′, ω, a) (OptionEM; option-critic's Q_U likewise).
+    Expected,
+}
+
+/// Which state value V_Ω(s′) the termination advantage subtracts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TerminationV {
+    /// max over the available options of the option-value head.
+    Max,
+    /// Equation 3: Σ_ω′ π_Ω(ω′|s′)·Q_Ω(s′, ω′), π_Ω the acting ε-greedy option policy.
+    Policy,
 }
 
 /// The optimizer of every net.
@@ -288,6 +315,26 @@ pub struct AlgoConfig {
     pub alpha_on: TrainOn,
     /// GEM's asymmetric loss: over-estimates weigh 2×, under-estimates 0.5×.
     pub asymmetric_loss: bool,
+    /// η: weight of the multi-option update (Klissarov and Precup 2021). Every option ω
+    /// consistent with a transition is updated with weight η·P(ω executing at s) + (1−η)·1[ω
+    /// sampled] (times the action likelihood ratio where the update needs it); 0 updates only
+    /// the sampled option.
+    pub eta: f32,
+    /// η applies to the intra-option policy gradient.
+    pub eta_policy: bool,
+    /// η applies to the value regressions (M_θ, M_α; option-critic's critic): options other
+    /// than the sampled one regress to the one-step target r + γ U′(ω, s′).
+    pub eta_values: bool,
+    /// η applies to the termination gradient.
+    pub eta_termination: bool,
+    /// Q_Ω in the termination advantage.
+    pub termination_q: TerminationQ,
+    /// V_Ω in the termination advantage.
+    pub termination_v: TerminationV,
+    /// The terminations' optimizer (None: `optimizer`).
+    pub termination_optimizer: Option<Optimizer>,
+    /// Initial bias of every termination head's logit (0: β starts at 0.5; −2: 0.12).
+    pub termination_bias: f32,
     /// Continuous actions: σ of the Gaussian exploration noise, as a fraction of each action
     /// dimension's half-range.
     pub exploration_noise: f32,
@@ -325,6 +372,14 @@ impl Default for AlgoConfig {
             theta_on: TrainOn::All,
             alpha_on: TrainOn::OptionStarts,
             asymmetric_loss: false,
+            eta: 0.0,
+            eta_policy: true,
+            eta_values: false,
+            eta_termination: false,
+            termination_q: TerminationQ::Head,
+            termination_v: TerminationV::Max,
+            termination_optimizer: None,
+            termination_bias: 0.0,
             exploration_noise: 0.1,
             target_noise: 0.2,
             target_noise_clip: 0.5,
@@ -563,6 +618,10 @@ impl Config {
             AlgoName::Oc => {
                 cfg.train.learning_starts = 0;
             }
+            AlgoName::Moc => {
+                cfg.train.learning_starts = 0;
+                cfg.algo.eta = 0.3;
+            }
             AlgoName::Ac => {
                 cfg.algo.options = 1;
                 cfg.algo.lr_value = 3e-3;
@@ -629,6 +688,15 @@ impl Config {
                 ),
             ));
         }
+        if a.name == AlgoName::Moc && continuous {
+            return Err(invalid(
+                "algo.name",
+                format!(
+                    "moc is implemented for discrete actions; env `{}` has continuous ones (try oc)",
+                    self.env.name
+                ),
+            ));
+        }
         if self.env.fixed_options && continuous {
             return Err(invalid(
                 "env.fixed_options",
@@ -686,6 +754,13 @@ impl Config {
         probability("algo.option_epsilon", a.option_epsilon)?;
         non_negative("algo.entropy", a.entropy)?;
         non_negative("algo.deliberation_cost", a.deliberation_cost)?;
+        probability("algo.eta", a.eta)?;
+        if !a.termination_bias.is_finite() {
+            return Err(invalid(
+                "algo.termination_bias",
+                format!("must be a finite number, got {}", a.termination_bias),
+            ));
+        }
         positive("algo.temperature", a.temperature)?;
         non_negative("algo.grad_clip", a.grad_clip)?;
         at_least_one("algo.batch_size", a.batch_size)?;

@@ -13,11 +13,13 @@
 //! - [`trajectory`]: step records, chunks and batches exchanged by actor, memory and learner.
 //! - [`env`]: the Gymnasium-like environment trait, Four Rooms, Sutton's hallway options.
 //! - [`agent`]: OptionEM, option-critic and actor-critic behind one acting/learning interface.
+//! - [`exact`]: exact expected episode length of an option policy on Four Rooms (a known MDP).
 //! - [`config`]: the typed configuration, with validation that names the bad field.
 
 pub mod agent;
 pub mod config;
 pub mod env;
+pub mod exact;
 pub mod nn;
 pub mod planning;
 pub mod trajectory;

@@ -335,9 +335,9 @@ impl ContinuousLearner {
             AlgoName::Optionem | AlgoName::Gem => Targets::Planned,
             AlgoName::Td3 => Targets::Td3,
             AlgoName::Oc => Targets::OneStep,
-            AlgoName::Ac => {
+            AlgoName::Ac | AlgoName::Moc => {
                 return Err(AgentError::Unsupported {
-                    algo: "ac",
+                    algo: algo.as_str(),
                     space: format!("{actions:?}"),
                 })
             }
@@ -365,15 +365,7 @@ impl ContinuousLearner {
             clip,
             &mut rng,
         );
-        let termination = options.then(|| {
-            TrainNet::new(
-                "termination",
-                shapes.v.clone(),
-                (a.optimizer, a.lr_termination),
-                clip,
-                &mut rng,
-            )
-        });
+        let termination = options.then(|| TrainNet::termination(cfg, shapes.v.clone(), &mut rng));
         Ok(Self {
             cfg: cfg.clone(),
             algo,

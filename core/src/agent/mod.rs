@@ -13,6 +13,7 @@
 
 pub mod ac;
 pub mod continuous;
+pub(crate) mod multi;
 mod net;
 pub mod oc;
 pub mod optionem;
@@ -21,6 +22,12 @@ mod policy;
 mod state_tests;
 
 pub use policy::DiscretePolicy;
+
+/// Index of the largest of `values` among the options in `mask` (ties to the lowest), as the
+/// actors' greedy option choice takes it.
+pub fn masked_argmax_pub(values: &[f32], mask: u64) -> usize {
+    net::masked_argmax(values, mask)
+}
 
 use crate::config::{AlgoName, Config};
 use crate::env::{ActionSpace, EnvSpec, FixedOptions};
@@ -240,8 +247,8 @@ pub fn build_learner(
             let a = discrete_actions(spec, "optionem")?;
             Box::new(optionem::OptionEm::new(cfg, spec.obs_dim, a, fixed, seed))
         }
-        AlgoName::Oc => {
-            let a = discrete_actions(spec, "oc")?;
+        AlgoName::Oc | AlgoName::Moc => {
+            let a = discrete_actions(spec, cfg.algo.name.as_str())?;
             Box::new(oc::OptionCritic::new(cfg, spec.obs_dim, a, fixed, seed))
         }
         AlgoName::Ac => {

@@ -68,6 +68,24 @@ impl TrainNet {
         }
     }
 
+    /// The termination net of `cfg`: its own optimizer if `algo.termination_optimizer` names
+    /// one, `algo.lr_termination`, and `algo.termination_bias` added to every head's initial
+    /// logit bias (online and target alike).
+    pub(crate) fn termination(
+        cfg: &crate::config::Config,
+        spec: MlpSpec,
+        rng: &mut impl Rng,
+    ) -> Self {
+        let a = &cfg.algo;
+        let opt = a.termination_optimizer.unwrap_or(a.optimizer);
+        let mut t = Self::new("termination", spec, (opt, a.lr_termination), a.grad_clip, rng);
+        if a.termination_bias != 0.0 {
+            t.net.shift_output_bias(a.termination_bias);
+            t.target.shift_output_bias(a.termination_bias);
+        }
+        t
+    }
+
     /// Output width.
     pub(crate) fn out_dim(&self) -> usize {
         self.net.spec().output

@@ -3,13 +3,20 @@
 //! intra-option Q-learning toward r + γ U(ω, s′), U = (1−β(s′))·Q_Ω(s′, ω) + β(s′)·max Q_Ω(s′, ·);
 //! the intra-option policies follow ∇ log π(a|s, ω)·(Q_U(s, ω, a) − Q_Ω(s, ω)); the
 //! terminations descend β(s′, ω)·(Q_Ω(s′, ω) − max Q_Ω(s′, ·) + ξ).
+//!
+//! With `algo.eta` > 0 this is MOC, Klissarov and Precup's multi-updates option-critic
+//! (`algo = "moc"`): the updates named by `eta_policy`, `eta_values` and `eta_termination` reach
+//! every option o with MOC's weight w(o) (see [`super::multi`]), the previous option taken
+//! from the transition before (the learner sees transitions in order; a transition that does
+//! not continue the one before is treated as a fresh pick).
 
-use super::net::{masked_max, policy_gradient, restore_state, save_state, TrainNet};
+use super::multi::{egreedy_probs, option_weights, termination_advantages, Previous};
+use super::net::{masked_max, policy_gradient, restore_state, save_state, softmax_t, TrainNet};
 use super::{AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport};
-use crate::config::Config;
+use crate::config::{Config, TerminationQ, TerminationV};
 use crate::env::FixedOptions;
 use crate::nn::{sigmoid, MlpSpec};
-use crate::trajectory::{Batch, TERMINAL};
+use crate::trajectory::{all_options, Batch, OPTION_START, SWITCHED, TERMINAL, TRUNCATED};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
@@ -25,6 +32,8 @@ pub struct OptionCritic {
     fixed: Option<Arc<dyn FixedOptions>>,
     steps: u64,
     probs: Vec<f32>,
+    /// The transition before, to recognise the next one as its continuation: s′, ω, flags, ω′.
+    last: Option<(Vec<f32>, u32, u8, u32)>,
 }
 
 impl OptionCritic {
@@ -60,23 +69,268 @@ impl OptionCritic {
                 &mut rng,
             ),
             policy: TrainNet::new("policy", q_spec, (a.optimizer, a.lr_policy), clip, &mut rng),
-            termination: TrainNet::new(
-                "termination",
-                v_spec,
-                (a.optimizer, a.lr_termination),
-                clip,
-                &mut rng,
-            ),
+            termination: TrainNet::termination(cfg, v_spec, &mut rng),
             fixed,
             steps: 0,
             probs: vec![0.0; actions],
+            last: None,
         }
+    }
+
+    fn k(&self) -> usize {
+        self.cfg.num_options()
+    }
+
+    fn multi(&self) -> bool {
+        let a = &self.cfg.algo;
+        a.eta > 0.0 && (a.eta_policy || a.eta_values || a.eta_termination)
+    }
+
+    /// β(s, o) from the online terminations or the fixed options.
+    fn betas(&mut self, s: &[f32]) -> Vec<f32> {
+        match &self.fixed {
+            Some(f) => (0..self.k()).map(|o| f.termination(o, s)).collect(),
+            None => self
+                .termination
+                .net
+                .forward(s, 1, &mut self.termination.ws2)
+                .iter()
+                .map(|&z| sigmoid(z))
+                .collect(),
+        }
+    }
+
+    /// The option mask at `s`.
+    fn mask(&self, s: &[f32]) -> u64 {
+        self.fixed
+            .as_ref()
+            .map_or(all_options(self.k()), |f| f.mask(s))
+    }
+
+    /// MOC's weights w(o) and likelihood ratios ρ(o) for transition `j` of `b`, from the
+    /// current nets; `prev` is the option that ran into s_j, if known.
+    fn moc_weights(&mut self, b: &Batch, j: usize, prev: Option<u32>) -> (Vec<f32>, Vec<f32>) {
+        let (k, na) = (self.k(), self.actions);
+        let s = b.obs_of(j);
+        let o = b.options[j] as usize;
+        let act = b.actions[j] as usize;
+        let mask = self.mask(s);
+        let values = self.q_omega.net.forward(s, 1, &mut self.q_omega.ws2).to_vec();
+        let mut pi = vec![0.0; k];
+        egreedy_probs(&values, mask, self.cfg.algo.option_epsilon, &mut pi);
+        let previous = match prev {
+            Some(p) => Previous::Ran {
+                option: p as usize,
+                beta: self.betas(s)[p as usize],
+            },
+            None => Previous::Picked,
+        };
+        let mut w = vec![0.0; k];
+        option_weights(self.cfg.algo.eta, o, previous, &pi, &mut w);
+        let mut rho = vec![0.0; k];
+        match &self.fixed {
+            Some(f) => {
+                for (c, r) in rho.iter_mut().enumerate() {
+                    let on = c == o || (mask & (1 << c) != 0 && f.action(c, s) == act);
+                    *r = if on { 1.0 } else { 0.0 };
+                }
+            }
+            None => {
+                let t = self.cfg.algo.temperature;
+                let logits = self.policy.net.forward(s, 1, &mut self.policy.ws2).to_vec();
+                softmax_t(&logits[o * na..(o + 1) * na], t, &mut self.probs);
+                let own = self.probs[act].max(1e-12);
+                for (c, r) in rho.iter_mut().enumerate() {
+                    softmax_t(&logits[c * na..(c + 1) * na], t, &mut self.probs);
+                    *r = if c == o { 1.0 } else { self.probs[act] / own };
+                }
+            }
+        }
+        (w, rho)
+    }
+
+    /// The option that ran into s_j: ω_j itself when the record says ω_j was not picked at
+    /// s_j; after a recorded termination, the option of the transition before if it is this
+    /// one's predecessor (its s′ is s_j, it switched, and to ω_j); else unknown.
+    fn previous_option(&self, b: &Batch, j: usize) -> Option<u32> {
+        if b.flags[j] & OPTION_START == 0 {
+            return Some(b.options[j]);
+        }
+        let (s2, o, flags, next) = self.last.as_ref()?;
+        let continues = flags & (TERMINAL | TRUNCATED) == 0
+            && flags & SWITCHED != 0
+            && *next == b.options[j]
+            && s2.as_slice() == b.obs_of(j);
+        continues.then_some(*o)
+    }
+
+    /// U(o, s′) of every option from the current critic and terminations.
+    fn arrival_values(&mut self, s2: &[f32], mask2: u64) -> Vec<f32> {
+        let v2 = self
+            .q_omega
+            .net
+            .forward(s2, 1, &mut self.q_omega.ws2)
+            .to_vec();
+        let best = masked_max(&v2, mask2);
+        let betas = self.betas(s2);
+        v2.iter()
+            .zip(&betas)
+            .map(|(&c, &beta)| (1.0 - beta) * c + beta * best)
+            .collect()
+    }
+
+    /// Termination advantages A_Ω(s′, o) + ξ of every option, as `termination_q` and
+    /// `termination_v` say.
+    fn advantages(&mut self, s2: &[f32], mask2: u64) -> Vec<f32> {
+        let (k, na) = (self.k(), self.actions);
+        let a = &self.cfg.algo;
+        let (xi, eps, t) = (a.deliberation_cost, a.option_epsilon, a.temperature);
+        let (qm, vm) = (a.termination_q, a.termination_v);
+        let head = self
+            .q_omega
+            .net
+            .forward(s2, 1, &mut self.q_omega.ws2)
+            .to_vec();
+        let q = if qm == TerminationQ::Expected {
+            let qu = self.q_u.net.forward(s2, 1, &mut self.q_u.ws2).to_vec();
+            let logits = self.policy.net.forward(s2, 1, &mut self.policy.ws2).to_vec();
+            (0..k)
+                .map(|o| {
+                    softmax_t(&logits[o * na..(o + 1) * na], t, &mut self.probs);
+                    qu[o * na..(o + 1) * na]
+                        .iter()
+                        .zip(&self.probs)
+                        .map(|(q, p)| q * p)
+                        .sum()
+                })
+                .collect()
+        } else {
+            head.clone()
+        };
+        let mut pi = vec![0.0; k];
+        let policy_v = vm == TerminationV::Policy;
+        if policy_v {
+            egreedy_probs(&head, mask2, eps, &mut pi);
+        }
+        let mut adv = vec![0.0; k];
+        termination_advantages(&q, &head, mask2, policy_v.then_some(&pi[..]), xi, &mut adv);
+        adv
+    }
+
+    /// One MOC update (η > 0) on transition `j` of `b`; returns the squared TD error of the
+    /// sampled option.
+    fn step_multi(&mut self, b: &Batch, j: usize) -> f32 {
+        let (k, na) = (self.k(), self.actions);
+        let prev = self.previous_option(b, j);
+        let (w, rho) = self.moc_weights(b, j, prev);
+        let a = self.cfg.algo.clone();
+        let s = b.obs_of(j);
+        let s2 = b.next_obs_of(j);
+        let o = b.options[j] as usize;
+        let act = b.actions[j] as usize;
+        let terminal = b.flags[j] & TERMINAL != 0;
+        let mask2 = b.next_masks[j];
+        let one_hot = |c: usize| if c == o { 1.0 } else { 0.0 };
+
+        // Targets r + γ U(c, s′) for every option c; the sampled option's U uses its β as
+        // option-critic does.
+        let u = if terminal {
+            vec![0.0; k]
+        } else {
+            self.arrival_values(s2, mask2)
+        };
+        let target: Vec<f32> = u.iter().map(|&u| b.rewards[j] + a.gamma * u).collect();
+
+        // Critic: Q_Ω(s, c) with w·ρ, Q_U(s, c, a) with w (η on the values), else ω only.
+        let tn = &mut self.q_omega;
+        tn.reset_gout(1);
+        let v = tn.net.forward(s, 1, &mut tn.ws).to_vec();
+        let td = v[o] - target[o];
+        for c in 0..k {
+            let m = if a.eta_values { w[c] * rho[c] } else { one_hot(c) };
+            if m > 0.0 {
+                tn.gout[c] = 2.0 * m * (v[c] - target[c]);
+            }
+        }
+        tn.backward_and_step();
+        let tn = &mut self.q_u;
+        tn.reset_gout(1);
+        let qa = tn.net.forward(s, 1, &mut tn.ws).to_vec();
+        for c in 0..k {
+            let m = if a.eta_values { w[c] } else { one_hot(c) };
+            if m > 0.0 {
+                tn.gout[c * na + act] = 2.0 * m * (qa[c * na + act] - target[c]);
+            }
+        }
+        tn.backward_and_step();
+
+        if self.fixed.is_none() {
+            let qa = self.q_u.net.forward(s, 1, &mut self.q_u.ws2).to_vec();
+            let v = self.q_omega.net.forward(s, 1, &mut self.q_omega.ws2).to_vec();
+            let tn = &mut self.policy;
+            tn.reset_gout(1);
+            let logits = tn.net.forward(s, 1, &mut tn.ws).to_vec();
+            for c in 0..k {
+                let m = if a.eta_policy { w[c] * rho[c] } else { one_hot(c) };
+                if m <= 0.0 {
+                    continue;
+                }
+                let off = c * na;
+                policy_gradient(
+                    &logits[off..off + na],
+                    a.temperature,
+                    act,
+                    qa[off + act] - v[c],
+                    a.entropy,
+                    &mut self.probs,
+                    &mut tn.gout[off..off + na],
+                );
+                tn.gout[off..off + na].iter_mut().for_each(|g| *g *= m);
+            }
+            tn.backward_and_step();
+
+            if !terminal {
+                let adv = self.advantages(s2, mask2);
+                let tn = &mut self.termination;
+                tn.reset_gout(1);
+                let logits = tn.net.forward(s2, 1, &mut tn.ws).to_vec();
+                for c in 0..k {
+                    let m = if a.eta_termination {
+                        w[c] * rho[c]
+                    } else {
+                        one_hot(c)
+                    };
+                    if m > 0.0 {
+                        let beta = sigmoid(logits[c]);
+                        tn.gout[c] = m * beta * (1.0 - beta) * adv[c];
+                    }
+                }
+                tn.backward_and_step();
+            }
+        }
+        td * td
     }
 
     /// One online update on transition `j` of `b`; returns the squared TD error.
     fn step_one(&mut self, b: &Batch, j: usize) -> f32 {
+        let td2 = if self.multi() {
+            self.step_multi(b, j)
+        } else {
+            self.step_sampled(b, j)
+        };
+        self.last = Some((
+            b.next_obs_of(j).to_vec(),
+            b.options[j],
+            b.flags[j],
+            b.next_options[j],
+        ));
+        td2
+    }
+
+    /// Option-critic's update of the sampled option only (η = 0).
+    fn step_sampled(&mut self, b: &Batch, j: usize) -> f32 {
         let na = self.actions;
-        let a = &self.cfg.algo;
+        let a = self.cfg.algo.clone();
         let s = b.obs_of(j);
         let s2 = b.next_obs_of(j);
         let o = b.options[j] as usize;
@@ -134,12 +388,18 @@ impl OptionCritic {
             tn.backward_and_step();
 
             if !terminal {
-                let v2 = self.q_omega.net.forward(s2, 1, &mut self.q_omega.ws2);
-                let adv = v2[o] - masked_max(v2, mask2);
+                let default_adv = a.termination_q == TerminationQ::Head
+                    && a.termination_v == TerminationV::Max;
+                let adv = if default_adv {
+                    let v2 = self.q_omega.net.forward(s2, 1, &mut self.q_omega.ws2);
+                    v2[o] - masked_max(v2, mask2) + a.deliberation_cost
+                } else {
+                    self.advantages(s2, mask2)[o]
+                };
                 let tn = &mut self.termination;
                 tn.reset_gout(1);
                 let beta = sigmoid(tn.net.forward(s2, 1, &mut tn.ws)[o]);
-                tn.gout[o] = beta * (1.0 - beta) * (adv + a.deliberation_cost);
+                tn.gout[o] = beta * (1.0 - beta) * adv;
                 tn.backward_and_step();
             }
         }
@@ -192,7 +452,7 @@ impl Learner for OptionCritic {
 
     fn checkpoint(&self) -> Checkpoint {
         Checkpoint {
-            algo: "oc".into(),
+            algo: self.cfg.algo.name.as_str().into(),
             steps: self.steps,
             online: ParamSet {
                 version: self.steps,
@@ -207,7 +467,7 @@ impl Learner for OptionCritic {
 
     fn state(&self) -> LearnerState {
         save_state(
-            "oc",
+            self.cfg.algo.name.as_str(),
             self.steps,
             &[&self.q_u, &self.q_omega, &self.policy, &self.termination],
             None,
@@ -217,7 +477,7 @@ impl Learner for OptionCritic {
     fn restore(&mut self, state: &LearnerState) -> Result<(), AgentError> {
         self.steps = restore_state(
             state,
-            "oc",
+            self.cfg.algo.name.as_str(),
             &mut [
                 &mut self.q_u,
                 &mut self.q_omega,

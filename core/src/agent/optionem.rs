@@ -8,12 +8,13 @@ use super::net::{
     expected_policy_gradient, load_into, loss_weight, masked_max, policy_gradient, softmax_t,
     termination_step, TrainNet,
 };
+use super::multi::{egreedy_probs, option_weights, termination_advantages, Previous};
 use super::net::{restore_state, save_state};
 use super::{AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport};
-use crate::config::{Config, PolicyGradient, TrainOn};
+use crate::config::{Config, PolicyGradient, TerminationQ, TerminationV, TrainOn};
 use crate::env::FixedOptions;
 use crate::nn::{sigmoid, Mlp, MlpSpec, Workspace};
-use crate::trajectory::{Batch, Bootstrap, BootstrapOut, OPTION_START};
+use crate::trajectory::{all_options, Batch, Bootstrap, BootstrapOut, OPTION_START, TERMINAL};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
@@ -44,6 +45,23 @@ pub struct OptionEm {
     q_row: Vec<f32>,
     v_s: Vec<f32>,
     probs: Vec<f32>,
+    /// Multi-option scratch (η > 0), per batch: MOC weights and action likelihood ratios
+    /// (n × K each), and the one-step targets of the options that did not run.
+    multi: [MultiScratch; 2],
+    /// Pre-update M_θ¹(s, ·, ·) (n × K·|A|) and M_α¹(s, ·) (n × K) of batch 0 (η > 0).
+    q_all: Vec<f32>,
+    v_all: Vec<f32>,
+}
+
+/// Per-batch scratch of the multi-option update.
+#[derive(Default)]
+struct MultiScratch {
+    /// w(o) of each transition, n × K.
+    weights: Vec<f32>,
+    /// ρ(o) = π(a|s, o) / π(a|s, ω), n × K.
+    ratios: Vec<f32>,
+    /// r + γ U′(o, s′) of this batch's twin, n × K.
+    targets: Vec<f32>,
 }
 
 impl OptionEm {
@@ -95,13 +113,7 @@ impl OptionEm {
             ),
         ];
         let policy = TrainNet::new("policy", q_spec, (a.optimizer, a.lr_policy), clip, &mut rng);
-        let termination = TrainNet::new(
-            "termination",
-            v_spec,
-            (a.optimizer, a.lr_termination),
-            clip,
-            &mut rng,
-        );
+        let termination = TrainNet::termination(cfg, v_spec, &mut rng);
         Self {
             cfg: cfg.clone(),
             k,
@@ -116,23 +128,155 @@ impl OptionEm {
             q_row: Vec::new(),
             v_s: Vec::new(),
             probs: vec![0.0; actions],
+            multi: Default::default(),
+            q_all: Vec::new(),
+            v_all: Vec::new(),
+        }
+    }
+
+    /// Whether the multi-option update is on for any part.
+    fn multi(&self) -> bool {
+        let a = &self.cfg.algo;
+        a.eta > 0.0 && (a.eta_policy || a.eta_values || a.eta_termination)
+    }
+
+    /// MOC's weights and likelihood ratios of every option on batch `b`, from the current
+    /// online nets (π_Ω over M_α¹, β, π), into `self.multi[slot]`. The record says whether ω
+    /// was picked at s (then P = π_Ω(·|s): the previous option is not recorded) or ran into s
+    /// (then ω₋ = ω and P = β(s, ω)·π_Ω + (1−β(s, ω))·e_ω).
+    fn moc_weights(&mut self, slot: usize, b: &Batch) {
+        let n = b.len();
+        let (k, na) = (self.k, self.actions);
+        let a = &self.cfg.algo;
+        let (eta, eps, temp) = (a.eta, a.option_epsilon, a.temperature);
+        let d = b.obs_dim;
+        let alpha = &mut self.alpha[0];
+        let values = alpha.net.forward(&b.obs, n, &mut alpha.ws2).to_vec();
+        let (betas, logits) = match &self.fixed {
+            Some(_) => (Vec::new(), Vec::new()),
+            None => {
+                let t = &mut self.termination;
+                let betas: Vec<f32> = t
+                    .net
+                    .forward(&b.obs, n, &mut t.ws2)
+                    .iter()
+                    .map(|&z| sigmoid(z))
+                    .collect();
+                let p = &mut self.policy;
+                (betas, p.net.forward(&b.obs, n, &mut p.ws2).to_vec())
+            }
+        };
+        let m = &mut self.multi[slot];
+        m.weights.resize(n * k, 0.0);
+        m.ratios.resize(n * k, 0.0);
+        let mut pi = vec![0.0; k];
+        let mut probs = vec![0.0; na];
+        for j in 0..n {
+            let obs = &b.obs[j * d..(j + 1) * d];
+            let o = b.options[j] as usize;
+            let act = b.actions[j] as usize;
+            let mask = self.fixed.as_ref().map_or(all_options(k), |f| f.mask(obs));
+            egreedy_probs(&values[j * k..(j + 1) * k], mask, eps, &mut pi);
+            let prev = if b.flags[j] & OPTION_START != 0 {
+                Previous::Picked
+            } else {
+                let beta = match &self.fixed {
+                    Some(f) => f.termination(o, obs),
+                    None => betas[j * k + o],
+                };
+                Previous::Ran { option: o, beta }
+            };
+            option_weights(eta, o, prev, &pi, &mut m.weights[j * k..(j + 1) * k]);
+            let ratios = &mut m.ratios[j * k..(j + 1) * k];
+            match &self.fixed {
+                Some(f) => {
+                    for (c, r) in ratios.iter_mut().enumerate() {
+                        let on = c == o || (mask & (1 << c) != 0 && f.action(c, obs) == act);
+                        *r = if on { 1.0 } else { 0.0 };
+                    }
+                }
+                None => {
+                    let row = &logits[j * k * na..(j + 1) * k * na];
+                    softmax_t(&row[o * na..(o + 1) * na], temp, &mut probs);
+                    let own = probs[act].max(1e-12);
+                    for (c, r) in ratios.iter_mut().enumerate() {
+                        softmax_t(&row[c * na..(c + 1) * na], temp, &mut probs);
+                        *r = if c == o { 1.0 } else { probs[act] / own };
+                    }
+                }
+            }
+        }
+    }
+
+    /// The one-step intra-option targets r + γ·U′^i(o, s′) of every option on batch `b`
+    /// (equations 2 and 3 on twin `i`'s target nets: U′ = (1−β′)·Σ_a π′ M_θ′ + β′·max M_α′),
+    /// into `self.multi[i].targets`.
+    fn one_step_targets(&mut self, i: usize, b: &Batch) {
+        let n = b.len();
+        let (k, na) = (self.k, self.actions);
+        let gamma = self.cfg.algo.gamma;
+        let temp = self.cfg.algo.temperature;
+        let d = b.obs_dim;
+        let th = &mut self.theta[i];
+        let q = th.target.forward(&b.next_obs, n, &mut th.ws2).to_vec();
+        let al = &mut self.alpha[i];
+        let v = al.target.forward(&b.next_obs, n, &mut al.ws2).to_vec();
+        let (betas, logits) = match &self.fixed {
+            Some(_) => (Vec::new(), Vec::new()),
+            None => {
+                let t = &mut self.termination;
+                let betas = t.target.forward(&b.next_obs, n, &mut t.ws2).to_vec();
+                let p = &mut self.policy;
+                (betas, p.target.forward(&b.next_obs, n, &mut p.ws2).to_vec())
+            }
+        };
+        let y = &mut self.multi[i].targets;
+        y.resize(n * k, 0.0);
+        let mut probs = vec![0.0; na];
+        for j in 0..n {
+            let s2 = &b.next_obs[j * d..(j + 1) * d];
+            let terminal = b.flags[j] & TERMINAL != 0;
+            let best = masked_max(&v[j * k..(j + 1) * k], b.next_masks[j]);
+            for o in 0..k {
+                let row = &q[j * k * na + o * na..j * k * na + (o + 1) * na];
+                let (cont, beta) = match &self.fixed {
+                    Some(f) => (row[f.action(o, s2)], f.termination(o, s2)),
+                    None => {
+                        let off = j * k * na + o * na;
+                        softmax_t(&logits[off..off + na], temp, &mut probs);
+                        let c: f32 = row.iter().zip(&probs).map(|(q, p)| q * p).sum();
+                        (c, sigmoid(betas[j * k + o]))
+                    }
+                };
+                let u = (1.0 - beta) * cont + beta * best;
+                y[j * k + o] = b.rewards[j] + if terminal { 0.0 } else { gamma * u };
+            }
         }
     }
 
     /// Regresses twin `i`'s M_θ and M_α to R^i on `b`; returns the summed squared error and
-    /// the count.
+    /// the count. With η on the values, every other option o also regresses, with MOC's weight
+    /// (times ρ(o) for M_α), to its one-step target r + γ U′^i(o, s′); the sampled option's
+    /// error is weighted by its own w(ω).
     fn value_step(&mut self, i: usize, b: &Batch) -> (f32, usize) {
         let n = b.len();
         let (k, na) = (self.k, self.actions);
         let a = &self.cfg.algo;
+        let multi = self.multi() && a.eta_values;
+        let keep_all = i == 0 && self.multi();
         let r = if i == 0 { &b.r1 } else { &b.r2 };
         let weight = |d: f32| loss_weight(a.asymmetric_loss, d);
         let (mut sse, mut count) = (0.0, 0);
+        let ms = &self.multi[i];
 
         // M_θ^i(s, ω, a) → R^i.
         let tn = &mut self.theta[i];
         tn.reset_gout(n);
         let q = tn.net.forward(&b.obs, n, &mut tn.ws);
+        if keep_all {
+            self.q_all.clear();
+            self.q_all.extend_from_slice(q);
+        }
         let mut used = 0usize;
         for j in 0..n {
             let o = b.options[j] as usize;
@@ -150,6 +294,17 @@ impl OptionEm {
                 count += 1;
                 used += 1;
                 tn.gout[idx] = 2.0 * w * d;
+                if multi {
+                    tn.gout[idx] *= ms.weights[j * k + o];
+                    for c in (0..k).filter(|&c| c != o) {
+                        let m = ms.weights[j * k + c];
+                        if m > 0.0 {
+                            let idx = j * k * na + c * na + act;
+                            let d = q[idx] - ms.targets[j * k + c];
+                            tn.gout[idx] = 2.0 * weight(d) * m * d;
+                        }
+                    }
+                }
             }
         }
         if used > 0 {
@@ -162,9 +317,14 @@ impl OptionEm {
         let tn = &mut self.alpha[i];
         tn.reset_gout(n);
         let v = tn.net.forward(&b.obs, n, &mut tn.ws);
+        if keep_all {
+            self.v_all.clear();
+            self.v_all.extend_from_slice(v);
+        }
         let mut used = 0usize;
         for j in 0..n {
-            let idx = j * k + b.options[j] as usize;
+            let o = b.options[j] as usize;
+            let idx = j * k + o;
             if i == 0 {
                 self.v_s[j] = v[idx];
             }
@@ -175,6 +335,16 @@ impl OptionEm {
                 count += 1;
                 used += 1;
                 tn.gout[idx] = 2.0 * w * d;
+                if multi {
+                    tn.gout[idx] *= ms.weights[idx];
+                    for c in (0..k).filter(|&c| c != o) {
+                        let m = ms.weights[j * k + c] * ms.ratios[j * k + c];
+                        if m > 0.0 {
+                            let d = v[j * k + c] - ms.targets[j * k + c];
+                            tn.gout[j * k + c] = 2.0 * weight(d) * m * d;
+                        }
+                    }
+                }
             }
         }
         if used > 0 {
@@ -186,49 +356,158 @@ impl OptionEm {
     }
 
     /// Intra-option policy gradient with advantage M_θ¹(s,ω,a) − M_α¹(s,ω) and entropy bonus
-    /// (`sampled`), or its expectation over every action under π (`expected`).
+    /// (`sampled`), or its expectation over every action under π (`expected`). With η on the
+    /// policy, every option o takes the same gradient on its own head, weighted by w(o) (and
+    /// ρ(o) for the sampled-action estimate).
     fn policy_step(&mut self, b: &Batch) {
         let n = b.len();
         let (k, na) = (self.k, self.actions);
         let (t, ent) = (self.cfg.algo.temperature, self.cfg.algo.entropy);
         let expected = self.cfg.algo.policy_gradient == PolicyGradient::Expected;
+        let multi = self.multi() && self.cfg.algo.eta_policy;
         let tn = &mut self.policy;
         tn.reset_gout(n);
         let logits = tn.net.forward(&b.obs, n, &mut tn.ws);
         let scale = 1.0 / n as f32;
         for j in 0..n {
-            let o = b.options[j] as usize;
-            let off = j * k * na + o * na;
-            if expected {
-                expected_policy_gradient(
-                    &logits[off..off + na],
-                    t,
-                    &self.q_row[j * na..(j + 1) * na],
-                    ent,
-                    &mut self.probs,
-                    &mut tn.gout[off..off + na],
-                );
-            } else {
-                let adv = self.q_sa[j] - self.v_s[j];
-                policy_gradient(
-                    &logits[off..off + na],
-                    t,
-                    b.actions[j] as usize,
-                    adv,
-                    ent,
-                    &mut self.probs,
-                    &mut tn.gout[off..off + na],
-                );
+            let sampled = b.options[j] as usize;
+            for o in 0..k {
+                let m = if multi {
+                    let w = self.multi[0].weights[j * k + o];
+                    if expected {
+                        w
+                    } else {
+                        w * self.multi[0].ratios[j * k + o]
+                    }
+                } else if o == sampled {
+                    1.0
+                } else {
+                    0.0
+                };
+                if m <= 0.0 {
+                    continue;
+                }
+                let off = j * k * na + o * na;
+                if expected {
+                    let q = if multi {
+                        &self.q_all[off..off + na]
+                    } else {
+                        &self.q_row[j * na..(j + 1) * na]
+                    };
+                    expected_policy_gradient(
+                        &logits[off..off + na],
+                        t,
+                        q,
+                        ent,
+                        &mut self.probs,
+                        &mut tn.gout[off..off + na],
+                    );
+                } else {
+                    let adv = if multi {
+                        self.q_all[off + b.actions[j] as usize] - self.v_all[j * k + o]
+                    } else {
+                        self.q_sa[j] - self.v_s[j]
+                    };
+                    policy_gradient(
+                        &logits[off..off + na],
+                        t,
+                        b.actions[j] as usize,
+                        adv,
+                        ent,
+                        &mut self.probs,
+                        &mut tn.gout[off..off + na],
+                    );
+                }
+                if multi {
+                    tn.gout[off..off + na].iter_mut().for_each(|g| *g *= m);
+                }
+                tn.gout[off..off + na].iter_mut().for_each(|g| *g *= scale);
             }
-            tn.gout[off..off + na].iter_mut().for_each(|g| *g *= scale);
         }
         tn.backward_and_step();
     }
 
-    /// Termination gradient: descend β(s′, ω)·(A_Ω(s′, ω) + ξ), A_Ω from M_α¹.
+    /// Termination gradient: descend β(s′, ω)·(A_Ω(s′, ω) + ξ). The defaults (A_Ω from the
+    /// M_α¹ head and its max, the sampled option only) are the shared [`termination_step`];
+    /// otherwise [`Self::termination_step_general`].
     fn termination_step(&mut self, b: &Batch) {
-        let xi = self.cfg.algo.deliberation_cost;
-        termination_step(&mut self.termination, &mut self.alpha[0], b, self.k, xi);
+        let a = &self.cfg.algo;
+        let xi = a.deliberation_cost;
+        let multi = self.multi() && a.eta_termination;
+        if !multi && a.termination_q == TerminationQ::Head && a.termination_v == TerminationV::Max
+        {
+            termination_step(&mut self.termination, &mut self.alpha[0], b, self.k, xi);
+        } else {
+            self.termination_step_general(b, multi);
+        }
+    }
+
+    /// The termination gradient with Q_Ω from the head or from equation 1
+    /// (Σ_a π(a|s′,o)·M_θ¹(s′,o,a)), V_Ω from the head's max or from equation 3 (Σ π_Ω·Q_Ω),
+    /// on the sampled option or, with `multi`, on every option weighted by w(o)·ρ(o).
+    fn termination_step_general(&mut self, b: &Batch, multi: bool) {
+        let n = b.len();
+        let (k, na) = (self.k, self.actions);
+        let a = &self.cfg.algo;
+        let (xi, eps, temp) = (a.deliberation_cost, a.option_epsilon, a.temperature);
+        let al = &mut self.alpha[0];
+        let head = al.net.forward(&b.next_obs, n, &mut al.ws2).to_vec();
+        let q_exp = if a.termination_q == TerminationQ::Expected {
+            let th = &mut self.theta[0];
+            let q = th.net.forward(&b.next_obs, n, &mut th.ws2).to_vec();
+            let p = &mut self.policy;
+            let logits = p.net.forward(&b.next_obs, n, &mut p.ws2);
+            let mut out = vec![0.0; n * k];
+            for (j, o) in (0..n).flat_map(|j| (0..k).map(move |o| (j, o))) {
+                let off = j * k * na + o * na;
+                softmax_t(&logits[off..off + na], temp, &mut self.probs);
+                out[j * k + o] = q[off..off + na]
+                    .iter()
+                    .zip(&self.probs)
+                    .map(|(q, p)| q * p)
+                    .sum();
+            }
+            Some(out)
+        } else {
+            None
+        };
+        let policy_v = a.termination_v == TerminationV::Policy;
+        let tn = &mut self.termination;
+        tn.reset_gout(n);
+        let logits = tn.net.forward(&b.next_obs, n, &mut tn.ws);
+        let (mut adv, mut pi) = (vec![0.0; k], vec![0.0; k]);
+        let mut used = 0usize;
+        for j in 0..n {
+            if b.flags[j] & TERMINAL != 0 {
+                continue;
+            }
+            let row = &head[j * k..(j + 1) * k];
+            let q = q_exp.as_ref().map_or(row, |q| &q[j * k..(j + 1) * k]);
+            if policy_v {
+                egreedy_probs(row, b.next_masks[j], eps, &mut pi);
+            }
+            termination_advantages(q, row, b.next_masks[j], policy_v.then_some(&pi[..]), xi, &mut adv);
+            let sampled = b.options[j] as usize;
+            for o in 0..k {
+                let m = if multi {
+                    self.multi[0].weights[j * k + o] * self.multi[0].ratios[j * k + o]
+                } else if o == sampled {
+                    1.0
+                } else {
+                    0.0
+                };
+                if m > 0.0 {
+                    let beta = sigmoid(logits[j * k + o]);
+                    tn.gout[j * k + o] = m * beta * (1.0 - beta) * adv[o];
+                }
+            }
+            used += 1;
+        }
+        if used > 0 {
+            let scale = 1.0 / used as f32;
+            tn.gout.iter_mut().for_each(|g| *g *= scale);
+            tn.backward_and_step();
+        }
     }
 
     fn all_nets(&self) -> [&TrainNet; 6] {
@@ -259,6 +538,15 @@ impl Learner for OptionEm {
         self.q_row.resize(n0 * self.actions, 0.0);
         self.v_s.resize(n0, 0.0);
         let (mut sse, mut count) = (0.0, 0);
+        if self.multi() {
+            // Weights and targets from the nets as they are before this step's updates.
+            for (i, b) in data.iter().take(2).enumerate() {
+                self.moc_weights(i, b);
+                if self.cfg.algo.eta_values {
+                    self.one_step_targets(i, b);
+                }
+            }
+        }
         for (i, b) in data.iter().take(2).enumerate() {
             let (s, c) = self.value_step(i, b);
             sse += s;

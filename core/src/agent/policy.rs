@@ -85,6 +85,41 @@ impl DiscretePolicy {
         probs
     }
 
+    /// K.
+    pub fn options(&self) -> usize {
+        self.k
+    }
+
+    /// ε of the option policy.
+    pub fn epsilon(&self) -> f32 {
+        self.epsilon
+    }
+
+    /// The options available at `obs`.
+    pub fn mask_at(&self, obs: &[f32]) -> u64 {
+        Policy::option_mask(self, obs)
+    }
+
+    /// π(·|s, ω) as the actor draws from it: the fixed option's action, or the softmax.
+    pub fn action_dist(&mut self, obs: &[f32], option: u32) -> Vec<f32> {
+        match &self.fixed {
+            Some(f) => {
+                let mut p = vec![0.0; self.actions];
+                p[f.action(option as usize, obs)] = 1.0;
+                p
+            }
+            None => self.action_probs(obs, option),
+        }
+    }
+
+    /// β(s, ω) as the actor samples it: the fixed option's, the net's, or None without one.
+    pub fn beta_at(&mut self, obs: &[f32], option: u32) -> Option<f32> {
+        match &self.fixed {
+            Some(f) => Some(f.termination(option as usize, obs)),
+            None => self.termination_prob(obs, option),
+        }
+    }
+
     /// β(s, ω), None without a termination net.
     pub fn termination_prob(&mut self, obs: &[f32], option: u32) -> Option<f32> {
         let net = self.termination.as_ref()?;

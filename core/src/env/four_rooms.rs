@@ -156,6 +156,34 @@ impl FourRooms {
         Grid::new().cells[cell]
     }
 
+    /// The cells reached from `cell` by each action (up, down, left, right), None into a wall.
+    pub fn neighbours(cell: usize) -> [Option<usize>; 4] {
+        let g = Grid::new();
+        [0, 1, 2, 3].map(|a| g.neighbour(cell, a))
+    }
+
+    /// Writes the observation of `cell` in encoding `enc` into `obs` (104 or 2 floats).
+    pub fn obs_of(cell: usize, enc: ObsEncoding, obs: &mut [f32]) {
+        write_cell(cell, Grid::new().cells[cell], enc, obs);
+    }
+}
+
+/// The observation of `cell` at (row, col) `rc` in encoding `enc`.
+fn write_cell(cell: usize, rc: (usize, usize), enc: ObsEncoding, obs: &mut [f32]) {
+    let (r, c) = rc;
+    match enc {
+        ObsEncoding::Onehot => {
+            obs.fill(0.0);
+            obs[cell] = 1.0;
+        }
+        ObsEncoding::Coords => {
+            obs[0] = r as f32 / (SIZE - 1) as f32;
+            obs[1] = c as f32 / (SIZE - 1) as f32;
+        }
+    }
+}
+
+impl FourRooms {
     /// The current goal cell.
     pub fn goal(&self) -> usize {
         self.goal
@@ -183,17 +211,7 @@ impl FourRooms {
     }
 
     fn write_obs(&self, obs: &mut [f32]) {
-        match self.cfg.obs {
-            ObsEncoding::Onehot => {
-                obs.fill(0.0);
-                obs[self.cell] = 1.0;
-            }
-            ObsEncoding::Coords => {
-                let (r, c) = self.grid.cells[self.cell];
-                obs[0] = r as f32 / (SIZE - 1) as f32;
-                obs[1] = c as f32 / (SIZE - 1) as f32;
-            }
-        }
+        write_cell(self.cell, self.grid.cells[self.cell], self.cfg.obs, obs);
     }
 }
 
@@ -251,6 +269,10 @@ impl Env for FourRooms {
 
     fn state_id(&self) -> Option<usize> {
         Some(self.cell)
+    }
+
+    fn grid_task(&self) -> Option<(usize, f32)> {
+        Some((self.goal, self.slip))
     }
 }
 

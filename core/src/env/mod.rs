@@ -68,6 +68,11 @@ pub trait Env: Send {
     fn state_id(&self) -> Option<usize> {
         None
     }
+    /// The goal state's id and the slip probability in force, where the environment is a
+    /// known grid MDP (Four Rooms): what an exact evaluation of a policy needs.
+    fn grid_task(&self) -> Option<(usize, f32)> {
+        None
+    }
 }
 
 /// Options given by the designer and kept fixed (the paper's fixed-options setting): their

@@ -108,6 +108,16 @@ impl Mlp {
         })
     }
 
+    /// Adds `delta` to every bias of the output layer (the final `Linear`, which has no
+    /// LayerNorm, so its biases are the last `output` parameters).
+    pub fn shift_output_bias(&mut self, delta: f32) {
+        let n = self.params.len();
+        let out = self.spec.output;
+        for b in &mut self.params[n - out..] {
+            *b += delta;
+        }
+    }
+
     /// The architecture.
     pub fn spec(&self) -> &MlpSpec {
         &self.spec
