@@ -38,6 +38,8 @@ pub struct RunResult {
     pub memory: MemoryStats,
     /// Wall-clock seconds.
     pub seconds: f64,
+    /// The acting nets at the end.
+    pub final_params: ParamSet,
 }
 
 /// Runs one embedded training run on a fresh single-threaded runtime (deterministic for a
@@ -232,6 +234,7 @@ async fn run_async(cfg: &Config, opts: &RunOptions) -> Result<RunResult> {
         learner: learner_summary,
         memory: memory_stats,
         seconds: started.elapsed().as_secs_f64(),
+        final_params: learner.acting_params(),
     })
 }
 

@@ -23,6 +23,9 @@ pub struct ExperimentSpec {
     pub episodes: usize,
     /// Fixed hallway options instead of learned ones.
     pub fixed_options: bool,
+    /// The non-stationary protocol: at half the episodes the goal moves to one of cells 74,
+    /// 75, 84, 85 and the slip rises to 0.45.
+    pub nonstationary: bool,
     /// Base seed: run r uses seed + r, for every algorithm.
     pub seed: u64,
     /// Extra TOML applied to every algorithm's defaults.
@@ -45,8 +48,25 @@ pub struct AlgoSummary {
     /// First episode (1-based) at which the across-run mean, smoothed over 10 episodes, is at
     /// or below 1.1 × option-critic's final mean.
     pub episodes_to_threshold: Option<usize>,
+    /// First episode at which the smoothed across-run mean is at or below each of
+    /// [`LEVELS`] steps.
+    pub episodes_to_level: Vec<Option<usize>>,
     /// Entropy (nats) of the share of steps spent in each option over the last 100 episodes.
     pub option_entropy: f64,
+    /// Option terminations per step over the last 100 episodes of all runs.
+    pub switch_rate: f64,
+    /// Steps per option segment over the last 100 episodes of all runs.
+    pub mean_option_duration: f64,
+    /// Entropy (nats) of the share of option segments started in each option, last 100
+    /// episodes of all runs: balance over options as executed, not per step.
+    pub segment_entropy: f64,
+    /// Exact expected steps per episode of each run's final acting policy (ε, softmax, β and
+    /// slip as trained), on the task in force at the end: mean and sd over runs.
+    pub exact_steps_acting: (f64, f64),
+    /// The same nets acting greedily (argmax option and action; β as learned).
+    pub exact_steps_greedy: (f64, f64),
+    /// The fewest expected steps any policy achieves on that task.
+    pub exact_steps_optimal: f64,
     /// Mean steps per episode at each episode, across runs.
     pub mean_curve: Vec<f64>,
     /// Standard deviation at each episode, across runs.
@@ -54,6 +74,9 @@ pub struct AlgoSummary {
     /// Wall-clock seconds per run, mean.
     pub seconds_per_run: f64,
 }
+
+/// The absolute levels (steps per episode) whose first crossing is reported.
+pub const LEVELS: [f64; 3] = [30.0, 24.0, 18.0];
 
 /// Mean and sample standard deviation.
 pub fn mean_sd(xs: &[f64]) -> (f64, f64) {
@@ -131,15 +154,79 @@ pub fn summarise(runs: &[RunResult]) -> AlgoSummary {
             }
         }
     }
+    let (mut steps, mut switches) = (0u64, 0u64);
+    let mut segments = vec![0u64; k];
+    for r in runs {
+        for e in &r.episodes[episodes - last..episodes] {
+            steps += e.steps as u64;
+            switches += e.switches;
+            for (u, c) in segments.iter_mut().zip(&e.option_segments) {
+                *u += c;
+            }
+        }
+    }
+    let total_segments: u64 = segments.iter().sum();
     AlgoSummary {
         final_mean,
         final_sd,
         episodes_to_threshold: None,
+        episodes_to_level: LEVELS
+            .iter()
+            .map(|&l| episodes_to(&mean_curve, l))
+            .collect(),
         option_entropy: entropy(&usage),
+        switch_rate: switches as f64 / steps.max(1) as f64,
+        mean_option_duration: steps as f64 / total_segments.max(1) as f64,
+        segment_entropy: entropy(&segments),
+        exact_steps_acting: (f64::NAN, f64::NAN),
+        exact_steps_greedy: (f64::NAN, f64::NAN),
+        exact_steps_optimal: f64::NAN,
         mean_curve,
         sd_curve,
         seconds_per_run: runs.iter().map(|r| r.seconds).sum::<f64>() / runs.len().max(1) as f64,
     }
+}
+
+/// Exact expected steps of run `r`'s final acting policy (as trained, greedy) and the
+/// optimum, on the task in force at its end.
+pub fn exact_steps(cfg: &Config, r: &RunResult) -> Result<(f64, f64, f64)> {
+    use hec_core::exact::{expected_steps, Acting, FourRoomsModel, PolicyTable};
+    let (goal, slip) = r
+        .actor
+        .grid_task
+        .context("the environment is not a known grid task")?;
+    let enc = cfg.env.four_rooms.obs;
+    let dim = match enc {
+        hec_core::env::ObsEncoding::Onehot => hec_core::env::NUM_CELLS,
+        hec_core::env::ObsEncoding::Coords => 2,
+    };
+    let mut policy =
+        hec_core::agent::DiscretePolicy::new(cfg, dim, 4, hec_core::agent::fixed_options(cfg));
+    hec_core::agent::Policy::load(&mut policy, &r.final_params)?;
+    let model = FourRoomsModel::new(goal, slip as f64);
+    let cap = cfg.env.four_rooms.max_steps;
+    let acting = PolicyTable::from_policy(&mut policy, enc, Acting::AsTrained);
+    let greedy = PolicyTable::from_policy(&mut policy, enc, Acting::Greedy);
+    Ok((
+        expected_steps(&model, &acting, cap),
+        expected_steps(&model, &greedy, cap),
+        model.optimal_steps(),
+    ))
+}
+
+/// Fills the exact-evaluation fields of `s` from its runs.
+pub fn add_exact(s: &mut AlgoSummary, cfgs: &[&Config], runs: &[RunResult]) -> Result<()> {
+    let mut acting = Vec::new();
+    let mut greedy = Vec::new();
+    for (cfg, r) in cfgs.iter().zip(runs) {
+        let (a, g, o) = exact_steps(cfg, r)?;
+        acting.push(a);
+        greedy.push(g);
+        s.exact_steps_optimal = o;
+    }
+    s.exact_steps_acting = mean_sd(&acting);
+    s.exact_steps_greedy = mean_sd(&greedy);
+    Ok(())
 }
 
 /// First episode (1-based) where the 10-episode smoothed mean is at or below `threshold`.
@@ -221,27 +308,51 @@ pub fn run_parallel(
         .collect())
 }
 
-/// Runs the experiment and writes everything; returns the per-algorithm summaries.
-pub fn run(spec: &ExperimentSpec) -> Result<Vec<(AlgoName, AlgoSummary)>> {
-    let setting = if spec.fixed_options {
-        "fixed"
-    } else {
-        "learned"
-    };
+/// The name of a setting: `learned` or `fixed`, then `-nonstationary` and `-coords` where
+/// they apply.
+pub fn setting_name(fixed: bool, nonstationary: bool, coords: bool) -> String {
+    let mut s = String::from(if fixed { "fixed" } else { "learned" });
+    if nonstationary {
+        s.push_str("-nonstationary");
+    }
+    if coords {
+        s.push_str("-coords");
+    }
+    s
+}
+
+/// The configuration of run `r` of `algo` in `spec`'s setting (the algorithm's defaults, then
+/// the spec's TOML, then the protocol).
+pub fn run_config(spec: &ExperimentSpec, algo: AlgoName, r: usize) -> Result<Config> {
+    let mut cfg = Config::load(Some(algo), spec.config_toml.as_deref())?;
+    cfg.seed = spec.seed + r as u64;
+    cfg.train.episodes = spec.episodes;
+    cfg.env.fixed_options = spec.fixed_options && algo != AlgoName::Ac;
+    if cfg.env.fixed_options {
+        // Only the values learn with fixed options: η reaches them (MOC's fixed-options rule).
+        cfg.algo.eta_values = true;
+    }
+    if spec.nonstationary {
+        cfg.env.four_rooms.goal_switch_episode = Some(spec.episodes / 2);
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// One algorithm's runs: their configurations and results.
+pub type AlgoRuns = (AlgoName, Vec<Config>, Vec<RunResult>);
+
+/// Runs every (algorithm, run) of `spec`, `jobs` at a time, in `spec.algos` order.
+pub fn run_all(spec: &ExperimentSpec, setting: &str) -> Result<Vec<AlgoRuns>> {
     let jobs: Vec<(AlgoName, usize)> = spec
         .algos
         .iter()
         .flat_map(|&a| (0..spec.runs).map(move |r| (a, r)))
         .collect();
-    let mut configs = Vec::new();
-    for &(algo, r) in &jobs {
-        let mut cfg = Config::load(Some(algo), spec.config_toml.as_deref())?;
-        cfg.seed = spec.seed + r as u64;
-        cfg.train.episodes = spec.episodes;
-        cfg.env.fixed_options = spec.fixed_options && algo != AlgoName::Ac;
-        cfg.validate()?;
-        configs.push(cfg);
-    }
+    let configs = jobs
+        .iter()
+        .map(|&(a, r)| run_config(spec, a, r))
+        .collect::<Result<Vec<_>>>()?;
     let dirs: Vec<PathBuf> = jobs
         .iter()
         .map(|(algo, r)| {
@@ -253,16 +364,35 @@ pub fn run(spec: &ExperimentSpec) -> Result<Vec<(AlgoName, AlgoSummary)>> {
         .collect();
     let labels: Vec<String> = jobs.iter().map(|(a, r)| format!("{a} run {r}")).collect();
     let results = run_parallel(&configs, &dirs, &labels, spec.jobs)?;
+    let mut out: Vec<AlgoRuns> = Vec::new();
+    for ((algo, _), (cfg, res)) in jobs.iter().zip(configs.into_iter().zip(results)) {
+        match out.iter_mut().find(|(a, _, _)| a == algo) {
+            Some((_, c, r)) => {
+                c.push(cfg);
+                r.push(res);
+            }
+            None => out.push((*algo, vec![cfg], vec![res])),
+        }
+    }
+    Ok(out)
+}
 
+/// Runs the experiment and writes everything; returns the per-algorithm summaries.
+pub fn run(spec: &ExperimentSpec) -> Result<Vec<(AlgoName, AlgoSummary)>> {
+    let coords = Config::load(None, spec.config_toml.as_deref())?
+        .env
+        .four_rooms
+        .obs
+        == hec_core::env::ObsEncoding::Coords;
+    let setting = setting_name(spec.fixed_options, spec.nonstationary, coords);
+    let setting = setting.as_str();
+    let all = run_all(spec, setting)?;
     let mut summaries = Vec::new();
-    for &algo in &spec.algos {
-        let runs: Vec<RunResult> = jobs
-            .iter()
-            .zip(&results)
-            .filter(|((a, _), _)| *a == algo)
-            .map(|(_, r)| r.clone())
-            .collect();
-        summaries.push((algo, summarise(&runs), runs));
+    for (algo, cfgs, runs) in all {
+        let mut s = summarise(&runs);
+        let refs: Vec<&Config> = cfgs.iter().collect();
+        add_exact(&mut s, &refs, &runs)?;
+        summaries.push((algo, s, runs));
     }
     let oc_final = summaries
         .iter()
@@ -273,65 +403,46 @@ pub fn run(spec: &ExperimentSpec) -> Result<Vec<(AlgoName, AlgoSummary)>> {
     }
 
     std::fs::create_dir_all(&spec.out_dir)?;
-    let curves: Vec<Curve<'_>> = summaries
+    let smoothed: Vec<(Vec<f64>, Vec<f64>)> = summaries
         .iter()
-        .map(|(a, s, _)| Curve {
-            label: a.as_str(),
-            mean: &s.mean_curve,
-            sd: &s.sd_curve,
-        })
+        .map(|(_, s, _)| (smooth(&s.mean_curve, 10), smooth(&s.sd_curve, 10)))
         .collect();
-    let smoothed: Vec<(Vec<f64>, Vec<f64>)> = curves
-        .iter()
-        .map(|c| (smooth(c.mean, 10), smooth(c.sd, 10)))
-        .collect();
-    let smoothed_curves: Vec<Curve<'_>> = curves
+    let smoothed_curves: Vec<Curve<'_>> = summaries
         .iter()
         .zip(&smoothed)
-        .map(|(c, (m, s))| Curve {
-            label: c.label,
+        .map(|((a, _, _), (m, s))| Curve {
+            label: a.as_str(),
             mean: m,
             sd: s,
         })
         .collect();
-    plot::learning_curves(
+    plot::learning_curves_log(
         &spec.out_dir.join(format!("four-rooms-{setting}.png")),
-        &format!("Four Rooms, {setting} options: steps per episode (mean ± sd over {} runs, smoothed over 10)", spec.runs),
-        "steps per episode",
+        &format!(
+            "Four Rooms, {setting}: steps per episode (mean ± sd over {} runs, smoothed over 10)",
+            spec.runs
+        ),
+        "steps per episode (log scale)",
         &smoothed_curves,
     )?;
     for (algo, _, runs) in &summaries {
-        let mut map: Vec<Vec<u64>> = Vec::new();
-        for r in runs {
-            for (id, row) in r.actor.option_map.iter().enumerate() {
-                if map.len() <= id {
-                    map.resize(id + 1, vec![0; row.len()]);
-                }
-                for (m, c) in map[id].iter_mut().zip(row) {
-                    *m += c;
-                }
-            }
+        for (r, run) in runs.iter().enumerate() {
+            plot::option_map(
+                &spec
+                    .out_dir
+                    .join(format!("options-{setting}-{algo}-run{r}.png")),
+                &format!(
+                    "{algo}, {setting}, run {r}: where each option is active (last 100 episodes)"
+                ),
+                &run.actor.option_map,
+                run.actor.grid_task.map_or(62, |(g, _)| g),
+            )?;
         }
-        plot::option_map(
-            &spec.out_dir.join(format!("options-{setting}-{algo}.png")),
-            &format!("{algo}, {setting} options: where each option is active (last 100 episodes, all runs)"),
-            &map,
-            62,
-        )?;
     }
 
     let mut algos = Map::new();
     for (algo, s, _) in &summaries {
-        algos.insert(
-            algo.as_str().into(),
-            json!({
-                "final_mean": s.final_mean,
-                "final_sd": s.final_sd,
-                "episodes_to_threshold": s.episodes_to_threshold,
-                "option_entropy": s.option_entropy,
-                "seconds_per_run": s.seconds_per_run,
-            }),
-        );
+        algos.insert(algo.as_str().into(), summary_json(s));
     }
     merge_json(
         &spec.json_path,
@@ -341,23 +452,57 @@ pub fn run(spec: &ExperimentSpec) -> Result<Vec<(AlgoName, AlgoSummary)>> {
             "episodes": spec.episodes,
             "seed": spec.seed,
             "threshold": oc_final.map(|f| 1.1 * f),
+            "levels": LEVELS,
             "algos": algos,
         }),
     )?;
     Ok(summaries.into_iter().map(|(a, s, _)| (a, s)).collect())
 }
 
+/// The JSON of one summary (curves left out).
+pub fn summary_json(s: &AlgoSummary) -> Value {
+    let finite = |x: f64| if x.is_finite() { json!(x) } else { Value::Null };
+    json!({
+        "final_mean": s.final_mean,
+        "final_sd": s.final_sd,
+        "episodes_to_threshold": s.episodes_to_threshold,
+        "episodes_to_level": LEVELS
+            .iter()
+            .zip(&s.episodes_to_level)
+            .map(|(l, e)| (format!("{l}"), json!(e)))
+            .collect::<Map<String, Value>>(),
+        "switch_rate": s.switch_rate,
+        "mean_option_duration": s.mean_option_duration,
+        "segment_entropy": s.segment_entropy,
+        "option_entropy": s.option_entropy,
+        "exact_steps_acting": finite(s.exact_steps_acting.0),
+        "exact_steps_acting_sd": finite(s.exact_steps_acting.1),
+        "exact_steps_greedy": finite(s.exact_steps_greedy.0),
+        "exact_steps_greedy_sd": finite(s.exact_steps_greedy.1),
+        "exact_steps_optimal": finite(s.exact_steps_optimal),
+        "seconds_per_run": s.seconds_per_run,
+    })
+}
+
 /// A Markdown table of the summaries.
 pub fn table(rows: &[(AlgoName, AlgoSummary)]) -> String {
-    let mut t = String::from("| algorithm | final mean steps | final sd | episodes to 1.1×OC | option entropy (nats) |\n|---|---|---|---|---|\n");
+    let mut t = String::from(
+        "| algorithm | final mean (sd) | episodes to 1.1×OC | to 30 / 24 / 18 | switch rate | option duration | segment entropy | exact acting / greedy |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    let ep = |e: Option<usize>| e.map_or("never".into(), |e| e.to_string());
     for (a, s) in rows {
+        let levels: Vec<String> = s.episodes_to_level.iter().map(|&e| ep(e)).collect();
         t.push_str(&format!(
-            "| {a} | {:.1} | {:.1} | {} | {:.3} |\n",
+            "| {a} | {:.1} ({:.1}) | {} | {} | {:.3} | {:.1} | {:.3} | {:.1} / {:.1} |\n",
             s.final_mean,
             s.final_sd,
-            s.episodes_to_threshold
-                .map_or("never".into(), |e| e.to_string()),
-            s.option_entropy
+            ep(s.episodes_to_threshold),
+            levels.join(" / "),
+            s.switch_rate,
+            s.mean_option_duration,
+            s.segment_entropy,
+            s.exact_steps_acting.0,
+            s.exact_steps_greedy.0,
         ));
     }
     t

@@ -32,6 +32,7 @@ pub mod plot;
 pub mod query;
 pub mod security;
 pub mod serve;
+pub mod tune;
 
 /// The configured environment's shape (an external `gym:` one's from its `[env.gym]` spec).
 pub fn env_spec(cfg: &hec_core::config::Config) -> anyhow::Result<hec_core::env::EnvSpec> {

@@ -301,6 +301,18 @@ struct ExperimentArgs {
     /// Fixed hallway options (only the option values are learned).
     #[arg(long)]
     fixed_options: bool,
+    /// four-rooms: the non-stationary protocol (at half the episodes the goal moves to one of
+    /// cells 74, 75, 84, 85 and the slip rises to 0.45).
+    #[arg(long)]
+    nonstationary: bool,
+    /// four-rooms: run the tuning search instead (the same budget for every algorithm,
+    /// successive halving on seeds 100-115; writes docs/results/four-rooms-tuning.json unless
+    /// --json says otherwise).
+    #[arg(long)]
+    tune: bool,
+    /// --tune: points per algorithm (the paper's Table 1 point included).
+    #[arg(long, default_value_t = 12)]
+    tune_points: usize,
     /// Base seed (run r uses seed + r).
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -837,7 +849,7 @@ fn run_experiment(args: ExperimentArgs) -> Result<()> {
     let default_algos = if maze {
         "optionem,oc,gem,td3"
     } else {
-        "optionem,oc,ac"
+        "optionem,moc,oc,ac"
     };
     let algos = args
         .algos
@@ -880,11 +892,36 @@ fn run_experiment(args: ExperimentArgs) -> Result<()> {
         println!("{}", hec::experiment_maze::table(&rows));
         return Ok(());
     }
+    if args.tune {
+        if args.tune_points == 0 {
+            bail!("--tune-points must be at least 1");
+        }
+        let spec = hec::tune::TuneSpec {
+            algos,
+            episodes,
+            fixed_options: args.fixed_options,
+            points: args.tune_points,
+            round_seeds: hec::tune::default_rounds(),
+            config_toml: read_config(&args.config)?,
+            out_dir: args
+                .out
+                .unwrap_or_else(|| PathBuf::from("runs/four-rooms-tuning")),
+            json_path: args
+                .json
+                .unwrap_or_else(|| PathBuf::from("docs/results/four-rooms-tuning.json")),
+            jobs,
+        };
+        for (algo, p) in hec::tune::run(&spec)? {
+            println!("{algo}: {}\n{}", p.name, p.toml);
+        }
+        return Ok(());
+    }
     let spec = experiment::ExperimentSpec {
         algos,
         runs,
         episodes,
         fixed_options: args.fixed_options,
+        nonstationary: args.nonstationary,
         seed: args.seed,
         config_toml: read_config(&args.config)?,
         out_dir: args

@@ -67,6 +67,72 @@ pub fn learning_curves(
     y_label: &str,
     curves: &[Curve<'_>],
 ) -> Result<()> {
+    draw(path, title, y_label, curves, None)
+}
+
+/// [`learning_curves`] of a positive quantity (steps) on a log axis, so that a curve that falls
+/// from hundreds to tens stays readable at its low end; the band's lower edge is clamped at
+/// the smallest mean.
+pub fn learning_curves_log(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    curves: &[Curve<'_>],
+) -> Result<()> {
+    let floor = curves
+        .iter()
+        .flat_map(|c| c.mean.iter().copied())
+        .filter(|m| *m > 0.0)
+        .fold(f64::INFINITY, f64::min);
+    let floor = if floor.is_finite() { floor * 0.8 } else { 1.0 };
+    let logged: Vec<(Vec<f64>, Vec<f64>, Vec<f64>)> = curves
+        .iter()
+        .map(|c| {
+            let lo = c
+                .mean
+                .iter()
+                .zip(c.sd)
+                .map(|(m, s)| (m - s).max(floor).log10());
+            let hi = c
+                .mean
+                .iter()
+                .zip(c.sd)
+                .map(|(m, s)| (m + s).max(floor).log10());
+            let mid = c.mean.iter().map(|m| m.max(floor).log10());
+            (mid.collect(), lo.collect(), hi.collect())
+        })
+        .collect();
+    // A log-space curve: mean = the midpoint line, the band drawn from lo to hi.
+    let bands: Vec<(Vec<f64>, Vec<f64>)> = logged
+        .iter()
+        .map(|(_, lo, hi)| {
+            let centre = lo.iter().zip(hi).map(|(l, h)| (l + h) / 2.0).collect();
+            let half = lo.iter().zip(hi).map(|(l, h)| (h - l) / 2.0).collect();
+            (centre, half)
+        })
+        .collect();
+    let band_curves: Vec<Curve<'_>> = curves
+        .iter()
+        .zip(&bands)
+        .map(|(c, (m, s))| Curve {
+            label: c.label,
+            mean: m,
+            sd: s,
+        })
+        .collect();
+    let lines: Vec<&[f64]> = logged.iter().map(|(m, _, _)| m.as_slice()).collect();
+    draw(path, title, y_label, &band_curves, Some(&lines))
+}
+
+/// Draws bands (mean ± sd of each curve) and lines (`log_lines`: log10 values drawn on a
+/// log-labelled axis, else each curve's mean).
+fn draw(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    curves: &[Curve<'_>],
+    log_lines: Option<&[&[f64]]>,
+) -> Result<()> {
     let text = fonts();
     let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
@@ -76,17 +142,26 @@ pub fn learning_curves(
         .max()
         .unwrap_or(1)
         .max(1);
-    // Counts (steps) start the axis at 0; returns may be negative.
-    let y_min = curves
+    // Counts (steps) start the axis at 0; returns may be negative; a log axis spans the data.
+    let lows = curves
         .iter()
-        .flat_map(|c| c.mean.iter().zip(c.sd).map(|(m, s)| m - s))
-        .fold(0.0f64, f64::min)
-        * 1.05;
-    let y_max = curves
+        .flat_map(|c| c.mean.iter().zip(c.sd).map(|(m, s)| m - s));
+    let highs = curves
         .iter()
-        .flat_map(|c| c.mean.iter().zip(c.sd).map(|(m, s)| m + s))
-        .fold(if y_min < 0.0 { 0.0 } else { 1.0f64 }, f64::max)
-        * 1.05;
+        .flat_map(|c| c.mean.iter().zip(c.sd).map(|(m, s)| m + s));
+    let (y_min, y_max) = if log_lines.is_some() {
+        let lo = lows.fold(f64::INFINITY, f64::min);
+        let hi = highs.fold(f64::NEG_INFINITY, f64::max);
+        if lo.is_finite() && hi.is_finite() {
+            (lo - 0.05, hi + 0.05)
+        } else {
+            (0.0, 1.0)
+        }
+    } else {
+        let y_min = lows.fold(0.0f64, f64::min) * 1.05;
+        let y_max = highs.fold(if y_min < 0.0 { 0.0 } else { 1.0f64 }, f64::max) * 1.05;
+        (y_min, y_max)
+    };
     let mut builder = ChartBuilder::on(&root);
     builder.margin(12);
     if text {
@@ -100,7 +175,23 @@ pub fn learning_curves(
     let mut chart = builder
         .build_cartesian_2d(0f64..n as f64, y_min..y_max.max(y_min + 1e-9))
         .map_err(err)?;
-    if text {
+    let log_label = |v: &f64| {
+        let x = 10f64.powf(*v);
+        if x >= 10.0 {
+            format!("{x:.0}")
+        } else {
+            format!("{x:.1}")
+        }
+    };
+    if text && log_lines.is_some() {
+        chart
+            .configure_mesh()
+            .x_desc("episode")
+            .y_desc(y_label)
+            .y_label_formatter(&log_label)
+            .draw()
+            .map_err(err)?;
+    } else if text {
         chart
             .configure_mesh()
             .x_desc("episode")
@@ -143,9 +234,10 @@ pub fn learning_curves(
     }
     for (i, c) in curves.iter().enumerate() {
         let colour = COLOURS[i % COLOURS.len()];
+        let line = log_lines.map_or(c.mean, |l| l[i]);
         let series = chart
             .draw_series(LineSeries::new(
-                c.mean.iter().enumerate().map(|(x, &m)| (x as f64, m)),
+                line.iter().enumerate().map(|(x, &m)| (x as f64, m)),
                 colour.stroke_width(2),
             ))
             .map_err(err)?;

@@ -136,6 +136,8 @@ pub struct ActorSummary {
     /// `option_map[state][option]`: steps with that option active in that state, over the
     /// final `map_last_episodes` episodes (empty when the environment has no state ids).
     pub option_map: Vec<Vec<u64>>,
+    /// The goal cell and slip in force at the end, where the environment is a known grid MDP.
+    pub grid_task: Option<(usize, f32)>,
 }
 
 /// Runs `cfg.episodes` episodes, pushing chunks to `sink` and a report per episode to
@@ -286,5 +288,6 @@ pub async fn run<S: TrajectorySink, P: ParamSource>(
         let _ = reports.send(report);
     }
     summary.steps = total_steps as u64;
+    summary.grid_task = env.grid_task();
     Ok(summary)
 }

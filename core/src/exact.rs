@@ -229,8 +229,8 @@ pub fn expected_steps(model: &FourRoomsModel, table: &PolicyTable, cap: usize) -
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::FourRoomsConfig;
     use crate::env::Env;
+    use crate::env::FourRoomsConfig;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -241,12 +241,16 @@ mod tests {
         };
         let mut t = PolicyTable {
             k,
-            pi_omega: (0..NUM_CELLS * k).map(|_| rng.gen_range(0.1..1.0)).collect(),
+            pi_omega: (0..NUM_CELLS * k)
+                .map(|_| rng.gen_range(0.1..1.0))
+                .collect(),
             // Biased towards right and down so that episodes end in reasonable time.
             pi: (0..NUM_CELLS * k * 4)
                 .map(|i| rng.gen_range(0.05..1.0) * if i % 4 >= 1 { 2.0 } else { 1.0 })
                 .collect(),
-            beta: (0..NUM_CELLS * k).map(|_| rng.gen_range(0.0..0.6)).collect(),
+            beta: (0..NUM_CELLS * k)
+                .map(|_| rng.gen_range(0.0..0.6))
+                .collect(),
         };
         for s in 0..NUM_CELLS {
             norm(&mut t.pi_omega[s * k..(s + 1) * k]);

@@ -62,9 +62,7 @@ pub(crate) fn option_weights(
     for (o, (w, &p)) in out.iter_mut().zip(pi_omega).enumerate() {
         let executing = match prev {
             Previous::Picked => p,
-            Previous::Ran { option, beta } => {
-                beta * p + if o == option { 1.0 - beta } else { 0.0 }
-            }
+            Previous::Ran { option, beta } => beta * p + if o == option { 1.0 - beta } else { 0.0 },
         };
         *w = eta * executing + if o == sampled { 1.0 - eta } else { 0.0 };
     }

@@ -78,7 +78,13 @@ impl TrainNet {
     ) -> Self {
         let a = &cfg.algo;
         let opt = a.termination_optimizer.unwrap_or(a.optimizer);
-        let mut t = Self::new("termination", spec, (opt, a.lr_termination), a.grad_clip, rng);
+        let mut t = Self::new(
+            "termination",
+            spec,
+            (opt, a.lr_termination),
+            a.grad_clip,
+            rng,
+        );
         if a.termination_bias != 0.0 {
             t.net.shift_output_bias(a.termination_bias);
             t.target.shift_output_bias(a.termination_bias);

@@ -115,7 +115,11 @@ impl OptionCritic {
         let o = b.options[j] as usize;
         let act = b.actions[j] as usize;
         let mask = self.mask(s);
-        let values = self.q_omega.net.forward(s, 1, &mut self.q_omega.ws2).to_vec();
+        let values = self
+            .q_omega
+            .net
+            .forward(s, 1, &mut self.q_omega.ws2)
+            .to_vec();
         let mut pi = vec![0.0; k];
         egreedy_probs(&values, mask, self.cfg.algo.option_epsilon, &mut pi);
         let previous = match prev {
@@ -193,7 +197,11 @@ impl OptionCritic {
             .to_vec();
         let q = if qm == TerminationQ::Expected {
             let qu = self.q_u.net.forward(s2, 1, &mut self.q_u.ws2).to_vec();
-            let logits = self.policy.net.forward(s2, 1, &mut self.policy.ws2).to_vec();
+            let logits = self
+                .policy
+                .net
+                .forward(s2, 1, &mut self.policy.ws2)
+                .to_vec();
             (0..k)
                 .map(|o| {
                     softmax_t(&logits[o * na..(o + 1) * na], t, &mut self.probs);
@@ -247,7 +255,11 @@ impl OptionCritic {
         let v = tn.net.forward(s, 1, &mut tn.ws).to_vec();
         let td = v[o] - target[o];
         for c in 0..k {
-            let m = if a.eta_values { w[c] * rho[c] } else { one_hot(c) };
+            let m = if a.eta_values {
+                w[c] * rho[c]
+            } else {
+                one_hot(c)
+            };
             if m > 0.0 {
                 tn.gout[c] = 2.0 * m * (v[c] - target[c]);
             }
@@ -266,12 +278,20 @@ impl OptionCritic {
 
         if self.fixed.is_none() {
             let qa = self.q_u.net.forward(s, 1, &mut self.q_u.ws2).to_vec();
-            let v = self.q_omega.net.forward(s, 1, &mut self.q_omega.ws2).to_vec();
+            let v = self
+                .q_omega
+                .net
+                .forward(s, 1, &mut self.q_omega.ws2)
+                .to_vec();
             let tn = &mut self.policy;
             tn.reset_gout(1);
             let logits = tn.net.forward(s, 1, &mut tn.ws).to_vec();
             for c in 0..k {
-                let m = if a.eta_policy { w[c] * rho[c] } else { one_hot(c) };
+                let m = if a.eta_policy {
+                    w[c] * rho[c]
+                } else {
+                    one_hot(c)
+                };
                 if m <= 0.0 {
                     continue;
                 }
@@ -388,8 +408,8 @@ impl OptionCritic {
             tn.backward_and_step();
 
             if !terminal {
-                let default_adv = a.termination_q == TerminationQ::Head
-                    && a.termination_v == TerminationV::Max;
+                let default_adv =
+                    a.termination_q == TerminationQ::Head && a.termination_v == TerminationV::Max;
                 let adv = if default_adv {
                     let v2 = self.q_omega.net.forward(s2, 1, &mut self.q_omega.ws2);
                     v2[o] - masked_max(v2, mask2) + a.deliberation_cost
@@ -487,5 +507,86 @@ impl Learner for OptionCritic {
             None,
         )?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::AlgoName;
+
+    fn batch(n: usize) -> Batch {
+        let mut b = Batch {
+            obs_dim: 3,
+            action_dim: 1,
+            ..Batch::default()
+        };
+        // One trajectory: s_j = (j, 1, −j)/n, option 0 until a switch to 2 at step 3.
+        for j in 0..n {
+            let s = |i: usize| [i as f32 / n as f32, 1.0, -(i as f32) / n as f32];
+            b.obs.extend(s(j));
+            b.next_obs.extend(s(j + 1));
+            b.actions.push((j % 4) as f32);
+            b.rewards.push(if j + 1 == n { 1.0 } else { 0.0 });
+            let o = if j < 3 { 0 } else { 2 };
+            b.options.push(o);
+            b.next_options.push(if j == 2 { 2 } else { o });
+            b.next_masks.push(all_options(3));
+            b.flags.push(match j {
+                0 => OPTION_START,
+                2 => SWITCHED,
+                3 => OPTION_START,
+                _ if j + 1 == n => TERMINAL,
+                _ => 0,
+            });
+        }
+        b
+    }
+
+    fn learner(algo: AlgoName, eta: f32) -> OptionCritic {
+        let mut cfg = Config::defaults_for(algo);
+        cfg.algo.hidden = vec![8];
+        cfg.algo.options = 3;
+        cfg.algo.eta = eta;
+        OptionCritic::new(&cfg, 3, 4, None, 4)
+    }
+
+    fn nets(l: &OptionCritic) -> Vec<Vec<f32>> {
+        l.state().nets.into_iter().map(|n| n.online).collect()
+    }
+
+    /// MOC with η = 0 is option-critic bit for bit; with η > 0 it is not.
+    #[test]
+    fn moc_at_eta_zero_is_option_critic() {
+        let b = batch(8);
+        let mut oc = learner(AlgoName::Oc, 0.0);
+        let mut moc0 = learner(AlgoName::Moc, 0.0);
+        let mut moc = learner(AlgoName::Moc, 0.3);
+        for _ in 0..3 {
+            oc.update(std::slice::from_ref(&b));
+            moc0.update(std::slice::from_ref(&b));
+            moc.update(std::slice::from_ref(&b));
+        }
+        assert_eq!(nets(&oc), nets(&moc0));
+        assert_ne!(nets(&oc), nets(&moc));
+        assert_eq!(moc.state().algo, "moc");
+    }
+
+    /// The previous option: ω itself where it ran on; after a recorded switch, the option of
+    /// the transition before when that one leads into this one; unknown at an episode start.
+    #[test]
+    fn previous_option_comes_from_the_transition_before() {
+        let b = batch(8);
+        let mut l = learner(AlgoName::Moc, 0.3);
+        assert_eq!(l.previous_option(&b, 0), None);
+        l.step_one(&b, 0);
+        assert_eq!(l.previous_option(&b, 1), Some(0));
+        l.step_one(&b, 1);
+        l.step_one(&b, 2);
+        // Step 3 starts option 2 after option 0 switched at s_3.
+        assert_eq!(l.previous_option(&b, 3), Some(0));
+        // A transition from elsewhere (its s is not the last s′) is a fresh pick.
+        let other = batch(5);
+        assert_eq!(l.previous_option(&other, 3), None);
     }
 }

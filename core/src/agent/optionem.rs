@@ -4,11 +4,11 @@
 //! with advantage M_θ¹ − M_α¹ every p steps; sigmoid terminations β_η by the termination
 //! gradient on A_Ω + ξ every q steps; soft target updates with τ and a re-plan every u steps.
 
+use super::multi::{egreedy_probs, option_weights, termination_advantages, Previous};
 use super::net::{
     expected_policy_gradient, load_into, loss_weight, masked_max, policy_gradient, softmax_t,
     termination_step, TrainNet,
 };
-use super::multi::{egreedy_probs, option_weights, termination_advantages, Previous};
 use super::net::{restore_state, save_state};
 use super::{AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport};
 use crate::config::{Config, PolicyGradient, TerminationQ, TerminationV, TrainOn};
@@ -434,8 +434,7 @@ impl OptionEm {
         let a = &self.cfg.algo;
         let xi = a.deliberation_cost;
         let multi = self.multi() && a.eta_termination;
-        if !multi && a.termination_q == TerminationQ::Head && a.termination_v == TerminationV::Max
-        {
+        if !multi && a.termination_q == TerminationQ::Head && a.termination_v == TerminationV::Max {
             termination_step(&mut self.termination, &mut self.alpha[0], b, self.k, xi);
         } else {
             self.termination_step_general(b, multi);
@@ -486,7 +485,14 @@ impl OptionEm {
             if policy_v {
                 egreedy_probs(row, b.next_masks[j], eps, &mut pi);
             }
-            termination_advantages(q, row, b.next_masks[j], policy_v.then_some(&pi[..]), xi, &mut adv);
+            termination_advantages(
+                q,
+                row,
+                b.next_masks[j],
+                policy_v.then_some(&pi[..]),
+                xi,
+                &mut adv,
+            );
             let sampled = b.options[j] as usize;
             for o in 0..k {
                 let m = if multi {
@@ -895,3 +901,7 @@ impl Bootstrap for DiscreteBootstrap {
         self.version
     }
 }
+
+#[cfg(test)]
+#[path = "optionem_tests.rs"]
+mod tests;
