@@ -70,7 +70,7 @@ struct TrainArgs {
     /// else four-rooms).
     #[arg(long)]
     env: Option<String>,
-    /// Algorithm: optionem, oc or ac (discrete); optionem, oc, gem or td3 (continuous).
+    /// Algorithm: optionem, oc, moc or ac (discrete); optionem, oc, gem or td3 (continuous).
     #[arg(long, default_value = "optionem")]
     algo: String,
     /// A TOML file overriding the algorithm's defaults, key by key.

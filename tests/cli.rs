@@ -28,7 +28,7 @@ fn is_png(path: &Path) -> bool {
 
 #[test]
 fn train_writes_metrics_and_checkpoint_for_every_algorithm() {
-    for algo in ["optionem", "oc", "ac"] {
+    for algo in ["optionem", "oc", "moc", "ac"] {
         let dir = scratch(&format!("train-{algo}"));
         let out = dir.to_str().expect("utf-8 path");
         let o = hec(&[
@@ -55,11 +55,27 @@ fn train_writes_metrics_and_checkpoint_for_every_algorithm() {
             assert_eq!(cols[0], i.to_string());
             let steps: usize = cols[1].parse().expect("steps");
             assert!((1..=1000).contains(&steps));
-            let per_option: usize = cols[6..]
+            let counts: Vec<usize> = cols[6..]
                 .iter()
                 .map(|c| c.parse::<usize>().expect("count"))
-                .sum();
+                .collect();
+            // K step counts, then K segment counts.
+            let k = counts.len() / 2;
+            let per_option: usize = counts[..k].iter().sum();
             assert_eq!(per_option, steps, "option steps add up to the episode");
+            let switches: usize = cols[5].parse().expect("switches");
+            let segments: usize = counts[k..].iter().sum();
+            // One segment per option start; a termination on a truncated last step starts none.
+            assert!(
+                segments == switches + 1 || segments == switches,
+                "{segments} segments, {switches} switches"
+            );
+            for o in 0..k {
+                assert!(
+                    counts[k + o] <= counts[o],
+                    "a segment has at least one step"
+                );
+            }
         }
         let ckpt: serde_json::Value = serde_json::from_str(
             &std::fs::read_to_string(dir.join("checkpoint.json")).expect("checkpoint"),
@@ -177,7 +193,7 @@ fn experiment_writes_csvs_plots_and_results() {
             "experiment",
             "four-rooms",
             "--algos",
-            "optionem,oc,ac",
+            "optionem,moc,oc,ac",
             "--runs",
             "2",
             "--episodes",
@@ -196,9 +212,11 @@ fn experiment_writes_csvs_plots_and_results() {
         assert!(o.status.success(), "{}", stderr(&o));
         let setting = if fixed { "fixed" } else { "learned" };
         assert!(is_png(&dir.join(format!("four-rooms-{setting}.png"))));
-        for algo in ["optionem", "oc", "ac"] {
-            assert!(is_png(&dir.join(format!("options-{setting}-{algo}.png"))));
+        for algo in ["optionem", "moc", "oc", "ac"] {
             for r in 0..2 {
+                assert!(is_png(
+                    &dir.join(format!("options-{setting}-{algo}-run{r}.png"))
+                ));
                 assert!(dir
                     .join(setting)
                     .join(algo)
@@ -211,7 +229,7 @@ fn experiment_writes_csvs_plots_and_results() {
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("parse");
     for setting in ["learned", "fixed"] {
-        for algo in ["optionem", "oc", "ac"] {
+        for algo in ["optionem", "moc", "oc", "ac"] {
             let a = &v[setting]["algos"][algo];
             assert!(
                 a["final_mean"].as_f64().expect("final_mean") >= 1.0,
@@ -220,9 +238,83 @@ fn experiment_writes_csvs_plots_and_results() {
             assert!(a["final_sd"].as_f64().expect("final_sd") >= 0.0);
             assert!(a["option_entropy"].as_f64().expect("entropy") >= 0.0);
             assert!(a.get("episodes_to_threshold").is_some());
+            for level in ["30", "24", "18"] {
+                assert!(a["episodes_to_level"].get(level).is_some(), "{a}");
+            }
+            let rate = a["switch_rate"].as_f64().expect("switch_rate");
+            assert!((0.0..=1.0).contains(&rate));
+            assert!(a["mean_option_duration"].as_f64().expect("duration") >= 1.0);
+            assert!(a["segment_entropy"].as_f64().expect("segments") >= 0.0);
+            let optimum = a["exact_steps_optimal"].as_f64().expect("optimum");
+            let acting = a["exact_steps_acting"].as_f64().expect("exact acting");
+            let greedy = a["exact_steps_greedy"].as_f64().expect("exact greedy");
+            // No policy beats the optimum; none needs more than the cap.
+            assert!(optimum > 5.0 && acting >= optimum - 1e-6 && greedy >= optimum - 1e-6);
+            assert!(acting <= 1000.0 && greedy <= 1000.0, "{a}");
         }
         assert_eq!(v[setting]["runs"], 2);
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn tuning_gives_every_algorithm_the_same_budget_and_records_it() {
+    let dir = scratch("tune");
+    let json = dir.join("tuning.json");
+    let o = hec(&[
+        "experiment",
+        "four-rooms",
+        "--tune",
+        "--tune-points",
+        "3",
+        "--algos",
+        "moc,ac",
+        "--episodes",
+        "2",
+        "--jobs",
+        "2",
+        "--out",
+        dir.to_str().expect("utf-8"),
+        "--json",
+        json.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("parse");
+    let mut runs = Vec::new();
+    for algo in ["moc", "ac"] {
+        let a = &v["learned"]["algos"][algo];
+        let points = a["points"].as_array().expect("points");
+        assert_eq!(points.len(), 3);
+        assert!(points[0]["name"]
+            .as_str()
+            .expect("name")
+            .starts_with("table1 sgd"));
+        // Successive halving: 3 points on 2 seeds, 2 on 2 more, 1 on 4 more and 8 more.
+        let n: usize = points
+            .iter()
+            .map(|p| p["scores"].as_array().expect("scores").len())
+            .sum();
+        runs.push(n);
+        let seeds: Vec<u64> = a["rounds"]
+            .as_array()
+            .expect("rounds")
+            .iter()
+            .flat_map(|r| {
+                r["seeds"]
+                    .as_array()
+                    .expect("seeds")
+                    .iter()
+                    .map(|s| s.as_u64().expect("seed"))
+            })
+            .collect();
+        assert!(
+            seeds.iter().all(|s| (100..120).contains(s)),
+            "tuning seeds only: {seeds:?}"
+        );
+        assert!(a["winner"]["toml"].is_string());
+    }
+    assert_eq!(runs, vec![3 * 2 + 2 * 2 + 4 + 8; 2], "the same budget");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

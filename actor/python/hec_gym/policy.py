@@ -12,9 +12,9 @@ import numpy as np
 
 from .nets import Mlp, MlpSpec
 
-OPTION_ALGOS = ("optionem", "oc")
+OPTION_ALGOS = ("optionem", "oc", "moc")
 CONTINUOUS_ALGOS = ("optionem", "oc", "gem", "td3")
-DISCRETE_ALGOS = ("optionem", "oc", "ac")
+DISCRETE_ALGOS = ("optionem", "oc", "moc", "ac")
 
 
 @dataclass(frozen=True)
