@@ -313,6 +313,10 @@ struct ExperimentArgs {
     /// --tune: points per algorithm (the paper's Table 1 point included).
     #[arg(long, default_value_t = 12)]
     tune_points: usize,
+    /// --tune: points of an algorithm with options that switch on more than this share of
+    /// their steps rank after those that do not (1: no constraint).
+    #[arg(long, default_value_t = 0.5)]
+    tune_max_switch_rate: f64,
     /// Base seed (run r uses seed + r).
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -896,12 +900,16 @@ fn run_experiment(args: ExperimentArgs) -> Result<()> {
         if args.tune_points == 0 {
             bail!("--tune-points must be at least 1");
         }
+        if !(args.tune_max_switch_rate >= 0.0) {
+            bail!("--tune-max-switch-rate must be a number at least 0");
+        }
         let spec = hec::tune::TuneSpec {
             algos,
             episodes,
             fixed_options: args.fixed_options,
             points: args.tune_points,
             round_seeds: hec::tune::default_rounds(),
+            max_switch_rate: args.tune_max_switch_rate,
             config_toml: read_config(&args.config)?,
             out_dir: args
                 .out

@@ -6,7 +6,10 @@
 //! then successive halving on the tuning seeds: every point on the first seeds, the better
 //! half on more seeds, and so on. A point's score is the mean over its runs of the mean steps
 //! per episode over the whole run (the area under the learning curve: speed and final level
-//! together; lower is better). Evaluation seeds are never used here.
+//! together; lower is better). For algorithms with options, points whose runs switch option
+//! on more than `max_switch_rate` of their steps (last 100 episodes) rank after every point
+//! that does not: per-step switching is a mixture of policies, not options. Evaluation seeds
+//! are never used here.
 
 use crate::embedded::RunResult;
 use crate::experiment::{mean_sd, merge_json, run_parallel};
@@ -38,6 +41,9 @@ pub struct TuneSpec {
     pub json_path: PathBuf,
     /// Parallel runs.
     pub jobs: usize,
+    /// The largest switch rate a point of an algorithm with options may have to rank by its
+    /// score among the admissible points (1: no constraint).
+    pub max_switch_rate: f64,
 }
 
 /// The default schedule, with 12 points: every point on seeds 100–101, the better 6 also on
@@ -153,14 +159,30 @@ pub fn score(r: &RunResult) -> f64 {
     r.episodes.iter().map(|e| e.steps as f64).sum::<f64>() / r.episodes.len().max(1) as f64
 }
 
+/// Terminations per step over the last 100 episodes of a run.
+pub fn switch_rate(r: &RunResult) -> f64 {
+    let tail = &r.episodes[r.episodes.len().saturating_sub(100)..];
+    let steps: usize = tail.iter().map(|e| e.steps).sum();
+    tail.iter().map(|e| e.switches).sum::<u64>() as f64 / steps.max(1) as f64
+}
+
 /// Runs the search; returns each algorithm's winning point.
 pub fn run(spec: &TuneSpec) -> Result<Vec<(AlgoName, Point)>> {
     let mut winners = Vec::new();
     let mut record = serde_json::Map::new();
     for &algo in &spec.algos {
         let pts = points(algo, spec.points);
+        for (i, p) in pts.iter().enumerate() {
+            tracing::info!(%algo, point = i, name = %p.name, "tuning point");
+        }
         // scores[i]: every run score of point i so far.
         let mut scores: Vec<Vec<f64>> = vec![Vec::new(); pts.len()];
+        let mut switches: Vec<Vec<f64>> = vec![Vec::new(); pts.len()];
+        let limit = if algo.has_options() {
+            spec.max_switch_rate
+        } else {
+            f64::INFINITY
+        };
         let mut alive: Vec<usize> = (0..pts.len()).collect();
         let mut rounds = Vec::new();
         for (round, seeds) in spec.round_seeds.iter().enumerate() {
@@ -196,9 +218,15 @@ pub fn run(spec: &TuneSpec) -> Result<Vec<(AlgoName, Point)>> {
             let results = run_parallel(&configs, &dirs, &labels, spec.jobs)?;
             for (i, r) in owners.iter().zip(&results) {
                 scores[*i].push(score(r));
+                switches[*i].push(switch_rate(r));
             }
+            let admissible = |i: usize| mean_sd(&switches[i]).0 <= limit;
             let mut ranked = alive.clone();
-            ranked.sort_by(|&a, &b| mean_sd(&scores[a]).0.total_cmp(&mean_sd(&scores[b]).0));
+            ranked.sort_by(|&a, &b| {
+                admissible(b)
+                    .cmp(&admissible(a))
+                    .then(mean_sd(&scores[a]).0.total_cmp(&mean_sd(&scores[b]).0))
+            });
             rounds.push(json!({
                 "round": round,
                 "seeds": seeds,
@@ -206,6 +234,8 @@ pub fn run(spec: &TuneSpec) -> Result<Vec<(AlgoName, Point)>> {
                     "point": i,
                     "name": pts[i].name,
                     "score": mean_sd(&scores[i]).0,
+                    "switch_rate": mean_sd(&switches[i]).0,
+                    "admissible": admissible(i),
                     "runs": scores[i].len(),
                 })).collect::<Vec<Value>>(),
             }));
@@ -226,29 +256,31 @@ pub fn run(spec: &TuneSpec) -> Result<Vec<(AlgoName, Point)>> {
                     "name": p.name,
                     "toml": p.toml,
                     "scores": scores[i],
+                    "switch_rates": switches[i],
                 })).collect::<Vec<Value>>(),
                 "rounds": rounds,
                 "winner": { "point": best, "name": pts[best].name, "toml": pts[best].toml },
             }),
         );
         winners.push((algo, pts[best].clone()));
+        let setting = if spec.fixed_options {
+            "fixed"
+        } else {
+            "learned"
+        };
+        merge_json(
+            &spec.json_path,
+            setting,
+            json!({
+                "episodes": spec.episodes,
+                "points_per_algorithm": spec.points,
+                "round_seeds": spec.round_seeds,
+                "score": "mean steps per episode over the whole run, averaged over the point's runs",
+                "max_switch_rate": spec.max_switch_rate,
+                "algos": Value::Object(record.clone()),
+            }),
+        )?;
     }
-    let setting = if spec.fixed_options {
-        "fixed"
-    } else {
-        "learned"
-    };
-    merge_json(
-        &spec.json_path,
-        setting,
-        json!({
-            "episodes": spec.episodes,
-            "points_per_algorithm": spec.points,
-            "round_seeds": spec.round_seeds,
-            "score": "mean steps per episode over the whole run, averaged over the point's runs",
-            "algos": Value::Object(record),
-        }),
-    )?;
     Ok(winners)
 }
 

@@ -74,6 +74,7 @@ fn a_restored_learner_continues_the_same_run() {
     for (algo, env_name) in [
         (AlgoName::Optionem, "four-rooms"),
         (AlgoName::Oc, "four-rooms"),
+        (AlgoName::Moc, "four-rooms"),
         (AlgoName::Ac, "four-rooms"),
         (AlgoName::Optionem, "point-umaze"),
         (AlgoName::Oc, "point-umaze"),
