@@ -47,6 +47,7 @@ fn every_algorithm_beats_the_random_policy_by_far() {
         (AlgoName::Optionem, 100),
         (AlgoName::Ac, 150),
         (AlgoName::Oc, 150),
+        (AlgoName::Moc, 150),
     ] {
         let trained = final_steps(algo, episodes, 30);
         assert!(

@@ -582,6 +582,15 @@ impl Config {
         cfg.env.name = env.to_string();
         if continuous {
             let a = &mut cfg.algo;
+            // The Four Rooms tuning does not carry over to continuous control.
+            let generic = AlgoConfig::default();
+            a.entropy = generic.entropy;
+            a.temperature = generic.temperature;
+            a.deliberation_cost = generic.deliberation_cost;
+            a.termination_q = generic.termination_q;
+            a.termination_v = generic.termination_v;
+            a.eta = generic.eta;
+            a.alpha_on = generic.alpha_on;
             a.hidden = vec![400, 300];
             a.layer_norm = true;
             a.batch_size = 128;
@@ -607,25 +616,48 @@ impl Config {
         cfg
     }
 
-    /// The defaults for an algorithm. Learning rates were chosen per algorithm from
-    /// {1e-3, 3e-3} on seeds 100–102 (not the experiment's seeds); see docs/algorithm.md.
+    /// The defaults for an algorithm on Four Rooms: each algorithm's winner of the same tuning
+    /// search (`hec experiment four-rooms --tune`, seeds 100–115, never the evaluation seeds;
+    /// docs/algorithm.md has the grid, the budget and every score).
     pub fn defaults_for(algo: AlgoName) -> Self {
         let mut cfg = Config::default();
         cfg.algo.name = algo;
         match algo {
-            AlgoName::Optionem => {}
+            AlgoName::Optionem => {
+                let a = &mut cfg.algo;
+                a.entropy = 0.003;
+                a.temperature = 0.3;
+                a.deliberation_cost = 0.01;
+                a.termination_q = TerminationQ::Expected;
+                a.termination_v = TerminationV::Max;
+                a.eta = 1.0;
+                a.replan_every = 100;
+                a.alpha_on = TrainOn::All;
+            }
             // Online learners: every transition once, in order, from the first step.
             AlgoName::Oc => {
                 cfg.train.learning_starts = 0;
+                let a = &mut cfg.algo;
+                a.entropy = 0.003;
+                a.temperature = 0.3;
+                a.deliberation_cost = 0.01;
+                a.termination_q = TerminationQ::Head;
+                a.termination_v = TerminationV::Policy;
             }
             AlgoName::Moc => {
                 cfg.train.learning_starts = 0;
-                cfg.algo.eta = 0.3;
+                let a = &mut cfg.algo;
+                a.entropy = 0.003;
+                a.temperature = 0.3;
+                a.deliberation_cost = 0.01;
+                a.termination_q = TerminationQ::Head;
+                a.termination_v = TerminationV::Max;
+                a.eta = 1.0;
             }
             AlgoName::Ac => {
                 cfg.algo.options = 1;
-                cfg.algo.lr_value = 3e-3;
-                cfg.algo.lr_policy = 3e-3;
+                cfg.algo.entropy = 0.003;
+                cfg.algo.temperature = 0.3;
                 cfg.train.learning_starts = 0;
             }
             AlgoName::Gem | AlgoName::Td3 => {

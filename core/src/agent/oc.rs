@@ -543,8 +543,10 @@ mod tests {
         b
     }
 
+    /// Option-critic's defaults under `algo`'s name with η = `eta`.
     fn learner(algo: AlgoName, eta: f32) -> OptionCritic {
-        let mut cfg = Config::defaults_for(algo);
+        let mut cfg = Config::defaults_for(AlgoName::Oc);
+        cfg.algo.name = algo;
         cfg.algo.hidden = vec![8];
         cfg.algo.options = 3;
         cfg.algo.eta = eta;

@@ -358,6 +358,7 @@ fn run_updates(cfg: &Config, steps: usize) -> Vec<Vec<f32>> {
 #[test]
 fn eta_zero_is_the_sampled_option_update_bit_for_bit() {
     let mut base = Config::defaults_for(AlgoName::Optionem);
+    base.algo.eta = 0.0;
     base.algo.hidden = vec![8];
     base.algo.options = K;
     base.algo.replan_every = 5;
