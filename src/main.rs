@@ -900,7 +900,7 @@ fn run_experiment(args: ExperimentArgs) -> Result<()> {
         if args.tune_points == 0 {
             bail!("--tune-points must be at least 1");
         }
-        if !(args.tune_max_switch_rate >= 0.0) {
+        if args.tune_max_switch_rate.is_nan() || args.tune_max_switch_rate < 0.0 {
             bail!("--tune-max-switch-rate must be a number at least 0");
         }
         let spec = hec::tune::TuneSpec {
