@@ -419,7 +419,7 @@ pub fn run(spec: &ExperimentSpec) -> Result<Vec<(AlgoName, AlgoSummary)>> {
     plot::learning_curves_log(
         &spec.out_dir.join(format!("four-rooms-{setting}.png")),
         &format!(
-            "Four Rooms, {setting}: steps per episode (mean ± sd over {} runs, smoothed over 10)",
+            "Four Rooms, {setting}: steps per episode, mean ± sd of {} runs, 10-episode mean",
             spec.runs
         ),
         "steps per episode (log scale)",
