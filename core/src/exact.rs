@@ -140,7 +140,7 @@ impl PolicyTable {
             let avail: Vec<usize> = (0..k).filter(|&o| mask & (1 << o) != 0).collect();
             match policy.option_values(&obs) {
                 Some(values) => {
-                    let best = crate::agent::masked_argmax_pub(&values, mask);
+                    let best = crate::agent::masked_argmax(&values, mask);
                     for &o in &avail {
                         t.pi_omega[s * k + o] = eps / avail.len() as f64;
                     }

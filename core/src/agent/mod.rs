@@ -21,13 +21,8 @@ mod policy;
 #[cfg(test)]
 mod state_tests;
 
+pub use net::masked_argmax;
 pub use policy::DiscretePolicy;
-
-/// Index of the largest of `values` among the options in `mask` (ties to the lowest), as the
-/// actors' greedy option choice takes it.
-pub fn masked_argmax_pub(values: &[f32], mask: u64) -> usize {
-    net::masked_argmax(values, mask)
-}
 
 use crate::config::{AlgoName, Config};
 use crate::env::{ActionSpace, EnvSpec, FixedOptions};

@@ -362,8 +362,9 @@ pub(crate) fn loss_weight(asymmetric: bool, d: f32) -> f32 {
     }
 }
 
-/// Index of the largest entry of `values` among the options set in `mask`.
-pub(crate) fn masked_argmax(values: &[f32], mask: u64) -> usize {
+/// Index of the largest entry of `values` among the options set in `mask` (ties to the
+/// lowest index): the greedy option choice of every discrete agent.
+pub fn masked_argmax(values: &[f32], mask: u64) -> usize {
     let mut best = None::<(usize, f32)>;
     for (k, &v) in values.iter().enumerate() {
         if k < 64 && mask & (1 << k) != 0 && best.is_none_or(|(_, b)| v > b) {
