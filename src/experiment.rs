@@ -196,12 +196,12 @@ pub fn exact_steps(cfg: &Config, r: &RunResult) -> Result<(f64, f64, f64)> {
         .grid_task
         .context("the environment is not a known grid task")?;
     let enc = cfg.env.four_rooms.obs;
-    let dim = match enc {
-        hec_core::env::ObsEncoding::Onehot => hec_core::env::NUM_CELLS,
-        hec_core::env::ObsEncoding::Coords => 2,
-    };
-    let mut policy =
-        hec_core::agent::DiscretePolicy::new(cfg, dim, 4, hec_core::agent::fixed_options(cfg));
+    let mut policy = hec_core::agent::DiscretePolicy::new(
+        cfg,
+        enc.dim(),
+        4,
+        hec_core::agent::fixed_options(cfg),
+    );
     hec_core::agent::Policy::load(&mut policy, &r.final_params)?;
     let model = FourRoomsModel::new(goal, slip as f64);
     let cap = cfg.env.four_rooms.max_steps;

@@ -622,11 +622,17 @@ impl Config {
     pub fn defaults_for(algo: AlgoName) -> Self {
         let mut cfg = Config::default();
         cfg.algo.name = algo;
+        if matches!(
+            algo,
+            AlgoName::Optionem | AlgoName::Oc | AlgoName::Moc | AlgoName::Ac
+        ) {
+            // Every discrete winner shares these.
+            cfg.algo.entropy = 0.003;
+            cfg.algo.temperature = 0.3;
+        }
         match algo {
             AlgoName::Optionem => {
                 let a = &mut cfg.algo;
-                a.entropy = 0.003;
-                a.temperature = 0.3;
                 a.deliberation_cost = 0.01;
                 a.termination_q = TerminationQ::Expected;
                 a.termination_v = TerminationV::Max;
@@ -638,8 +644,6 @@ impl Config {
             AlgoName::Oc => {
                 cfg.train.learning_starts = 0;
                 let a = &mut cfg.algo;
-                a.entropy = 0.003;
-                a.temperature = 0.3;
                 a.deliberation_cost = 0.01;
                 a.termination_q = TerminationQ::Head;
                 a.termination_v = TerminationV::Policy;
@@ -647,8 +651,6 @@ impl Config {
             AlgoName::Moc => {
                 cfg.train.learning_starts = 0;
                 let a = &mut cfg.algo;
-                a.entropy = 0.003;
-                a.temperature = 0.3;
                 a.deliberation_cost = 0.01;
                 a.termination_q = TerminationQ::Head;
                 a.termination_v = TerminationV::Max;
@@ -656,8 +658,6 @@ impl Config {
             }
             AlgoName::Ac => {
                 cfg.algo.options = 1;
-                cfg.algo.entropy = 0.003;
-                cfg.algo.temperature = 0.3;
                 cfg.train.learning_starts = 0;
             }
             AlgoName::Gem | AlgoName::Td3 => {

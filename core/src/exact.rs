@@ -14,7 +14,7 @@
 //!
 //! and the episode's expected length is the mean over starts s of Σ_ω π_Ω(ω|s)·E_cap(s, ω).
 
-use crate::agent::DiscretePolicy;
+use crate::agent::{DiscretePolicy, Policy};
 use crate::env::{FourRooms, ObsEncoding, NUM_CELLS};
 
 /// Four Rooms as a transition model: for each cell and action, the successors and their
@@ -118,12 +118,8 @@ impl PolicyTable {
     /// The tables of `policy` (its loaded nets, or its fixed options) read at every cell
     /// observed in encoding `enc`.
     pub fn from_policy(policy: &mut DiscretePolicy, enc: ObsEncoding, acting: Acting) -> Self {
-        let dim = match enc {
-            ObsEncoding::Onehot => NUM_CELLS,
-            ObsEncoding::Coords => 2,
-        };
-        let k = policy.options();
-        let mut obs = vec![0.0f32; dim];
+        let k = Policy::num_options(policy);
+        let mut obs = vec![0.0f32; enc.dim()];
         let mut t = PolicyTable {
             k,
             pi_omega: vec![0.0; NUM_CELLS * k],
@@ -136,7 +132,7 @@ impl PolicyTable {
         };
         for s in 0..NUM_CELLS {
             FourRooms::obs_of(s, enc, &mut obs);
-            let mask = policy.mask_at(&obs);
+            let mask = Policy::option_mask(policy, &obs);
             let avail: Vec<usize> = (0..k).filter(|&o| mask & (1 << o) != 0).collect();
             match policy.option_values(&obs) {
                 Some(values) => {

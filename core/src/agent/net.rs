@@ -267,6 +267,18 @@ pub(crate) fn softmax_t(logits: &[f32], temperature: f32, probs: &mut [f32]) {
     }
 }
 
+/// Σ_a π(a)·q(a) with π = softmax(`logits` / temperature) (equation 1 for one option head);
+/// `probs` is scratch of the head's width.
+pub(crate) fn expected_value(
+    logits: &[f32],
+    q: &[f32],
+    temperature: f32,
+    probs: &mut [f32],
+) -> f32 {
+    softmax_t(logits, temperature, probs);
+    q.iter().zip(probs.iter()).map(|(q, p)| q * p).sum()
+}
+
 /// H(π) = −Σ p log p, in nats.
 fn entropy_of(probs: &[f32]) -> f32 {
     probs

@@ -11,7 +11,9 @@
 //! not continue the one before is treated as a fresh pick).
 
 use super::multi::{egreedy_probs, option_weights, termination_advantages, Previous};
-use super::net::{masked_max, policy_gradient, restore_state, save_state, softmax_t, TrainNet};
+use super::net::{
+    expected_value, masked_max, policy_gradient, restore_state, save_state, softmax_t, TrainNet,
+};
 use super::{AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport};
 use crate::config::{Config, TerminationQ, TerminationV};
 use crate::env::FixedOptions;
@@ -34,6 +36,38 @@ pub struct OptionCritic {
     probs: Vec<f32>,
     /// The transition before, to recognise the next one as its continuation: s′, ω, flags, ω′.
     last: Option<(Vec<f32>, u32, u8, u32)>,
+    /// The settings each update reads, copied once (not per transition).
+    knobs: Knobs,
+}
+
+/// The scalar settings of an update.
+#[derive(Clone, Copy, Debug)]
+struct Knobs {
+    gamma: f32,
+    temperature: f32,
+    entropy: f32,
+    deliberation_cost: f32,
+    termination_q: TerminationQ,
+    termination_v: TerminationV,
+    eta_policy: bool,
+    eta_values: bool,
+    eta_termination: bool,
+}
+
+impl Knobs {
+    fn new(a: &crate::config::AlgoConfig) -> Self {
+        Self {
+            gamma: a.gamma,
+            temperature: a.temperature,
+            entropy: a.entropy,
+            deliberation_cost: a.deliberation_cost,
+            termination_q: a.termination_q,
+            termination_v: a.termination_v,
+            eta_policy: a.eta_policy,
+            eta_values: a.eta_values,
+            eta_termination: a.eta_termination,
+        }
+    }
 }
 
 impl OptionCritic {
@@ -74,6 +108,7 @@ impl OptionCritic {
             steps: 0,
             probs: vec![0.0; actions],
             last: None,
+            knobs: Knobs::new(&cfg.algo),
         }
     }
 
@@ -204,12 +239,8 @@ impl OptionCritic {
                 .to_vec();
             (0..k)
                 .map(|o| {
-                    softmax_t(&logits[o * na..(o + 1) * na], t, &mut self.probs);
-                    qu[o * na..(o + 1) * na]
-                        .iter()
-                        .zip(&self.probs)
-                        .map(|(q, p)| q * p)
-                        .sum()
+                    let r = o * na..(o + 1) * na;
+                    expected_value(&logits[r.clone()], &qu[r], t, &mut self.probs)
                 })
                 .collect()
         } else {
@@ -231,7 +262,7 @@ impl OptionCritic {
         let (k, na) = (self.k(), self.actions);
         let prev = self.previous_option(b, j);
         let (w, rho) = self.moc_weights(b, j, prev);
-        let a = self.cfg.algo.clone();
+        let a = self.knobs;
         let s = b.obs_of(j);
         let s2 = b.next_obs_of(j);
         let o = b.options[j] as usize;
@@ -350,7 +381,7 @@ impl OptionCritic {
     /// Option-critic's update of the sampled option only (η = 0).
     fn step_sampled(&mut self, b: &Batch, j: usize) -> f32 {
         let na = self.actions;
-        let a = self.cfg.algo.clone();
+        let a = self.knobs;
         let s = b.obs_of(j);
         let s2 = b.next_obs_of(j);
         let o = b.options[j] as usize;

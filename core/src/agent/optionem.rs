@@ -6,8 +6,8 @@
 
 use super::multi::{egreedy_probs, option_weights, termination_advantages, Previous};
 use super::net::{
-    expected_policy_gradient, load_into, loss_weight, masked_max, policy_gradient, softmax_t,
-    termination_step, TrainNet,
+    expected_policy_gradient, expected_value, load_into, loss_weight, masked_max, policy_gradient,
+    softmax_t, termination_step, TrainNet,
 };
 use super::net::{restore_state, save_state};
 use super::{AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport};
@@ -243,8 +243,7 @@ impl OptionEm {
                     Some(f) => (row[f.action(o, s2)], f.termination(o, s2)),
                     None => {
                         let off = j * k * na + o * na;
-                        softmax_t(&logits[off..off + na], temp, &mut probs);
-                        let c: f32 = row.iter().zip(&probs).map(|(q, p)| q * p).sum();
+                        let c = expected_value(&logits[off..off + na], row, temp, &mut probs);
                         (c, sigmoid(betas[j * k + o]))
                     }
                 };
@@ -459,12 +458,12 @@ impl OptionEm {
             let mut out = vec![0.0; n * k];
             for (j, o) in (0..n).flat_map(|j| (0..k).map(move |o| (j, o))) {
                 let off = j * k * na + o * na;
-                softmax_t(&logits[off..off + na], temp, &mut self.probs);
-                out[j * k + o] = q[off..off + na]
-                    .iter()
-                    .zip(&self.probs)
-                    .map(|(q, p)| q * p)
-                    .sum();
+                out[j * k + o] = expected_value(
+                    &logits[off..off + na],
+                    &q[off..off + na],
+                    temp,
+                    &mut self.probs,
+                );
             }
             Some(out)
         } else {

@@ -85,19 +85,9 @@ impl DiscretePolicy {
         probs
     }
 
-    /// K.
-    pub fn options(&self) -> usize {
-        self.k
-    }
-
     /// ε of the option policy.
     pub fn epsilon(&self) -> f32 {
         self.epsilon
-    }
-
-    /// The options available at `obs`.
-    pub fn mask_at(&self, obs: &[f32]) -> u64 {
-        Policy::option_mask(self, obs)
     }
 
     /// π(·|s, ω) as the actor draws from it: the fixed option's action, or the softmax.

@@ -45,6 +45,16 @@ pub enum ObsEncoding {
     Coords,
 }
 
+impl ObsEncoding {
+    /// Length of an observation in this encoding.
+    pub fn dim(self) -> usize {
+        match self {
+            Self::Onehot => NUM_CELLS,
+            Self::Coords => 2,
+        }
+    }
+}
+
 /// Four Rooms settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -218,10 +228,7 @@ impl FourRooms {
 impl Env for FourRooms {
     fn spec(&self) -> EnvSpec {
         EnvSpec {
-            obs_dim: match self.cfg.obs {
-                ObsEncoding::Onehot => NUM_CELLS,
-                ObsEncoding::Coords => 2,
-            },
+            obs_dim: self.cfg.obs.dim(),
             actions: ActionSpace::Discrete(4),
             max_steps: self.cfg.max_steps,
         }
