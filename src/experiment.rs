@@ -7,6 +7,7 @@ use crate::embedded::{self, RunOptions, RunResult};
 use crate::plot::{self, Curve};
 use anyhow::{Context, Result};
 use hec_core::config::{AlgoName, Config};
+use hec_core::env::ObsEncoding;
 use serde_json::{json, Map, Value};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -310,13 +311,15 @@ pub fn run_parallel(
 
 /// The name of a setting: `learned` or `fixed`, then `-nonstationary` and `-coords` where
 /// they apply.
-pub fn setting_name(fixed: bool, nonstationary: bool, coords: bool) -> String {
+pub fn setting_name(fixed: bool, nonstationary: bool, obs: ObsEncoding) -> String {
     let mut s = String::from(if fixed { "fixed" } else { "learned" });
     if nonstationary {
         s.push_str("-nonstationary");
     }
-    if coords {
-        s.push_str("-coords");
+    match obs {
+        ObsEncoding::Onehot => {}
+        ObsEncoding::Coords => s.push_str("-coords"),
+        ObsEncoding::CoordsRoom => s.push_str("-coords-room"),
     }
     s
 }
@@ -379,12 +382,11 @@ pub fn run_all(spec: &ExperimentSpec, setting: &str) -> Result<Vec<AlgoRuns>> {
 
 /// Runs the experiment and writes everything; returns the per-algorithm summaries.
 pub fn run(spec: &ExperimentSpec) -> Result<Vec<(AlgoName, AlgoSummary)>> {
-    let coords = Config::load(None, spec.config_toml.as_deref())?
+    let obs = Config::load(None, spec.config_toml.as_deref())?
         .env
         .four_rooms
-        .obs
-        == hec_core::env::ObsEncoding::Coords;
-    let setting = setting_name(spec.fixed_options, spec.nonstationary, coords);
+        .obs;
+    let setting = setting_name(spec.fixed_options, spec.nonstationary, obs);
     let setting = setting.as_str();
     let all = run_all(spec, setting)?;
     let mut summaries = Vec::new();

@@ -91,6 +91,14 @@ pub struct MazeSummary {
     pub final_episodes: usize,
     /// Entropy (nats) of the share of final-episode steps in each option.
     pub option_entropy: f64,
+    /// Terminations per step over the final episodes (all runs).
+    pub switch_rate: f64,
+    /// Final-episode steps per option segment (all runs).
+    pub mean_option_duration: f64,
+    /// Entropy (nats) of the share of final-episode option segments per option.
+    pub segment_entropy: f64,
+    /// Each run's switch rate over its final episodes.
+    pub switch_rates: Vec<f64>,
     /// Wall-clock seconds per run, mean.
     pub seconds_per_run: f64,
 }
@@ -106,6 +114,10 @@ impl MazeSummary {
             "success_mean": self.success_mean,
             "success_sd": self.success_sd,
             "option_entropy": self.option_entropy,
+            "switch_rate": self.switch_rate,
+            "mean_option_duration": self.mean_option_duration,
+            "segment_entropy": self.segment_entropy,
+            "switch_rates": self.switch_rates,
             "seconds_per_run": self.seconds_per_run,
         })
     }
@@ -130,14 +142,27 @@ pub(crate) fn summarise(variant: Variant, runs: &[(&[EpisodeReport], f64)]) -> M
         .collect();
     let (return_mean, return_sd) = mean_sd(&returns);
     let (success_mean, success_sd) = mean_sd(&success);
-    let mut usage = vec![0u64; variant.options.max(1)];
+    let k = variant.options.max(1);
+    let (mut usage, mut segments) = (vec![0u64; k], vec![0u64; k]);
+    let (mut steps, mut switches) = (0u64, 0u64);
+    let mut switch_rates = Vec::with_capacity(runs.len());
     for &(r, _) in runs {
+        let (mut run_steps, mut run_switches) = (0u64, 0u64);
         for e in &r[from..episodes] {
             for (u, c) in usage.iter_mut().zip(&e.option_steps) {
                 *u += c;
             }
+            for (u, c) in segments.iter_mut().zip(&e.option_segments) {
+                *u += c;
+            }
+            run_steps += e.steps as u64;
+            run_switches += e.switches;
         }
+        switch_rates.push(run_switches as f64 / run_steps.max(1) as f64);
+        steps += run_steps;
+        switches += run_switches;
     }
+    let total_segments: u64 = segments.iter().sum();
     MazeSummary {
         variant,
         return_mean,
@@ -146,6 +171,10 @@ pub(crate) fn summarise(variant: Variant, runs: &[(&[EpisodeReport], f64)]) -> M
         success_sd,
         final_episodes: last,
         option_entropy: entropy(&usage),
+        switch_rate: switches as f64 / steps.max(1) as f64,
+        mean_option_duration: steps as f64 / total_segments.max(1) as f64,
+        segment_entropy: entropy(&segments),
+        switch_rates,
         seconds_per_run: runs.iter().map(|r| r.1).sum::<f64>() / runs.len().max(1) as f64,
     }
 }
@@ -362,18 +391,27 @@ pub fn run(spec: &MazeSpec) -> Result<Vec<MazeSummary>> {
 /// The Markdown table (the paper's Table 3 form: mean (sd) over runs).
 pub fn table(rows: &[MazeSummary]) -> String {
     let mut t = String::from(
-        "| algorithm | options | final return | success rate | option entropy (nats) | s per run |\n|---|---|---|---|---|---|\n",
+        "| algorithm | options | final return | success rate | switch rate | mean option duration | segment entropy (nats) | s per run |\n|---|---|---|---|---|---|---|---|\n",
     );
     for s in rows {
+        let options = |x: String| {
+            if s.variant.algo.has_options() {
+                x
+            } else {
+                "—".into()
+            }
+        };
         t.push_str(&format!(
-            "| {} | {} | {:.1} ({:.1}) | {:.2} ({:.2}) | {:.3} | {:.0} |\n",
+            "| {} | {} | {:.1} ({:.1}) | {:.2} ({:.2}) | {} | {} | {} | {:.0} |\n",
             s.variant.algo,
             s.variant.options,
             s.return_mean,
             s.return_sd,
             s.success_mean,
             s.success_sd,
-            s.option_entropy,
+            options(format!("{:.3}", s.switch_rate)),
+            options(format!("{:.1}", s.mean_option_duration)),
+            options(format!("{:.3}", s.segment_entropy)),
             s.seconds_per_run
         ));
     }

@@ -70,7 +70,7 @@ struct TrainArgs {
     /// else four-rooms).
     #[arg(long)]
     env: Option<String>,
-    /// Algorithm: optionem, oc, moc or ac (discrete); optionem, oc, gem or td3 (continuous).
+    /// Algorithm: optionem, oc, moc or ac (discrete); optionem, oc, moc, gem or td3 (continuous).
     #[arg(long, default_value = "optionem")]
     algo: String,
     /// A TOML file overriding the algorithm's defaults, key by key.
@@ -282,8 +282,8 @@ enum QueryCommand {
 struct ExperimentArgs {
     /// Which experiment: four-rooms, point-umaze, point-wall or ant-maze.
     name: String,
-    /// Algorithms, comma separated (default: optionem,oc,ac on four-rooms; optionem,oc,gem,td3
-    /// on the mazes).
+    /// Algorithms, comma separated (default: optionem,moc,oc,ac on four-rooms;
+    /// optionem,oc,moc,gem,td3 on the point mazes).
     #[arg(long, value_delimiter = ',')]
     algos: Option<Vec<String>>,
     /// Mazes: draw the learning curves again from the runs' CSVs under --out, without training.
@@ -851,7 +851,7 @@ fn run_experiment(args: ExperimentArgs) -> Result<()> {
         }
     };
     let default_algos = if maze {
-        "optionem,oc,gem,td3"
+        "optionem,oc,moc,gem,td3"
     } else {
         "optionem,moc,oc,ac"
     };

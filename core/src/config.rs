@@ -141,6 +141,18 @@ pub enum TerminationV {
     Policy,
 }
 
+/// Which transitions the termination gradient of a replay learner (OptionEM, continuous
+/// option-critic and MOC) is taken on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TerminationData {
+    /// A uniform sample of the whole memory (the value batch).
+    Sampled,
+    /// A uniform sample of the newest `termination_window` transitions the learner has seen:
+    /// close to the current policy's occupancy, which equation 5 weights by.
+    Recent,
+}
+
 /// The optimizer of every net.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -335,6 +347,10 @@ pub struct AlgoConfig {
     pub termination_optimizer: Option<Optimizer>,
     /// Initial bias of every termination head's logit (0: β starts at 0.5; −2: 0.12).
     pub termination_bias: f32,
+    /// Which transitions the termination gradient uses (replay learners).
+    pub termination_data: TerminationData,
+    /// With `termination_data = "recent"`: how many of the newest transitions to sample from.
+    pub termination_window: usize,
     /// Continuous actions: σ of the Gaussian exploration noise, as a fraction of each action
     /// dimension's half-range.
     pub exploration_noise: f32,
@@ -380,6 +396,8 @@ impl Default for AlgoConfig {
             termination_v: TerminationV::Max,
             termination_optimizer: None,
             termination_bias: 0.0,
+            termination_data: TerminationData::Sampled,
+            termination_window: 5000,
             exploration_noise: 0.1,
             target_noise: 0.2,
             target_noise_clip: 0.5,
@@ -586,10 +604,13 @@ impl Config {
             let generic = AlgoConfig::default();
             a.entropy = generic.entropy;
             a.temperature = generic.temperature;
-            a.deliberation_cost = generic.deliberation_cost;
-            a.termination_q = generic.termination_q;
-            a.termination_v = generic.termination_v;
             a.eta = generic.eta;
+            // One termination rule for every continuous algorithm with options, chosen on
+            // point-umaze seeds 100–102 (docs/algorithm.md, "Continuous terminations"): the
+            // advantage of equations 1 and 3, ξ = 0.1 (the returns here are in the hundreds).
+            a.deliberation_cost = 0.1;
+            a.termination_q = TerminationQ::Expected;
+            a.termination_v = TerminationV::Policy;
             a.alpha_on = generic.alpha_on;
             a.hidden = vec![400, 300];
             a.layer_norm = true;
@@ -598,6 +619,10 @@ impl Config {
             a.termination_every = 4;
             a.grad_clip = 0.0;
             a.option_epsilon = 0.05;
+            if algo == AlgoName::Moc {
+                // Flexible OC's own value for learned options, on the policy gradient.
+                a.eta = 0.3;
+            }
             match algo {
                 AlgoName::Td3 => {
                     a.layer_norm = false;
@@ -720,12 +745,27 @@ impl Config {
                 ),
             ));
         }
-        if a.name == AlgoName::Moc && continuous {
+        if continuous && a.eta > 0.0 && a.eta_values {
             return Err(invalid(
-                "algo.name",
+                "algo.eta_values",
+                "with continuous actions η applies to the policy gradient and the terminations \
+                 only (the value nets regress on the sampled option)",
+            ));
+        }
+        if a.termination_data == TerminationData::Recent
+            && !(a.name.has_options() && a.name.samples(continuous))
+        {
+            return Err(invalid(
+                "algo.termination_data",
                 format!(
-                    "moc is implemented for discrete actions; env `{}` has continuous ones (try oc)",
-                    self.env.name
+                    "`recent` is for learners that train terminations from replay (optionem; \
+                     oc and moc on continuous actions); {} {}",
+                    a.name,
+                    if a.name.has_options() {
+                        "on discrete actions already learns online from the newest transitions"
+                    } else {
+                        "has no terminations"
+                    }
                 ),
             ));
         }
@@ -793,6 +833,7 @@ impl Config {
                 format!("must be a finite number, got {}", a.termination_bias),
             ));
         }
+        at_least_one("algo.termination_window", a.termination_window)?;
         positive("algo.temperature", a.temperature)?;
         non_negative("algo.grad_clip", a.grad_clip)?;
         at_least_one("algo.batch_size", a.batch_size)?;
@@ -922,10 +963,26 @@ mod tests {
 
     #[test]
     fn defaults_are_valid() {
-        for a in [AlgoName::Optionem, AlgoName::Oc, AlgoName::Ac] {
+        for a in [
+            AlgoName::Optionem,
+            AlgoName::Oc,
+            AlgoName::Moc,
+            AlgoName::Ac,
+        ] {
             Config::defaults_for(a)
                 .validate()
                 .expect("defaults validate");
+        }
+        for a in [
+            AlgoName::Optionem,
+            AlgoName::Oc,
+            AlgoName::Moc,
+            AlgoName::Gem,
+            AlgoName::Td3,
+        ] {
+            Config::defaults_for_env(a, "point-umaze")
+                .validate()
+                .expect("continuous defaults validate");
         }
         assert_eq!(Config::from_toml("").unwrap(), Config::default());
     }
@@ -972,6 +1029,45 @@ mod tests {
         assert!(e.contains("algo.options"), "{e}");
         let e = Config::load(None, Some("[algo\n")).unwrap_err();
         assert!(matches!(e, ConfigError::Parse(_)));
+    }
+
+    #[test]
+    fn option_update_settings_are_refused_where_they_do_not_apply() {
+        let on = |algo: &str, env: &str, algo_keys: &str| {
+            Config::from_toml(&format!(
+                "[env]\nname = \"{env}\"\n[algo]\nname = \"{algo}\"\n{algo_keys}"
+            ))
+        };
+        // Continuous MOC exists; η on its value nets does not.
+        on("moc", "point-umaze", "eta = 0.3").expect("continuous moc");
+        let e = on("moc", "point-umaze", "eta = 0.3\neta_values = true")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("algo.eta_values"), "{e}");
+        on("moc", "point-umaze", "eta = 0.0\neta_values = true").expect("η = 0 moves nothing");
+        // Terminations on the newest transitions: replay learners with options only.
+        let recent = "termination_data = \"recent\"";
+        on("optionem", "four-rooms", recent).expect("discrete optionem");
+        on("oc", "point-wall", recent).expect("continuous oc");
+        for (algo, env, why) in [
+            ("oc", "four-rooms", "already learns online"),
+            ("moc", "four-rooms", "already learns online"),
+            ("gem", "point-umaze", "has no terminations"),
+        ] {
+            let e = on(algo, env, recent).unwrap_err().to_string();
+            assert!(
+                e.contains("algo.termination_data") && e.contains(why),
+                "{e}"
+            );
+        }
+        let e = on(
+            "optionem",
+            "four-rooms",
+            &format!("{recent}\ntermination_window = 0"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("algo.termination_window"), "{e}");
     }
 
     #[test]

@@ -36,6 +36,20 @@ pub struct GrpcMemory {
 }
 
 impl GrpcMemory {
+    /// `Recent`, waiting for a new transition or (`peek`) answering at once.
+    async fn recent_batch(&self, max: usize, peek: bool) -> Result<Batch, LearnerError> {
+        let mut c = self.client.clone();
+        let b = c
+            .recent(pb::RecentRequest {
+                max: max as u32,
+                peek,
+            })
+            .await
+            .map_err(memory_err)?
+            .into_inner();
+        Batch::try_from(b).map_err(|e| LearnerError::Memory(format!("malformed batch: {e}")))
+    }
+
     /// Connects to the memory server at `addr` (e.g. `http://127.0.0.1:50051`), keeping up
     /// to `depth` sampled replies in flight.
     pub async fn connect(addr: String, depth: usize) -> Result<Self, LearnerError> {
@@ -114,13 +128,11 @@ impl MemoryClient for GrpcMemory {
     }
 
     async fn recent(&self, max: usize) -> Result<Batch, LearnerError> {
-        let mut c = self.client.clone();
-        let b = c
-            .recent(pb::RecentRequest { max: max as u32 })
-            .await
-            .map_err(memory_err)?
-            .into_inner();
-        Batch::try_from(b).map_err(|e| LearnerError::Memory(format!("malformed batch: {e}")))
+        self.recent_batch(max, false).await
+    }
+
+    async fn peek_recent(&self, max: usize) -> Result<Batch, LearnerError> {
+        self.recent_batch(max, true).await
     }
 
     async fn set_targets(&self, params: ParamSet) -> Result<(), LearnerError> {

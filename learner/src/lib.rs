@@ -40,6 +40,12 @@ pub trait MemoryClient {
     ) -> impl std::future::Future<Output = Result<Vec<Batch>, LearnerError>>;
     /// The transitions inserted since the last call, in order (at most `max`).
     fn recent(&self, max: usize) -> impl std::future::Future<Output = Result<Batch, LearnerError>>;
+    /// The transitions inserted since the last call (at most `max`), at once, possibly none,
+    /// without counting against the memory's rate limiter.
+    fn peek_recent(
+        &self,
+        max: usize,
+    ) -> impl std::future::Future<Output = Result<Batch, LearnerError>>;
     /// New target nets; returns once the memory has re-planned with them.
     fn set_targets(
         &self,
@@ -56,6 +62,12 @@ impl MemoryClient for MemoryHandle {
 
     async fn recent(&self, max: usize) -> Result<Batch, LearnerError> {
         MemoryHandle::recent(self, max)
+            .await
+            .map_err(|e| LearnerError::Memory(e.to_string()))
+    }
+
+    async fn peek_recent(&self, max: usize) -> Result<Batch, LearnerError> {
+        MemoryHandle::peek_recent(self, max)
             .await
             .map_err(|e| LearnerError::Memory(e.to_string()))
     }
@@ -240,7 +252,17 @@ async fn fetch<M: MemoryClient>(
     recent_max: usize,
 ) -> Result<Vec<Batch>, LearnerError> {
     match need {
-        DataNeed::Sampled { batch, batches } => memory.sample(batch, batches).await,
+        DataNeed::Sampled {
+            batch,
+            batches,
+            recent,
+        } => {
+            let mut data = memory.sample(batch, batches).await?;
+            if recent {
+                data.push(memory.peek_recent(recent_max).await?);
+            }
+            Ok(data)
+        }
         DataNeed::Recent => Ok(vec![memory.recent(recent_max).await?]),
     }
 }

@@ -205,10 +205,18 @@ impl Memory for MemoryGrpc {
         request: Request<pb::RecentRequest>,
     ) -> Result<Response<pb::Batch>, Status> {
         require(&request, Role::Write)?;
-        let max = request.into_inner().max.max(1) as usize;
+        let req = request.into_inner();
+        let max = req.max.max(1) as usize;
         let b = self
             .security
-            .within(async { self.handle.recent(max).await.map_err(unavailable) })
+            .within(async {
+                if req.peek {
+                    self.handle.peek_recent(max).await
+                } else {
+                    self.handle.recent(max).await
+                }
+                .map_err(unavailable)
+            })
             .await?;
         Ok(Response::new(b.into()))
     }

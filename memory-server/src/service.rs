@@ -123,6 +123,8 @@ enum Command {
     },
     Recent {
         max: usize,
+        /// Answer at once (possibly empty) and leave the rate limiter alone.
+        peek: bool,
         reply: oneshot::Sender<Batch>,
     },
     SetTargets {
@@ -212,7 +214,24 @@ impl MemoryHandle {
 
     /// Up to `max` transitions inserted since the last call, in order (waits for one).
     pub async fn recent(&self, max: usize) -> Result<Batch, Stopped> {
-        self.call(|reply| Command::Recent { max, reply }).await
+        self.call(|reply| Command::Recent {
+            max,
+            peek: false,
+            reply,
+        })
+        .await
+    }
+
+    /// Up to `max` transitions inserted since the last call, in order, at once (possibly
+    /// none) and without counting them against the rate limiter: a sampling learner's side
+    /// read of the newest data.
+    pub async fn peek_recent(&self, max: usize) -> Result<Batch, Stopped> {
+        self.call(|reply| Command::Recent {
+            max,
+            peek: true,
+            reply,
+        })
+        .await
     }
 
     /// New target nets: re-plans every stored trajectory with them before answering.
@@ -408,7 +427,16 @@ impl Service {
             Command::Sample { n, batches, reply } => {
                 self.pending_samples.push_back((n, batches, reply))
             }
-            Command::Recent { max, reply } => self.pending_recent = Some((max, reply)),
+            Command::Recent {
+                max,
+                peek: true,
+                reply,
+            } => {
+                let mut b = Batch::default();
+                self.cursor = self.memory.recent(self.cursor, max, &mut b);
+                let _ = reply.send(b);
+            }
+            Command::Recent { max, reply, .. } => self.pending_recent = Some((max, reply)),
             Command::SetTargets { params, reply } => {
                 let started = Instant::now();
                 let result = (self.factory)(&params).map(|mut boot| {

@@ -23,17 +23,20 @@
 //! targets move by τ every u steps (TD3: every p steps), after which the planning algorithms
 //! ask the memory to re-plan.
 
+use super::multi::{egreedy_probs, option_weights, termination_advantages, Previous};
 use super::net::{
-    load_into, loss_weight, masked_argmax, masked_max, restore_state, save_state, termination_step,
-    TrainNet,
+    load_into, loss_weight, masked_argmax, masked_max, restore_state, save_state, TrainNet,
 };
+use super::window::RecentTerminations;
 use super::{
     AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, Policy, UpdateReport,
 };
-use crate::config::{AlgoName, Config, TrainOn};
+use crate::config::{AlgoName, Config, TerminationData, TerminationQ, TerminationV, TrainOn};
 use crate::env::ActionSpace;
 use crate::nn::{sigmoid, Mlp, MlpSpec, Workspace};
-use crate::trajectory::{all_options, Batch, Bootstrap, BootstrapOut, SWITCHED, TERMINAL};
+use crate::trajectory::{
+    all_options, Batch, Bootstrap, BootstrapOut, OPTION_START, SWITCHED, TERMINAL,
+};
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -179,6 +182,8 @@ fn parallel() -> bool {
 struct PolicyHalf<'a> {
     obs: &'a [f32],
     options: &'a [u32],
+    /// Each row's weight (the multi-option update); None: 1.
+    weights: Option<&'a [f32]>,
     /// 1 / (the whole batch's size): the loss is the mean over the whole batch.
     scale: f32,
 }
@@ -205,7 +210,8 @@ fn policy_half(
     theta1.forward(&x, m, ws_q);
     let mut gq = vec![0.0; m * s.k];
     for j in 0..m {
-        gq[j * s.k + rows.options[j] as usize] = -rows.scale;
+        let w = rows.weights.map_or(1.0, |w| w[j]);
+        gq[j * s.k + rows.options[j] as usize] = -rows.scale * w;
     }
     let mut gin = vec![0.0; m * (s.obs + s.act)];
     theta1.backward_input(ws_q, &gq, q_grad, &mut gin);
@@ -238,6 +244,16 @@ pub struct ContinuousLearner {
     twin_scratch: [TwinScratch; 2],
     x: Vec<f32>,
     y: [Vec<f32>; 2],
+    /// The termination batches with `termination_data = "recent"`.
+    recent: Option<RecentTerminations>,
+}
+
+/// MOC's weights of one batch (n × K each): w(o), and w(o)·ρ(o) with the likelihood ratio of
+/// the recorded action under option o's exploration density against the sampled option's.
+#[derive(Default)]
+struct MultiWeights {
+    weights: Vec<f32>,
+    weighted_ratios: Vec<f32>,
 }
 
 /// Scratch of one twin's value step.
@@ -334,8 +350,8 @@ impl ContinuousLearner {
         let targets = match algo {
             AlgoName::Optionem | AlgoName::Gem => Targets::Planned,
             AlgoName::Td3 => Targets::Td3,
-            AlgoName::Oc => Targets::OneStep,
-            AlgoName::Ac | AlgoName::Moc => {
+            AlgoName::Oc | AlgoName::Moc => Targets::OneStep,
+            AlgoName::Ac => {
                 return Err(AgentError::Unsupported {
                     algo: algo.as_str(),
                     space: format!("{actions:?}"),
@@ -381,7 +397,174 @@ impl ContinuousLearner {
             twin_scratch: Default::default(),
             x: Vec::new(),
             y: Default::default(),
+            recent: (options && a.termination_data == TerminationData::Recent)
+                .then(|| RecentTerminations::new(a.termination_window, seed)),
         })
+    }
+
+    /// Whether η moves `part` (the policy gradient or the terminations).
+    fn multi(&self, part: bool) -> bool {
+        self.termination.is_some() && self.cfg.algo.eta > 0.0 && part
+    }
+
+    /// MOC's weights on batch `b` from the current online nets: π_Ω(·|s) ε-greedy over
+    /// M_α¹(s), β(s, ω) for an option that ran into s (the record's OPTION_START says whether ω
+    /// was picked at s), and the ratio ρ(o) = N(u; tanh μ_o(s), σ²) / N(u; tanh μ_ω(s), σ²) of
+    /// the recorded action u (in the unit box) under each option's Gaussian exploration (the
+    /// clipping to the box is ignored).
+    fn moc_weights(&mut self, b: &Batch) -> MultiWeights {
+        let n = b.len();
+        let s = self.shapes.clone();
+        let (k, na) = (s.k, s.act);
+        let a = &self.cfg.algo;
+        let (eta, eps, sigma) = (a.eta, a.option_epsilon, a.exploration_noise);
+        let Some((alpha, term)) = self.alpha.as_mut().zip(self.termination.as_mut()) else {
+            return MultiWeights::default();
+        };
+        let values = alpha[0].net.forward(&b.obs, n, &mut alpha[0].ws2).to_vec();
+        let betas: Vec<f32> = term
+            .net
+            .forward(&b.obs, n, &mut term.ws2)
+            .iter()
+            .map(|&z| sigmoid(z))
+            .collect();
+        let pre = self.policy.net.forward(&b.obs, n, &mut self.policy.ws2);
+        let mut m = MultiWeights {
+            weights: vec![0.0; n * k],
+            weighted_ratios: vec![0.0; n * k],
+        };
+        let (mut pi, mut u, mut d2) = (vec![0.0; k], vec![0.0; na], vec![0.0; k]);
+        for j in 0..n {
+            let o = b.options[j] as usize;
+            egreedy_probs(&values[j * k..(j + 1) * k], all_options(k), eps, &mut pi);
+            let prev = if b.flags[j] & OPTION_START != 0 {
+                Previous::Picked
+            } else {
+                Previous::Ran {
+                    option: o,
+                    beta: betas[j * k + o],
+                }
+            };
+            let w = &mut m.weights[j * k..(j + 1) * k];
+            option_weights(eta, o, prev, &pi, w);
+            self.bounds.to_unit(b.action_of(j), &mut u);
+            for (c, d) in d2.iter_mut().enumerate() {
+                let off = j * k * na + c * na;
+                *d = (0..na).map(|i| (u[i] - pre[off + i].tanh()).powi(2)).sum();
+            }
+            for c in 0..k {
+                let rho = if c == o {
+                    1.0
+                } else if sigma > 0.0 {
+                    (-(d2[c] - d2[o]) / (2.0 * sigma * sigma)).exp()
+                } else {
+                    0.0
+                };
+                m.weighted_ratios[j * k + c] = w[c] * rho;
+            }
+        }
+        m
+    }
+
+    /// The termination gradient on `b`: Q_Ω(s′, o) from the M_α¹ head or from equation 1 (the
+    /// deterministic policy's M_θ¹(s′, o, μ_o(s′))), V_Ω from the head's max or from equation
+    /// 3 (Σ π_Ω·Q_Ω, π_Ω ε-greedy over M_α¹), on the sampled option or, with `multi`, on every
+    /// option weighted by w(o)·ρ(o).
+    fn termination_step(&mut self, b: &Batch, multi: Option<&MultiWeights>) {
+        let n = b.len();
+        let s = self.shapes.clone();
+        let k = s.k;
+        let a = &self.cfg.algo;
+        let (xi, eps) = (a.deliberation_cost, a.option_epsilon);
+        let (qm, policy_v) = (a.termination_q, a.termination_v == TerminationV::Policy);
+        let (Some(alpha), Some(tn)) = (self.alpha.as_mut(), self.termination.as_mut()) else {
+            return;
+        };
+        let head = alpha[0]
+            .net
+            .forward(&b.next_obs, n, &mut alpha[0].ws2)
+            .to_vec();
+        let q_exp = (qm == TerminationQ::Expected).then(|| {
+            // Row j·K + o: [s′_j, tanh μ_o(s′_j)].
+            let pre = self
+                .policy
+                .net
+                .forward(&b.next_obs, n, &mut self.policy.ws2)
+                .to_vec();
+            let mut act = Vec::with_capacity(n * k * s.act);
+            let mut obs = Vec::with_capacity(n * k * s.obs);
+            for j in 0..n {
+                for o in 0..k {
+                    obs.extend_from_slice(b.next_obs_of(j));
+                    let off = j * k * s.act + o * s.act;
+                    act.extend(pre[off..off + s.act].iter().map(|z| z.tanh()));
+                }
+            }
+            critic_input(&obs, &act, &s, &mut self.x);
+            let th = &mut self.theta[0];
+            let q = th.net.forward(&self.x, n * k, &mut th.ws2);
+            (0..n * k).map(|r| q[r * k + r % k]).collect::<Vec<f32>>()
+        });
+        tn.reset_gout(n);
+        let logits = tn.net.forward(&b.next_obs, n, &mut tn.ws);
+        let (mut adv, mut pi) = (vec![0.0; k], vec![0.0; k]);
+        let mut used = 0usize;
+        for j in 0..n {
+            if b.flags[j] & TERMINAL != 0 {
+                continue;
+            }
+            let row = &head[j * k..(j + 1) * k];
+            let q = q_exp.as_ref().map_or(row, |q| &q[j * k..(j + 1) * k]);
+            if policy_v {
+                egreedy_probs(row, b.next_masks[j], eps, &mut pi);
+            }
+            termination_advantages(
+                q,
+                row,
+                b.next_masks[j],
+                policy_v.then_some(&pi[..]),
+                xi,
+                &mut adv,
+            );
+            let sampled = b.options[j] as usize;
+            for o in 0..k {
+                let m = match multi {
+                    Some(m) => m.weighted_ratios[j * k + o],
+                    None if o == sampled => 1.0,
+                    None => 0.0,
+                };
+                if m > 0.0 {
+                    let beta = sigmoid(logits[j * k + o]);
+                    tn.gout[j * k + o] = m * beta * (1.0 - beta) * adv[o];
+                }
+            }
+            used += 1;
+        }
+        if used > 0 {
+            let scale = 1.0 / used as f32;
+            tn.gout.iter_mut().for_each(|g| *g *= scale);
+            tn.backward_and_step();
+        }
+    }
+
+    /// This step's termination update (`due`) on the value batch or, with
+    /// `termination_data = "recent"`, on a draw of the newest transitions (`arrivals`, taken
+    /// into the window every step).
+    fn terminations(&mut self, b: &Batch, arrivals: Option<&Batch>, due: bool) {
+        let multi = self.multi(self.cfg.algo.eta_termination);
+        let Some(mut recent) = self.recent.take() else {
+            if due {
+                let w = multi.then(|| self.moc_weights(b));
+                self.termination_step(b, w.as_ref());
+            }
+            return;
+        };
+        recent.take_in(arrivals.expect("the newest transitions as the last batch"));
+        if let Some(b) = due.then(|| recent.draw(self.cfg.algo.batch_size)).flatten() {
+            let w = multi.then(|| self.moc_weights(b));
+            self.termination_step(b, w.as_ref());
+        }
+        self.recent = Some(recent);
     }
 
     /// One-step targets of twin `i` (TD3: the twin minimum) into `self.y[i]`.
@@ -518,7 +701,38 @@ impl ContinuousLearner {
     /// Deterministic policy gradient: ascend M_θ¹(s, ω, π_φ(s, ω)) through M_θ¹'s input
     /// gradient; M_θ¹ itself is not changed.
     fn policy_step(&mut self, b: &Batch) {
+        if !self.multi(self.cfg.algo.eta_policy) {
+            return self.policy_step_on(b, None);
+        }
+        // Every option with a weight at s gets its own row: ascend Σ_o w(o)·M_θ¹(s, o, μ_o(s)).
+        let m = self.moc_weights(b);
+        let k = self.shapes.k;
+        let mut rows = Batch {
+            obs_dim: b.obs_dim,
+            action_dim: b.action_dim,
+            ..Batch::default()
+        };
+        let mut weights = Vec::new();
+        for j in 0..b.len() {
+            for o in 0..k {
+                let w = m.weights[j * k + o];
+                if w > 0.0 {
+                    rows.obs.extend_from_slice(b.obs_of(j));
+                    rows.options.push(o as u32);
+                    weights.push(w);
+                }
+            }
+        }
+        rows.rewards.resize(rows.options.len(), 0.0);
+        self.policy_step_on(&rows, Some((&weights, b.len())));
+    }
+
+    /// The policy step on the rows of `b`, each weighted (with the original batch's size,
+    /// whose mean the loss is) or not.
+    fn policy_step_on(&mut self, b: &Batch, weighted: Option<(&[f32], usize)>) {
         let n = b.len();
+        let whole = weighted.map_or(n, |(_, size)| size);
+        let weights = weighted.map(|(w, _)| w);
         let s = self.shapes.clone();
         let TrainNet {
             net: pi_net,
@@ -543,7 +757,8 @@ impl ContinuousLearner {
         let half = |lo: usize, hi: usize| PolicyHalf {
             obs: &b.obs[lo * s.obs..hi * s.obs],
             options: &b.options[lo..hi],
-            scale: 1.0 / n as f32,
+            weights: weights.map(|w| &w[lo..hi]),
+            scale: 1.0 / whole as f32,
         };
         if h == n {
             policy_half(
@@ -609,6 +824,7 @@ impl Learner for ContinuousLearner {
         DataNeed::Sampled {
             batch: self.cfg.algo.batch_size,
             batches: if self.targets == Targets::Td3 { 1 } else { 2 },
+            recent: self.recent.is_some(),
         }
     }
 
@@ -618,20 +834,18 @@ impl Learner for ContinuousLearner {
         self.steps += 1;
         let (sse, count) = self.value_steps(&data[..twins]);
         let a = &self.cfg.algo;
-        let (p, q, u, tau, xi) = (
+        let (p, q, u, tau) = (
             a.policy_every as u64,
             a.termination_every as u64,
             a.replan_every as u64,
             a.tau,
-            a.deliberation_cost,
         );
         if self.steps.is_multiple_of(p) {
             self.policy_step(&data[0]);
         }
-        if self.steps.is_multiple_of(q) {
-            if let (Some(term), Some(alpha)) = (self.termination.as_mut(), self.alpha.as_mut()) {
-                termination_step(term, &mut alpha[0], &data[0], self.shapes.k, xi);
-            }
+        if self.termination.is_some() {
+            let arrivals = data.get(twins);
+            self.terminations(&data[0], arrivals, self.steps.is_multiple_of(q));
         }
         let moved = self.steps.is_multiple_of(u);
         if moved {
@@ -1168,7 +1382,8 @@ mod tests {
             l.need(),
             DataNeed::Sampled {
                 batch: 8,
-                batches: 1
+                batches: 1,
+                recent: false
             }
         );
     }
@@ -1233,7 +1448,8 @@ mod tests {
                 sigmoid(t.net.forward(&b.next_obs, 1, &mut w)[o])
             };
             let before = beta(term);
-            termination_step(term, &mut l.alpha.as_mut().unwrap()[0], &b, 3, xi);
+            let _ = term;
+            l.termination_step(&b, None);
             let after = beta(l.termination.as_ref().unwrap());
             if adv + xi > 0.0 {
                 assert!(after < before, "seed {seed}: A+ξ = {} > 0", adv + xi);
@@ -1319,3 +1535,7 @@ mod tests {
         assert!(p.load(&wrong).is_err());
     }
 }
+
+#[cfg(test)]
+#[path = "continuous_tests.rs"]
+mod option_tests;

@@ -20,6 +20,7 @@ pub mod optionem;
 mod policy;
 #[cfg(test)]
 mod state_tests;
+mod window;
 
 pub use net::masked_argmax;
 pub use policy::DiscretePolicy;
@@ -122,6 +123,9 @@ pub enum DataNeed {
         batch: usize,
         /// Batches per step (one per twin).
         batches: usize,
+        /// Also the transitions inserted since the last call, as one more batch after the
+        /// sampled ones (for updates on the newest, near on-policy data).
+        recent: bool,
     },
     /// The transitions inserted since the last call, in order (on-policy, online).
     Recent,

@@ -10,8 +10,9 @@ use super::net::{
     softmax_t, termination_step, TrainNet,
 };
 use super::net::{restore_state, save_state};
+use super::window::RecentTerminations;
 use super::{AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport};
-use crate::config::{Config, PolicyGradient, TerminationQ, TerminationV, TrainOn};
+use crate::config::{Config, PolicyGradient, TerminationData, TerminationQ, TerminationV, TrainOn};
 use crate::env::FixedOptions;
 use crate::nn::{sigmoid, Mlp, MlpSpec, Workspace};
 use crate::trajectory::{all_options, Batch, Bootstrap, BootstrapOut, OPTION_START, TERMINAL};
@@ -51,6 +52,8 @@ pub struct OptionEm {
     /// Pre-update M_θ¹(s, ·, ·) (n × K·|A|) and M_α¹(s, ·) (n × K) of batch 0 (η > 0).
     q_all: Vec<f32>,
     v_all: Vec<f32>,
+    /// The termination batches with `termination_data = "recent"`.
+    recent: Option<RecentTerminations>,
 }
 
 /// Per-batch scratch of the multi-option update.
@@ -131,6 +134,8 @@ impl OptionEm {
             multi: Default::default(),
             q_all: Vec::new(),
             v_all: Vec::new(),
+            recent: (a.termination_data == TerminationData::Recent)
+                .then(|| RecentTerminations::new(a.termination_window, seed)),
         }
     }
 
@@ -429,6 +434,30 @@ impl OptionEm {
     /// Termination gradient: descend β(s′, ω)·(A_Ω(s′, ω) + ξ). The defaults (A_Ω from the
     /// M_α¹ head and its max, the sampled option only) are the shared [`termination_step`];
     /// otherwise [`Self::termination_step_general`].
+    /// The termination update of this step (`due`) on the value batch or, with
+    /// `termination_data = "recent"`, on a draw of the newest transitions (`data[2]` are this
+    /// step's arrivals, taken into the window every step). The multi-option weights of a
+    /// recent draw come from the nets as they are after this step's value and policy updates.
+    fn terminations(&mut self, data: &[Batch], due: bool) {
+        let Some(mut recent) = self.recent.take() else {
+            if due {
+                self.termination_step(&data[0]);
+            }
+            return;
+        };
+        let arrivals = data
+            .get(2)
+            .expect("the newest transitions as a third batch");
+        recent.take_in(arrivals);
+        if let Some(b) = due.then(|| recent.draw(self.cfg.algo.batch_size)).flatten() {
+            if self.multi() && self.cfg.algo.eta_termination {
+                self.moc_weights(0, b);
+            }
+            self.termination_step(b);
+        }
+        self.recent = Some(recent);
+    }
+
     fn termination_step(&mut self, b: &Batch) {
         let a = &self.cfg.algo;
         let xi = a.deliberation_cost;
@@ -532,6 +561,7 @@ impl Learner for OptionEm {
         DataNeed::Sampled {
             batch: self.cfg.algo.batch_size,
             batches: 2,
+            recent: self.recent.is_some() && self.fixed.is_none(),
         }
     }
 
@@ -570,8 +600,8 @@ impl Learner for OptionEm {
         if learn_options && self.steps.is_multiple_of(p) {
             self.policy_step(&data[0]);
         }
-        if learn_options && self.steps.is_multiple_of(q) {
-            self.termination_step(&data[0]);
+        if learn_options {
+            self.terminations(data, self.steps.is_multiple_of(q));
         }
         let replan = self.steps.is_multiple_of(u);
         if replan {
@@ -587,7 +617,7 @@ impl Learner for OptionEm {
         UpdateReport {
             replan,
             value_loss: if count > 0 { sse / count as f32 } else { 0.0 },
-            transitions: data.iter().map(Batch::len).sum(),
+            transitions: data.iter().take(2).map(Batch::len).sum(),
         }
     }
 

@@ -468,3 +468,42 @@ fn moc_weights_follow_the_record_and_the_nets() {
     }
     assert!(starts > 0 && runs > 0);
 }
+
+#[test]
+fn recent_terminations_learn_only_from_what_has_arrived() {
+    let mut cfg = config(0.0);
+    cfg.algo.termination_data = crate::config::TerminationData::Recent;
+    cfg.algo.termination_every = 1;
+    cfg.algo.batch_size = 12;
+    let mut l = OptionEm::new(&cfg, OBS, A, None, 3);
+    assert_eq!(
+        l.need(),
+        DataNeed::Sampled {
+            batch: 12,
+            batches: 2,
+            recent: true
+        }
+    );
+    let (b0, b1) = (batch(12, 21), batch(12, 22));
+    let empty = Batch {
+        obs_dim: OBS,
+        action_dim: 1,
+        ..Batch::default()
+    };
+    let before = termination(&mut l).params().to_vec();
+    l.update(&[b0.clone(), b1.clone(), empty.clone()]);
+    assert_eq!(
+        termination(&mut l).params(),
+        &before[..],
+        "nothing arrived yet"
+    );
+    l.update(&[b0.clone(), b1.clone(), batch(5, 23)]);
+    assert_ne!(termination(&mut l).params(), &before[..]);
+    let mid = termination(&mut l).params().to_vec();
+    l.update(&[b0, b1, empty]);
+    assert_ne!(
+        termination(&mut l).params(),
+        &mid[..],
+        "the window keeps what arrived"
+    );
+}

@@ -19,7 +19,7 @@ fn setup(algo: AlgoName, env_name: &str) -> (Config, EnvSpec) {
 
 fn data(need: DataNeed, spec: &EnvSpec, k: usize, seed: u64) -> Vec<Batch> {
     let (n, count) = match need {
-        DataNeed::Sampled { batch, batches } => (batch, batches),
+        DataNeed::Sampled { batch, batches, .. } => (batch, batches),
         DataNeed::Recent => (16, 1),
     };
     let mut rng = ChaCha8Rng::seed_from_u64(seed);

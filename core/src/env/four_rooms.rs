@@ -43,6 +43,10 @@ pub enum ObsEncoding {
     Onehot,
     /// (row, column) scaled to [0, 1].
     Coords,
+    /// (row, column, room), each scaled to [0, 1]: room 0 NW, 1 NE, 2 SW, 3 SE, 4 a hallway,
+    /// divided by 4. Our reading of the paper's three-dimensional Four Rooms input, which it
+    /// does not spell out.
+    CoordsRoom,
 }
 
 impl ObsEncoding {
@@ -51,6 +55,7 @@ impl ObsEncoding {
         match self {
             Self::Onehot => NUM_CELLS,
             Self::Coords => 2,
+            Self::CoordsRoom => 3,
         }
     }
 }
@@ -172,7 +177,7 @@ impl FourRooms {
         [0, 1, 2, 3].map(|a| g.neighbour(cell, a))
     }
 
-    /// Writes the observation of `cell` in encoding `enc` into `obs` (104 or 2 floats).
+    /// Writes the observation of `cell` in encoding `enc` into `obs` (`enc.dim()` floats).
     pub fn obs_of(cell: usize, enc: ObsEncoding, obs: &mut [f32]) {
         write_cell(cell, Grid::new().cells[cell], enc, obs);
     }
@@ -186,9 +191,12 @@ fn write_cell(cell: usize, rc: (usize, usize), enc: ObsEncoding, obs: &mut [f32]
             obs.fill(0.0);
             obs[cell] = 1.0;
         }
-        ObsEncoding::Coords => {
+        ObsEncoding::Coords | ObsEncoding::CoordsRoom => {
             obs[0] = r as f32 / (SIZE - 1) as f32;
             obs[1] = c as f32 / (SIZE - 1) as f32;
+            if enc == ObsEncoding::CoordsRoom {
+                obs[2] = room_of(cell).unwrap_or(4) as f32 / 4.0;
+            }
         }
     }
 }
@@ -212,7 +220,7 @@ impl FourRooms {
                 .position(|&x| x > 0.5)
                 .unwrap_or(0)
                 .min(NUM_CELLS - 1),
-            ObsEncoding::Coords => {
+            ObsEncoding::Coords | ObsEncoding::CoordsRoom => {
                 let r = (obs[0] * (SIZE - 1) as f32).round() as usize;
                 let c = (obs[1] * (SIZE - 1) as f32).round() as usize;
                 Grid::new().index[r.min(SIZE - 1)][c.min(SIZE - 1)].unwrap_or(0)
@@ -518,7 +526,19 @@ mod tests {
             let (r, c) = FourRooms::coords(cell);
             let obs = [r as f32 / 12.0, c as f32 / 12.0];
             assert_eq!(FourRooms::cell_of(&obs, ObsEncoding::Coords), cell);
+            let mut three = [0.0; 3];
+            FourRooms::obs_of(cell, ObsEncoding::CoordsRoom, &mut three);
+            assert_eq!(&three[..2], &obs[..]);
+            assert_eq!(FourRooms::cell_of(&three, ObsEncoding::CoordsRoom), cell);
+            let room = (three[2] * 4.0).round() as usize;
+            assert_eq!(room == 4, HALLWAYS.contains(&cell), "cell {cell}");
         }
+        // The room flag splits the grid into the four rooms: NW holds cell 0, SE the last.
+        let mut o = [0.0; 3];
+        FourRooms::obs_of(0, ObsEncoding::CoordsRoom, &mut o);
+        assert_eq!(o[2], 0.0);
+        FourRooms::obs_of(103, ObsEncoding::CoordsRoom, &mut o);
+        assert_eq!(o[2], 0.75);
     }
 
     #[test]
