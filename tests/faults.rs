@@ -576,3 +576,55 @@ async fn a_killed_learner_resumes_from_its_checkpoint_and_actors_follow() {
     assert!(!log.contains("ERROR"), "{log}");
     drop(learner);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_second_server_on_the_same_data_dir_refuses_to_start_and_names_the_holder() {
+    let dir = tempdir("lock");
+    let cfg = open_config(&dir, 10_000);
+    let data = dir.join("data");
+    let first_addr = format!("127.0.0.1:{}", free_port());
+    let first = memory_server(&first_addr, &cfg, &data, &dir.join("first.log"), &[]);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut c = connect(&format!("http://{first_addr}"), deadline).await;
+    let (obs_dim, k) = shape();
+    c.insert(pb::Chunk::from(chunk(7, 0, obs_dim, k)))
+        .await
+        .expect("the first server stores");
+
+    // The second exits at once with an error naming the first's pid, and binds nothing.
+    let second_addr = format!("127.0.0.1:{}", free_port());
+    let log = dir.join("second.log");
+    let mut second = memory_server(&second_addr, &cfg, &data, &log, &[]);
+    let status = loop {
+        if let Some(s) = second.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the second server is still running on a held data directory"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    assert!(!status.success());
+    let text = std::fs::read_to_string(&log).unwrap();
+    let pid = first.0.id().to_string();
+    assert!(
+        text.contains("in use by another memory server") && text.contains(&pid),
+        "{text}"
+    );
+    assert!(
+        std::net::TcpStream::connect(&second_addr).is_err(),
+        "nothing listens for the refused server"
+    );
+    // The first serves on, its data untouched.
+    let s = c.stats(pb::StatsRequest {}).await.unwrap().into_inner();
+    assert_eq!(s.size, CHUNK as u64);
+
+    // Once the holder is gone the directory can be taken, with what it stored.
+    drop(first);
+    let third_addr = format!("127.0.0.1:{}", free_port());
+    let _third = memory_server(&third_addr, &cfg, &data, &dir.join("third.log"), &[]);
+    let mut c = connect(&format!("http://{third_addr}"), deadline).await;
+    let s = c.stats(pb::StatsRequest {}).await.unwrap().into_inner();
+    assert_eq!(s.size, CHUNK as u64, "the acknowledged chunk survived");
+}

@@ -411,3 +411,29 @@ async fn a_missing_or_damaged_older_log_refuses_to_start() {
         spawn_persistent(service_config(), factory(), PersistConfig::new(&dir)).unwrap();
     assert!(report.corrupt.is_empty(), "{report:?}");
 }
+
+#[test]
+fn a_held_data_directory_is_refused_naming_the_holder_and_free_once_it_stops() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let dir = tempdir("lock");
+    rt.block_on(async {
+        let (h, _t, _) = start(&dir);
+        h.insert(chunk(1, 0, 3, 0)).await.unwrap();
+        let err = spawn_persistent(service_config(), factory(), PersistConfig::new(&dir))
+            .unwrap_err();
+        let pid = format!("pid {}", std::process::id());
+        assert!(
+            matches!(
+                &err,
+                hec_memory::SpawnError::Persist(PersistError::Locked { holder, .. }) if *holder == pid
+            ),
+            "{err}"
+        );
+        assert!(err.to_string().contains("in use by another memory server"));
+        // The refused open touched nothing: the holder's chunk and files are intact.
+        assert_eq!(h.stats().await.unwrap().size, 3);
+        h.shutdown().await.unwrap();
+        let (h, _t, report) = start(&dir);
+        assert_eq!(h.stats().await.unwrap().size, 3, "{report:?}");
+    });
+}

@@ -11,6 +11,10 @@
 //! - `wal-G.log`: the chunks stored since snapshot `G` began, one checksummed record each, in
 //!   the order they were stored (see `wal`).
 //!
+//! - `LOCK`: held with an exclusive lock for the life of the server that owns the directory,
+//!   holding its process id. A second server on the same directory refuses to start, naming
+//!   that pid: two writers would each snapshot, log and retire the other's files.
+//!
 //! A chunk is acknowledged only after its record is written and, in the default
 //! [`Durability::Sync`] mode, fsynced (records of chunks that arrive together share one
 //! fsync). The newest `keep` snapshots are kept, and every log from the oldest of them on.
@@ -109,6 +113,16 @@ pub enum PersistError {
         path: PathBuf,
         /// What differs.
         what: String,
+    },
+    /// Another server holds the data directory.
+    #[error(
+        "{dir} is in use by another memory server ({holder}); stop it or choose another --data-dir"
+    )]
+    Locked {
+        /// The data directory.
+        dir: PathBuf,
+        /// Who holds it, as its lock file says.
+        holder: String,
     },
     /// The data cannot be recovered without losing acknowledged chunks.
     #[error("cannot recover {dir}: {reason}")]
@@ -339,6 +353,44 @@ pub struct Store {
     writer: Option<std::thread::JoinHandle<SnapshotWritten>>,
     snapshot_buf: Vec<u8>,
     snapshots: u64,
+    /// The data directory's lock, held as long as the store lives.
+    _lock: File,
+}
+
+/// Takes the exclusive lock on `dir/LOCK` and writes this process's id into it.
+fn lock_dir(dir: &Path) -> Result<File, PersistError> {
+    use std::io::{Read, Seek};
+    let path = dir.join("LOCK");
+    let mut f = fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(io("opening", &path))?;
+    match f.try_lock() {
+        Ok(()) => {}
+        Err(fs::TryLockError::WouldBlock) => {
+            let mut text = String::new();
+            let _ = f.read_to_string(&mut text);
+            let pid = text.trim();
+            let holder = if pid.is_empty() {
+                "a process that has not written its pid yet".to_string()
+            } else {
+                format!("pid {}", pid.chars().take(20).collect::<String>())
+            };
+            return Err(PersistError::Locked {
+                dir: dir.to_path_buf(),
+                holder,
+            });
+        }
+        Err(fs::TryLockError::Error(e)) => return Err(io("locking", &path)(e)),
+    }
+    f.set_len(0).map_err(io("writing", &path))?;
+    f.rewind().map_err(io("writing", &path))?;
+    writeln!(f, "{}", std::process::id()).map_err(io("writing", &path))?;
+    f.sync_all().map_err(io("syncing", &path))?;
+    Ok(f)
 }
 
 impl std::fmt::Debug for Store {
@@ -375,6 +427,8 @@ impl Store {
     ) -> Result<Recovered, PersistError> {
         let dir = cfg.dir.clone();
         fs::create_dir_all(&dir).map_err(io("creating", &dir))?;
+        // Before anything in the directory is touched.
+        let lock = lock_dir(&dir)?;
         for entry in fs::read_dir(&dir).map_err(io("reading", &dir))?.flatten() {
             if entry.path().extension().is_some_and(|e| e == "tmp") {
                 let _ = fs::remove_file(entry.path());
@@ -557,6 +611,7 @@ impl Store {
             snapshot_buf: bytes,
             snapshots: 0,
             cfg,
+            _lock: lock,
         };
         Ok(Recovered {
             store,
