@@ -83,9 +83,11 @@ impl RateLimiter {
         self.covered += 1.0 / self.ratio;
     }
 
-    /// Records `n` transitions consumed in order by an on-policy learner.
+    /// Records `n` transitions consumed in order by an on-policy learner. What the samples
+    /// account for never passes what was inserted: warm-up inserts (already covered) that are
+    /// read in order do not hold the learner back afterwards.
     pub fn consumed(&mut self, n: usize) {
-        self.covered += n as f64;
+        self.covered = (self.covered + n as f64).min(self.inserted as f64);
     }
 
     /// Transitions inserted so far.

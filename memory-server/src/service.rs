@@ -274,7 +274,8 @@ struct Service {
     stats: MemoryStats,
     pending_inserts: VecDeque<(Box<Chunk>, InsertReply)>,
     pending_samples: VecDeque<(usize, usize, oneshot::Sender<Vec<Batch>>)>,
-    pending_recent: Option<(usize, oneshot::Sender<Batch>)>,
+    /// Waiting `Recent` calls, served in order as transitions arrive.
+    pending_recent: VecDeque<(usize, oneshot::Sender<Batch>)>,
     /// The data directory, with persistence on.
     store: Option<Store>,
     /// The target nets the memory plans with, for the snapshots.
@@ -371,6 +372,33 @@ impl Service {
         }
     }
 
+    /// The most transitions one `Recent` reply carries: what fits in three quarters of the
+    /// largest message (64 MiB), so that a reply is never too large to send.
+    fn recent_cap(&self) -> usize {
+        let m = self.memory.config();
+        let row = 48 + 8 * m.obs_dim + 4 * m.action_dim;
+        (hec_proto::MAX_MESSAGE_BYTES / 4 * 3 / row).max(1)
+    }
+
+    /// Takes up to `max` (and [`recent_cap`](Self::recent_cap)) fresh transitions for
+    /// `reply`; the cursor moves only if the reply was delivered to the caller. Returns how
+    /// many were delivered.
+    fn take_recent(&mut self, max: usize, reply: oneshot::Sender<Batch>) -> Option<usize> {
+        let mut b = Batch::default();
+        let before = self.cursor;
+        let after = self
+            .memory
+            .recent(before, max.min(self.recent_cap()), &mut b);
+        match reply.send(b) {
+            Ok(()) => {
+                self.cursor = after;
+                Some((after - before) as usize)
+            }
+            // The caller went away: the transitions stay for the next call.
+            Err(_) => None,
+        }
+    }
+
     fn fresh(&self) -> u64 {
         self.memory.inserted_total().saturating_sub(self.cursor)
     }
@@ -399,14 +427,16 @@ impl Service {
                 let _ = reply.send(out);
                 progressed = true;
             }
-            if self.pending_recent.is_some() && self.limiter.can_take_recent(self.fresh()) {
-                let (max, reply) = self.pending_recent.take().expect("some");
-                let mut b = Batch::default();
-                let before = self.cursor;
-                self.cursor = self.memory.recent(self.cursor, max, &mut b);
-                self.limiter.consumed((self.cursor - before) as usize);
-                self.stats.samples += 1;
-                let _ = reply.send(b);
+            while !self.pending_recent.is_empty() && self.limiter.can_take_recent(self.fresh()) {
+                let (max, reply) = self.pending_recent.pop_front().expect("non-empty");
+                if reply.is_closed() {
+                    // The caller gave up: take nothing for it.
+                    continue;
+                }
+                if let Some(n) = self.take_recent(max, reply) {
+                    self.limiter.consumed(n);
+                    self.stats.samples += 1;
+                }
                 progressed = true;
             }
             if !progressed {
@@ -432,11 +462,9 @@ impl Service {
                 peek: true,
                 reply,
             } => {
-                let mut b = Batch::default();
-                self.cursor = self.memory.recent(self.cursor, max, &mut b);
-                let _ = reply.send(b);
+                self.take_recent(max, reply);
             }
-            Command::Recent { max, reply, .. } => self.pending_recent = Some((max, reply)),
+            Command::Recent { max, reply, .. } => self.pending_recent.push_back((max, reply)),
             Command::SetTargets { params, reply } => {
                 let started = Instant::now();
                 let result = (self.factory)(&params).map(|mut boot| {
@@ -535,7 +563,7 @@ fn start(
         stats: MemoryStats::default(),
         pending_inserts: VecDeque::new(),
         pending_samples: VecDeque::new(),
-        pending_recent: None,
+        pending_recent: VecDeque::new(),
         store,
         last_targets,
         unsynced: Vec::new(),
