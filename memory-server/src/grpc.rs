@@ -412,6 +412,30 @@ fn check_sample(r: &pb::SampleRequest) -> Result<(), Status> {
     Ok(())
 }
 
+/// The services this server runs, as reflection lists them: exactly those (the descriptor
+/// set also describes `hec.v1.Params`, which the learner serves, not the memory).
+pub const SERVED: [&str; 4] = [
+    "hec.v1.Memory",
+    "grpc.health.v1.Health",
+    "grpc.reflection.v1.ServerReflection",
+    "grpc.reflection.v1alpha.ServerReflection",
+];
+
+/// Server reflection over the embedded descriptors, listing [`SERVED`]; built as v1 and as
+/// v1alpha (which grpcio-reflection and older grpcurl speak).
+fn reflection() -> tonic_reflection::server::Builder<'static> {
+    let mut b = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(hec_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_reflection::pb::v1::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_reflection::pb::v1alpha::FILE_DESCRIPTOR_SET)
+        .include_reflection_service(false);
+    for name in SERVED {
+        b = b.with_service_name(name);
+    }
+    b
+}
+
 /// Serves the memory (with health and reflection) on `listener` until `shutdown` resolves,
 /// with no authentication and the default limits.
 pub async fn serve(
@@ -431,11 +455,10 @@ pub async fn serve_secure(
 ) -> Result<(), hec_proto::security::SecurityError> {
     let (reporter, health) = tonic_health::server::health_reporter();
     reporter.set_serving::<MemoryServer<MemoryGrpc>>().await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(hec_proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .expect("the embedded descriptor sets are valid");
+    let (reflection, reflection_alpha) = (
+        reflection().build_v1().expect("valid descriptor sets"),
+        reflection().build_v1alpha().expect("valid descriptor sets"),
+    );
     let limit = security.max_message_bytes;
     let gate = security.gate.clone();
     let mut builder = security.builder()?;
@@ -445,6 +468,7 @@ pub async fn serve_secure(
     builder
         .add_service(health)
         .add_service(reflection)
+        .add_service(reflection_alpha)
         .add_service(tonic::service::interceptor::InterceptedService::new(
             memory, gate,
         ))

@@ -86,7 +86,7 @@ async fn health_and_reflection_list_every_service() {
     use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
     use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
     use tonic_reflection::pb::v1::ServerReflectionRequest;
-    let mut reflection = ServerReflectionClient::new(channel);
+    let mut reflection = ServerReflectionClient::new(channel.clone());
     let req = ServerReflectionRequest {
         host: String::new(),
         message_request: Some(MessageRequest::ListServices(String::new())),
@@ -100,17 +100,46 @@ async fn health_and_reflection_list_every_service() {
     let Some(MessageResponse::ListServicesResponse(list)) = resp.message_response else {
         panic!("unexpected reflection reply {resp:?}");
     };
-    let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
-    for want in [
-        "hec.v1.Memory",
-        "grpc.health.v1.Health",
-        "grpc.reflection.v1.ServerReflection",
-    ] {
-        assert!(
-            names.iter().any(|n| n == want),
-            "{want} missing from {names:?}"
-        );
-    }
+    let mut names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+    names.sort();
+    let mut want: Vec<String> = grpc::SERVED.iter().map(|s| s.to_string()).collect();
+    want.sort();
+    // Exactly what is served: not hec.v1.Params, which is in the same proto file.
+    assert_eq!(names, want);
+
+    // The older v1alpha protocol (grpcio-reflection, older grpcurl) lists the same, and
+    // describes the memory's service.
+    use tonic_reflection::pb::v1alpha::server_reflection_client::ServerReflectionClient as Alpha;
+    use tonic_reflection::pb::v1alpha::server_reflection_request::MessageRequest as AlphaReq;
+    use tonic_reflection::pb::v1alpha::server_reflection_response::MessageResponse as AlphaResp;
+    let mut alpha = Alpha::new(channel);
+    let reqs = vec![
+        tonic_reflection::pb::v1alpha::ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(AlphaReq::ListServices(String::new())),
+        },
+        tonic_reflection::pb::v1alpha::ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(AlphaReq::FileContainingSymbol("hec.v1.Memory".into())),
+        },
+    ];
+    let mut stream = alpha
+        .server_reflection_info(tokio_stream::iter(reqs))
+        .await
+        .expect("v1alpha reflection")
+        .into_inner();
+    let resp = stream.message().await.expect("reply").expect("a list");
+    let Some(AlphaResp::ListServicesResponse(list)) = resp.message_response else {
+        panic!("unexpected v1alpha reply {resp:?}");
+    };
+    let mut alpha_names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+    alpha_names.sort();
+    assert_eq!(alpha_names, want);
+    let resp = stream.message().await.expect("reply").expect("a file");
+    let Some(AlphaResp::FileDescriptorResponse(files)) = resp.message_response else {
+        panic!("unexpected v1alpha reply {resp:?}");
+    };
+    assert!(!files.file_descriptor_proto.is_empty());
 }
 
 #[tokio::test]
