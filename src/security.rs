@@ -61,6 +61,9 @@ impl SecurityArgs {
         if read.is_some() && write.is_none() {
             bail!("--read-token-file needs --token-file too (without a write token nothing is authenticated)");
         }
+        if read.is_some() && read == write {
+            bail!("--token-file and --read-token-file hold the same token: the read token could write; give the read-only role a token of its own");
+        }
         if [self.deadline_s, self.keepalive_s]
             .iter()
             .any(|v| v.is_nan() || *v <= 0.0)
@@ -149,5 +152,46 @@ impl PersistArgs {
             snapshot_seconds: self.snapshot_seconds,
             keep: self.keep_snapshots,
         }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(dir: &std::path::Path, write: &str, read: &str) -> SecurityArgs {
+        let (w, r) = (dir.join("write"), dir.join("read"));
+        std::fs::write(&w, write).unwrap();
+        std::fs::write(&r, read).unwrap();
+        SecurityArgs {
+            token_file: Some(w),
+            read_token_file: Some(r),
+            max_message_mib: 64,
+            max_streams: 256,
+            deadline_s: 60.0,
+            keepalive_s: 10.0,
+            ..SecurityArgs::default()
+        }
+    }
+
+    #[test]
+    fn one_token_for_both_roles_is_refused() {
+        let dir = std::env::temp_dir().join(format!("hec-security-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let e = args(&dir, "same-token-0123456789", "same-token-0123456789")
+            .server()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("same token"), "{e}");
+        // The same token in two files, one with a trailing newline, is the same token.
+        let e = args(&dir, "same-token-0123456789\n", "same-token-0123456789")
+            .server()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("same token"), "{e}");
+        args(&dir, "write-token-0123456789", "read-token-0123456789")
+            .server()
+            .expect("two tokens");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
