@@ -74,6 +74,16 @@ fn ack(chunk_traj: u64, first: u32, stored: usize, size: usize) -> pb::PushAck {
 
 type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
 
+/// At most the first 64 characters of client input, for an error message: an error never
+/// echoes unbounded input back.
+fn shown(input: &str) -> String {
+    const MAX: usize = 64;
+    match input.char_indices().nth(MAX) {
+        Some((cut, _)) => format!("{}… ({} bytes)", &input[..cut], input.len()),
+        None => input.to_string(),
+    }
+}
+
 /// Page tokens are the offset into the sorted listing.
 fn page_offset(token: &str) -> Result<usize, Status> {
     if token.is_empty() {
@@ -81,7 +91,8 @@ fn page_offset(token: &str) -> Result<usize, Status> {
     }
     token.parse().map_err(|_| {
         Status::invalid_argument(format!(
-            "page_token `{token}` is not one this server issued"
+            "page_token `{}` is not one this server issued",
+            shown(token)
         ))
     })
 }
@@ -312,7 +323,9 @@ impl Memory for MemoryGrpc {
         });
         // Newest first, then by id, so pages are stable between calls on a quiet memory.
         all.sort_by(|a, b| b.last_seq.cmp(&a.last_seq).then(a.id.cmp(&b.id)));
-        let end = (offset + page).min(all.len());
+        // A token past the end (the memory shrank, or a forged one) is an empty last page.
+        let offset = offset.min(all.len());
+        let end = offset.saturating_add(page).min(all.len());
         let next = if end < all.len() {
             end.to_string()
         } else {

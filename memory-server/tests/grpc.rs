@@ -286,6 +286,32 @@ async fn pushed_trajectories_read_back_and_bad_chunks_change_nothing() {
         .into_inner();
     assert_eq!(rest.trajectories.len(), 2);
     assert!(rest.next_page_token.is_empty());
+    // A token past the end, up to the largest number, is an empty last page: never a token
+    // that starts the listing over.
+    for token in [u64::MAX.to_string(), (u64::MAX - 1).to_string(), "5".into()] {
+        let past = c
+            .list_trajectories(pb::ListTrajectoriesRequest {
+                page_size: 2,
+                page_token: token.clone(),
+                ..Default::default()
+            })
+            .await
+            .expect("list past the end")
+            .into_inner();
+        assert!(past.trajectories.is_empty(), "{token}");
+        assert!(past.next_page_token.is_empty(), "{token}: {past:?}");
+    }
+    // A bad token's error names it without echoing a megabyte back.
+    let huge = "x".repeat(1 << 20);
+    let e = c
+        .list_trajectories(pb::ListTrajectoriesRequest {
+            page_token: huge,
+            ..Default::default()
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    assert!(e.message().len() < 200, "{} bytes", e.message().len());
     let opt1 = c
         .list_trajectories(pb::ListTrajectoriesRequest {
             option: Some(1),
