@@ -26,6 +26,8 @@ pub use hec_proto::MAX_MESSAGE_BYTES;
 pub struct MemoryGrpc {
     handle: MemoryHandle,
     security: Arc<ServerSecurity>,
+    /// Encoded bytes of one sampled transition, learned from the memory on first use.
+    row_bytes: Arc<tokio::sync::OnceCell<usize>>,
 }
 
 impl MemoryGrpc {
@@ -39,7 +41,39 @@ impl MemoryGrpc {
         Self {
             handle,
             security: Arc::new(security),
+            row_bytes: Arc::default(),
         }
+    }
+
+    /// Refuses a sample whose reply could not be sent (over the message limit) before the
+    /// memory builds it.
+    async fn check_reply_size(&self, r: &pb::SampleRequest) -> Result<(), Status> {
+        let row = *self
+            .row_bytes
+            .get_or_try_init(|| async {
+                self.handle
+                    .query(|m| {
+                        let c = m.config();
+                        // obs and next obs, the action, reward, options, mask, flags, two
+                        // returns, the planning version, and the fields' framing.
+                        8 * c.obs_dim + 4 * c.action_dim + 48
+                    })
+                    .await
+                    .map_err(unavailable)
+            })
+            .await?;
+        let bytes = row as u64 * r.batch_size as u64 * r.batches.max(1) as u64;
+        let limit = self.security.max_message_bytes as u64;
+        if bytes > limit {
+            return Err(Status::invalid_argument(format!(
+                "a reply of {} × {} transitions is about {} MiB, over the {} MiB message limit: ask for fewer or smaller batches",
+                r.batches.max(1),
+                r.batch_size,
+                bytes >> 20,
+                limit >> 20
+            )));
+        }
+        Ok(())
     }
 }
 
@@ -166,6 +200,7 @@ impl Memory for MemoryGrpc {
         require(&request, Role::Write)?;
         let r = request.into_inner();
         check_sample(&r)?;
+        self.check_reply_size(&r).await?;
         let batches = self
             .security
             .within(async {
@@ -187,6 +222,7 @@ impl Memory for MemoryGrpc {
         require(&request, Role::Write)?;
         let r = request.into_inner();
         check_sample(&r)?;
+        self.check_reply_size(&r).await?;
         let handle = self.handle.clone();
         // A small bound: the learner's prefetch depth; a consumer that stops reading stops
         // the sampling instead of growing a queue.

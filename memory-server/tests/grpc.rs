@@ -396,4 +396,29 @@ async fn chunks_above_grpc_default_limit_are_accepted() {
         .expect("large sample")
         .into_inner();
     assert_eq!(s.batches[0].obs.len(), 1000 * 1200 * 4);
+    // A sample whose reply could not be sent is refused before it is built, on both calls.
+    let huge = pb::SampleRequest {
+        batch_size: 65_536,
+        batches: 16,
+    };
+    let started = std::time::Instant::now();
+    let e = c.sample(huge).await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument, "{e}");
+    assert!(e.message().contains("message limit"), "{e}");
+    let e = c.sample_stream(huge).await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument, "{e}");
+    assert!(
+        started.elapsed() < std::time::Duration::from_secs(2),
+        "refused without building"
+    );
+    // Just under the limit still works: 6000 × 9.7 kB ≈ 58 MB.
+    let s = c
+        .sample(pb::SampleRequest {
+            batch_size: 6000,
+            batches: 1,
+        })
+        .await
+        .expect("a reply under the limit")
+        .into_inner();
+    assert_eq!(s.batches[0].rewards.len(), 6000 * 4);
 }
