@@ -57,6 +57,8 @@ pub fn run(
                     "inserts_per_s": s.inserts_per_s, "samples_per_s": s.samples_per_s,
                     "replans": s.replans, "replan_version": s.replan_version,
                     "replan_seconds": s.replan_seconds, "option_usage": s.option_usage,
+                    "recovery_lost_bytes": s.recovery_lost_bytes,
+                    "recovery_unapplied_chunks": s.recovery_unapplied_chunks,
                 })
             }
             Query::Trajectory(id) => {

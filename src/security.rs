@@ -125,6 +125,11 @@ pub struct PersistArgs {
     /// Snapshots kept.
     #[arg(long, default_value_t = 2)]
     pub keep_snapshots: usize,
+    /// Start even when damaged log records mean acknowledged chunks are lost: everything
+    /// else is recovered and the loss counted (Stats, metrics). Without it such a start is
+    /// refused, naming the damage.
+    #[arg(long)]
+    pub allow_data_loss: bool,
 }
 
 impl PersistArgs {
@@ -151,6 +156,7 @@ impl PersistArgs {
             snapshot_every: self.snapshot_every,
             snapshot_seconds: self.snapshot_seconds,
             keep: self.keep_snapshots,
+            allow_data_loss: self.allow_data_loss,
         }))
     }
 }

@@ -194,6 +194,18 @@ async fn render(
     );
     gauge(
         &mut out,
+        "hec_memory_recovery_lost_bytes",
+        "Bytes of damaged log records the last recovery skipped (acknowledged chunks lost; --allow-data-loss).",
+        s.recovery_lost_bytes as f64,
+    );
+    gauge(
+        &mut out,
+        "hec_memory_recovery_unapplied_chunks",
+        "Logged chunks the last recovery could not apply (after a lost one; --allow-data-loss).",
+        s.recovery_unapplied_chunks as f64,
+    );
+    gauge(
+        &mut out,
         "hec_memory_write_failed",
         "1 when the data directory failed and inserts are refused until a restart.",
         f64::from(u8::from(s.write_failed)),

@@ -303,6 +303,8 @@ impl Memory for MemoryGrpc {
             replan_version: s.replan_version,
             replan_seconds: s.replan_seconds,
             option_usage: s.option_usage,
+            recovery_lost_bytes: s.recovery_lost_bytes,
+            recovery_unapplied_chunks: s.recovery_unapplied_chunks,
         }))
     }
 

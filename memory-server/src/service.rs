@@ -63,6 +63,11 @@ pub struct MemoryStats {
     pub log_generation: u64,
     /// The data directory failed: inserts are refused until a restart.
     pub write_failed: bool,
+    /// Bytes of damaged log records the last recovery skipped (acknowledged chunks lost,
+    /// started with `allow_data_loss`).
+    pub recovery_lost_bytes: u64,
+    /// Logged chunks the last recovery could not apply (after a lost one).
+    pub recovery_unapplied_chunks: u64,
 }
 
 /// What an insert returns once stored.
@@ -511,7 +516,14 @@ pub fn spawn(
     factory: BootstrapFactory,
 ) -> Result<(MemoryHandle, tokio::task::JoinHandle<()>), MemoryError> {
     let memory = EpisodicMemory::new(cfg.memory.clone())?;
-    Ok(start(cfg, factory, memory, None, None))
+    Ok(start(
+        cfg,
+        factory,
+        memory,
+        None,
+        None,
+        MemoryStats::default(),
+    ))
 }
 
 /// Starts the memory service with its table kept in `persist.dir`: what the directory holds
@@ -524,12 +536,18 @@ pub fn spawn_persistent(
 ) -> Result<(MemoryHandle, tokio::task::JoinHandle<()>, RecoveryReport), SpawnError> {
     cfg.memory.validate()?;
     let recovered = Store::open(persist, &cfg.memory, &*factory)?;
+    let stats = MemoryStats {
+        recovery_lost_bytes: recovered.report.lost_bytes,
+        recovery_unapplied_chunks: recovered.report.unapplied_chunks,
+        ..MemoryStats::default()
+    };
     let (handle, task) = start(
         cfg,
         factory,
         recovered.memory,
         Some(recovered.store),
         recovered.targets,
+        stats,
     );
     Ok((handle, task, recovered.report))
 }
@@ -540,6 +558,7 @@ fn start(
     memory: EpisodicMemory,
     store: Option<Store>,
     targets: Option<(ParamSet, Box<dyn Bootstrap>)>,
+    stats: MemoryStats,
 ) -> (MemoryHandle, tokio::task::JoinHandle<()>) {
     let (tx, mut rx) = mpsc::channel(cfg.queue.max(1));
     let mut limiter = RateLimiter::new(cfg.ratio, cfg.min_size, cfg.slack);
@@ -560,7 +579,7 @@ fn start(
         // A recovered memory's transitions were taken before the restart (or never will be):
         // on-policy learners go on with what arrives from now on.
         cursor,
-        stats: MemoryStats::default(),
+        stats,
         pending_inserts: VecDeque::new(),
         pending_samples: VecDeque::new(),
         pending_recent: VecDeque::new(),

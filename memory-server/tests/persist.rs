@@ -284,7 +284,8 @@ async fn a_corrupt_newest_snapshot_falls_back_to_the_previous_one() {
 }
 
 #[tokio::test]
-async fn a_damaged_log_record_is_reported_and_nothing_after_it_loaded() {
+async fn a_damaged_log_refuses_to_start_unless_data_loss_is_allowed_and_then_loses_only_the_damaged_records(
+) {
     let dir = tempdir("damaged-log");
     let mut p = PersistConfig::new(&dir);
     p.snapshot_every = u64::MAX;
@@ -292,18 +293,59 @@ async fn a_damaged_log_record_is_reported_and_nothing_after_it_loaded() {
     for traj in 0..6u64 {
         h.insert(chunk(traj, 0, 4, 0)).await.unwrap();
     }
+    // A second chunk of trajectory 2 follows its first: it cannot apply once that is lost.
+    let log = files(&dir, ".log").pop().unwrap();
+    let before_second = std::fs::metadata(&log).unwrap().len() as usize;
+    h.insert(chunk(2, 4, 4, 0)).await.unwrap();
     task.abort();
     let _ = task.await;
-    let log = files(&dir, ".log").pop().unwrap();
     let mut bytes = std::fs::read(&log).unwrap();
-    let n = bytes.len();
-    bytes[n / 2] ^= 0x10;
+    // Four bytes in the record of trajectory 2's first chunk (the third record of seven).
+    let record = (before_second - 16) / 6;
+    let at = 16 + 2 * record + record / 2;
+    for b in &mut bytes[at..at + 4] {
+        *b ^= 0xff;
+    }
     std::fs::write(&log, &bytes).unwrap();
-    let (h, _task, report) = spawn_persistent(service_config(), factory(), p).unwrap();
-    assert_eq!(report.corrupt.len(), 1, "{report:?}");
-    assert!(report.replayed_chunks < 6);
-    let stored = h.stats().await.unwrap().size;
-    assert_eq!(stored as u64, report.replayed_chunks * 4);
+
+    // By default: refused, naming the damage and the way out, and nothing is changed.
+    let err = spawn_persistent(service_config(), factory(), p.clone()).unwrap_err();
+    let text = err.to_string();
+    assert!(
+        matches!(
+            err,
+            hec_memory::SpawnError::Persist(PersistError::Unrecoverable { .. })
+        ) && text.contains("log damaged")
+            && text.contains("--allow-data-loss"),
+        "{text}"
+    );
+    assert_eq!(
+        std::fs::read(&log).unwrap(),
+        bytes,
+        "the refused start changed the log"
+    );
+
+    // Allowed: every other record comes back; the loss is counted.
+    p.allow_data_loss = true;
+    let (h, task, report) = spawn_persistent(service_config(), factory(), p.clone()).unwrap();
+    assert_eq!(report.replayed_chunks, 5, "{report:?}");
+    assert_eq!(
+        report.unapplied_chunks, 1,
+        "trajectory 2's second chunk: {report:?}"
+    );
+    assert!(report.lost_bytes >= record as u64 && report.lost_bytes < 2 * record as u64);
+    let st = h.stats().await.unwrap();
+    assert_eq!(st.size, 20);
+    assert_eq!(
+        (st.recovery_lost_bytes, st.recovery_unapplied_chunks),
+        (report.lost_bytes, 1)
+    );
+    h.shutdown().await.unwrap();
+    let _ = task.await;
+    // The recovered table is snapshotted: the next start needs no permission.
+    p.allow_data_loss = false;
+    let (h, _t, report) = spawn_persistent(service_config(), factory(), p).unwrap();
+    assert_eq!(h.stats().await.unwrap().size, 20, "{report:?}");
 }
 
 #[test]

@@ -25,10 +25,12 @@
 //! table's own invariants) is loaded; every one newer that does not is reported and renamed
 //! `*.corrupt`. Then every log from its generation on is replayed in order through the
 //! ordinary insert. The last record of the newest log may be torn by the crash (it was never
-//! acknowledged): it is dropped, reported, and cut off the file. A damaged record is
-//! corruption: in the newest log replay stops there, the file is renamed `*.corrupt` and the
-//! report says so; in an older log (or with a log generation missing) the server refuses to
-//! start, since later logs hold acknowledged chunks it could not replay. After recovery a
+//! acknowledged): it is dropped, reported, and cut off the file. A damaged record anywhere
+//! else held an acknowledged chunk: by default the server refuses to start, naming the file
+//! and the damaged stretches (as it does with a log generation missing). With
+//! `allow_data_loss` it replays every good record around the damage (the log reader
+//! resynchronises at the next whole record), and counts what it lost: the damaged bytes,
+//! and the later chunks of the same trajectories that no longer apply. After recovery a
 //! fresh snapshot is written and a new log begun.
 
 pub(crate) mod codec;
@@ -77,6 +79,9 @@ pub struct PersistConfig {
     pub snapshot_seconds: f64,
     /// Snapshots kept (at least 1; 2 or more lets a corrupt newest one fall back).
     pub keep: usize,
+    /// Start even when recovery would lose acknowledged chunks (damaged log records), with
+    /// everything else recovered and the loss counted; off: refuse to start instead.
+    pub allow_data_loss: bool,
 }
 
 impl PersistConfig {
@@ -89,6 +94,7 @@ impl PersistConfig {
             snapshot_every: 1_000_000,
             snapshot_seconds: 60.0,
             keep: 2,
+            allow_data_loss: false,
         }
     }
 }
@@ -162,8 +168,15 @@ pub struct RecoveryReport {
     pub replayed_transitions: u64,
     /// Bytes of an incomplete last record dropped (never acknowledged).
     pub torn_tail_bytes: u64,
-    /// Files found damaged, each with what was wrong; they are renamed `*.corrupt`.
+    /// Files found damaged, each with what was wrong (a snapshot that does not read is
+    /// renamed `*.corrupt`; a damaged log is replayed around its damage and left in place).
     pub corrupt: Vec<String>,
+    /// Bytes of damaged log records skipped (acknowledged chunks lost; only with
+    /// `allow_data_loss`).
+    pub lost_bytes: u64,
+    /// Logged chunks that could not be applied (after a lost chunk of the same trajectory;
+    /// only with `allow_data_loss`).
+    pub unapplied_chunks: u64,
 }
 
 /// A snapshot read back.
@@ -525,11 +538,12 @@ impl Store {
                 ),
             });
         }
-        let unrecoverable = |path: &Path, what: String| {
+        let allow = cfg.allow_data_loss;
+        let lossy = |path: &Path, what: String| {
             PersistError::Unrecoverable {
             dir: dir.clone(),
             reason: format!(
-                "{}: {what}; later logs hold acknowledged chunks that cannot be replayed past it (move the damaged file away to start without what it and the later logs hold)",
+                "{}: {what}; acknowledged chunks would be lost. Restore the file, or start with --allow-data-loss to recover everything else and count the loss",
                 path.display()
             ),
         }
@@ -545,13 +559,54 @@ impl Store {
             }
             let contents = match wal::read(&bytes, *gen) {
                 Ok(c) => c,
-                Err(e) if newest => {
+                Err(e) if allow => {
                     report.corrupt.push(format!("{}: {e}", path.display()));
+                    report.lost_bytes += bytes.len() as u64;
+                    tracing::error!(path = %path.display(), error = %e, "log unreadable; its chunks are lost (--allow-data-loss)");
                     mark_corrupt(path);
-                    break;
+                    continue;
                 }
-                Err(e) => return Err(unrecoverable(path, e.0)),
+                Err(e) => return Err(lossy(path, e.0)),
             };
+            if contents.header_damaged {
+                report.corrupt.push(format!(
+                    "{}: damaged magic number (every record read)",
+                    path.display()
+                ));
+            }
+            // What the damage costs: skipped stretches, a damaged end, a torn end of a log
+            // that newer ones follow (its chunks were acknowledged before the next began).
+            let mut lost = contents.damaged.iter().map(|d| d.bytes as u64).sum::<u64>();
+            let mut what: Vec<String> = contents
+                .damaged
+                .iter()
+                .map(|d| format!("{} bytes at offset {} ({})", d.bytes, d.offset, d.reason))
+                .collect();
+            match &contents.stop {
+                Some(wal::Stop::Corrupt { offset, reason }) => {
+                    lost += (bytes.len() - offset) as u64;
+                    what.push(format!(
+                        "the last {} bytes from offset {offset} ({reason})",
+                        bytes.len() - offset
+                    ));
+                }
+                Some(wal::Stop::TornTail { offset }) if !newest => {
+                    lost += (bytes.len() - offset) as u64;
+                    what.push(format!(
+                        "a cut end at offset {offset} in a log that newer ones follow"
+                    ));
+                }
+                _ => {}
+            }
+            if lost > 0 {
+                let what = format!("log damaged: {}", what.join("; "));
+                if !allow {
+                    return Err(lossy(path, what));
+                }
+                tracing::error!(path = %path.display(), bytes = lost, %what, "replaying around the damage; the damaged records are lost (--allow-data-loss)");
+                report.corrupt.push(format!("{}: {what}", path.display()));
+                report.lost_bytes += lost;
+            }
             for chunk in &contents.chunks {
                 let t = targets
                     .as_mut()
@@ -561,15 +616,17 @@ impl Store {
                         report.replayed_chunks += 1;
                         report.replayed_transitions += o.stored as u64;
                     }
-                    Err(e) => report.corrupt.push(format!(
-                        "{}: a logged chunk does not apply: {e}",
-                        path.display()
-                    )),
+                    Err(e) => {
+                        report.unapplied_chunks += 1;
+                        report.corrupt.push(format!(
+                            "{}: a logged chunk does not apply: {e}",
+                            path.display()
+                        ));
+                    }
                 }
             }
-            match contents.stop {
-                None => {}
-                Some(wal::Stop::TornTail { offset }) if newest => {
+            if let Some(wal::Stop::TornTail { offset }) = contents.stop {
+                if newest {
                     report.torn_tail_bytes += (bytes.len() - offset) as u64;
                     tracing::warn!(path = %path.display(), bytes = bytes.len() - offset, "dropped the log's torn last record (never acknowledged)");
                     // Cut it off, so that the log reads whole once a newer one follows it.
@@ -579,17 +636,6 @@ impl Store {
                         .map_err(io("opening", path))?;
                     f.set_len(offset as u64).map_err(io("truncating", path))?;
                     f.sync_all().map_err(io("fsyncing", path))?;
-                }
-                Some(stop) if !newest => {
-                    return Err(unrecoverable(path, format!("log damaged: {stop:?}")));
-                }
-                Some(stop) => {
-                    report
-                        .corrupt
-                        .push(format!("{}: log damaged: {stop:?}", path.display()));
-                    tracing::error!(path = %path.display(), ?stop, "log damaged; replay stops here");
-                    mark_corrupt(path);
-                    break;
                 }
             }
         }

@@ -1,9 +1,11 @@
 //! The append-only log of acknowledged chunks: a header (magic, generation), then records of
 //! `length u32 | crc32(length) u32 | crc32(chunk) u32 | chunk`. A record is written before its
-//! chunk is acknowledged; the reader stops at the first record that is incomplete or fails a
-//! checksum and says which it was. The length has its own checksum so that a damaged length
-//! cannot pass for a record cut short by a crash: a crash leaves a prefix of a good record
-//! (or, after a power loss, zeros), anything else is corruption.
+//! chunk is acknowledged. The length has its own checksum so that a damaged length cannot pass
+//! for a record cut short by a crash: a crash leaves a prefix of a good record (or, after a
+//! power loss, zeros), anything else is corruption. Past a damaged record the reader
+//! resynchronises at the next offset where a whole record passes both checksums and decodes,
+//! so damage costs the damaged records only; a damaged magic number costs nothing when the
+//! generation and the records read.
 
 use super::codec::{decode_chunk, encode_chunk, DecodeError, Reader, Writer};
 use hec_core::trajectory::Chunk;
@@ -54,6 +56,17 @@ pub(crate) enum Stop {
     },
 }
 
+/// A damaged stretch of a log that the reader skipped, resynchronising after it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct Damage {
+    /// Offset of the first bad byte (the start of the record that failed).
+    pub(crate) offset: usize,
+    /// Bytes skipped up to the next good record.
+    pub(crate) bytes: usize,
+    /// What was wrong with the first record.
+    pub(crate) reason: String,
+}
+
 /// What a log file holds.
 #[derive(Debug, Default)]
 pub(crate) struct WalContents {
@@ -61,73 +74,120 @@ pub(crate) struct WalContents {
     pub(crate) chunks: Vec<Chunk>,
     /// Bytes up to the end of the last good record.
     pub(crate) good_len: usize,
-    /// Why reading stopped early, if it did.
+    /// Why reading stopped before the end, if it did.
     pub(crate) stop: Option<Stop>,
+    /// Damaged stretches skipped before the last good record (each lost whatever records it
+    /// held).
+    pub(crate) damaged: Vec<Damage>,
+    /// The magic number was damaged (the generation and the records read).
+    pub(crate) header_damaged: bool,
 }
 
-/// Reads a whole log file of generation `gen`. A bad header is an error; a bad record ends
-/// the good part (see [`Stop`]).
+/// The length of the whole good record (header and chunk) starting at `rest`, if one does.
+fn record_at(rest: &[u8]) -> Result<(usize, Chunk), &'static str> {
+    if rest.len() < RECORD_HEADER {
+        return Err("short");
+    }
+    let word = |i: usize| u32::from_le_bytes(rest[i..i + 4].try_into().expect("4 bytes"));
+    if crc32fast::hash(&rest[..4]) != word(4) {
+        return Err("the record length fails its checksum");
+    }
+    let len = word(0) as usize;
+    if rest.len() - RECORD_HEADER < len {
+        return Err("short");
+    }
+    let payload = &rest[RECORD_HEADER..RECORD_HEADER + len];
+    if crc32fast::hash(payload) != word(8) {
+        return Err("the record fails its checksum");
+    }
+    let mut r = Reader::new(payload);
+    match decode_chunk(&mut r).and_then(|c| r.finish("log record").map(|_| c)) {
+        Ok(c) => Ok((RECORD_HEADER + len, c)),
+        Err(_) => Err("the record does not decode"),
+    }
+}
+
+/// Reads a whole log file of generation `gen`. A wrong generation, or a file too short or
+/// too damaged to be a log, is an error; damaged records are skipped (see [`Damage`]), and a
+/// record cut short at the end is a torn tail (see [`Stop`]).
 pub(crate) fn read(bytes: &[u8], gen: u64) -> Result<WalContents, DecodeError> {
-    if bytes.len() < WAL_HEADER || &bytes[..8] != WAL_MAGIC {
-        return Err(DecodeError("not a hec log file (bad magic)".into()));
+    if bytes.len() < WAL_HEADER {
+        return Err(DecodeError(
+            "not a hec log file (shorter than its header)".into(),
+        ));
     }
     let file_gen = u64::from_le_bytes(bytes[8..16].try_into().expect("8 bytes"));
     if file_gen != gen {
-        return Err(DecodeError(format!(
-            "log header says generation {file_gen}, its name says {gen}"
-        )));
+        let what = if &bytes[..8] == WAL_MAGIC {
+            format!("log header says generation {file_gen}, its name says {gen}")
+        } else {
+            "not a hec log file (bad magic)".to_string()
+        };
+        return Err(DecodeError(what));
     }
     let mut out = WalContents {
         good_len: WAL_HEADER,
+        header_damaged: &bytes[..8] != WAL_MAGIC,
         ..WalContents::default()
     };
     let mut pos = WAL_HEADER;
     while pos < bytes.len() {
         let rest = &bytes[pos..];
-        let corrupt = |reason: &str| {
-            if rest.iter().all(|&b| b == 0) {
-                Stop::TornTail { offset: pos }
-            } else {
-                Stop::Corrupt {
-                    offset: pos,
-                    reason: reason.to_string(),
-                }
+        match record_at(rest) {
+            Ok((len, c)) => {
+                out.chunks.push(c);
+                pos += len;
+                out.good_len = pos;
             }
-        };
-        if rest.len() < RECORD_HEADER {
-            out.stop = Some(Stop::TornTail { offset: pos });
-            break;
-        }
-        let word = |i: usize| u32::from_le_bytes(rest[i..i + 4].try_into().expect("4 bytes"));
-        if crc32fast::hash(&rest[..4]) != word(4) {
-            out.stop = Some(corrupt("the record length fails its checksum"));
-            break;
-        }
-        let len = word(0) as usize;
-        if rest.len() - RECORD_HEADER < len {
-            out.stop = Some(Stop::TornTail { offset: pos });
-            break;
-        }
-        let payload = &rest[RECORD_HEADER..RECORD_HEADER + len];
-        if crc32fast::hash(payload) != word(8) {
-            out.stop = Some(corrupt("the record fails its checksum"));
-            break;
-        }
-        let mut r = Reader::new(payload);
-        match decode_chunk(&mut r).and_then(|c| r.finish("log record").map(|_| c)) {
-            Ok(c) => out.chunks.push(c),
-            Err(e) => {
-                out.stop = Some(Stop::Corrupt {
-                    offset: pos,
-                    reason: e.0,
-                });
+            Err(_) if rest.iter().all(|&b| b == 0) => {
+                out.stop = Some(Stop::TornTail { offset: pos });
                 break;
             }
+            Err("short") if good_header(rest) => {
+                // A prefix of a record whose length reads: cut short by the crash.
+                out.stop = Some(Stop::TornTail { offset: pos });
+                break;
+            }
+            Err(reason) => {
+                let reason = if reason == "short" {
+                    "the record is cut short".to_string()
+                } else {
+                    reason.to_string()
+                };
+                match (pos + 1..bytes.len()).find(|&q| record_at(&bytes[q..]).is_ok()) {
+                    Some(next) => {
+                        out.damaged.push(Damage {
+                            offset: pos,
+                            bytes: next - pos,
+                            reason,
+                        });
+                        pos = next;
+                    }
+                    None => {
+                        out.stop = Some(Stop::Corrupt {
+                            offset: pos,
+                            reason,
+                        });
+                        break;
+                    }
+                }
+            }
         }
-        pos += RECORD_HEADER + len;
-        out.good_len = pos;
+    }
+    if out.header_damaged && out.chunks.is_empty() && out.stop.is_some() {
+        return Err(DecodeError("not a hec log file (bad magic)".into()));
     }
     Ok(out)
+}
+
+/// Whether `rest` starts with fewer than a header's bytes, or with a length that passes its
+/// checksum (a record that only its end is missing from).
+fn good_header(rest: &[u8]) -> bool {
+    if rest.len() < RECORD_HEADER {
+        return true;
+    }
+    let word = |i: usize| u32::from_le_bytes(rest[i..i + 4].try_into().expect("4 bytes"));
+    crc32fast::hash(&rest[..4]) == word(4)
 }
 
 #[cfg(test)]
@@ -172,38 +232,77 @@ mod tests {
     }
 
     #[test]
-    fn wrong_generation_or_magic_is_an_error() {
-        let bytes = log(&[chunk(1, 2)]);
+    fn a_wrong_generation_is_an_error_and_a_damaged_magic_costs_nothing() {
+        let bytes = log(&[chunk(1, 2), chunk(2, 3)]);
         assert!(read(&bytes, 5).is_err());
         let mut b = bytes.clone();
         b[0] = b'X';
-        assert!(read(&b, 4).is_err());
+        let got = read(&b, 4).unwrap();
+        assert!(got.header_damaged);
+        assert_eq!(got.chunks, vec![chunk(1, 2), chunk(2, 3)]);
+        // Garbage behind a damaged magic is no log.
+        let mut junk = header(4);
+        junk[0] = b'X';
+        junk.extend_from_slice(&[7; 40]);
+        assert!(read(&junk, 4).is_err());
     }
 
     #[test]
-    fn a_damaged_record_is_corruption_wherever_it_is() {
+    fn a_damaged_record_costs_that_record_only() {
         let chunks: Vec<Chunk> = (0..3).map(|i| chunk(i, 4)).collect();
         let bytes = log(&chunks);
         let first_end = log(&chunks[..1]).len();
         let last_start = log(&chunks[..2]).len();
-        // A payload byte, a length byte (made larger than the file: not a torn write).
-        for at in [
-            first_end + 20,
-            first_end + 3,
-            bytes.len() - 3,
-            last_start + 2,
-        ] {
+        // A payload byte and a length byte of the middle record: skipped, the last one read.
+        for at in [first_end + 20, first_end + 3] {
+            let mut b = bytes.clone();
+            b[at] ^= 0x40;
+            let got = read(&b, 4).unwrap();
+            assert_eq!(
+                got.chunks,
+                vec![chunks[0].clone(), chunks[2].clone()],
+                "byte {at}"
+            );
+            assert_eq!(
+                got.damaged
+                    .iter()
+                    .map(|d| (d.offset, d.bytes))
+                    .collect::<Vec<_>>(),
+                vec![(first_end, last_start - first_end)],
+                "byte {at}"
+            );
+            assert_eq!(got.stop, None);
+            assert_eq!(got.good_len, bytes.len());
+        }
+        // The last record damaged (not a torn write: its length is whole): corruption at
+        // the end, nothing after it to resynchronise on.
+        for at in [bytes.len() - 3, last_start + 2] {
             let mut b = bytes.clone();
             b[at] ^= 0x40;
             let got = read(&b, 4).unwrap();
             assert!(
-                matches!(got.stop, Some(Stop::Corrupt { .. })),
+                matches!(got.stop, Some(Stop::Corrupt { offset, .. }) if offset == last_start),
                 "byte {at}: {:?}",
                 got.stop
             );
-            assert!(got.chunks.len() < 3);
-            assert_eq!(got.chunks, chunks[..got.chunks.len()]);
+            assert_eq!(got.chunks, chunks[..2]);
         }
+    }
+
+    #[test]
+    fn four_flipped_bytes_mid_log_lose_only_the_records_they_touch() {
+        let chunks: Vec<Chunk> = (0..20).map(|i| chunk(i, 5)).collect();
+        let mut bytes = log(&chunks);
+        let mid = bytes.len() / 2;
+        for b in &mut bytes[mid..mid + 4] {
+            *b ^= 0xff;
+        }
+        let got = read(&bytes, 4).unwrap();
+        assert_eq!(got.damaged.len(), 1, "{:?}", got.damaged);
+        assert_eq!(got.stop, None);
+        assert_eq!(got.chunks.len(), 19, "one record held the four bytes");
+        let lost: Vec<&Chunk> = chunks.iter().filter(|c| !got.chunks.contains(c)).collect();
+        assert_eq!(lost.len(), 1);
     }
 
     #[test]
@@ -230,19 +329,33 @@ mod tests {
             prop_assert_eq!(got.stop.is_some(), cut != log(&chunks[..whole]).len());
         }
 
-        /// Any byte flipped: no panic, never more chunks than were written, every chunk
-        /// returned is one that was written, in order, and the change is called corruption.
+        /// Any byte flipped: no panic; in the magic, every record still reads; in the
+        /// generation, an error; in a record, exactly that record is lost and reported, and
+        /// every other one comes back in order.
         #[test]
         fn a_flipped_byte_is_never_loaded(at in 0usize..4000, x in 1u8..=255) {
             let chunks: Vec<Chunk> = (0..4).map(|i| chunk(i, 3)).collect();
             let mut bytes = log(&chunks);
             let at = at % bytes.len();
             bytes[at] ^= x;
-            if let Ok(got) = read(&bytes, 4) {
-                prop_assert!(at >= WAL_HEADER);
-                prop_assert!(got.chunks.len() < chunks.len());
-                prop_assert_eq!(&got.chunks[..], &chunks[..got.chunks.len()]);
-                prop_assert!(matches!(got.stop, Some(Stop::Corrupt { .. })), "{:?}", got.stop);
+            match read(&bytes, 4) {
+                Err(_) => prop_assert!((8..WAL_HEADER).contains(&at)),
+                Ok(got) if at < 8 => {
+                    prop_assert!(got.header_damaged);
+                    prop_assert_eq!(&got.chunks[..], &chunks[..]);
+                }
+                Ok(got) => {
+                    prop_assert!(at >= WAL_HEADER);
+                    prop_assert_eq!(got.chunks.len(), chunks.len() - 1);
+                    let lost = (0..chunks.len()).find(|&i| !got.chunks.contains(&chunks[i])).unwrap();
+                    let mut kept = chunks.clone();
+                    kept.remove(lost);
+                    prop_assert_eq!(&got.chunks[..], &kept[..]);
+                    prop_assert!(
+                        !got.damaged.is_empty() || matches!(got.stop, Some(Stop::Corrupt { .. })),
+                        "{:?} {:?}", got.damaged, got.stop
+                    );
+                }
             }
         }
 
