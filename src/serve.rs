@@ -194,6 +194,18 @@ async fn render(
     );
     gauge(
         &mut out,
+        "hec_memory_waiting_inserts",
+        "Inserts the rate limiter holds back now (the learner is behind or not sampling).",
+        s.waiting_inserts as f64,
+    );
+    counter(
+        &mut out,
+        "hec_memory_inserts_refused_busy_total",
+        "Inserts refused with RESOURCE_EXHAUSTED because too many were waiting.",
+        s.inserts_refused_busy as f64,
+    );
+    gauge(
+        &mut out,
         "hec_memory_recovery_lost_bytes",
         "Bytes of damaged log records the last recovery skipped (acknowledged chunks lost; --allow-data-loss).",
         s.recovery_lost_bytes as f64,

@@ -90,6 +90,7 @@ pub fn status_of(e: RequestError) -> Status {
         RequestError::Targets(m) => Status::invalid_argument(m),
         RequestError::Stopped(s) => Status::unavailable(s.to_string()),
         e @ RequestError::Unavailable(_) => Status::unavailable(e.to_string()),
+        RequestError::Busy(m) => Status::resource_exhausted(m),
     }
 }
 
@@ -187,8 +188,9 @@ impl Memory for MemoryGrpc {
         let chunk = request.into_inner();
         let (traj, first) = (chunk.trajectory, chunk.first_step);
         let chunk = Chunk::try_from(chunk).map_err(|e| Status::invalid_argument(e.0))?;
-        // No deadline: once handed to the service the chunk is stored or refused whole, and
-        // a rate-limited insert is the actors' back-pressure.
+        // No server deadline: a rate-limited insert is the actors' back-pressure. A caller
+        // that gives up (cancels, or its own grpc-timeout passes) drops this future, and the
+        // service then never stores the chunk it was waiting with.
         let a = self.handle.insert(chunk).await.map_err(status_of)?;
         Ok(Response::new(ack(traj, first, a.stored, a.size)))
     }

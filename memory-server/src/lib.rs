@@ -47,7 +47,7 @@ pub use limiter::RateLimiter;
 pub use persist::{Durability, PersistConfig, PersistError, RecoveryReport};
 pub use service::{
     spawn, spawn_persistent, BootstrapFactory, InsertAck, MemoryHandle, MemoryStats, RequestError,
-    ServiceConfig, SpawnError, Stopped,
+    ServiceConfig, SpawnError, Stopped, MAX_WAITING_INSERTS, MAX_WAITING_INSERT_BYTES,
 };
 pub use table::{
     EpisodicMemory, InsertOutcome, NearTransition, PlannedStep, ReplanStats, TrajectorySummary,

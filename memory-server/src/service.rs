@@ -68,6 +68,10 @@ pub struct MemoryStats {
     pub recovery_lost_bytes: u64,
     /// Logged chunks the last recovery could not apply (after a lost one).
     pub recovery_unapplied_chunks: u64,
+    /// Inserts waiting for the rate limiter now (the learner is behind or not sampling).
+    pub waiting_inserts: usize,
+    /// Inserts refused because too many were waiting.
+    pub inserts_refused_busy: u64,
 }
 
 /// What an insert returns once stored.
@@ -100,6 +104,21 @@ pub enum RequestError {
     /// acknowledged until the server is restarted.
     #[error("the memory cannot persist chunks: {0}")]
     Unavailable(String),
+    /// Too many inserts already wait for the rate limiter (the learner is behind or not
+    /// sampling); nothing was stored.
+    #[error("{0}")]
+    Busy(String),
+}
+
+/// Inserts that may wait for the rate limiter at once, by count and by bytes; past either an
+/// insert is refused ([`RequestError::Busy`]) instead of queued.
+pub const MAX_WAITING_INSERTS: usize = 1024;
+/// See [`MAX_WAITING_INSERTS`].
+pub const MAX_WAITING_INSERT_BYTES: usize = 256 << 20;
+
+/// Approximate resident bytes of a chunk.
+fn chunk_bytes(c: &Chunk) -> usize {
+    4 * (c.obs.len() + c.next_obs.len() + c.actions.len()) + 32 * c.rewards.len() + 64
 }
 
 /// Why the service did not start.
@@ -278,6 +297,8 @@ struct Service {
     cursor: u64,
     stats: MemoryStats,
     pending_inserts: VecDeque<(Box<Chunk>, InsertReply)>,
+    /// Bytes of the chunks in `pending_inserts`.
+    pending_insert_bytes: usize,
     pending_samples: VecDeque<(usize, usize, oneshot::Sender<Vec<Batch>>)>,
     /// Waiting `Recent` calls, served in order as transitions arrive.
     pending_recent: VecDeque<(usize, oneshot::Sender<Batch>)>,
@@ -404,6 +425,50 @@ impl Service {
         }
     }
 
+    /// Queues an insert the rate limiter holds back: checked first (a chunk that could never
+    /// be stored is refused now, not after the wait), refused when the queue is full, and
+    /// cleared of callers that have gone.
+    fn queue_insert(&mut self, chunk: Box<Chunk>, reply: InsertReply) {
+        // Shape and values only: the order checks depend on the inserts queued before it.
+        if let Err(e) = crate::validate::check_shape(
+            self.memory.config(),
+            &chunk,
+            self.memory.config().max_chunk,
+        )
+        .and_then(|_| crate::validate::check_steps(self.memory.config(), &chunk))
+        {
+            let _ = reply.send(Err(e.into()));
+            return;
+        }
+        let bytes = chunk_bytes(&chunk);
+        if self.pending_inserts.len() >= MAX_WAITING_INSERTS
+            || self.pending_insert_bytes + bytes > MAX_WAITING_INSERT_BYTES
+        {
+            let mut freed = 0;
+            self.pending_inserts.retain(|(c, r)| {
+                let keep = !r.is_closed();
+                if !keep {
+                    freed += chunk_bytes(c);
+                }
+                keep
+            });
+            self.pending_insert_bytes -= freed;
+        }
+        if self.pending_inserts.len() >= MAX_WAITING_INSERTS
+            || self.pending_insert_bytes + bytes > MAX_WAITING_INSERT_BYTES
+        {
+            self.stats.inserts_refused_busy += 1;
+            let _ = reply.send(Err(RequestError::Busy(format!(
+                "{} inserts ({} MiB) already wait for the learner to sample (the rate limiter holds inserts while the learner is behind); retry later",
+                self.pending_inserts.len(),
+                self.pending_insert_bytes >> 20
+            ))));
+            return;
+        }
+        self.pending_insert_bytes += bytes;
+        self.pending_inserts.push_back((chunk, reply));
+    }
+
     fn fresh(&self) -> u64 {
         self.memory.inserted_total().saturating_sub(self.cursor)
     }
@@ -414,7 +479,12 @@ impl Service {
             let mut progressed = false;
             while !self.pending_inserts.is_empty() && self.limiter.can_insert(self.memory.len()) {
                 let (chunk, reply) = self.pending_inserts.pop_front().expect("non-empty");
-                self.insert_and_reply(&chunk, reply);
+                self.pending_insert_bytes -= chunk_bytes(&chunk);
+                // A caller that gave up (cancelled, or its deadline passed) saw the insert
+                // fail: it must not be stored afterwards.
+                if !reply.is_closed() {
+                    self.insert_and_reply(&chunk, reply);
+                }
                 progressed = true;
             }
             while !self.pending_samples.is_empty() && self.limiter.can_sample(self.memory.len()) {
@@ -456,7 +526,7 @@ impl Service {
                 if self.pending_inserts.is_empty() && self.limiter.can_insert(self.memory.len()) {
                     self.insert_and_reply(&chunk, reply);
                 } else {
-                    self.pending_inserts.push_back((chunk, reply));
+                    self.queue_insert(chunk, reply);
                 }
             }
             Command::Sample { n, batches, reply } => {
@@ -493,6 +563,7 @@ impl Service {
                 s.inserted = self.memory.inserted_total();
                 s.option_usage = self.memory.option_usage();
                 s.uptime_seconds = self.started.elapsed().as_secs_f64();
+                s.waiting_inserts = self.pending_inserts.len();
                 if let Some(store) = &self.store {
                     s.log_generation = store.generation();
                     s.snapshots = store.snapshots();
@@ -581,6 +652,7 @@ fn start(
         cursor,
         stats,
         pending_inserts: VecDeque::new(),
+        pending_insert_bytes: 0,
         pending_samples: VecDeque::new(),
         pending_recent: VecDeque::new(),
         store,

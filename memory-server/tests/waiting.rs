@@ -1,0 +1,110 @@
+//! Inserts the rate limiter holds back: checked before they wait, bounded, and dropped when
+//! their caller gives up, so that nothing a caller saw fail is stored afterwards.
+
+use hec_memory::{
+    MemoryHandle, RequestError, ServiceConfig, MAX_WAITING_INSERTS, MAX_WAITING_INSERT_BYTES,
+};
+use std::time::Duration;
+
+mod common;
+
+/// A memory whose limiter holds inserts once 2 transitions run ahead of the samples.
+fn held() -> MemoryHandle {
+    let (h, _task) = hec_memory::spawn(
+        ServiceConfig {
+            memory: common::config(100_000),
+            ratio: 1.0,
+            min_size: 1,
+            slack: 2,
+            seed: 1,
+            queue: 64,
+        },
+        Box::new(|_| Err("no target nets here".into())),
+    )
+    .expect("memory");
+    h
+}
+
+/// Fills the slack so that the next insert waits.
+async fn fill(h: &MemoryHandle) {
+    h.insert(common::chunk(1, 0, 1, 0)).await.unwrap();
+    h.insert(common::chunk(1, 1, 2, 0)).await.unwrap();
+}
+
+#[tokio::test]
+async fn a_held_insert_that_could_never_be_stored_is_refused_at_once() {
+    let h = held();
+    fill(&h).await;
+    let mut bad = common::chunk(2, 0, 4, 0);
+    bad.rewards[1] = f32::NAN;
+    let r = tokio::time::timeout(Duration::from_secs(5), h.insert(bad))
+        .await
+        .expect("refused without waiting for the learner");
+    assert!(matches!(r, Err(RequestError::Invalid(_))), "{r:?}");
+}
+
+#[tokio::test]
+async fn an_insert_whose_caller_gave_up_is_never_stored() {
+    let h = held();
+    fill(&h).await;
+    let h2 = h.clone();
+    let gone = tokio::spawn(async move { h2.insert(common::chunk(3, 0, 4, 0)).await });
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    assert_eq!(h.stats().await.unwrap().waiting_inserts, 1);
+    gone.abort();
+    let _ = gone.await;
+    // The learner catches up (the first transition filled min_size and owes no sample): the
+    // limiter would let the insert through now.
+    for _ in 0..2 {
+        tokio::time::timeout(Duration::from_secs(5), h.sample(1, 1))
+            .await
+            .unwrap()
+            .unwrap();
+    }
+    let s = h.stats().await.unwrap();
+    assert_eq!(
+        (s.size, s.waiting_inserts),
+        (3, 0),
+        "nothing of trajectory 3"
+    );
+    // Its resend starts the trajectory afresh, as it must: step 0 was never stored.
+    tokio::time::timeout(Duration::from_secs(5), h.insert(common::chunk(3, 0, 1, 0)))
+        .await
+        .unwrap()
+        .expect("the resend is stored");
+}
+
+#[tokio::test]
+async fn the_waiting_inserts_are_bounded_and_the_next_is_refused_as_busy() {
+    let h = held();
+    fill(&h).await;
+    let mut waiting = Vec::new();
+    for traj in 0..MAX_WAITING_INSERTS as u64 {
+        let h2 = h.clone();
+        waiting.push(tokio::spawn(async move {
+            h2.insert(common::chunk(100 + traj, 0, 1, 0)).await
+        }));
+    }
+    for _ in 0..100 {
+        if h.stats().await.unwrap().waiting_inserts == MAX_WAITING_INSERTS {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert_eq!(
+        h.stats().await.unwrap().waiting_inserts,
+        MAX_WAITING_INSERTS
+    );
+    let r = tokio::time::timeout(Duration::from_secs(5), h.insert(common::chunk(9, 0, 1, 0)))
+        .await
+        .expect("refused at once");
+    let Err(RequestError::Busy(msg)) = r else {
+        panic!("{r:?}")
+    };
+    assert!(msg.contains("wait for the learner"), "{msg}");
+    assert_eq!(h.stats().await.unwrap().inserts_refused_busy, 1);
+    assert!(MAX_WAITING_INSERT_BYTES >= 64 << 20);
+    for w in waiting {
+        w.abort();
+    }
+}
