@@ -84,6 +84,7 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
                 async move {
                     let mut out = String::new();
                     crate::metrics::gauge(&mut out, "hec_learner_param_version", "Version of the newest published parameters (learner steps).", v);
+                    crate::metrics::connections(&mut out);
                     out
                 }
             })
@@ -107,9 +108,12 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
                 .builder()?
                 .add_service(health)
                 .add_service(ParamsGrpc::new(param_rx).into_gated(gate))
-                .serve_with_incoming_shutdown(hec_proto::incoming(listener), async move {
-                    let _ = server_stop.changed().await;
-                }),
+                .serve_with_incoming_shutdown(
+                    hec_proto::incoming(listener, server_security.connections),
+                    async move {
+                        let _ = server_stop.changed().await;
+                    },
+                ),
         );
         tokio::spawn(async move {
             shutdown_signal().await;

@@ -12,6 +12,36 @@ pub fn gauge(out: &mut String, name: &str, help: &str, value: f64) {
     ));
 }
 
+/// The connection counters of this process's gRPC servers (`hec_proto::accept`).
+pub fn connections(out: &mut String) {
+    use hec_proto::accept::CONNECTIONS as C;
+    use std::sync::atomic::Ordering::Relaxed;
+    gauge(
+        out,
+        "hec_grpc_connections_open",
+        "Client connections open now (accepted, not yet closed).",
+        C.open.load(Relaxed) as f64,
+    );
+    counter(
+        out,
+        "hec_grpc_connections_accepted_total",
+        "Client connections accepted.",
+        C.accepted.load(Relaxed) as f64,
+    );
+    counter(
+        out,
+        "hec_grpc_connections_refused_total",
+        "Connections closed at once because --max-connections were open.",
+        C.refused.load(Relaxed) as f64,
+    );
+    counter(
+        out,
+        "hec_grpc_connections_silent_total",
+        "Connections closed because the client sent nothing within --first-bytes-s.",
+        C.silent.load(Relaxed) as f64,
+    );
+}
+
 /// A counter (monotonic).
 pub fn counter(out: &mut String, name: &str, help: &str, value: f64) {
     out.push_str(&format!(

@@ -42,6 +42,13 @@ pub struct SecurityArgs {
     /// Servers: seconds between HTTP/2 pings; a peer silent for twice this is dropped.
     #[arg(long, default_value_t = 10.0)]
     pub keepalive_s: f64,
+    /// Servers: open client connections at most; further ones are closed when accepted.
+    #[arg(long, default_value_t = 4096)]
+    pub max_connections: usize,
+    /// Servers: seconds a new connection may take to send its first bytes (the HTTP/2
+    /// preface, or the TLS hello) before it is closed.
+    #[arg(long, default_value_t = 5.0)]
+    pub first_bytes_s: f64,
 }
 
 impl SecurityArgs {
@@ -64,11 +71,14 @@ impl SecurityArgs {
         if read.is_some() && read == write {
             bail!("--token-file and --read-token-file hold the same token: the read token could write; give the read-only role a token of its own");
         }
-        if [self.deadline_s, self.keepalive_s]
+        if [self.deadline_s, self.keepalive_s, self.first_bytes_s]
             .iter()
             .any(|v| v.is_nan() || *v <= 0.0)
         {
-            bail!("--deadline-s and --keepalive-s must be positive");
+            bail!("--deadline-s, --keepalive-s and --first-bytes-s must be positive");
+        }
+        if self.max_connections == 0 {
+            bail!("--max-connections must be at least 1");
         }
         if self.max_message_mib == 0 || self.max_message_mib > 1024 {
             bail!("--max-message-mib must be 1 to 1024");
@@ -80,6 +90,10 @@ impl SecurityArgs {
             max_streams_per_connection: self.max_streams.max(1),
             deadline: Duration::from_secs_f64(self.deadline_s),
             keepalive: Duration::from_secs_f64(self.keepalive_s),
+            connections: hec_proto::accept::ConnectionLimits {
+                max_connections: self.max_connections,
+                first_bytes: Duration::from_secs_f64(self.first_bytes_s),
+            },
         })
     }
 
@@ -176,6 +190,8 @@ mod tests {
             max_streams: 256,
             deadline_s: 60.0,
             keepalive_s: 10.0,
+            max_connections: 4096,
+            first_bytes_s: 5.0,
             ..SecurityArgs::default()
         }
     }

@@ -222,6 +222,7 @@ async fn render(
         "1 when the data directory failed and inserts are refused until a restart.",
         f64::from(u8::from(s.write_failed)),
     );
+    crate::metrics::connections(&mut out);
     if let Some(c) = shm {
         use std::sync::atomic::Ordering::Relaxed;
         counter(

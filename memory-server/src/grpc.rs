@@ -513,6 +513,7 @@ pub async fn serve_secure(
         reflection().build_v1alpha().expect("valid descriptor sets"),
     );
     let limit = security.max_message_bytes;
+    let connections = security.connections;
     let gate = security.gate.clone();
     let mut builder = security.builder()?;
     let memory = MemoryServer::new(MemoryGrpc::with_security(handle, security))
@@ -525,7 +526,7 @@ pub async fn serve_secure(
         .add_service(tonic::service::interceptor::InterceptedService::new(
             memory, gate,
         ))
-        .serve_with_incoming_shutdown(hec_proto::incoming(listener), shutdown)
+        .serve_with_incoming_shutdown(hec_proto::incoming(listener, connections), shutdown)
         .await?;
     Ok(())
 }

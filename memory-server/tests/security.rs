@@ -537,3 +537,47 @@ async fn one_connection_holds_at_most_the_configured_streams() {
         .unwrap();
     assert_eq!(size, 4);
 }
+
+#[tokio::test]
+async fn sockets_that_never_speak_are_closed_and_the_cap_holds() {
+    use hec_proto::accept::{ConnectionLimits, CONNECTIONS};
+    use std::sync::atomic::Ordering::Relaxed;
+    use tokio::io::AsyncReadExt;
+    let security = ServerSecurity {
+        connections: ConnectionLimits {
+            max_connections: 40,
+            first_bytes: Duration::from_millis(300),
+        },
+        ..ServerSecurity::default()
+    };
+    let (addr, _stop) = start(security).await;
+    let target = addr.trim_start_matches("http://").to_string();
+    let silent_before = CONNECTIONS.silent.load(Relaxed);
+    // 60 sockets that never speak: 40 held until their deadline, 20 closed at once.
+    let mut socks = Vec::new();
+    for _ in 0..60 {
+        socks.push(tokio::net::TcpStream::connect(&target).await.unwrap());
+    }
+    let mut closed = 0;
+    for s in &mut socks {
+        let mut b = [0u8; 1];
+        // Closed by the server: the read sees end of file (or a reset) within the deadline.
+        match tokio::time::timeout(Duration::from_secs(5), s.read(&mut b)).await {
+            Ok(Ok(0)) | Ok(Err(_)) => closed += 1,
+            other => panic!("a silent socket stayed open: {other:?}"),
+        }
+    }
+    assert_eq!(closed, 60);
+    assert!(CONNECTIONS.silent.load(Relaxed) >= silent_before + 40);
+    assert!(CONNECTIONS.refused.load(Relaxed) >= 20);
+    // A real client is served afterwards.
+    let ch = tonic::transport::Channel::from_shared(addr.clone())
+        .unwrap()
+        .connect()
+        .await
+        .expect("connects");
+    let mut c = hec_proto::v1::memory_client::MemoryClient::new(ch);
+    c.stats(hec_proto::v1::StatsRequest {})
+        .await
+        .expect("served");
+}

@@ -12,6 +12,7 @@
 //! - `From`/`Into` conversions between the wire and core types.
 //! - [`shm`]: the same-host transport over iceoryx2 shared memory.
 
+pub mod accept;
 pub mod security;
 pub mod shm;
 
@@ -52,9 +53,14 @@ pub fn server() -> tonic::transport::Server {
 }
 
 /// Accepted connections of `listener` with TCP_NODELAY (without it, Nagle's algorithm and
-/// delayed acknowledgements hold small replies for tens of milliseconds).
-pub fn incoming(listener: tokio::net::TcpListener) -> tonic::transport::server::TcpIncoming {
-    tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true))
+/// delayed acknowledgements hold small replies for tens of milliseconds), at most
+/// `limits.max_connections` open, each closed unless its client speaks within
+/// `limits.first_bytes` ([`accept`]).
+pub fn incoming(
+    listener: tokio::net::TcpListener,
+    limits: accept::ConnectionLimits,
+) -> tokio_stream::wrappers::ReceiverStream<std::io::Result<accept::Guarded>> {
+    accept::incoming(listener, limits)
 }
 
 /// The text of `hec.proto`.

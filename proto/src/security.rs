@@ -245,6 +245,8 @@ pub struct ServerSecurity {
     /// A connection whose peer does not answer an HTTP/2 ping for this long is closed (a
     /// stopped or vanished client cannot hold streams open).
     pub keepalive: Duration,
+    /// Open connections at most, and how long a new one may stay silent.
+    pub connections: crate::accept::ConnectionLimits,
 }
 
 impl Default for ServerSecurity {
@@ -256,6 +258,7 @@ impl Default for ServerSecurity {
             max_streams_per_connection: 256,
             deadline: Duration::from_secs(60),
             keepalive: Duration::from_secs(10),
+            connections: crate::accept::ConnectionLimits::default(),
         }
     }
 }
