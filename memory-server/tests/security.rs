@@ -409,7 +409,7 @@ async fn malformed_requests_get_their_status_and_change_nothing() {
     ] {
         let e = raw_insert(&addr, bytes).await;
         assert!(
-            matches!(e.code(), Code::Internal | Code::InvalidArgument),
+            e.code() == Code::InvalidArgument && e.message().contains("malformed"),
             "{name}: {e:?}"
         );
         assert_eq!(stats(&mut c).await, before, "{name} changed the memory");

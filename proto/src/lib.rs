@@ -13,6 +13,7 @@
 //! - [`shm`]: the same-host transport over iceoryx2 shared memory.
 
 pub mod accept;
+pub mod codec;
 pub mod security;
 pub mod shm;
 
