@@ -80,7 +80,20 @@ impl GrpcSink {
             let Some(client) = self.client().await else {
                 return Ok(());
             };
-            match client.insert(chunk).await {
+            // The memory holds inserts while the learner is behind (its rate limiter): say so
+            // once a wait gets long, instead of blocking silently.
+            let result = {
+                let insert = client.insert(chunk);
+                tokio::pin!(insert);
+                tokio::select! {
+                    r = &mut insert => r,
+                    _ = tokio::time::sleep(Duration::from_secs(5)) => {
+                        tracing::info!("waiting for the learner: the memory holds inserts back until it samples");
+                        insert.await
+                    }
+                }
+            };
+            match result {
                 Ok(_) => {
                     self.buffer.pop_front();
                     self.acked.fetch_add(1, Ordering::Relaxed);
@@ -103,6 +116,13 @@ impl GrpcSink {
                     self.buffer.pop_front();
                     self.rejected.fetch_add(1, Ordering::Relaxed);
                     tracing::warn!(status = %s.message(), "memory refused a chunk; dropped");
+                }
+                Err(s) if s.code() == Code::ResourceExhausted => {
+                    // Too many inserts already wait for the learner: keep the chunk and the
+                    // connection, and try again with the next push.
+                    tracing::info!(status = %s.message(), "waiting for the learner: the memory is full of waiting inserts");
+                    tokio::time::sleep(Duration::from_millis(200)).await;
+                    return Ok(());
                 }
                 Err(s) => {
                     tracing::debug!(status = %s, "push failed; will retry");
