@@ -479,3 +479,33 @@ fn a_held_data_directory_is_refused_naming_the_holder_and_free_once_it_stops() {
         assert_eq!(h.stats().await.unwrap().size, 3, "{report:?}");
     });
 }
+
+#[tokio::test]
+async fn the_log_is_snapshotted_away_once_it_outgrows_the_table_so_the_directory_stays_bounded() {
+    let dir = tempdir("bounded");
+    let mut p = PersistConfig::new(&dir);
+    // Neither the transition count nor the clock would snapshot: only the log's size.
+    p.snapshot_every = u64::MAX;
+    p.snapshot_seconds = 1e9;
+    p.durability = hec_memory::Durability::Buffered;
+    let mut cfg = service_config();
+    cfg.memory.capacity = 500;
+    let (h, _task, _) = spawn_persistent(cfg, factory(), p).unwrap();
+    // 60 000 transitions through a 500-transition table: several MiB of log.
+    for traj in 0..1500u64 {
+        h.insert(chunk(traj, 0, 40, TERMINAL)).await.unwrap();
+    }
+    let st = h.stats().await.unwrap();
+    assert!(st.snapshots >= 2, "{st:?}");
+    h.shutdown().await.unwrap();
+    let total: u64 = std::fs::read_dir(&dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.metadata().unwrap().len())
+        .sum();
+    let logged: u64 = 1500 * 40 * 40;
+    assert!(
+        total < 4 << 20 && total < logged,
+        "the directory holds {total} bytes after about {logged} bytes of records"
+    );
+}

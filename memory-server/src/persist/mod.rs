@@ -360,6 +360,8 @@ pub struct Store {
     unsynced: bool,
     last_sync: Instant,
     since_snapshot: u64,
+    /// Bytes of log records written since the last snapshot.
+    log_bytes: u64,
     last_snapshot: Instant,
     /// The snapshot being written, and the buffer it is written from (handed back so that
     /// the next snapshot reuses it: one table-sized buffer for the life of the store).
@@ -652,6 +654,7 @@ impl Store {
             unsynced: false,
             last_sync: Instant::now(),
             since_snapshot: 0,
+            log_bytes: 0,
             last_snapshot: Instant::now(),
             writer: None,
             snapshot_buf: bytes,
@@ -676,6 +679,7 @@ impl Store {
             .map_err(io("writing", &self.wal_path))?;
         self.dirty = true;
         self.since_snapshot += chunk.len() as u64;
+        self.log_bytes += self.record.buf.len() as u64;
         Ok(())
     }
 
@@ -703,9 +707,15 @@ impl Store {
         Ok(())
     }
 
-    /// Is a snapshot due?
+    /// Is a snapshot due? After `snapshot_every` transitions, after `snapshot_seconds` with
+    /// anything new, or once the log since the last snapshot is larger than that snapshot
+    /// (at least 1 MiB): a snapshot retires the logs it covers, so the directory stays
+    /// within about `keep` snapshots and as many logs of at most a snapshot's size each,
+    /// however large the observations.
     pub fn snapshot_due(&self) -> bool {
+        let log_cap = (self.snapshot_buf.len() as u64).max(1 << 20);
         self.since_snapshot >= self.cfg.snapshot_every
+            || self.log_bytes > log_cap
             || (self.since_snapshot > 0
                 && self.last_snapshot.elapsed().as_secs_f64() >= self.cfg.snapshot_seconds)
     }
@@ -743,6 +753,7 @@ impl Store {
         self.wal_path = path;
         self.gen = gen;
         self.since_snapshot = 0;
+        self.log_bytes = 0;
         self.last_snapshot = Instant::now();
         self.snapshots += 1;
         let (dir, keep) = (self.cfg.dir.clone(), self.cfg.keep);
