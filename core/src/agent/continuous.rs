@@ -23,7 +23,7 @@
 //! targets move by τ every u steps (TD3: every p steps), after which the planning algorithms
 //! ask the memory to re-plan.
 
-use super::multi::{egreedy_probs, option_weights, termination_advantages, Previous};
+use super::multi::{egreedy_probs, option_weights, termination_gout, Previous, TerminationInputs};
 use super::net::{
     load_into, loss_weight, masked_argmax, masked_max, restore_state, save_state, TrainNet,
 };
@@ -507,42 +507,16 @@ impl ContinuousLearner {
         });
         tn.reset_gout(n);
         let logits = tn.net.forward(&b.next_obs, n, &mut tn.ws);
-        let (mut adv, mut pi) = (vec![0.0; k], vec![0.0; k]);
-        let mut used = 0usize;
-        for j in 0..n {
-            if b.flags[j] & TERMINAL != 0 {
-                continue;
-            }
-            let row = &head[j * k..(j + 1) * k];
-            let q = q_exp.as_ref().map_or(row, |q| &q[j * k..(j + 1) * k]);
-            if policy_v {
-                egreedy_probs(row, b.next_masks[j], eps, &mut pi);
-            }
-            termination_advantages(
-                q,
-                row,
-                b.next_masks[j],
-                policy_v.then_some(&pi[..]),
-                xi,
-                &mut adv,
-            );
-            let sampled = b.options[j] as usize;
-            for o in 0..k {
-                let m = match multi {
-                    Some(m) => m.weighted_ratios[j * k + o],
-                    None if o == sampled => 1.0,
-                    None => 0.0,
-                };
-                if m > 0.0 {
-                    let beta = sigmoid(logits[j * k + o]);
-                    tn.gout[j * k + o] = m * beta * (1.0 - beta) * adv[o];
-                }
-            }
-            used += 1;
-        }
-        if used > 0 {
-            let scale = 1.0 / used as f32;
-            tn.gout.iter_mut().for_each(|g| *g *= scale);
+        let inputs = TerminationInputs {
+            batch: b,
+            head: &head,
+            expected: q_exp.as_deref(),
+            weights: multi.map(|m| &m.weighted_ratios[..]),
+            policy_v,
+            epsilon: eps,
+            xi,
+        };
+        if termination_gout(&inputs, k, logits, &mut tn.gout) > 0 {
             tn.backward_and_step();
         }
     }
@@ -1430,7 +1404,10 @@ mod tests {
     /// the best option at s′ and up where it is worse (descending β·(A_Ω + ξ)).
     #[test]
     fn termination_step_raises_beta_where_the_option_is_worse() {
-        let c = cfg(AlgoName::Optionem, 3);
+        // The head-and-max advantage, which this test computes by hand.
+        let mut c = cfg(AlgoName::Optionem, 3);
+        c.algo.termination_q = crate::config::TerminationQ::Head;
+        c.algo.termination_v = crate::config::TerminationV::Max;
         let xi = c.algo.deliberation_cost;
         let (mut up, mut down) = (0, 0);
         for seed in 0..12 {

@@ -5,6 +5,7 @@
 //! termination update on the newest transitions.
 
 use super::*;
+use crate::agent::multi::termination_advantages;
 use crate::agent::net::termination_step as plain_termination_step;
 use crate::config::{Optimizer, TerminationData};
 use crate::nn::Mlp;
@@ -307,7 +308,8 @@ fn moc_at_eta_zero_is_option_critic_bit_for_bit() {
 
 #[test]
 fn head_and_max_on_the_sampled_option_is_the_plain_termination_rule() {
-    let cfg = config(AlgoName::Optionem, 0.0);
+    let mut cfg = config(AlgoName::Optionem, 0.0);
+    (cfg.algo.termination_q, cfg.algo.termination_v) = (TerminationQ::Head, TerminationV::Max);
     let b = batch(12, 13);
     let mut general = learner(&cfg);
     general.termination_step(&b, None);

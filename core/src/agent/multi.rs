@@ -88,6 +88,75 @@ pub(crate) fn termination_advantages(
     }
 }
 
+/// What the termination gradient of one batch needs besides the termination logits.
+pub(crate) struct TerminationInputs<'a> {
+    /// The batch (its next states' masks, flags and sampled options).
+    pub(crate) batch: &'a crate::trajectory::Batch,
+    /// The option-value head at each next state, n × K (π_Ω, and Q_Ω with `"head"`).
+    pub(crate) head: &'a [f32],
+    /// Q_Ω(s′, o) from equation 1, n × K (`termination_q = "expected"`), else None.
+    pub(crate) expected: Option<&'a [f32]>,
+    /// Per-row weights of every option, n × K (the multi-option w(o)·ρ(o)); None: the
+    /// sampled option alone, with weight 1.
+    pub(crate) weights: Option<&'a [f32]>,
+    /// V_Ω from equation 3 (the ε-greedy π_Ω) rather than the head's max.
+    pub(crate) policy_v: bool,
+    /// ε of π_Ω.
+    pub(crate) epsilon: f32,
+    /// ξ.
+    pub(crate) xi: f32,
+}
+
+/// The gradient of the termination loss Σ m(o)·β(s′, o)·(A_Ω(s′, o) + ξ) in the logits
+/// `logits` (n × K) into `gout`, averaged over the non-terminal rows; returns how many rows
+/// that was. Shared by OptionEM and the continuous learner.
+pub(crate) fn termination_gout(
+    t: &TerminationInputs<'_>,
+    k: usize,
+    logits: &[f32],
+    gout: &mut [f32],
+) -> usize {
+    let b = t.batch;
+    let (mut adv, mut pi) = (vec![0.0; k], vec![0.0; k]);
+    let mut used = 0usize;
+    for j in 0..b.len() {
+        if b.flags[j] & crate::trajectory::TERMINAL != 0 {
+            continue;
+        }
+        let row = &t.head[j * k..(j + 1) * k];
+        let q = t.expected.map_or(row, |q| &q[j * k..(j + 1) * k]);
+        if t.policy_v {
+            egreedy_probs(row, b.next_masks[j], t.epsilon, &mut pi);
+        }
+        termination_advantages(
+            q,
+            row,
+            b.next_masks[j],
+            t.policy_v.then_some(&pi[..]),
+            t.xi,
+            &mut adv,
+        );
+        let sampled = b.options[j] as usize;
+        for o in 0..k {
+            let m = match t.weights {
+                Some(w) => w[j * k + o],
+                None if o == sampled => 1.0,
+                None => 0.0,
+            };
+            if m > 0.0 {
+                let beta = crate::nn::sigmoid(logits[j * k + o]);
+                gout[j * k + o] = m * beta * (1.0 - beta) * adv[o];
+            }
+        }
+        used += 1;
+    }
+    if used > 0 {
+        let scale = 1.0 / used as f32;
+        gout.iter_mut().for_each(|g| *g *= scale);
+    }
+    used
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

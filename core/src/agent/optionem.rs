@@ -4,7 +4,7 @@
 //! with advantage M_θ¹ − M_α¹ every p steps; sigmoid terminations β_η by the termination
 //! gradient on A_Ω + ξ every q steps; soft target updates with τ and a re-plan every u steps.
 
-use super::multi::{egreedy_probs, option_weights, termination_advantages, Previous};
+use super::multi::{egreedy_probs, option_weights, termination_gout, Previous, TerminationInputs};
 use super::net::{
     expected_policy_gradient, expected_value, load_into, loss_weight, masked_max, policy_gradient,
     softmax_t, termination_step, TrainNet,
@@ -499,47 +499,27 @@ impl OptionEm {
             None
         };
         let policy_v = a.termination_v == TerminationV::Policy;
+        let weights: Option<Vec<f32>> = multi.then(|| {
+            let m = &self.multi[0];
+            m.weights
+                .iter()
+                .zip(&m.ratios)
+                .map(|(w, r)| w * r)
+                .collect()
+        });
         let tn = &mut self.termination;
         tn.reset_gout(n);
         let logits = tn.net.forward(&b.next_obs, n, &mut tn.ws);
-        let (mut adv, mut pi) = (vec![0.0; k], vec![0.0; k]);
-        let mut used = 0usize;
-        for j in 0..n {
-            if b.flags[j] & TERMINAL != 0 {
-                continue;
-            }
-            let row = &head[j * k..(j + 1) * k];
-            let q = q_exp.as_ref().map_or(row, |q| &q[j * k..(j + 1) * k]);
-            if policy_v {
-                egreedy_probs(row, b.next_masks[j], eps, &mut pi);
-            }
-            termination_advantages(
-                q,
-                row,
-                b.next_masks[j],
-                policy_v.then_some(&pi[..]),
-                xi,
-                &mut adv,
-            );
-            let sampled = b.options[j] as usize;
-            for o in 0..k {
-                let m = if multi {
-                    self.multi[0].weights[j * k + o] * self.multi[0].ratios[j * k + o]
-                } else if o == sampled {
-                    1.0
-                } else {
-                    0.0
-                };
-                if m > 0.0 {
-                    let beta = sigmoid(logits[j * k + o]);
-                    tn.gout[j * k + o] = m * beta * (1.0 - beta) * adv[o];
-                }
-            }
-            used += 1;
-        }
-        if used > 0 {
-            let scale = 1.0 / used as f32;
-            tn.gout.iter_mut().for_each(|g| *g *= scale);
+        let inputs = TerminationInputs {
+            batch: b,
+            head: &head,
+            expected: q_exp.as_deref(),
+            weights: weights.as_deref(),
+            policy_v,
+            epsilon: eps,
+            xi,
+        };
+        if termination_gout(&inputs, k, logits, &mut tn.gout) > 0 {
             tn.backward_and_step();
         }
     }
