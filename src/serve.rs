@@ -200,6 +200,12 @@ async fn render(
     );
     counter(
         &mut out,
+        "hec_memory_duplicates_total",
+        "Resent chunks already stored, acknowledged without storing them again.",
+        s.duplicates as f64,
+    );
+    counter(
+        &mut out,
         "hec_memory_inserts_refused_busy_total",
         "Inserts refused with RESOURCE_EXHAUSTED because too many were waiting.",
         s.inserts_refused_busy as f64,

@@ -72,12 +72,14 @@ pub struct MemoryStats {
     pub waiting_inserts: usize,
     /// Inserts refused because too many were waiting.
     pub inserts_refused_busy: u64,
+    /// Resent chunks that were already stored, acknowledged without storing them again.
+    pub duplicates: u64,
 }
 
 /// What an insert returns once stored.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct InsertAck {
-    /// Transitions stored.
+    /// Transitions stored (0 for a resend of a chunk already stored: a duplicate).
     pub stored: usize,
     /// Transitions in the memory after the insert.
     pub size: usize,
@@ -323,6 +325,18 @@ impl Service {
         }
         let next_step = match self.memory.check(chunk) {
             Ok(n) => n,
+            Err(MemoryError::OutOfOrder { .. } | MemoryError::TrajectoryFinished { .. })
+                if self.memory.holds_copy_of(chunk) =>
+            {
+                // A resend of a chunk already stored (its acknowledgement was lost):
+                // acknowledged as a duplicate, stored once.
+                self.stats.duplicates += 1;
+                let _ = reply.send(Ok(InsertAck {
+                    stored: 0,
+                    size: self.memory.len(),
+                }));
+                return;
+            }
             Err(e) => {
                 let _ = reply.send(Err(e.into()));
                 return;

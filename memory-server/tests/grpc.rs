@@ -218,7 +218,8 @@ async fn pushed_trajectories_read_back_and_bad_chunks_change_nothing() {
     let mut unknown = pb::Chunk::from(episode(14, 3, 4, 1.0));
     unknown.first_step = 5;
     bad.push((unknown, Code::FailedPrecondition, "14"));
-    let replay = pb::Chunk::from(episode(2, 7, 4, 2.0));
+    // A chunk over stored steps that differs from them (another final reward) is a conflict.
+    let replay = pb::Chunk::from(episode(2, 7, 4, 3.0));
     bad.push((replay, Code::FailedPrecondition, "2"));
     for (chunk, code, word) in bad {
         let e = c.insert(chunk).await.unwrap_err();
@@ -238,6 +239,31 @@ async fn pushed_trajectories_read_back_and_bad_chunks_change_nothing() {
             (before.size, before.trajectories, before.inserted)
         );
     }
+    // The same chunk sent again (its acknowledgement lost) is acknowledged as a duplicate,
+    // with nothing stored twice, over Insert and over Push alike.
+    let again = pb::Chunk::from(episode(2, 7, 4, 2.0));
+    let ack = c
+        .insert(again.clone())
+        .await
+        .expect("a duplicate")
+        .into_inner();
+    assert_eq!(ack.stored, 0);
+    let mut acks = c
+        .push(tokio_stream::iter(vec![again]))
+        .await
+        .expect("push")
+        .into_inner();
+    assert_eq!(acks.message().await.expect("ack").expect("one").stored, 0);
+    let after = c
+        .stats(pb::StatsRequest {})
+        .await
+        .expect("stats")
+        .into_inner();
+    assert_eq!(
+        (after.size, after.inserted),
+        (before.size, before.inserted),
+        "a duplicate stores nothing"
+    );
     // On the stream a bad chunk ends it with its status; what came before it is stored.
     let mut nan = episode(21, 3, 4, 1.0);
     nan.obs[0] = f32::INFINITY;

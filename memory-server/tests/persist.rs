@@ -232,14 +232,20 @@ async fn a_crashed_service_restarts_with_every_acknowledged_chunk_once() {
     );
     assert!(report.corrupt.is_empty(), "{report:?}");
     assert_eq!(contents(&h).await, before);
-    // An acknowledged chunk sent again (its ack lost in the crash) is refused, not doubled.
-    let again = h.insert(chunk(4, 33, 3, 0)).await.unwrap_err();
+    // An acknowledged chunk sent again (its ack lost in the crash) is acknowledged as a
+    // duplicate, not doubled; one that differs from what is stored is refused.
+    let again = h.insert(chunk(4, 33, 3, 0)).await.unwrap();
+    assert_eq!(again.stored, 0);
+    assert_eq!(contents(&h).await, before);
+    let mut other = chunk(4, 33, 3, 0);
+    other.rewards[0] += 1.0;
+    let conflict = h.insert(other).await.unwrap_err();
     assert!(
         matches!(
-            again,
+            conflict,
             RequestError::Invalid(hec_memory::MemoryError::OutOfOrder { expected: 36, .. })
         ),
-        "{again:?}"
+        "{conflict:?}"
     );
     // The unfinished trajectories go on where they were.
     h.insert(chunk(4, 36, 3, TERMINAL)).await.unwrap();

@@ -354,14 +354,16 @@ async fn malformed_requests_get_their_status_and_change_nothing() {
         episode(1, 7, 2, false).into(),
         Code::FailedPrecondition,
     ));
+    let mut back: pb::Chunk = episode(1, 4, 2, false).into();
+    back.versions[0] = 7;
+    cases.push(("steps going back", back, Code::FailedPrecondition));
+    // Stored steps sent again with other content (a resend of the very same chunk is a
+    // duplicate, acknowledged: memory-server/tests/grpc.rs).
+    let mut conflicting: pb::Chunk = episode(1, 0, 6, false).into();
+    conflicting.rewards[..4].copy_from_slice(&1.5f32.to_le_bytes());
     cases.push((
-        "steps going back",
-        episode(1, 4, 2, false).into(),
-        Code::FailedPrecondition,
-    ));
-    cases.push((
-        "a replayed chunk",
-        episode(1, 0, 6, false).into(),
+        "a replayed chunk that differs",
+        conflicting,
         Code::FailedPrecondition,
     ));
     cases.push((

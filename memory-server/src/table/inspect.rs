@@ -33,6 +33,42 @@ impl EpisodicMemory {
         Some(chunk)
     }
 
+    /// Whether every step of `chunk` is already stored, equal field by field: a resend of an
+    /// acknowledged chunk (its acknowledgement lost), not a conflicting one. False when any of
+    /// its steps is not (or no longer) in the table.
+    pub fn holds_copy_of(&self, chunk: &Chunk) -> bool {
+        let n = chunk.rewards.len();
+        let Some(info) = self.index.get(&chunk.trajectory) else {
+            return false;
+        };
+        if n == 0 || u64::from(chunk.first_step) + n as u64 > u64::from(info.next_step) {
+            return false;
+        }
+        let Some(stored) = self.trajectory(chunk.trajectory) else {
+            return false;
+        };
+        if chunk.first_step < stored.first_step
+            || (chunk.obs_dim, chunk.action_dim) != (stored.obs_dim, stored.action_dim)
+        {
+            return false;
+        }
+        let at = (chunk.first_step - stored.first_step) as usize;
+        if at + n > stored.rewards.len() {
+            return false;
+        }
+        let (d, a) = (chunk.obs_dim, chunk.action_dim);
+        let same = |x: &[f32], y: &[f32]| x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits());
+        same(&chunk.obs, &stored.obs[at * d..(at + n) * d])
+            && same(&chunk.next_obs, &stored.next_obs[at * d..(at + n) * d])
+            && same(&chunk.actions, &stored.actions[at * a..(at + n) * a])
+            && same(&chunk.rewards, &stored.rewards[at..at + n])
+            && chunk.options == stored.options[at..at + n]
+            && chunk.next_options == stored.next_options[at..at + n]
+            && chunk.next_masks == stored.next_masks[at..at + n]
+            && chunk.flags == stored.flags[at..at + n]
+            && chunk.versions == stored.versions[at..at + n]
+    }
+
     /// Bootstraps, returns and planning versions of trajectory `id`'s stored steps, in order.
     pub fn planned(&self, id: u64) -> Option<Vec<PlannedStep>> {
         let info = self.index.get(&id)?;
