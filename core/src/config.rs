@@ -605,6 +605,7 @@ impl Config {
             a.entropy = generic.entropy;
             a.temperature = generic.temperature;
             a.eta = generic.eta;
+            a.termination_data = generic.termination_data;
             // One termination rule for every continuous algorithm with options, chosen on
             // point-umaze seeds 100–102 (docs/algorithm.md, "Continuous terminations"): the
             // advantage of equations 1 and 3, ξ = 0.1 (the returns here are in the hundreds).
@@ -664,6 +665,9 @@ impl Config {
                 a.eta = 1.0;
                 a.replan_every = 100;
                 a.alpha_on = TrainOn::All;
+                // The termination ablation after the search (seeds 100–107): terminations on
+                // the newest transitions, as option-critic's online ones are.
+                a.termination_data = TerminationData::Recent;
             }
             // Online learners: every transition once, in order, from the first step.
             AlgoName::Oc => {
