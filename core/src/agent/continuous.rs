@@ -533,7 +533,10 @@ impl ContinuousLearner {
             }
             return;
         };
-        recent.take_in(arrivals.expect("the newest transitions as the last batch"));
+        // The newest transitions come as the last batch (none: nothing new arrived).
+        if let Some(arrivals) = arrivals {
+            recent.take_in(arrivals);
+        }
         if let Some(b) = due.then(|| recent.draw(self.cfg.algo.batch_size)).flatten() {
             let w = multi.then(|| self.moc_weights(b));
             self.termination_step(b, w.as_ref());

@@ -445,10 +445,10 @@ impl OptionEm {
             }
             return;
         };
-        let arrivals = data
-            .get(2)
-            .expect("the newest transitions as a third batch");
-        recent.take_in(arrivals);
+        // The newest transitions come as a third batch (none: nothing new arrived).
+        if let Some(arrivals) = data.get(2) {
+            recent.take_in(arrivals);
+        }
         if let Some(b) = due.then(|| recent.draw(self.cfg.algo.batch_size)).flatten() {
             if self.multi() && self.cfg.algo.eta_termination {
                 self.moc_weights(0, b);

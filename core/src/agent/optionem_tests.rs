@@ -27,6 +27,8 @@ fn config(eta: f32) -> Config {
     a.eta = eta;
     (a.eta_policy, a.eta_values, a.eta_termination) = (true, true, true);
     a.alpha_on = TrainOn::All;
+    // The gradients under test on the batches given (not a window of arrivals).
+    a.termination_data = crate::config::TerminationData::Sampled;
     c
 }
 
@@ -359,6 +361,8 @@ fn run_updates(cfg: &Config, steps: usize) -> Vec<Vec<f32>> {
 fn eta_zero_is_the_sampled_option_update_bit_for_bit() {
     let mut base = Config::defaults_for(AlgoName::Optionem);
     base.algo.eta = 0.0;
+    // The terminations on the batches given (run_updates sends no arrivals).
+    base.algo.termination_data = crate::config::TerminationData::Sampled;
     base.algo.hidden = vec![8];
     base.algo.options = K;
     base.algo.replan_every = 5;

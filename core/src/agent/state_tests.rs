@@ -11,6 +11,10 @@ use rand_chacha::ChaCha8Rng;
 
 fn setup(algo: AlgoName, env_name: &str) -> (Config, EnvSpec) {
     let mut cfg = Config::defaults_for_env(algo, env_name);
+    // The window of newest transitions that `termination_data = "recent"` trains the
+    // terminations on is not part of the state (it refills from the next arrivals after a
+    // restore), so bit-identical continuation holds for terminations on sampled batches.
+    cfg.algo.termination_data = crate::config::TerminationData::Sampled;
     cfg.algo.hidden = vec![16, 16];
     cfg.algo.batch_size = 8;
     let spec = env::make(&cfg.env, 0).unwrap().spec();
