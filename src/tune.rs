@@ -191,8 +191,16 @@ pub fn run(spec: &TuneSpec) -> Result<Vec<(AlgoName, Point)>> {
             let mut labels = Vec::new();
             let mut owners = Vec::new();
             for &i in &alive {
+                // The search ran with OptionEM's terminations on sampled batches; the window
+                // of newest transitions (its default now) was the ablation after it
+                // (docs/algorithm.md). Written out, so that --tune reproduces the record.
+                let base = if algo == AlgoName::Optionem {
+                    "termination_data = \"sampled\"\n"
+                } else {
+                    ""
+                };
                 let toml = format!(
-                    "{}\n[algo]\n{}",
+                    "{}\n[algo]\n{base}{}",
                     spec.config_toml.clone().unwrap_or_default(),
                     pts[i].toml
                 );

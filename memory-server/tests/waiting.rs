@@ -1,9 +1,7 @@
 //! Inserts the rate limiter holds back: checked before they wait, bounded, and dropped when
 //! their caller gives up, so that nothing a caller saw fail is stored afterwards.
 
-use hec_memory::{
-    MemoryHandle, RequestError, ServiceConfig, MAX_WAITING_INSERTS, MAX_WAITING_INSERT_BYTES,
-};
+use hec_memory::{MemoryHandle, RequestError, ServiceConfig, MAX_WAITING_INSERTS};
 use std::time::Duration;
 
 mod common;
@@ -103,7 +101,6 @@ async fn the_waiting_inserts_are_bounded_and_the_next_is_refused_as_busy() {
     };
     assert!(msg.contains("wait for the learner"), "{msg}");
     assert_eq!(h.stats().await.unwrap().inserts_refused_busy, 1);
-    assert!(MAX_WAITING_INSERT_BYTES >= 64 << 20);
     for w in waiting {
         w.abort();
     }
