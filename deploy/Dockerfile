@@ -3,7 +3,7 @@
 #   docker build -f deploy/Dockerfile -t hec:latest .
 # Where no registry is reachable, deploy/make-image.sh packages a binary built on the host
 # instead (deploy/Dockerfile.runtime, FROM scratch).
-FROM rust:1.85-slim-bookworm AS build
+FROM rust:1.89-slim-bookworm AS build
 WORKDIR /src
 COPY . .
 RUN cargo build --release --locked --bin hec
