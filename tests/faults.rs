@@ -628,3 +628,91 @@ async fn a_second_server_on_the_same_data_dir_refuses_to_start_and_names_the_hol
     let s = c.stats(pb::StatsRequest {}).await.unwrap().into_inner();
     assert_eq!(s.size, CHUNK as u64, "the acknowledged chunk survived");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_damaged_log_stops_a_real_server_unless_data_loss_is_allowed() {
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let dir = tempdir("damaged");
+    let cfg = open_config(&dir, 100_000);
+    let data = dir.join("data");
+    let (obs_dim, k) = shape();
+    let listen = format!("127.0.0.1:{}", free_port());
+    let server = memory_server(&listen, &cfg, &data, &dir.join("first.log"), &[]);
+    let mut c = connect(&format!("http://{listen}"), deadline).await;
+    // Ten one-chunk trajectories, acknowledged (so logged and fsynced), then kill -9.
+    for traj in 0..10u64 {
+        for i in 0..CHUNKS_PER_TRAJECTORY {
+            c.insert(pb::Chunk::from(chunk(traj, i * CHUNK, obs_dim, k)))
+                .await
+                .unwrap();
+        }
+    }
+    server.signal("-9");
+    drop(server);
+    // Four flipped bytes in the middle of the newest log.
+    let mut logs: Vec<PathBuf> = std::fs::read_dir(&data)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == "log"))
+        .collect();
+    logs.sort();
+    let log = logs.pop().expect("a log");
+    let mut bytes = std::fs::read(&log).unwrap();
+    let mid = bytes.len() / 2;
+    for b in &mut bytes[mid..mid + 4] {
+        *b ^= 0xff;
+    }
+    std::fs::write(&log, &bytes).unwrap();
+
+    // A plain restart refuses, naming the damage and the flag, and binds nothing.
+    let listen2 = format!("127.0.0.1:{}", free_port());
+    let refused_log = dir.join("refused.log");
+    let mut refused = memory_server(&listen2, &cfg, &data, &refused_log, &[]);
+    let status = loop {
+        if let Some(s) = refused.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the server started on a damaged log"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    assert!(!status.success());
+    let text = std::fs::read_to_string(&refused_log).unwrap();
+    assert!(
+        text.contains("log damaged") && text.contains("--allow-data-loss"),
+        "{text}"
+    );
+    assert_eq!(
+        std::fs::read(&log).unwrap(),
+        bytes,
+        "the refused start changed the log"
+    );
+
+    // With --allow-data-loss it serves everything but the damaged record, and says so.
+    let listen3 = format!("127.0.0.1:{}", free_port());
+    let _server = memory_server(
+        &listen3,
+        &cfg,
+        &data,
+        &dir.join("third.log"),
+        &["--allow-data-loss"],
+    );
+    let mut c = connect(&format!("http://{listen3}"), deadline).await;
+    let s = c.stats(pb::StatsRequest {}).await.unwrap().into_inner();
+    let all = (10 * CHUNK * CHUNKS_PER_TRAJECTORY) as u64;
+    assert!(s.recovery_lost_bytes > 0, "{s:?}");
+    // One damaged record (one chunk), and the chunks after it in that trajectory.
+    assert!(
+        s.size < all && s.size >= all - (CHUNK * CHUNKS_PER_TRAJECTORY) as u64,
+        "{} of {all} transitions back: {s:?}",
+        s.size
+    );
+    assert_eq!(
+        s.size + CHUNK as u64 * (1 + s.recovery_unapplied_chunks),
+        all,
+        "what is back, the lost chunk and the unapplied ones make up everything"
+    );
+}
