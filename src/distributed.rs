@@ -419,7 +419,7 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
                         }
                         steps.fetch_add(r.steps as u64, Ordering::Relaxed);
                         version.store(r.version, Ordering::Relaxed);
-                        if r.episode % 20 == 0 {
+                        if r.episode.is_multiple_of(20) {
                             tracing::info!(
                                 actor = id,
                                 episode = r.episode,
