@@ -103,6 +103,21 @@ fn memory_server(listen: &str, cfg: &Path, data: &Path, log: &Path, extra: &[&st
     spawn_logged(&args, Some(log))
 }
 
+/// How `p` exited, waiting for it until `deadline` (then failing with `still_running`).
+async fn exit_status(
+    p: &mut Proc,
+    deadline: Instant,
+    still_running: &str,
+) -> std::process::ExitStatus {
+    loop {
+        if let Some(s) = p.0.try_wait().unwrap() {
+            return s;
+        }
+        assert!(Instant::now() < deadline, "{still_running}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
 /// What one pusher knows: per trajectory, the steps acknowledged and the chunk whose fate
 /// the crash left open.
 #[derive(Default, Debug)]
@@ -595,16 +610,12 @@ async fn a_second_server_on_the_same_data_dir_refuses_to_start_and_names_the_hol
     let second_addr = format!("127.0.0.1:{}", free_port());
     let log = dir.join("second.log");
     let mut second = memory_server(&second_addr, &cfg, &data, &log, &[]);
-    let status = loop {
-        if let Some(s) = second.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "the second server is still running on a held data directory"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    };
+    let status = exit_status(
+        &mut second,
+        deadline,
+        "the second server is still running on a held data directory",
+    )
+    .await;
     assert!(!status.success());
     let text = std::fs::read_to_string(&log).unwrap();
     let pid = first.0.id().to_string();
@@ -669,16 +680,12 @@ async fn a_damaged_log_stops_a_real_server_unless_data_loss_is_allowed() {
     let listen2 = format!("127.0.0.1:{}", free_port());
     let refused_log = dir.join("refused.log");
     let mut refused = memory_server(&listen2, &cfg, &data, &refused_log, &[]);
-    let status = loop {
-        if let Some(s) = refused.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "the server started on a damaged log"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    };
+    let status = exit_status(
+        &mut refused,
+        deadline,
+        "the server started on a damaged log",
+    )
+    .await;
     assert!(!status.success());
     let text = std::fs::read_to_string(&refused_log).unwrap();
     assert!(

@@ -182,6 +182,23 @@ impl Batch {
     pub fn action_of(&self, i: usize) -> &[f32] {
         &self.actions[i * self.action_dim..(i + 1) * self.action_dim]
     }
+
+    /// Appends transition `i` of `other` (of the same shape), every field; the returns and
+    /// planning versions are 0 where `other` has none.
+    pub fn push_from(&mut self, other: &Batch, i: usize) {
+        self.obs.extend_from_slice(other.obs_of(i));
+        self.actions.extend_from_slice(other.action_of(i));
+        self.rewards.push(other.rewards[i]);
+        self.next_obs.extend_from_slice(other.next_obs_of(i));
+        self.options.push(other.options[i]);
+        self.next_options.push(other.next_options[i]);
+        self.next_masks.push(other.next_masks[i]);
+        self.flags.push(other.flags[i]);
+        self.r1.push(other.r1.get(i).copied().unwrap_or(0.0));
+        self.r2.push(other.r2.get(i).copied().unwrap_or(0.0));
+        self.planned_with
+            .push(other.planned_with.get(i).copied().unwrap_or(0));
+    }
 }
 
 /// What the memory asks of the target nets when it plans: for each next state s′ with the

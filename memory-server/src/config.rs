@@ -41,6 +41,13 @@ impl Default for MemoryConfig {
 }
 
 impl MemoryConfig {
+    /// An upper bound on the encoded bytes of one transition in a reply batch: obs and next
+    /// obs, the action, reward, options, mask, flags, two returns, the planning version, and
+    /// the fields' framing.
+    pub fn batch_row_bytes(&self) -> usize {
+        8 * self.obs_dim + 4 * self.action_dim + 48
+    }
+
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<(), MemoryError> {
         let bad = |field: &'static str, reason: String| Err(MemoryError::Config { field, reason });

@@ -52,12 +52,7 @@ impl MemoryGrpc {
             .row_bytes
             .get_or_try_init(|| async {
                 self.handle
-                    .query(|m| {
-                        let c = m.config();
-                        // obs and next obs, the action, reward, options, mask, flags, two
-                        // returns, the planning version, and the fields' framing.
-                        8 * c.obs_dim + 4 * c.action_dim + 48
-                    })
+                    .query(|m| m.config().batch_row_bytes())
                     .await
                     .map_err(unavailable)
             })

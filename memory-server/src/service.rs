@@ -415,9 +415,7 @@ impl Service {
     /// The most transitions one `Recent` reply carries: what fits in three quarters of the
     /// largest message (64 MiB), so that a reply is never too large to send.
     fn recent_cap(&self) -> usize {
-        let m = self.memory.config();
-        let row = 48 + 8 * m.obs_dim + 4 * m.action_dim;
-        (hec_proto::MAX_MESSAGE_BYTES / 4 * 3 / row).max(1)
+        (hec_proto::MAX_MESSAGE_BYTES / 4 * 3 / self.memory.config().batch_row_bytes()).max(1)
     }
 
     /// Takes up to `max` (and [`recent_cap`](Self::recent_cap)) fresh transitions for

@@ -53,16 +53,10 @@ pub fn server() -> tonic::transport::Server {
         .initial_connection_window_size(CONNECTION_WINDOW)
 }
 
-/// Accepted connections of `listener` with TCP_NODELAY (without it, Nagle's algorithm and
-/// delayed acknowledgements hold small replies for tens of milliseconds), at most
-/// `limits.max_connections` open, each closed unless its client speaks within
-/// `limits.first_bytes` ([`accept`]).
-pub fn incoming(
-    listener: tokio::net::TcpListener,
-    limits: accept::ConnectionLimits,
-) -> tokio_stream::wrappers::ReceiverStream<std::io::Result<accept::Guarded>> {
-    accept::incoming(listener, limits)
-}
+/// Accepted connections with TCP_NODELAY (without it, Nagle's algorithm and delayed
+/// acknowledgements hold small replies for tens of milliseconds), capped and closed when
+/// silent ([`accept`]).
+pub use accept::incoming;
 
 /// The text of `hec.proto`.
 pub const PROTO: &str = include_str!("../hec.proto");

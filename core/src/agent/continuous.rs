@@ -34,9 +34,7 @@ use super::{
 use crate::config::{AlgoName, Config, TerminationData, TerminationQ, TerminationV, TrainOn};
 use crate::env::ActionSpace;
 use crate::nn::{sigmoid, Mlp, MlpSpec, Workspace};
-use crate::trajectory::{
-    all_options, Batch, Bootstrap, BootstrapOut, OPTION_START, SWITCHED, TERMINAL,
-};
+use crate::trajectory::{all_options, Batch, Bootstrap, BootstrapOut, SWITCHED, TERMINAL};
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -437,14 +435,7 @@ impl ContinuousLearner {
         for j in 0..n {
             let o = b.options[j] as usize;
             egreedy_probs(&values[j * k..(j + 1) * k], all_options(k), eps, &mut pi);
-            let prev = if b.flags[j] & OPTION_START != 0 {
-                Previous::Picked
-            } else {
-                Previous::Ran {
-                    option: o,
-                    beta: betas[j * k + o],
-                }
-            };
+            let prev = Previous::from_record(b.flags[j], o, || betas[j * k + o]);
             let w = &mut m.weights[j * k..(j + 1) * k];
             option_weights(eta, o, prev, &pi, w);
             self.bounds.to_unit(b.action_of(j), &mut u);

@@ -6,9 +6,9 @@
 
 use super::*;
 use crate::agent::multi::termination_advantages;
-use crate::agent::net::termination_step as plain_termination_step;
 use crate::config::{Optimizer, TerminationData};
 use crate::nn::Mlp;
+use crate::trajectory::OPTION_START;
 use rand::SeedableRng;
 
 const OBS: usize = 5;
@@ -304,6 +304,40 @@ fn moc_at_eta_zero_is_option_critic_bit_for_bit() {
     let mut on = moc.clone();
     on.algo.eta = 0.5;
     assert_ne!(run_updates(&on, 6), run_updates(&oc, 6));
+}
+
+/// The plain termination rule written out on its own, as the reference: descend
+/// β(s′, ω)·(A_Ω(s′, ω) + ξ) with A_Ω(s′, ω) = M_α¹(s′, ω) − max_ω′ M_α¹(s′, ω′) over the
+/// available options, skipping terminal transitions; `k` options.
+fn plain_termination_step(
+    termination: &mut TrainNet,
+    alpha1: &mut TrainNet,
+    b: &Batch,
+    k: usize,
+    xi: f32,
+) {
+    let n = b.len();
+    let values = alpha1.net.forward(&b.next_obs, n, &mut alpha1.ws2);
+    let tn = termination;
+    tn.reset_gout(n);
+    let logits = tn.net.forward(&b.next_obs, n, &mut tn.ws);
+    let mut used = 0usize;
+    for j in 0..n {
+        if b.flags[j] & TERMINAL != 0 {
+            continue;
+        }
+        let o = b.options[j] as usize;
+        let row = &values[j * k..(j + 1) * k];
+        let adv = row[o] - masked_max(row, b.next_masks[j]);
+        let beta = sigmoid(logits[j * k + o]);
+        tn.gout[j * k + o] = beta * (1.0 - beta) * (adv + xi);
+        used += 1;
+    }
+    if used > 0 {
+        let scale = 1.0 / used as f32;
+        tn.gout.iter_mut().for_each(|g| *g *= scale);
+        tn.backward_and_step();
+    }
 }
 
 #[test]

@@ -31,6 +31,22 @@ pub(crate) enum Previous {
     },
 }
 
+impl Previous {
+    /// What a sampled record says of transition (s, ω, …) with `flags`: ω was picked at s (an
+    /// option start; the option before it is not recorded), or ω ran into s, ending there
+    /// with probability `beta()` = β(s, ω).
+    pub(crate) fn from_record(flags: u8, option: usize, beta: impl FnOnce() -> f32) -> Self {
+        if flags & crate::trajectory::OPTION_START != 0 {
+            Previous::Picked
+        } else {
+            Previous::Ran {
+                option,
+                beta: beta(),
+            }
+        }
+    }
+}
+
 /// π_Ω(·|s) of the acting ε-greedy option policy over `values` among the options in `mask`
 /// (the same argmax, ties to the lowest index, as the actors use), written into `out`.
 pub(crate) fn egreedy_probs(values: &[f32], mask: u64, epsilon: f32, out: &mut [f32]) {

@@ -4,10 +4,7 @@
 
 use super::{AgentError, NamedParams};
 use crate::config::Optimizer;
-use crate::nn::{
-    clip_grad_norm, sgd_step, sigmoid, soft_update, Adam, AdamConfig, Mlp, MlpSpec, Workspace,
-};
-use crate::trajectory::{Batch, TERMINAL};
+use crate::nn::{clip_grad_norm, sgd_step, soft_update, Adam, AdamConfig, Mlp, MlpSpec, Workspace};
 use rand::Rng;
 
 /// Online net, target net, optimizer and scratch.
@@ -327,40 +324,6 @@ pub(crate) fn expected_policy_gradient(
         let lp = if p > 0.0 { p.ln() } else { -80.0 };
         // d(Σ π Q)/dz_k = π_k (Q_k − Σ π Q); d(−H)/dz_k = π_k (log π_k + H).
         *gk = (-p * (qk - mean) + entropy * p * (lp + h)) / temperature;
-    }
-}
-
-/// The termination gradient shared by OptionEM (discrete and continuous): descend
-/// β(s′, ω)·(A_Ω(s′, ω) + ξ) with A_Ω(s′, ω) = M_α¹(s′, ω) − max_ω′ M_α¹(s′, ω′) over the
-/// available options, skipping terminal transitions; `k` options.
-pub(crate) fn termination_step(
-    termination: &mut TrainNet,
-    alpha1: &mut TrainNet,
-    b: &Batch,
-    k: usize,
-    xi: f32,
-) {
-    let n = b.len();
-    let values = alpha1.net.forward(&b.next_obs, n, &mut alpha1.ws2);
-    let tn = termination;
-    tn.reset_gout(n);
-    let logits = tn.net.forward(&b.next_obs, n, &mut tn.ws);
-    let mut used = 0usize;
-    for j in 0..n {
-        if b.flags[j] & TERMINAL != 0 {
-            continue;
-        }
-        let o = b.options[j] as usize;
-        let row = &values[j * k..(j + 1) * k];
-        let adv = row[o] - masked_max(row, b.next_masks[j]);
-        let beta = sigmoid(logits[j * k + o]);
-        tn.gout[j * k + o] = beta * (1.0 - beta) * (adv + xi);
-        used += 1;
-    }
-    if used > 0 {
-        let scale = 1.0 / used as f32;
-        tn.gout.iter_mut().for_each(|g| *g *= scale);
-        tn.backward_and_step();
     }
 }
 

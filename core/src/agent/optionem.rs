@@ -7,7 +7,7 @@
 use super::multi::{egreedy_probs, option_weights, termination_gout, Previous, TerminationInputs};
 use super::net::{
     expected_policy_gradient, expected_value, load_into, loss_weight, masked_max, policy_gradient,
-    softmax_t, termination_step, TrainNet,
+    softmax_t, TrainNet,
 };
 use super::net::{restore_state, save_state};
 use super::window::RecentTerminations;
@@ -182,15 +182,10 @@ impl OptionEm {
             let act = b.actions[j] as usize;
             let mask = self.fixed.as_ref().map_or(all_options(k), |f| f.mask(obs));
             egreedy_probs(&values[j * k..(j + 1) * k], mask, eps, &mut pi);
-            let prev = if b.flags[j] & OPTION_START != 0 {
-                Previous::Picked
-            } else {
-                let beta = match &self.fixed {
-                    Some(f) => f.termination(o, obs),
-                    None => betas[j * k + o],
-                };
-                Previous::Ran { option: o, beta }
-            };
+            let prev = Previous::from_record(b.flags[j], o, || match &self.fixed {
+                Some(f) => f.termination(o, obs),
+                None => betas[j * k + o],
+            });
             option_weights(eta, o, prev, &pi, &mut m.weights[j * k..(j + 1) * k]);
             let ratios = &mut m.ratios[j * k..(j + 1) * k];
             match &self.fixed {
@@ -431,9 +426,6 @@ impl OptionEm {
         tn.backward_and_step();
     }
 
-    /// Termination gradient: descend β(s′, ω)·(A_Ω(s′, ω) + ξ). The defaults (A_Ω from the
-    /// M_α¹ head and its max, the sampled option only) are the shared [`termination_step`];
-    /// otherwise [`Self::termination_step_general`].
     /// The termination update of this step (`due`) on the value batch or, with
     /// `termination_data = "recent"`, on a draw of the newest transitions (`data[2]` are this
     /// step's arrivals, taken into the window every step). The multi-option weights of a
@@ -458,21 +450,12 @@ impl OptionEm {
         self.recent = Some(recent);
     }
 
+    /// The termination gradient, descending β(s′, ω)·(A_Ω(s′, ω) + ξ): Q_Ω from the head or
+    /// from equation 1 (Σ_a π(a|s′,o)·M_θ¹(s′,o,a)), V_Ω from the head's max or from equation
+    /// 3 (Σ π_Ω·Q_Ω), on the sampled option or, with η on the terminations, on every option
+    /// weighted by w(o)·ρ(o).
     fn termination_step(&mut self, b: &Batch) {
-        let a = &self.cfg.algo;
-        let xi = a.deliberation_cost;
-        let multi = self.multi() && a.eta_termination;
-        if !multi && a.termination_q == TerminationQ::Head && a.termination_v == TerminationV::Max {
-            termination_step(&mut self.termination, &mut self.alpha[0], b, self.k, xi);
-        } else {
-            self.termination_step_general(b, multi);
-        }
-    }
-
-    /// The termination gradient with Q_Ω from the head or from equation 1
-    /// (Σ_a π(a|s′,o)·M_θ¹(s′,o,a)), V_Ω from the head's max or from equation 3 (Σ π_Ω·Q_Ω),
-    /// on the sampled option or, with `multi`, on every option weighted by w(o)·ρ(o).
-    fn termination_step_general(&mut self, b: &Batch, multi: bool) {
+        let multi = self.multi() && self.cfg.algo.eta_termination;
         let n = b.len();
         let (k, na) = (self.k, self.actions);
         let a = &self.cfg.algo;

@@ -19,8 +19,6 @@ pub(crate) struct RecentWindow {
     ring: Batch,
     /// Where the next arrival goes once the ring is full.
     next: usize,
-    /// Arrivals so far.
-    seen: u64,
 }
 
 impl RecentWindow {
@@ -30,7 +28,6 @@ impl RecentWindow {
             cap: cap.max(1),
             ring: Batch::default(),
             next: 0,
-            seen: 0,
         }
     }
 
@@ -59,25 +56,13 @@ impl RecentWindow {
         for i in start..b.len() {
             self.put(b, i);
         }
-        self.seen += b.len() as u64;
     }
 
     fn put(&mut self, b: &Batch, i: usize) {
         let (d, ad) = (b.obs_dim, b.action_dim);
         let r = &mut self.ring;
         if r.len() < self.cap {
-            r.obs.extend_from_slice(b.obs_of(i));
-            r.actions.extend_from_slice(b.action_of(i));
-            r.rewards.push(b.rewards[i]);
-            r.next_obs.extend_from_slice(b.next_obs_of(i));
-            r.options.push(b.options[i]);
-            r.next_options.push(b.next_options[i]);
-            r.next_masks.push(b.next_masks[i]);
-            r.flags.push(b.flags[i]);
-            r.r1.push(b.r1.get(i).copied().unwrap_or(0.0));
-            r.r2.push(b.r2.get(i).copied().unwrap_or(0.0));
-            r.planned_with
-                .push(b.planned_with.get(i).copied().unwrap_or(0));
+            r.push_from(b, i);
             return;
         }
         let s = self.next;
@@ -105,23 +90,9 @@ impl RecentWindow {
         if r.is_empty() {
             return;
         }
-        let (d, ad) = (r.obs_dim, r.action_dim);
         for _ in 0..n {
-            let i = rng.gen_range(0..r.len());
-            out.obs.extend_from_slice(r.obs_of(i));
-            out.actions.extend_from_slice(r.action_of(i));
-            out.rewards.push(r.rewards[i]);
-            out.next_obs
-                .extend_from_slice(&r.next_obs[i * d..(i + 1) * d]);
-            out.options.push(r.options[i]);
-            out.next_options.push(r.next_options[i]);
-            out.next_masks.push(r.next_masks[i]);
-            out.flags.push(r.flags[i]);
-            out.r1.push(r.r1[i]);
-            out.r2.push(r.r2[i]);
-            out.planned_with.push(r.planned_with[i]);
+            out.push_from(r, rng.gen_range(0..r.len()));
         }
-        debug_assert_eq!(out.actions.len(), n * ad);
     }
 }
 
