@@ -14,10 +14,13 @@
 //! - [`distributed`]: `hec learner` and `hec actor`, the other two processes.
 //! - [`serve`]: `hec memory-server`, the memory as a gRPC process.
 //! - [`query`]: `hec query`, memory contents and stats from the command line over gRPC.
+//! - [`abuse`]: hostile clients written from the protocol alone (raw HTTP/2 gRPC calls),
+//!   for `hec bench abuse` and the abuse tests.
 //! - [`bench`]: `hec bench` measurements written as JSON under `docs/bench/`.
 //! - [`bench_transport`]: `hec bench transport`, our gRPC and shared-memory rates beside
 //!   Reverb's.
 
+pub mod abuse;
 pub mod bench;
 pub mod bench_learner;
 pub mod bench_load;

@@ -40,6 +40,43 @@ pub fn connections(out: &mut String) {
         "Connections closed because the client sent nothing within --first-bytes-s.",
         C.silent.load(Relaxed) as f64,
     );
+    counter(
+        out,
+        "hec_grpc_connections_idle_total",
+        "Connections closed after --idle-s with no call open.",
+        C.idle.load(Relaxed) as f64,
+    );
+    use hec_proto::receive::RECEIVE as R;
+    gauge(
+        out,
+        "hec_grpc_receiving_bytes",
+        "Bytes of request messages received and not yet handed on (bounded by --max-receiving-mib).",
+        R.receiving_bytes.load(Relaxed) as f64,
+    );
+    counter(
+        out,
+        "hec_grpc_messages_too_large_total",
+        "Request messages refused because their length was over their method's limit.",
+        R.too_large.load(Relaxed) as f64,
+    );
+    counter(
+        out,
+        "hec_grpc_receive_over_budget_total",
+        "Calls failed because --max-receiving-mib were being received at once.",
+        R.over_budget.load(Relaxed) as f64,
+    );
+    counter(
+        out,
+        "hec_grpc_receive_evicted_total",
+        "Stalled request messages failed to make room under --max-receiving-mib.",
+        R.evicted.load(Relaxed) as f64,
+    );
+    counter(
+        out,
+        "hec_grpc_receive_timed_out_total",
+        "Request messages not received in full within --message-receive-s.",
+        R.timed_out.load(Relaxed) as f64,
+    );
 }
 
 /// A counter (monotonic).

@@ -49,6 +49,23 @@ pub struct SecurityArgs {
     /// preface, or the TLS hello) before it is closed.
     #[arg(long, default_value_t = 5.0)]
     pub first_bytes_s: f64,
+    /// Servers: seconds a connection may hold no call before it is closed (HTTP/2 pings do
+    /// not count).
+    #[arg(long, default_value_t = 120.0)]
+    pub idle_s: f64,
+    /// Servers: largest message of the methods that carry no data (queries, sampling
+    /// requests, health, reflection), in KiB; Insert, Push and Replan take --max-message-mib.
+    #[arg(long, default_value_t = 1024)]
+    pub max_query_message_kib: usize,
+    /// Servers: MiB of request messages being received at once over all calls; past it,
+    /// stalled messages are failed first, then the call that does not fit
+    /// (RESOURCE_EXHAUSTED). At least --max-message-mib.
+    #[arg(long, default_value_t = 128)]
+    pub max_receiving_mib: usize,
+    /// Servers: seconds the server waits for the rest of a request message once its first
+    /// byte arrived (DEADLINE_EXCEEDED after).
+    #[arg(long, default_value_t = 20.0)]
+    pub message_receive_s: f64,
 }
 
 impl SecurityArgs {
@@ -71,11 +88,29 @@ impl SecurityArgs {
         if read.is_some() && read == write {
             bail!("--token-file and --read-token-file hold the same token: the read token could write; give the read-only role a token of its own");
         }
-        if [self.deadline_s, self.keepalive_s, self.first_bytes_s]
-            .iter()
-            .any(|v| v.is_nan() || *v <= 0.0)
+        if [
+            self.deadline_s,
+            self.keepalive_s,
+            self.first_bytes_s,
+            self.idle_s,
+            self.message_receive_s,
+        ]
+        .iter()
+        .any(|v| !v.is_finite() || *v <= 0.0)
         {
-            bail!("--deadline-s, --keepalive-s and --first-bytes-s must be positive");
+            bail!("--deadline-s, --keepalive-s, --first-bytes-s, --idle-s and --message-receive-s must be positive");
+        }
+        if self.max_query_message_kib == 0
+            || self.max_query_message_kib > self.max_message_mib << 10
+        {
+            bail!("--max-query-message-kib must be 1 to --max-message-mib × 1024");
+        }
+        if self.max_receiving_mib < self.max_message_mib {
+            bail!(
+                "--max-receiving-mib ({}) must be at least --max-message-mib ({}): a largest message could never be received",
+                self.max_receiving_mib,
+                self.max_message_mib
+            );
         }
         if self.max_connections == 0 {
             bail!("--max-connections must be at least 1");
@@ -93,6 +128,13 @@ impl SecurityArgs {
             connections: hec_proto::accept::ConnectionLimits {
                 max_connections: self.max_connections,
                 first_bytes: Duration::from_secs_f64(self.first_bytes_s),
+                idle: Duration::from_secs_f64(self.idle_s),
+            },
+            receive: hec_proto::receive::ReceiveLimits {
+                max_message: self.max_message_mib << 20,
+                max_query_message: self.max_query_message_kib << 10,
+                max_receiving: self.max_receiving_mib << 20,
+                message_timeout: Duration::from_secs_f64(self.message_receive_s),
             },
         })
     }

@@ -328,7 +328,9 @@ async fn pushed_trajectories_read_back_and_bad_chunks_change_nothing() {
         assert!(past.next_page_token.is_empty(), "{token}: {past:?}");
     }
     // A bad token's error names it without echoing a megabyte back.
-    let huge = "x".repeat(1 << 20);
+    // (Half a megabyte: a query message of a megabyte or more is refused before any handler
+    // sees it, RESOURCE_EXHAUSTED.)
+    let huge = "x".repeat(1 << 19);
     let e = c
         .list_trajectories(pb::ListTrajectoriesRequest {
             page_token: huge,
@@ -337,6 +339,15 @@ async fn pushed_trajectories_read_back_and_bad_chunks_change_nothing() {
         .await
         .unwrap_err();
     assert_eq!(e.code(), Code::InvalidArgument);
+    assert!(e.message().len() < 200, "{} bytes", e.message().len());
+    let e = c
+        .list_trajectories(pb::ListTrajectoriesRequest {
+            page_token: "x".repeat(1 << 20),
+            ..Default::default()
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::ResourceExhausted);
     assert!(e.message().len() < 200, "{} bytes", e.message().len());
     let opt1 = c
         .list_trajectories(pb::ListTrajectoriesRequest {

@@ -379,7 +379,7 @@ async fn malformed_requests_get_their_status_and_change_nothing() {
     cases.push((
         "an oversize message",
         episode(6, 0, 40_000, false).into(),
-        Code::OutOfRange,
+        Code::ResourceExhausted,
     ));
     for (name, chunk, code) in cases {
         let e = c.insert(chunk.clone()).await.unwrap_err();
@@ -549,6 +549,7 @@ async fn sockets_that_never_speak_are_closed_and_the_cap_holds() {
         connections: ConnectionLimits {
             max_connections: 40,
             first_bytes: Duration::from_millis(300),
+            ..ConnectionLimits::default()
         },
         ..ServerSecurity::default()
     };

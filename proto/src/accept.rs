@@ -1,19 +1,23 @@
-//! The servers' accept loop: TCP_NODELAY on every connection, a cap on open connections, and
-//! a deadline for a client's first bytes, so that sockets that never speak cannot hold the
-//! process's file descriptors.
+//! The servers' accept loop: TCP_NODELAY on every connection, a cap on open connections, a
+//! deadline for a client's first bytes, and closing of connections that hold no call for
+//! [`ConnectionLimits::idle`], so that sockets that never speak, or spoke once and stay open,
+//! cannot hold the process's file descriptors.
 //!
 //! A connection is handed to the gRPC server only once the client has sent the 24 bytes an
 //! HTTP/2 client sends first (its preface; with TLS, the start of its hello) within
 //! [`ConnectionLimits::first_bytes`]; one that has not is closed. Past
 //! [`ConnectionLimits::max_connections`] open connections, a new one is closed as soon as it
-//! is accepted. Both are counted in [`CONNECTIONS`].
+//! is accepted. A connection's open calls are counted by [`crate::receive::ReceiveLayer`]
+//! (through [`ConnInfo`]); one with none open for `idle` is closed (keepalive pings do not
+//! count as activity). All of it is counted in [`CONNECTIONS`].
 
+use std::future::Future;
 use std::io;
 use std::pin::Pin;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::task::{Context, Poll};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::mpsc;
@@ -27,6 +31,8 @@ pub struct ConnectionLimits {
     pub max_connections: usize,
     /// How long a new connection may take to send its first 24 bytes.
     pub first_bytes: Duration,
+    /// A connection with no call open for this long is closed.
+    pub idle: Duration,
 }
 
 impl Default for ConnectionLimits {
@@ -34,6 +40,7 @@ impl Default for ConnectionLimits {
         Self {
             max_connections: 4096,
             first_bytes: Duration::from_secs(5),
+            idle: Duration::from_secs(120),
         }
     }
 }
@@ -49,6 +56,8 @@ pub struct ConnectionStats {
     pub refused: AtomicU64,
     /// Connections closed because their client sent nothing (or too little) in time.
     pub silent: AtomicU64,
+    /// Connections closed after `idle` with no call open.
+    pub idle: AtomicU64,
 }
 
 /// The counters of every accept loop in this process.
@@ -57,7 +66,73 @@ pub static CONNECTIONS: ConnectionStats = ConnectionStats {
     accepted: AtomicU64::new(0),
     refused: AtomicU64::new(0),
     silent: AtomicU64::new(0),
+    idle: AtomicU64::new(0),
 };
+
+/// When this process's clock started, for [`Activity`]'s timestamps.
+fn epoch() -> Instant {
+    static EPOCH: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+    *EPOCH.get_or_init(Instant::now)
+}
+
+/// The calls of one connection: how many are open, and when the last one ended.
+#[derive(Debug)]
+pub struct Activity {
+    open: AtomicUsize,
+    /// Microseconds since [`epoch`] at which the connection last had a call end (or was
+    /// accepted).
+    last: AtomicU64,
+}
+
+impl Activity {
+    fn new() -> Self {
+        let a = Self {
+            open: AtomicUsize::new(0),
+            last: AtomicU64::new(0),
+        };
+        a.touch();
+        a
+    }
+
+    fn touch(&self) {
+        self.last
+            .store(epoch().elapsed().as_micros() as u64, Ordering::Relaxed);
+    }
+
+    /// When the connection became idle; `None` while a call is open.
+    fn idle_since(&self) -> Option<Instant> {
+        (self.open.load(Ordering::Acquire) == 0)
+            .then(|| epoch() + Duration::from_micros(self.last.load(Ordering::Relaxed)))
+    }
+}
+
+/// Counts one call of a connection as open while it lives.
+#[derive(Debug)]
+pub struct CallGuard(Arc<Activity>);
+
+impl CallGuard {
+    /// Counts a call of the connection of `activity` as open.
+    pub fn new(activity: Arc<Activity>) -> Self {
+        activity.open.fetch_add(1, Ordering::AcqRel);
+        Self(activity)
+    }
+}
+
+impl Drop for CallGuard {
+    fn drop(&mut self) {
+        self.0.touch();
+        self.0.open.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+/// What a request knows of its connection (in the request's extensions): the TCP addresses
+/// and the connection's [`Activity`].
+#[derive(Clone, Debug)]
+pub struct ConnInfo {
+    /// The TCP connection's addresses.
+    pub tcp: TcpConnectInfo,
+    pub(crate) activity: Arc<Activity>,
+}
 
 /// One open connection of one server (its own count, which its cap applies to) and of
 /// [`CONNECTIONS`]; released when dropped.
@@ -76,6 +151,37 @@ impl Drop for Slot {
 pub struct Guarded {
     stream: TcpStream,
     _slot: Slot,
+    activity: Arc<Activity>,
+    idle: Duration,
+    timer: Option<Pin<Box<tokio::time::Sleep>>>,
+    closed_idle: bool,
+}
+
+impl Guarded {
+    /// Whether the connection has been idle for `idle`; if not, arms the timer to look again.
+    fn idle_out(&mut self, cx: &mut Context<'_>) -> bool {
+        loop {
+            let now = Instant::now();
+            let at = match self.activity.idle_since() {
+                Some(since) if now >= since + self.idle => return true,
+                Some(since) => since + self.idle,
+                // A call is open: look again in `idle` unless a look is already due.
+                None => match &self.timer {
+                    Some(t) if t.deadline().into_std() > now => return false,
+                    _ => now + self.idle,
+                },
+            };
+            let timer = self
+                .timer
+                .get_or_insert_with(|| Box::pin(tokio::time::sleep_until(at.into())));
+            if timer.deadline().into_std() != at {
+                timer.as_mut().reset(at.into());
+            }
+            if timer.as_mut().poll(cx).is_pending() {
+                return false;
+            }
+        }
+    }
 }
 
 impl AsyncRead for Guarded {
@@ -84,7 +190,17 @@ impl AsyncRead for Guarded {
         cx: &mut Context<'_>,
         buf: &mut ReadBuf<'_>,
     ) -> Poll<io::Result<()>> {
-        Pin::new(&mut self.stream).poll_read(cx, buf)
+        if self.closed_idle {
+            return Poll::Ready(Ok(()));
+        }
+        let read = Pin::new(&mut self.stream).poll_read(cx, buf);
+        if read.is_pending() && self.idle_out(cx) {
+            // End of stream: the HTTP/2 connection ends and the socket is closed.
+            CONNECTIONS.idle.fetch_add(1, Ordering::Relaxed);
+            self.closed_idle = true;
+            return Poll::Ready(Ok(()));
+        }
+        read
     }
 }
 
@@ -119,10 +235,13 @@ impl AsyncWrite for Guarded {
 }
 
 impl Connected for Guarded {
-    type ConnectInfo = TcpConnectInfo;
+    type ConnectInfo = ConnInfo;
 
     fn connect_info(&self) -> Self::ConnectInfo {
-        self.stream.connect_info()
+        ConnInfo {
+            tcp: self.stream.connect_info(),
+            activity: self.activity.clone(),
+        }
     }
 }
 
@@ -183,6 +302,10 @@ pub fn incoming(
                             .send(Ok(Guarded {
                                 stream,
                                 _slot: slot,
+                                activity: Arc::new(Activity::new()),
+                                idle: limits.idle,
+                                timer: None,
+                                closed_idle: false,
                             }))
                             .await;
                     }

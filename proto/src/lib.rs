@@ -14,6 +14,7 @@
 
 pub mod accept;
 pub mod codec;
+pub mod receive;
 pub mod security;
 pub mod shm;
 

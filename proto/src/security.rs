@@ -235,7 +235,8 @@ pub struct ServerSecurity {
     pub gate: Gate,
     /// PEM files of the server's certificate chain and key; set, the server speaks only TLS.
     pub tls: Option<(PathBuf, PathBuf)>,
-    /// Largest message accepted or sent, in bytes (larger ones get `OUT_OF_RANGE`).
+    /// Largest message accepted (larger requests get `RESOURCE_EXHAUSTED`) or sent (larger
+    /// replies `OUT_OF_RANGE`), in bytes.
     pub max_message_bytes: usize,
     /// Concurrent calls (HTTP/2 streams) one client connection may hold open.
     pub max_streams_per_connection: u32,
@@ -245,8 +246,11 @@ pub struct ServerSecurity {
     /// A connection whose peer does not answer an HTTP/2 ping for this long is closed (a
     /// stopped or vanished client cannot hold streams open).
     pub keepalive: Duration,
-    /// Open connections at most, and how long a new one may stay silent.
+    /// Open connections at most, how long a new one may stay silent, and how long one may
+    /// hold no call.
     pub connections: crate::accept::ConnectionLimits,
+    /// Limits on requests being received (their `max_message` is `max_message_bytes`).
+    pub receive: crate::receive::ReceiveLimits,
 }
 
 impl Default for ServerSecurity {
@@ -259,13 +263,30 @@ impl Default for ServerSecurity {
             deadline: Duration::from_secs(60),
             keepalive: Duration::from_secs(10),
             connections: crate::accept::ConnectionLimits::default(),
+            receive: crate::receive::ReceiveLimits::default(),
         }
     }
 }
 
 impl ServerSecurity {
+    /// The receive limits with this server's message size.
+    pub fn receive_limits(&self) -> crate::receive::ReceiveLimits {
+        crate::receive::ReceiveLimits {
+            max_message: self.max_message_bytes,
+            max_receiving: self.receive.max_receiving.max(self.max_message_bytes),
+            ..self.receive
+        }
+    }
+
     /// A tonic server builder with these limits and TLS.
-    pub fn builder(&self) -> Result<tonic::transport::Server, SecurityError> {
+    pub fn builder(
+        &self,
+    ) -> Result<
+        tonic::transport::Server<
+            tower_layer::Stack<crate::receive::ReceiveLayer, tower_layer::Identity>,
+        >,
+        SecurityError,
+    > {
         let mut b = crate::server()
             .max_concurrent_streams(self.max_streams_per_connection)
             .http2_keepalive_interval(Some(self.keepalive))
@@ -275,7 +296,7 @@ impl ServerSecurity {
                 ServerTlsConfig::new().identity(Identity::from_pem(read(cert)?, read(key)?)),
             )?;
         }
-        Ok(b)
+        Ok(b.layer(crate::receive::ReceiveLayer::new(self.receive_limits())))
     }
 
     /// Runs a unary call's body under the deadline.
