@@ -118,12 +118,28 @@ pub async fn half_message(
     Ok(())
 }
 
+/// What a call got back.
+#[derive(Debug)]
+pub struct Answer {
+    /// The gRPC status code.
+    pub code: i32,
+    /// The status message, decoded.
+    pub message: String,
+    /// The response body: the gRPC frames of the reply messages.
+    pub data: Vec<u8>,
+}
+
 /// The gRPC status code and message of a call's answer (from the headers of a
 /// trailers-only answer, else from the trailers), within `within`.
 pub async fn status_of(
     response: h2::client::ResponseFuture,
     within: Duration,
 ) -> Result<(i32, String)> {
+    answer(response, within).await.map(|a| (a.code, a.message))
+}
+
+/// A call's whole answer, within `within`.
+pub async fn answer(response: h2::client::ResponseFuture, within: Duration) -> Result<Answer> {
     tokio::time::timeout(within, async {
         let r = response.await.context("the call's response")?;
         let pick = |h: &http::HeaderMap| {
@@ -137,16 +153,28 @@ pub async fn status_of(
                 (code, msg)
             })
         };
-        if let Some(s) = pick(r.headers()) {
-            return Ok(s);
+        if let Some((code, message)) = pick(r.headers()) {
+            return Ok(Answer {
+                code,
+                message,
+                data: Vec::new(),
+            });
         }
         let mut body = r.into_body();
+        let mut data = Vec::new();
         while let Some(d) = body.data().await {
             let d = d?;
             let _ = body.flow_control().release_capacity(d.len());
+            data.extend_from_slice(&d);
         }
         let trailers = body.trailers().await?.unwrap_or_default();
-        pick(&trailers).ok_or_else(|| anyhow!("no grpc-status in the answer"))
+        let (code, message) =
+            pick(&trailers).ok_or_else(|| anyhow!("no grpc-status in the answer"))?;
+        Ok(Answer {
+            code,
+            message,
+            data,
+        })
     })
     .await
     .map_err(|_| anyhow!("no answer within {within:?}"))?

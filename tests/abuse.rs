@@ -32,15 +32,10 @@ async fn server(dir: &Path, extra: &[&str]) -> (Proc, String, String) {
     .unwrap();
     let addr = format!("127.0.0.1:{}", free_port());
     let metrics = format!("127.0.0.1:{}", free_port());
-    let mut args = vec![
-        "memory-server",
-        "--listen",
-        &addr,
-        "--metrics",
-        &metrics,
-        "--config",
-        cfg.to_str().unwrap(),
-    ];
+    let mut args = vec!["memory-server", "--listen", &addr, "--metrics", &metrics];
+    if !extra.contains(&"--config") {
+        args.extend(["--config", cfg.to_str().unwrap()]);
+    }
     args.extend_from_slice(extra);
     let log = dir.join("server.log");
     let p = spawn_logged(&args, Some(&log));
@@ -241,4 +236,337 @@ async fn silent_and_idle_connections_are_closed_and_open_calls_are_not() {
         .await
         .unwrap();
     assert_eq!(code, INVALID_ARGUMENT, "an empty chunk is refused: {msg}");
+}
+
+/// The memory's shape (OptionEM on Four Rooms, the server's default).
+fn shape() -> (usize, usize) {
+    let cfg = hec_core::config::Config::load_for(
+        Some(hec_core::config::AlgoName::Optionem),
+        Some("four-rooms"),
+        None,
+    )
+    .unwrap();
+    let spec = hec_core::env::make(&cfg.env, 0).unwrap().spec();
+    (spec.obs_dim, cfg.num_options())
+}
+
+/// Steps `first .. first + len` of trajectory `traj` (`bad_reward`: a NaN in the last one).
+fn chunk(traj: u64, first: u32, len: u32, bad_reward: bool) -> pb::Chunk {
+    let (obs_dim, k) = shape();
+    let mut c = hec_core::trajectory::Chunk::new(traj, first, obs_dim, 1);
+    for t in first..first + len {
+        let obs = vec![t as f32; obs_dim];
+        let r = if bad_reward && t + 1 == first + len {
+            f32::NAN
+        } else {
+            1.0
+        };
+        c.push(&obs, 0, &[1.0], r, &obs, 0, (1 << k) - 1, 0, 1);
+    }
+    c.into()
+}
+
+async fn client(addr: &str) -> MemoryClient<hec_proto::security::AuthChannel> {
+    MemoryClient::new(hec_proto::connect(format!("http://{addr}")).await.unwrap())
+        .max_decoding_message_size(hec_proto::MAX_MESSAGE_BYTES)
+}
+
+/// A config whose limiter closes after 10 + 50 transitions with nothing sampling.
+fn limited_config(dir: &Path) -> String {
+    let p = dir.join("limited.toml");
+    std::fs::write(
+        &p,
+        "[env]\nname = \"four-rooms\"\n[train]\nmemory_capacity = 100000\nratio_slack = 50\nupdates_per_step = 1.0\nlearning_starts = 10\n[algo]\nbatch_size = 10\n",
+    )
+    .unwrap();
+    p.to_str().unwrap().to_string()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn held_inserts_are_validated_bounded_and_dropped_with_their_callers() {
+    let dir = tempdir("held");
+    let cfg = limited_config(&dir);
+    let (_p, addr, metrics) = server(&dir, &["--config", &cfg]).await;
+    let mut c = client(&addr).await;
+    for i in 0..3 {
+        c.insert(chunk(1, i * 25, 25, false)).await.unwrap();
+    }
+    // The limiter is closed now. A NaN is refused at once, not after a wait.
+    let t = Instant::now();
+    let e = c.insert(chunk(2, 0, 25, true)).await.unwrap_err();
+    assert_eq!(e.code(), tonic::Code::InvalidArgument, "{}", e.message());
+    assert!(t.elapsed() < Duration::from_secs(5));
+    // A resend of a stored chunk is acknowledged as a duplicate, at once.
+    let ack = c
+        .insert(chunk(1, 25, 25, false))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(ack.stored, 0);
+    // An insert whose caller gives up is never stored.
+    let mut req = tonic::Request::new(chunk(3, 0, 25, false));
+    req.set_timeout(Duration::from_millis(300));
+    let e = c.insert(req).await.unwrap_err();
+    assert!(
+        matches!(
+            e.code(),
+            tonic::Code::DeadlineExceeded | tonic::Code::Cancelled
+        ),
+        "{e:?}"
+    );
+    assert!(metric(&metrics, "hec_memory_waiting_inserts").await >= 0.0);
+    // The queue is bounded: 1100 inserts waiting at once (5 connections, 220 calls each).
+    let mut waiting = Vec::new();
+    for conn in 0..5u64 {
+        let c = client(&addr).await;
+        for i in 0..220u64 {
+            let mut c = c.clone();
+            waiting.push(tokio::spawn(async move {
+                c.insert(chunk(1000 + conn * 1000 + i, 0, 1, false)).await
+            }));
+        }
+    }
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while metric(&metrics, "hec_memory_inserts_refused_busy_total").await < 1.0 {
+        assert!(Instant::now() < deadline, "no insert was refused as busy");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    for h in &waiting {
+        h.abort();
+    }
+    let mut refused = 0;
+    for h in waiting {
+        if let Ok(Err(e)) = h.await {
+            assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{}", e.message());
+            assert!(
+                e.message().contains("wait for the learner"),
+                "{}",
+                e.message()
+            );
+            refused += 1;
+        }
+    }
+    assert!(refused >= 1);
+    // A learner samples: the limiter opens, and what waited for callers that left is dropped.
+    // 65 samples cover the 75 stored transitions (10 of them the warm-up).
+    for _ in 0..65 {
+        let mut req = tonic::Request::new(pb::SampleRequest {
+            batch_size: 1,
+            batches: 1,
+        });
+        req.set_timeout(Duration::from_secs(10));
+        c.sample(req).await.unwrap();
+    }
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let e = c
+        .get_trajectory(pb::GetTrajectoryRequest { id: 3 })
+        .await
+        .unwrap_err();
+    assert_eq!(
+        e.code(),
+        tonic::Code::NotFound,
+        "the abandoned insert was stored"
+    );
+    let stats = c.stats(pb::StatsRequest {}).await.unwrap().into_inner();
+    assert_eq!(stats.size, 75, "{stats:?}");
+    // The resend is acknowledged as it was before (a duplicate), not as out of order.
+    let ack = c.insert(chunk(1, 0, 25, false)).await.unwrap().into_inner();
+    assert_eq!(ack.stored, 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn recent_delivers_everything_once_in_replies_that_fit() {
+    let dir = tempdir("recent");
+    // 1 MiB messages: a Recent reply holds at most ~3/4 MiB.
+    let (_p, addr, _m) = server(
+        &dir,
+        &["--max-message-mib", "1", "--max-query-message-kib", "64"],
+    )
+    .await;
+    let mut c = client(&addr).await;
+    let (obs_dim, _) = shape();
+    let per = 8 * obs_dim + 4 + 48;
+    let total: u32 = 3 * (1 << 20) / per as u32 / 25 * 25;
+    for traj in 0..total / 25 {
+        c.insert(chunk(u64::from(traj) + 1, 0, 25, false))
+            .await
+            .unwrap();
+    }
+    // max = 2³²−1: answered with what fits, and the rest is delivered by the next calls.
+    let mut got = 0u32;
+    let mut calls = 0;
+    while got < total {
+        let b = c
+            .recent(pb::RecentRequest {
+                max: u32::MAX,
+                peek: false,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let n = b.rewards.len() as u32 / 4;
+        assert!(n > 0);
+        got += n;
+        calls += 1;
+    }
+    assert_eq!(got, total);
+    assert!(calls >= 3, "{calls} replies for over 3 MiB");
+    // Two waiting Recents are both served, neither told the service stopped.
+    let waiters: Vec<_> = (0..2)
+        .map(|_| {
+            let mut c = c.clone();
+            tokio::spawn(async move {
+                c.recent(pb::RecentRequest {
+                    max: 25,
+                    peek: false,
+                })
+                .await
+            })
+        })
+        .collect();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    c.insert(chunk(900_001, 0, 25, false)).await.unwrap();
+    c.insert(chunk(900_002, 0, 25, false)).await.unwrap();
+    for w in waiters {
+        let r = tokio::time::timeout(Duration::from_secs(10), w)
+            .await
+            .expect("a waiting Recent was not served")
+            .unwrap();
+        assert_eq!(r.unwrap().into_inner().rewards.len(), 100);
+    }
+    // Sampling is not held up by the Recent drain.
+    let t = Instant::now();
+    c.sample(pb::SampleRequest {
+        batch_size: 32,
+        batches: 1,
+    })
+    .await
+    .unwrap();
+    assert!(t.elapsed() < Duration::from_secs(10));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_sample_too_large_to_send_is_refused_before_it_is_built() {
+    let dir = tempdir("sample");
+    let (p, addr, _m) = server(&dir, &[]).await;
+    let mut c = client(&addr).await;
+    for traj in 0..40 {
+        c.insert(chunk(traj + 1, 0, 25, false)).await.unwrap();
+    }
+    let (base, _) = p.rss_mib();
+    let t = Instant::now();
+    let e = c
+        .sample(pb::SampleRequest {
+            batch_size: 65536,
+            batches: 16,
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::InvalidArgument, "{}", e.message());
+    assert!(e.message().contains("message limit"), "{}", e.message());
+    assert!(t.elapsed() < Duration::from_secs(10));
+    let (_, peak) = p.rss_mib();
+    assert!(
+        peak - base < 100.0,
+        "a refused sample grew the server by {:.0} MiB",
+        peak - base
+    );
+    // The largest sample that fits is built in pieces and sent.
+    let (obs_dim, _) = shape();
+    let fits = (hec_proto::MAX_MESSAGE_BYTES * 3 / 4 / (8 * obs_dim + 4 + 48)) as u32;
+    let r = c
+        .sample(pb::SampleRequest {
+            batch_size: fits / 2,
+            batches: 2,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(r.batches.len(), 2);
+    assert_eq!(r.batches[1].rewards.len() as u32, fits / 2 * 4);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn small_defects_an_outside_client_found_stay_fixed() {
+    let dir = tempdir("small");
+    let (_p, addr, _m) = server(&dir, &[]).await;
+    let mut c = client(&addr).await;
+    c.insert(chunk(1, 0, 25, false)).await.unwrap();
+    // A page token past the end ends the listing.
+    let r = c
+        .list_trajectories(pb::ListTrajectoriesRequest {
+            page_token: u64::MAX.to_string(),
+            page_size: 2,
+            ..Default::default()
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(
+        r.trajectories.is_empty() && r.next_page_token.is_empty(),
+        "{r:?}"
+    );
+    // Errors do not echo unbounded input.
+    let e = c
+        .list_trajectories(pb::ListTrajectoriesRequest {
+            page_token: "x".repeat(500_000),
+            ..Default::default()
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::InvalidArgument);
+    assert!(e.message().len() < 200);
+    // Malformed protobuf is the client's error, not the server's.
+    let mut raw = RawClient::connect(&addr).await.unwrap();
+    let mut call = raw.call("/hec.v1.Memory/Nearest", None).await.unwrap();
+    let garbage = bytes::Bytes::from_static(&[0x0a, 0xff, 0xff]);
+    send_all(&mut call.body, frame_header(3), false)
+        .await
+        .unwrap();
+    send_all(&mut call.body, garbage, true).await.unwrap();
+    let (code, msg) = status_of(call.response, Duration::from_secs(5))
+        .await
+        .unwrap();
+    assert_eq!(code, INVALID_ARGUMENT, "{msg}");
+    // Reflection speaks v1 and v1alpha, and lists what this server serves.
+    for v in ["v1", "v1alpha"] {
+        let path = format!("/grpc.reflection.{v}.ServerReflection/ServerReflectionInfo");
+        let mut call = raw.call(&path, None).await.unwrap();
+        // ServerReflectionRequest { list_services: "" } (field 7, length 0).
+        send_all(&mut call.body, frame_header(2), false)
+            .await
+            .unwrap();
+        send_all(
+            &mut call.body,
+            bytes::Bytes::from_static(&[0x3a, 0x00]),
+            true,
+        )
+        .await
+        .unwrap();
+        let a = hec::abuse::answer(call.response, Duration::from_secs(5))
+            .await
+            .unwrap();
+        assert_eq!(a.code, 0, "{v}: {}", a.message);
+        let text = String::from_utf8_lossy(&a.data);
+        assert!(text.contains("hec.v1.Memory"), "{v}: {text}");
+        assert!(!text.contains("hec.v1.Params"), "{v}: {text}");
+    }
+    // One token for both roles is refused at start.
+    let token = dir.join("token");
+    std::fs::write(&token, "the-same-secret-token-for-both\n").unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_hec"))
+        .args([
+            "memory-server",
+            "--listen",
+            &format!("127.0.0.1:{}", free_port()),
+            "--token-file",
+            token.to_str().unwrap(),
+            "--read-token-file",
+            token.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("same token"), "{err}");
 }

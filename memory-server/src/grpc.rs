@@ -47,16 +47,21 @@ impl MemoryGrpc {
 
     /// Refuses a sample whose reply could not be sent (over the message limit) before the
     /// memory builds it.
-    async fn check_reply_size(&self, r: &pb::SampleRequest) -> Result<(), Status> {
-        let row = *self
-            .row_bytes
+    /// An upper bound on the encoded bytes of one transition in a reply.
+    async fn row_bytes(&self) -> Result<usize, Status> {
+        self.row_bytes
             .get_or_try_init(|| async {
                 self.handle
                     .query(|m| m.config().batch_row_bytes())
                     .await
                     .map_err(unavailable)
             })
-            .await?;
+            .await
+            .copied()
+    }
+
+    async fn check_reply_size(&self, r: &pb::SampleRequest) -> Result<(), Status> {
+        let row = self.row_bytes().await?;
         let bytes = row as u64 * r.batch_size as u64 * r.batches.max(1) as u64;
         let limit = self.security.max_message_bytes as u64;
         if bytes > limit {
@@ -250,7 +255,10 @@ impl Memory for MemoryGrpc {
     ) -> Result<Response<pb::Batch>, Status> {
         require(&request, Role::Write)?;
         let req = request.into_inner();
-        let max = req.max.max(1) as usize;
+        // At most what fits in a reply of this server's message limit (with room for the
+        // framing): the rest is left for the next call.
+        let fits = (self.security.max_message_bytes / 4 * 3 / self.row_bytes().await?).max(1);
+        let max = (req.max.max(1) as usize).min(fits);
         let b = self
             .security
             .within(async {

@@ -15,6 +15,9 @@ pub struct RateLimiter {
     inserted: u64,
     /// Transitions the samples so far account for (each sample covers 1 / ratio).
     covered: f64,
+    /// Transitions an on-policy learner has taken in order (`Recent`). Counted apart from
+    /// `covered`: what Recent takes lets actors go on, and never makes Sample wait.
+    consumed: f64,
 }
 
 impl RateLimiter {
@@ -26,6 +29,7 @@ impl RateLimiter {
             slack: slack.max(1) as f64,
             inserted: 0,
             covered: 0.0,
+            consumed: 0.0,
         }
     }
 
@@ -37,6 +41,7 @@ impl RateLimiter {
             slack: f64::INFINITY,
             inserted: 0,
             covered: 0.0,
+            consumed: 0.0,
         }
     }
 
@@ -46,7 +51,7 @@ impl RateLimiter {
 
     /// May actors insert now, with the memory holding `size` transitions?
     pub fn can_insert(&self, size: usize) -> bool {
-        !self.started(size) || (self.inserted as f64 - self.covered) < self.slack
+        !self.started(size) || (self.inserted as f64 - self.covered.max(self.consumed)) < self.slack
     }
 
     /// May the learner take one sampled step now?
@@ -76,6 +81,7 @@ impl RateLimiter {
     pub fn restored(&mut self, n: usize) {
         self.inserted += n as u64;
         self.covered += n as f64;
+        self.consumed += n as f64;
     }
 
     /// Records one sampled learner step.
@@ -83,11 +89,11 @@ impl RateLimiter {
         self.covered += 1.0 / self.ratio;
     }
 
-    /// Records `n` transitions consumed in order by an on-policy learner. What the samples
-    /// account for never passes what was inserted: warm-up inserts (already covered) that are
-    /// read in order do not hold the learner back afterwards.
+    /// Records `n` transitions consumed in order by an on-policy learner: actors may run
+    /// `slack` ahead of them. A sampling learner's budget is its own: a Recent drain leaves
+    /// Sample as it was.
     pub fn consumed(&mut self, n: usize) {
-        self.covered = (self.covered + n as f64).min(self.inserted as f64);
+        self.consumed = (self.consumed + n as f64).min(self.inserted as f64);
     }
 
     /// Transitions inserted so far.
@@ -146,6 +152,23 @@ mod tests {
             l.sampled();
         }
         assert!(!l.can_sample(25));
+    }
+
+    #[test]
+    fn recent_lets_actors_go_on_and_leaves_sampling_alone() {
+        let mut l = RateLimiter::new(1.0, 1, 5);
+        for i in 0..10 {
+            l.inserted(1, i);
+        }
+        assert!(!l.can_insert(10), "slack reached with nothing consumed");
+        l.consumed(10);
+        assert!(l.can_insert(10), "an on-policy learner took them");
+        // Nine sampled steps are still owed (the first insert was the warm-up).
+        for _ in 0..9 {
+            assert!(l.can_sample(10));
+            l.sampled();
+        }
+        assert!(!l.can_sample(10));
     }
 
     #[test]

@@ -134,6 +134,20 @@ pub enum SpawnError {
     Persist(#[from] PersistError),
 }
 
+/// Bytes of sampled rows drawn in one turn of the service task: a large Sample is drawn in
+/// pieces, with the commands that arrive meanwhile (inserts, Stats) served between them.
+const SAMPLE_PIECE_BYTES: usize = 2 << 20;
+
+/// A Sample being drawn.
+struct SampleJob {
+    n: usize,
+    batches: usize,
+    /// Batches complete.
+    done: usize,
+    out: Vec<Batch>,
+    reply: oneshot::Sender<Vec<Batch>>,
+}
+
 /// Where an insert's acknowledgement goes.
 type InsertReply = oneshot::Sender<Result<InsertAck, RequestError>>;
 
@@ -302,6 +316,8 @@ struct Service {
     /// Bytes of the chunks in `pending_inserts`.
     pending_insert_bytes: usize,
     pending_samples: VecDeque<(usize, usize, oneshot::Sender<Vec<Batch>>)>,
+    /// The sample being drawn, piece by piece.
+    building: Option<SampleJob>,
     /// Waiting `Recent` calls, served in order as transitions arrive.
     pending_recent: VecDeque<(usize, oneshot::Sender<Batch>)>,
     /// The data directory, with persistence on.
@@ -452,6 +468,16 @@ impl Service {
             let _ = reply.send(Err(e.into()));
             return;
         }
+        // A resend of a chunk already stored stores nothing: acknowledged as a duplicate at
+        // once rather than after the learner catches up.
+        if matches!(
+            self.memory.check(&chunk),
+            Err(MemoryError::OutOfOrder { .. } | MemoryError::TrajectoryFinished { .. })
+        ) && self.memory.holds_copy_of(&chunk)
+        {
+            self.insert_and_reply(&chunk, reply);
+            return;
+        }
         let bytes = chunk_bytes(&chunk);
         if self.pending_inserts.len() >= MAX_WAITING_INSERTS
             || self.pending_insert_bytes + bytes > MAX_WAITING_INSERT_BYTES
@@ -499,20 +525,26 @@ impl Service {
                 }
                 progressed = true;
             }
-            while !self.pending_samples.is_empty() && self.limiter.can_sample(self.memory.len()) {
+            while self.building.is_none()
+                && !self.pending_samples.is_empty()
+                && self.limiter.can_sample(self.memory.len())
+            {
                 let (n, k, reply) = self.pending_samples.pop_front().expect("non-empty");
-                let mut out = Vec::with_capacity(k);
-                for _ in 0..k {
-                    let mut b = Batch::default();
-                    if self.memory.sample(n, &mut self.rng, &mut b).is_err() {
-                        b.clear();
-                    }
-                    out.push(b);
+                progressed = true;
+                if reply.is_closed() {
+                    // The caller gave up: draw nothing for it.
+                    continue;
                 }
                 self.limiter.sampled();
                 self.stats.samples += 1;
-                let _ = reply.send(out);
-                progressed = true;
+                self.building = Some(SampleJob {
+                    n,
+                    batches: k,
+                    done: 0,
+                    out: Vec::with_capacity(k),
+                    reply,
+                });
+                self.build_sample();
             }
             while !self.pending_recent.is_empty() && self.limiter.can_take_recent(self.fresh()) {
                 let (max, reply) = self.pending_recent.pop_front().expect("non-empty");
@@ -529,6 +561,42 @@ impl Service {
             if !progressed {
                 break;
             }
+        }
+    }
+
+    /// Draws the next piece of the sample being built (at most [`SAMPLE_PIECE_BYTES`] of
+    /// rows) and sends it when complete; other commands are served between pieces.
+    fn build_sample(&mut self) {
+        let Some(job) = self.building.as_mut() else {
+            return;
+        };
+        if job.reply.is_closed() {
+            self.building = None;
+            return;
+        }
+        let piece = (SAMPLE_PIECE_BYTES / self.memory.config().batch_row_bytes()).max(1);
+        let mut budget = piece;
+        while budget > 0 && job.done < job.batches {
+            if job.out.len() == job.done {
+                let mut b = Batch::default();
+                self.memory.begin_sample(job.n, &mut b);
+                job.out.push(b);
+            }
+            let b = job.out.last_mut().expect("begun");
+            let take = (job.n - b.len()).min(budget);
+            if self.memory.sample_more(take, &mut self.rng, b).is_err() {
+                b.clear();
+                job.done += 1;
+                continue;
+            }
+            budget -= take;
+            if b.len() == job.n {
+                job.done += 1;
+            }
+        }
+        if job.done == job.batches {
+            let job = self.building.take().expect("building");
+            let _ = job.reply.send(job.out);
         }
     }
 
@@ -666,6 +734,7 @@ fn start(
         pending_inserts: VecDeque::new(),
         pending_insert_bytes: 0,
         pending_samples: VecDeque::new(),
+        building: None,
         pending_recent: VecDeque::new(),
         store,
         last_targets,
@@ -680,11 +749,29 @@ fn start(
         let mut tick = tokio::time::interval(std::time::Duration::from_secs(1));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         loop {
-            let cmd = tokio::select! {
-                c = rx.recv() => c,
-                _ = tick.tick() => {
-                    service.commit();
-                    continue;
+            let cmd = if service.building.is_some() {
+                // A sample is being drawn: let the other tasks run, serve what arrived, and
+                // draw its next piece.
+                tokio::task::yield_now().await;
+                match rx.try_recv() {
+                    Ok(c) => Some(c),
+                    Err(mpsc::error::TryRecvError::Empty) => {
+                        service.build_sample();
+                        if service.building.is_none() {
+                            service.drain();
+                        }
+                        service.commit();
+                        continue;
+                    }
+                    Err(mpsc::error::TryRecvError::Disconnected) => None,
+                }
+            } else {
+                tokio::select! {
+                    c = rx.recv() => c,
+                    _ = tick.tick() => {
+                        service.commit();
+                        continue;
+                    }
                 }
             };
             let Some(cmd) = cmd else { break };

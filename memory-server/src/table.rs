@@ -329,11 +329,28 @@ impl EpisodicMemory {
     /// Fills `out` (cleared first) with `n` transitions drawn uniformly, with replacement,
     /// from the stored ones.
     pub fn sample(&self, n: usize, rng: &mut impl Rng, out: &mut Batch) -> Result<(), MemoryError> {
+        self.begin_sample(n, out);
+        self.sample_more(n, rng, out)
+    }
+
+    /// Clears `out` and makes room for `n` transitions of this memory, for
+    /// [`sample_more`](Self::sample_more) to fill in pieces.
+    pub fn begin_sample(&self, n: usize, out: &mut Batch) {
         out.clear();
+        self.start_batch(out, n);
+    }
+
+    /// Appends `n` transitions drawn as [`sample`](Self::sample) draws them to `out` (begun
+    /// by [`begin_sample`](Self::begin_sample)).
+    pub fn sample_more(
+        &self,
+        n: usize,
+        rng: &mut impl Rng,
+        out: &mut Batch,
+    ) -> Result<(), MemoryError> {
         if n > 0 && self.len == 0 {
             return Err(MemoryError::EmptyMemory { requested: n });
         }
-        self.start_batch(out, n);
         for _ in 0..n {
             self.push_slot(rng.gen_range(0..self.len), out);
         }

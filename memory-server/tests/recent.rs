@@ -1,6 +1,7 @@
 //! The two ways of reading the newest transitions: an on-policy learner's `recent` waits for a
-//! new transition and counts what it takes against the rate limiter; a sampling learner's
-//! `peek_recent` answers at once and leaves the limiter to its samples. Neither loses a
+//! new transition and counts what it takes as consumed (actors may run the slack ahead of it);
+//! a sampling learner's `peek_recent` answers at once and counts nothing. Neither changes
+//! what Sample may draw. Neither loses a
 //! transition it could not deliver.
 
 use hec_core::trajectory::Chunk;
@@ -72,10 +73,12 @@ async fn an_on_policy_read_waits_and_counts_as_consumed() {
         .unwrap()
         .unwrap();
     assert_eq!(got.len(), 4);
-    assert!(
-        !can_sample(&h).await,
-        "consumed in order: nothing owed to samples"
-    );
+    // What an on-policy learner takes lets actors run on (the limiter's unit tests), and
+    // leaves a sampling learner's steps as they were: a Recent drain never stalls Sample.
+    for step in 0..3 {
+        assert!(can_sample(&h).await, "sampled step {step}");
+    }
+    assert!(!can_sample(&h).await, "the limiter holds the fifth");
 }
 
 #[tokio::test]
