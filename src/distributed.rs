@@ -225,7 +225,13 @@ async fn tonic_health_reporter() -> (
 }
 
 /// A sink's acknowledged, dropped and rejected chunk counters.
-type SinkCounters = (Arc<AtomicU64>, Arc<AtomicU64>, Arc<AtomicU64>);
+/// A sink's acknowledged chunks, dropped chunks, refused chunks, acknowledged steps.
+type SinkCounters = (
+    Arc<AtomicU64>,
+    Arc<AtomicU64>,
+    Arc<AtomicU64>,
+    Arc<AtomicU64>,
+);
 
 /// One environment loop's transport.
 enum Sink {
@@ -236,8 +242,18 @@ enum Sink {
 impl Sink {
     fn counters(&self) -> SinkCounters {
         match self {
-            Sink::Grpc(s) => (s.acked.clone(), s.dropped.clone(), s.rejected.clone()),
-            Sink::Shm(s) => (s.acked.clone(), s.dropped.clone(), s.rejected.clone()),
+            Sink::Grpc(s) => (
+                s.acked.clone(),
+                s.dropped.clone(),
+                s.rejected.clone(),
+                s.acked_steps.clone(),
+            ),
+            Sink::Shm(s) => (
+                s.acked.clone(),
+                s.dropped.clone(),
+                s.rejected.clone(),
+                s.acked_steps.clone(),
+            ),
         }
     }
 }
@@ -320,6 +336,7 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
                 let acked = sum(&|c| c.0.load(Ordering::Relaxed));
                 let dropped = sum(&|c| c.1.load(Ordering::Relaxed));
                 let rejected = sum(&|c| c.2.load(Ordering::Relaxed));
+                let acked_steps = sum(&|c| c.3.load(Ordering::Relaxed));
                 let (st, v) = (
                     steps.load(Ordering::Relaxed) as f64,
                     version.load(Ordering::Relaxed) as f64,
@@ -338,6 +355,12 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
                         "hec_actor_chunks_acked_total",
                         "Chunks acknowledged by the memory.",
                         acked,
+                    );
+                    counter(
+                        &mut out,
+                        "hec_actor_steps_acked_total",
+                        "Steps of the chunks acknowledged by the memory.",
+                        acked_steps,
                     );
                     counter(
                         &mut out,

@@ -16,12 +16,15 @@
 //! - [`query`]: `hec query`, memory contents and stats from the command line over gRPC.
 //! - [`abuse`]: hostile clients written from the protocol alone (raw HTTP/2 gRPC calls),
 //!   for `hec bench abuse` and the abuse tests.
+//! - [`bench_abuse`]: `hec bench abuse`, a training run through the memory server with and
+//!   without attackers beside it.
 //! - [`bench`]: `hec bench` measurements written as JSON under `docs/bench/`.
 //! - [`bench_transport`]: `hec bench transport`, our gRPC and shared-memory rates beside
 //!   Reverb's.
 
 pub mod abuse;
 pub mod bench;
+pub mod bench_abuse;
 pub mod bench_learner;
 pub mod bench_load;
 pub mod bench_transport;

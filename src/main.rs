@@ -457,6 +457,17 @@ enum BenchCommand {
         #[arg(long, default_value = "docs/bench/load.json")]
         out: PathBuf,
     },
+    /// A training run (memory server, learner, actor as processes) undisturbed and then
+    /// under attackers on loopback (half-sent messages, silent sockets, bad and abandoned
+    /// inserts, huge samples): the actor's rate, the server's memory and Stats latency.
+    Abuse {
+        /// Seconds of each phase.
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/abuse.json")]
+        out: PathBuf,
+    },
     /// A full re-plan of the memory with OptionEM's target nets, network pass included.
     Replan {
         /// Transitions in the memory.
@@ -693,6 +704,14 @@ fn main() -> Result<()> {
                     capacity,
                     in_flight,
                     durability,
+                    out: Some(out),
+                })?;
+                println!("{}", serde_json::to_string_pretty(&v)?);
+                Ok(())
+            }
+            BenchCommand::Abuse { seconds, out } => {
+                let v = hec::bench_abuse::abuse(&hec::bench_abuse::AbuseArgs {
+                    seconds,
                     out: Some(out),
                 })?;
                 println!("{}", serde_json::to_string_pretty(&v)?);

@@ -225,17 +225,16 @@ mod tests {
         let (w, r) = (dir.join("write"), dir.join("read"));
         std::fs::write(&w, write).unwrap();
         std::fs::write(&r, read).unwrap();
-        SecurityArgs {
-            token_file: Some(w),
-            read_token_file: Some(r),
-            max_message_mib: 64,
-            max_streams: 256,
-            deadline_s: 60.0,
-            keepalive_s: 10.0,
-            max_connections: 4096,
-            first_bytes_s: 5.0,
-            ..SecurityArgs::default()
+        // The command line's defaults, as a server started without flags has them.
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            security: SecurityArgs,
         }
+        let mut a = <Cli as clap::Parser>::parse_from(["hec"]).security;
+        a.token_file = Some(w);
+        a.read_token_file = Some(r);
+        a
     }
 
     #[test]

@@ -30,6 +30,8 @@ pub struct GrpcSink {
     pub dropped: Arc<AtomicU64>,
     /// Chunks acknowledged.
     pub acked: Arc<AtomicU64>,
+    /// Steps of the chunks acknowledged.
+    pub acked_steps: Arc<AtomicU64>,
     /// Chunks the server refused (for example the rest of an episode a restarted server no
     /// longer knows); they are dropped, never retried.
     pub rejected: Arc<AtomicU64>,
@@ -46,6 +48,7 @@ impl GrpcSink {
             max_buffered: max_buffered.max(1),
             dropped: Arc::new(AtomicU64::new(0)),
             acked: Arc::new(AtomicU64::new(0)),
+            acked_steps: Arc::new(AtomicU64::new(0)),
             rejected: Arc::new(AtomicU64::new(0)),
         }
     }
@@ -82,6 +85,7 @@ impl GrpcSink {
             };
             // The memory holds inserts while the learner is behind (its rate limiter): say so
             // once a wait gets long, instead of blocking silently.
+            let steps = chunk.options.len() as u64;
             let result = {
                 let insert = client.insert(chunk);
                 tokio::pin!(insert);
@@ -97,6 +101,7 @@ impl GrpcSink {
                 Ok(_) => {
                     self.buffer.pop_front();
                     self.acked.fetch_add(1, Ordering::Relaxed);
+                    self.acked_steps.fetch_add(steps, Ordering::Relaxed);
                 }
                 Err(s) if matches!(s.code(), Code::Unauthenticated | Code::PermissionDenied) => {
                     // Retrying with the same token cannot help: stop and say so.

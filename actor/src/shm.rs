@@ -43,6 +43,8 @@ pub struct ShmSink {
     pub dropped: Arc<AtomicU64>,
     /// Chunks acknowledged.
     pub acked: Arc<AtomicU64>,
+    /// Steps of the chunks acknowledged.
+    pub acked_steps: Arc<AtomicU64>,
     /// Chunks the server refused as out of order (the rest of an episode a restarted server
     /// never saw the start of); dropped, never retried.
     pub rejected: Arc<AtomicU64>,
@@ -61,7 +63,8 @@ impl ShmSink {
             state: Mutex::new(State::default()),
             wake: Condvar::new(),
         });
-        let (acked, dropped, rejected) = (
+        let (acked, acked_steps, dropped, rejected) = (
+            Arc::new(AtomicU64::new(0)),
             Arc::new(AtomicU64::new(0)),
             Arc::new(AtomicU64::new(0)),
             Arc::new(AtomicU64::new(0)),
@@ -72,6 +75,7 @@ impl ShmSink {
                 max_chunk_bytes,
                 shared: shared.clone(),
                 acked: acked.clone(),
+                acked_steps: acked_steps.clone(),
                 rejected: rejected.clone(),
             };
             std::thread::Builder::new()
@@ -85,6 +89,7 @@ impl ShmSink {
             thread: Some(thread),
             dropped,
             acked,
+            acked_steps,
             rejected,
         })
     }
@@ -140,6 +145,7 @@ struct Sender {
     max_chunk_bytes: usize,
     shared: Arc<Shared>,
     acked: Arc<AtomicU64>,
+    acked_steps: Arc<AtomicU64>,
     rejected: Arc<AtomicU64>,
 }
 
@@ -210,8 +216,10 @@ impl Sender {
                     for o in outcomes {
                         progressed = true;
                         match o {
-                            Outcome::Replied(_, r) if r.code == 0 => {
+                            Outcome::Replied(chunk, r) if r.code == 0 => {
                                 self.acked.fetch_add(1, Ordering::Relaxed);
+                                self.acked_steps
+                                    .fetch_add(chunk.options.len() as u64, Ordering::Relaxed);
                             }
                             Outcome::Replied(_, r) if r.code == Code::FailedPrecondition as i32 => {
                                 self.rejected.fetch_add(1, Ordering::Relaxed);

@@ -1,0 +1,437 @@
+//! `hec bench abuse`: a real training run (memory server with its data directory, learner,
+//! actor, each its own process on loopback) measured for `seconds` undisturbed and then for
+//! `seconds` while attackers on loopback do at once what an outside client found:
+//!
+//! - **half-sent messages**: 16 Inserts at a time declare 64 MiB and send 16 MiB, then stall
+//!   until the server fails them;
+//! - **silent sockets**: 1100 TCP connections that never speak, reopened as they are closed;
+//! - **inserts that cannot be stored or whose callers leave**: 8 MB chunks with a NaN, and
+//!   chunks sent with a 50 ms deadline;
+//! - **huge samples**: Sample(65536 × 16) over and over, and the largest Sample that fits.
+//!
+//! Reports the actor's acknowledged chunks/s in both phases and their ratio, the server's peak
+//! resident memory in both, Stats latency percentiles in both, and `acked_lost`: steps the
+//! actor saw acknowledged that the memory did not store.
+
+use crate::abuse::{half_message, status_of, RawClient};
+use anyhow::{bail, Context, Result};
+use hec_proto::v1::memory_client::MemoryClient;
+use hec_proto::v1::{self as pb};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Settings of one abuse run.
+#[derive(Clone, Debug)]
+pub struct AbuseArgs {
+    /// Seconds of each phase (undisturbed, then under attack).
+    pub seconds: f64,
+    /// Output JSON (None: print only).
+    pub out: Option<PathBuf>,
+}
+
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn port() -> Result<u16> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0")?;
+    Ok(l.local_addr()?.port())
+}
+
+fn start(args: &[&str]) -> Result<Proc> {
+    let exe = std::env::current_exe().context("finding the hec binary")?;
+    Ok(Proc(
+        Command::new(exe)
+            .args(args)
+            .env("RUST_LOG", "error")
+            .stdout(Stdio::null())
+            .spawn()
+            .with_context(|| format!("starting hec {}", args[0]))?,
+    ))
+}
+
+/// One counter or gauge from a Prometheus page on `addr` (None if unreachable).
+async fn scrape(addr: &str, name: &str) -> Option<f64> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut s = tokio::net::TcpStream::connect(addr).await.ok()?;
+    s.write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n")
+        .await
+        .ok()?;
+    let mut out = String::new();
+    tokio::time::timeout(Duration::from_secs(5), s.read_to_string(&mut out))
+        .await
+        .ok()?
+        .ok()?;
+    out.lines().find_map(|l| {
+        l.strip_prefix(name)
+            .filter(|r| r.starts_with(' '))
+            .and_then(|v| v.trim().parse().ok())
+    })
+}
+
+/// What one phase measured.
+struct Phase {
+    seconds: f64,
+    acked: f64,
+    peak_rss: f64,
+    stats_ms: Vec<f64>,
+    stats_failed: u64,
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+impl Phase {
+    fn json(&self) -> serde_json::Value {
+        let mut s = self.stats_ms.clone();
+        s.sort_by(f64::total_cmp);
+        let r = |v: f64| (v * 100.0).round() / 100.0;
+        serde_json::json!({
+            "seconds": r(self.seconds),
+            "actor_acked_chunks": self.acked,
+            "actor_chunks_per_s": r(self.acked / self.seconds),
+            "server_peak_rss_mb": r(self.peak_rss),
+            "stats_calls": s.len(),
+            "stats_failed": self.stats_failed,
+            "stats_p50_ms": r(percentile(&s, 0.5)),
+            "stats_p99_ms": r(percentile(&s, 0.99)),
+            "stats_max_ms": r(percentile(&s, 1.0)),
+        })
+    }
+}
+
+/// Runs one phase: the actor's acknowledged chunks, the server's resident memory every
+/// 100 ms and a Stats call every 20 ms.
+async fn phase(
+    seconds: f64,
+    pid: u32,
+    actor_metrics: &str,
+    probe: &mut MemoryClient<hec_proto::security::AuthChannel>,
+) -> Phase {
+    let acked = || scrape(actor_metrics, "hec_actor_chunks_acked_total");
+    let before = acked().await.unwrap_or(0.0);
+    let started = Instant::now();
+    let mut peak: f64 = 0.0;
+    let mut stats_ms = Vec::new();
+    let mut stats_failed = 0;
+    let mut last_rss = Instant::now() - Duration::from_secs(1);
+    while started.elapsed().as_secs_f64() < seconds {
+        if last_rss.elapsed() >= Duration::from_millis(100) {
+            peak = peak.max(crate::bench_load::rss_mib(pid).0);
+            last_rss = Instant::now();
+        }
+        let t = Instant::now();
+        let mut req = tonic::Request::new(pb::StatsRequest {});
+        req.set_timeout(Duration::from_secs(5));
+        match probe.stats(req).await {
+            Ok(_) => stats_ms.push(t.elapsed().as_secs_f64() * 1000.0),
+            Err(_) => stats_failed += 1,
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    let after = acked().await.unwrap_or(before);
+    Phase {
+        seconds,
+        acked: after - before,
+        peak_rss: peak.max(crate::bench_load::rss_mib(pid).0),
+        stats_ms,
+        stats_failed,
+    }
+}
+
+/// What the attackers did.
+#[derive(Default)]
+struct Tally {
+    half_sent: AtomicU64,
+    half_sent_failed: AtomicU64,
+    silent_opened: AtomicU64,
+    bad_inserts: AtomicU64,
+    abandoned_inserts: AtomicU64,
+    huge_samples: AtomicU64,
+    largest_samples: AtomicU64,
+}
+
+/// A chunk of `steps` steps of the memory's shape; `nan`: its last reward is NaN.
+fn junk(traj: u64, steps: u32, obs_dim: usize, k: usize, nan: bool) -> pb::Chunk {
+    let mut c = hec_core::trajectory::Chunk::new(traj, 0, obs_dim, 1);
+    let obs = vec![0.25; obs_dim];
+    for t in 0..steps {
+        let r = if nan && t + 1 == steps { f32::NAN } else { 0.0 };
+        c.push(&obs, 0, &[0.0], r, &obs, 0, (1 << k) - 1, 0, 1);
+    }
+    c.into()
+}
+
+fn attack(
+    target: String,
+    obs_dim: usize,
+    k: usize,
+    stop: Arc<AtomicBool>,
+    tally: Arc<Tally>,
+) -> Vec<tokio::task::JoinHandle<()>> {
+    let mut tasks = Vec::new();
+    let url = format!("http://{target}");
+    // Half-sent messages.
+    for _ in 0..16 {
+        let (target, stop, tally) = (target.clone(), stop.clone(), tally.clone());
+        tasks.push(tokio::spawn(async move {
+            while !stop.load(Ordering::Relaxed) {
+                let Ok(mut c) = RawClient::connect(&target).await else {
+                    tokio::time::sleep(Duration::from_millis(100)).await;
+                    continue;
+                };
+                let Ok(mut call) = c.call("/hec.v1.Memory/Insert", None).await else {
+                    continue;
+                };
+                tally.half_sent.fetch_add(1, Ordering::Relaxed);
+                let _ = half_message(&mut call.body, 64 << 20, 16 << 20).await;
+                if let Ok((code, _)) = status_of(call.response, Duration::from_secs(60)).await {
+                    if code != 0 {
+                        tally.half_sent_failed.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            }
+        }));
+    }
+    // Silent sockets, kept at 1100 open.
+    {
+        let (target, stop, tally) = (target.clone(), stop.clone(), tally.clone());
+        tasks.push(tokio::spawn(async move {
+            let mut socks: Vec<tokio::net::TcpStream> = Vec::new();
+            while !stop.load(Ordering::Relaxed) {
+                // Drop the ones the server closed.
+                socks.retain(|s| {
+                    let mut b = [0u8; 1];
+                    !matches!(s.try_read(&mut b), Ok(0))
+                });
+                while socks.len() < 1100 && !stop.load(Ordering::Relaxed) {
+                    match tokio::net::TcpStream::connect(&target).await {
+                        Ok(s) => {
+                            socks.push(s);
+                            tally.silent_opened.fetch_add(1, Ordering::Relaxed);
+                        }
+                        Err(_) => break,
+                    }
+                }
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+        }));
+    }
+    // Inserts that cannot be stored (8 MB with a NaN), and inserts whose callers leave.
+    for i in 0..4u64 {
+        let (url, stop, tally) = (url.clone(), stop.clone(), tally.clone());
+        tasks.push(tokio::spawn(async move {
+            let Ok(ch) = hec_proto::connect(url).await else {
+                return;
+            };
+            let mut c = MemoryClient::new(ch).max_encoding_message_size(64 << 20);
+            let per_step = 8 * obs_dim + 40;
+            let big = junk(1 << 50 | i, (8_000_000 / per_step) as u32, obs_dim, k, true);
+            let mut n = 0u64;
+            while !stop.load(Ordering::Relaxed) {
+                n += 1;
+                let _ = c.insert(big.clone()).await;
+                tally.bad_inserts.fetch_add(1, Ordering::Relaxed);
+                let mut req =
+                    tonic::Request::new(junk(1 << 51 | i << 32 | n, 25, obs_dim, k, true));
+                req.set_timeout(Duration::from_millis(50));
+                let _ = c.insert(req).await;
+                tally.abandoned_inserts.fetch_add(1, Ordering::Relaxed);
+            }
+        }));
+    }
+    // Huge samples: refused ones, and the largest that fits.
+    for largest in [false, true] {
+        let (url, stop, tally) = (url.clone(), stop.clone(), tally.clone());
+        tasks.push(tokio::spawn(async move {
+            let Ok(ch) = hec_proto::connect(url).await else {
+                return;
+            };
+            let mut c = MemoryClient::new(ch).max_decoding_message_size(64 << 20);
+            let row = 8 * obs_dim + 4 + 48;
+            let fits = (hec_proto::MAX_MESSAGE_BYTES / 4 * 3 / row) as u32;
+            while !stop.load(Ordering::Relaxed) {
+                let req = if largest {
+                    pb::SampleRequest {
+                        batch_size: fits,
+                        batches: 1,
+                    }
+                } else {
+                    pb::SampleRequest {
+                        batch_size: 65536,
+                        batches: 16,
+                    }
+                };
+                let _ = c.sample(req).await;
+                if largest {
+                    tally.largest_samples.fetch_add(1, Ordering::Relaxed);
+                } else {
+                    tally.huge_samples.fetch_add(1, Ordering::Relaxed);
+                    tokio::time::sleep(Duration::from_millis(10)).await;
+                }
+            }
+        }));
+    }
+    tasks
+}
+
+/// Runs both phases and returns (and writes) the report.
+pub fn abuse(a: &AbuseArgs) -> Result<serde_json::Value> {
+    if !a.seconds.is_finite() || a.seconds < 5.0 {
+        bail!("--seconds must be at least 5");
+    }
+    let dir = std::env::temp_dir().join(format!("hec-abuse-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let (mem, mem_metrics, params, actor_metrics) = (
+        format!("127.0.0.1:{}", port()?),
+        format!("127.0.0.1:{}", port()?),
+        format!("127.0.0.1:{}", port()?),
+        format!("127.0.0.1:{}", port()?),
+    );
+    let data = dir.join("data");
+    let server = start(&[
+        "memory-server",
+        "--listen",
+        &mem,
+        "--metrics",
+        &mem_metrics,
+        "--data-dir",
+        data.to_str().context("temp dir")?,
+    ])?;
+    let pid = server.0.id();
+    let mem_url = format!("http://{mem}");
+    let params_url = format!("http://{params}");
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    let report = rt.block_on(async {
+        let mut probe = loop {
+            if let Ok(ch) = hec_proto::connect(mem_url.clone()).await {
+                let mut c = MemoryClient::new(ch);
+                if c.stats(pb::StatsRequest {}).await.is_ok() {
+                    break c;
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
+        let _learner = start(&["learner", "--memory", &mem_url, "--listen", &params])?;
+        let _actor = start(&[
+            "actor",
+            "--memory",
+            &mem_url,
+            "--params",
+            &params_url,
+            "--metrics",
+            &actor_metrics,
+        ])?;
+        // Warm-up: the actor connected and acknowledged, the learner sampling.
+        let warm = Instant::now();
+        loop {
+            let acked = scrape(&actor_metrics, "hec_actor_chunks_acked_total").await;
+            let samples = probe.stats(pb::StatsRequest {}).await?.into_inner().samples;
+            if acked.unwrap_or(0.0) > 0.0 && samples > 0 {
+                break;
+            }
+            if warm.elapsed() > Duration::from_secs(120) {
+                bail!("the training run did not start within 120 s");
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        tokio::time::sleep(Duration::from_secs(5)).await;
+        let quiet = phase(a.seconds, pid, &actor_metrics, &mut probe).await;
+        let cfg = hec_core::config::Config::load_for(
+            Some(hec_core::config::AlgoName::Optionem),
+            Some("four-rooms"),
+            None,
+        )?;
+        let spec = hec_core::env::make(&cfg.env, 0)
+            .context("the four-rooms environment")?
+            .spec();
+        let stop = Arc::new(AtomicBool::new(false));
+        let tally = Arc::new(Tally::default());
+        let tasks = attack(
+            mem.clone(),
+            spec.obs_dim,
+            cfg.num_options(),
+            stop.clone(),
+            tally.clone(),
+        );
+        let loud = phase(a.seconds, pid, &actor_metrics, &mut probe).await;
+        stop.store(true, Ordering::Relaxed);
+        for t in &tasks {
+            t.abort();
+        }
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        // Every step the actor saw acknowledged is held: the memory counts each transition
+        // it stored once (a resend acknowledged as a duplicate stores nothing and its
+        // original was counted), and the attackers stored nothing.
+        let m = |name: &'static str| {
+            let mem_metrics = mem_metrics.clone();
+            async move { scrape(&mem_metrics, name).await.unwrap_or(f64::NAN) }
+        };
+        let acked_steps = scrape(&actor_metrics, "hec_actor_steps_acked_total")
+            .await
+            .unwrap_or(f64::NAN);
+        let stats = probe.stats(pb::StatsRequest {}).await?.into_inner();
+        let acked_lost = (acked_steps - stats.inserted as f64).max(0.0);
+        let r = |v: f64| (v * 1000.0).round() / 1000.0;
+        let rate_ratio = (loud.acked / loud.seconds) / (quiet.acked / quiet.seconds);
+        let rss_ratio = loud.peak_rss / quiet.peak_rss;
+        let t = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        anyhow::Ok(serde_json::json!({
+            "command": format!("hec bench abuse --seconds {}", a.seconds),
+            "build": if cfg!(debug_assertions) { "dev" } else { "release" },
+            "without_attack": quiet.json(),
+            "under_attack": loud.json(),
+            "actor_rate_ratio": r(rate_ratio),
+            "actor_rate_ratio_target": 0.8,
+            "peak_rss_ratio": r(rss_ratio),
+            "peak_rss_ratio_target": "< 2",
+            "stats_p99_ms_under_attack_target": 50.0,
+            "acked_lost": acked_lost,
+            "acked_lost_unit": "steps the actor saw acknowledged beyond the transitions the memory stored",
+            "actor_steps_acked": acked_steps,
+            "memory_inserted": stats.inserted,
+            "memory_duplicates": m("hec_memory_duplicates_total").await,
+            "memory_size": stats.size,
+            "attack": {
+                "half_sent_messages": t(&tally.half_sent),
+                "half_sent_failed_by_server": t(&tally.half_sent_failed),
+                "silent_sockets_opened": t(&tally.silent_opened),
+                "nan_inserts_of_8_mb": t(&tally.bad_inserts),
+                "inserts_abandoned_after_50_ms": t(&tally.abandoned_inserts),
+                "samples_65536x16": t(&tally.huge_samples),
+                "largest_samples_that_fit": t(&tally.largest_samples),
+            },
+            "server_counters": {
+                "messages_too_large": m("hec_grpc_messages_too_large_total").await,
+                "receive_over_budget": m("hec_grpc_receive_over_budget_total").await,
+                "receive_evicted": m("hec_grpc_receive_evicted_total").await,
+                "receive_timed_out": m("hec_grpc_receive_timed_out_total").await,
+                "connections_silent": m("hec_grpc_connections_silent_total").await,
+                "connections_refused": m("hec_grpc_connections_refused_total").await,
+                "inserts_refused_busy": m("hec_memory_inserts_refused_busy_total").await,
+            },
+        }))
+    })?;
+    drop(server);
+    let _ = std::fs::remove_dir_all(&dir);
+    if let Some(out) = &a.out {
+        crate::bench::write_json(out, &report)?;
+    }
+    Ok(report)
+}
