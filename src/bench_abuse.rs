@@ -2,12 +2,16 @@
 //! actor, each its own process on loopback) measured for `seconds` undisturbed and then for
 //! `seconds` while attackers on loopback do at once what an outside client found:
 //!
-//! - **half-sent messages**: 16 Inserts at a time declare 64 MiB and send 16 MiB, then stall
-//!   until the server fails them;
+//! - **half-sent messages**: 16 clients each declare a 64 MiB Insert, send half and stall
+//!   until the server ends the call, then start again a second later;
 //! - **silent sockets**: 1100 TCP connections that never speak, reopened as they are closed;
-//! - **inserts that cannot be stored or whose callers leave**: 8 MB chunks with a NaN, and
-//!   chunks sent with a 50 ms deadline;
-//! - **huge samples**: Sample(65536 × 16) over and over, and the largest Sample that fits.
+//! - **inserts whose callers leave, and inserts that cannot be stored**: every 10 s, 20
+//!   inserts of 50 MB at once with a 50 ms deadline; every second an 8 MB chunk with a NaN;
+//! - **huge samples**: Sample(65536 × 16) ten times a second.
+//!
+//! Each attacker paces itself as written: flat out, on the two cores this runs on, they
+//! measure how the operating system shares the CPU between attackers and the training run
+//! rather than what the server bounds.
 //!
 //! Reports the actor's acknowledged chunks/s in both phases and their ratio, the server's peak
 //! resident memory in both, Stats latency percentiles in both, and `acked_lost`: steps the
@@ -77,6 +81,19 @@ async fn scrape(addr: &str, name: &str) -> Option<f64> {
     })
 }
 
+/// CPU seconds (user + system) process `pid` has used, from /proc.
+fn cpu_s(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    // Fields after the command name (which may hold spaces) closed by ')'.
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<f64> = rest
+        .split_whitespace()
+        .map(|v| v.parse().unwrap_or(0.0))
+        .collect();
+    // utime and stime are fields 14 and 15 of the line, 12 and 13 after the name and state.
+    (f.get(11).copied().unwrap_or(0.0) + f.get(12).copied().unwrap_or(0.0)) / 100.0
+}
+
 /// What one phase measured.
 struct Phase {
     seconds: f64,
@@ -84,6 +101,12 @@ struct Phase {
     peak_rss: f64,
     stats_ms: Vec<f64>,
     stats_failed: u64,
+    /// Re-plans of the memory during the phase, and the longest one's seconds.
+    replans: u64,
+    longest_replan_s: f64,
+    /// CPU seconds used by the server, the actor, the learner and this process (the
+    /// attackers and the probe).
+    cpu: [f64; 4],
 }
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
@@ -108,6 +131,14 @@ impl Phase {
             "stats_p50_ms": r(percentile(&s, 0.5)),
             "stats_p99_ms": r(percentile(&s, 0.99)),
             "stats_max_ms": r(percentile(&s, 1.0)),
+            "cpu_s": {
+                "server": r(self.cpu[0]),
+                "actor": r(self.cpu[1]),
+                "learner": r(self.cpu[2]),
+                "attackers_and_probe": r(self.cpu[3]),
+            },
+            "memory_replans": self.replans,
+            "longest_replan_s": r(self.longest_replan_s),
         })
     }
 }
@@ -116,10 +147,20 @@ impl Phase {
 /// 100 ms and a Stats call every 20 ms.
 async fn phase(
     seconds: f64,
-    pid: u32,
+    pids: [u32; 3],
     actor_metrics: &str,
     probe: &mut MemoryClient<hec_proto::security::AuthChannel>,
 ) -> Phase {
+    let pid = pids[0];
+    let cpus = || {
+        [
+            cpu_s(pids[0]),
+            cpu_s(pids[1]),
+            cpu_s(pids[2]),
+            cpu_s(std::process::id()),
+        ]
+    };
+    let cpu_before = cpus();
     let acked = || scrape(actor_metrics, "hec_actor_chunks_acked_total");
     let before = acked().await.unwrap_or(0.0);
     let started = Instant::now();
@@ -127,6 +168,7 @@ async fn phase(
     let mut stats_ms = Vec::new();
     let mut stats_failed = 0;
     let mut last_rss = Instant::now() - Duration::from_secs(1);
+    let (mut replans, mut first_replans, mut longest_replan_s) = (0, None, 0.0f64);
     while started.elapsed().as_secs_f64() < seconds {
         if last_rss.elapsed() >= Duration::from_millis(100) {
             peak = peak.max(crate::bench_load::rss_mib(pid).0);
@@ -136,19 +178,31 @@ async fn phase(
         let mut req = tonic::Request::new(pb::StatsRequest {});
         req.set_timeout(Duration::from_secs(5));
         match probe.stats(req).await {
-            Ok(_) => stats_ms.push(t.elapsed().as_secs_f64() * 1000.0),
+            Ok(r) => {
+                stats_ms.push(t.elapsed().as_secs_f64() * 1000.0);
+                let r = r.into_inner();
+                let first = *first_replans.get_or_insert(r.replans);
+                if r.replans > replans.max(first) {
+                    longest_replan_s = longest_replan_s.max(r.replan_seconds);
+                }
+                replans = r.replans;
+            }
             Err(_) => stats_failed += 1,
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let seconds = started.elapsed().as_secs_f64();
     let after = acked().await.unwrap_or(before);
+    let cpu_after = cpus();
     Phase {
+        cpu: std::array::from_fn(|i| cpu_after[i] - cpu_before[i]),
         seconds,
         acked: after - before,
         peak_rss: peak.max(crate::bench_load::rss_mib(pid).0),
         stats_ms,
         stats_failed,
+        replans: replans - first_replans.unwrap_or(replans),
+        longest_replan_s,
     }
 }
 
@@ -161,7 +215,6 @@ struct Tally {
     bad_inserts: AtomicU64,
     abandoned_inserts: AtomicU64,
     huge_samples: AtomicU64,
-    largest_samples: AtomicU64,
 }
 
 /// A chunk of `steps` steps of the memory's shape; `nan`: its last reward is NaN.
@@ -175,7 +228,16 @@ fn junk(traj: u64, steps: u32, obs_dim: usize, k: usize, nan: bool) -> pb::Chunk
     c.into()
 }
 
+/// Pauses `d` unless `stop` is set first.
+async fn pause(stop: &AtomicBool, d: Duration) {
+    let until = Instant::now() + d;
+    while Instant::now() < until && !stop.load(Ordering::Relaxed) {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
 fn attack(
+    rt: &tokio::runtime::Handle,
     target: String,
     obs_dim: usize,
     k: usize,
@@ -184,38 +246,42 @@ fn attack(
 ) -> Vec<tokio::task::JoinHandle<()>> {
     let mut tasks = Vec::new();
     let url = format!("http://{target}");
-    // Half-sent messages.
+    let per_step = 8 * obs_dim + 40;
+    // Item 2: 16 clients each declare a 64 MiB Insert, send half of it and stall; when the
+    // server ends the call they start again a second later.
     for _ in 0..16 {
         let (target, stop, tally) = (target.clone(), stop.clone(), tally.clone());
-        tasks.push(tokio::spawn(async move {
+        tasks.push(rt.spawn(async move {
             while !stop.load(Ordering::Relaxed) {
                 let Ok(mut c) = RawClient::connect(&target).await else {
-                    tokio::time::sleep(Duration::from_millis(100)).await;
+                    pause(&stop, Duration::from_secs(1)).await;
                     continue;
                 };
                 let Ok(mut call) = c.call("/hec.v1.Memory/Insert", None).await else {
+                    pause(&stop, Duration::from_secs(1)).await;
                     continue;
                 };
                 tally.half_sent.fetch_add(1, Ordering::Relaxed);
-                let _ = half_message(&mut call.body, 64 << 20, 16 << 20).await;
-                if let Ok((code, _)) = status_of(call.response, Duration::from_secs(60)).await {
+                let _ = half_message(&mut call.body, 64 << 20, 32 << 20).await;
+                if let Ok((code, _)) = status_of(call.response, Duration::from_secs(120)).await {
                     if code != 0 {
                         tally.half_sent_failed.fetch_add(1, Ordering::Relaxed);
                     }
                 }
+                pause(&stop, Duration::from_secs(1)).await;
             }
         }));
     }
-    // Silent sockets, kept at 1100 open.
+    // Item 3: 1100 TCP connections that never speak, reopened as the server closes them.
     {
         let (target, stop, tally) = (target.clone(), stop.clone(), tally.clone());
-        tasks.push(tokio::spawn(async move {
+        tasks.push(rt.spawn(async move {
             let mut socks: Vec<tokio::net::TcpStream> = Vec::new();
             while !stop.load(Ordering::Relaxed) {
-                // Drop the ones the server closed.
+                // Open ones have nothing to read; closed ones read end of stream or an error.
                 socks.retain(|s| {
                     let mut b = [0u8; 1];
-                    !matches!(s.try_read(&mut b), Ok(0))
+                    matches!(s.try_read(&mut b), Err(ref e) if e.kind() == std::io::ErrorKind::WouldBlock)
                 });
                 while socks.len() < 1100 && !stop.load(Ordering::Relaxed) {
                     match tokio::net::TcpStream::connect(&target).await {
@@ -226,62 +292,68 @@ fn attack(
                         Err(_) => break,
                     }
                 }
-                tokio::time::sleep(Duration::from_millis(200)).await;
+                pause(&stop, Duration::from_millis(500)).await;
             }
         }));
     }
-    // Inserts that cannot be stored (8 MB with a NaN), and inserts whose callers leave.
-    for i in 0..4u64 {
+    // Item 4: every 10 s, 20 inserts of 50 MB at once whose callers give up after 50 ms;
+    // every second, an 8 MB insert with a NaN in it. (With a NaN, none of them could be
+    // stored: the memory's contents stay the actor's.)
+    for i in 0..20u64 {
         let (url, stop, tally) = (url.clone(), stop.clone(), tally.clone());
-        tasks.push(tokio::spawn(async move {
+        tasks.push(rt.spawn(async move {
             let Ok(ch) = hec_proto::connect(url).await else {
                 return;
             };
             let mut c = MemoryClient::new(ch).max_encoding_message_size(64 << 20);
-            let per_step = 8 * obs_dim + 40;
-            let big = junk(1 << 50 | i, (8_000_000 / per_step) as u32, obs_dim, k, true);
-            let mut n = 0u64;
+            let big = junk(
+                1 << 50 | i,
+                (50_000_000 / per_step) as u32,
+                obs_dim,
+                k,
+                true,
+            );
             while !stop.load(Ordering::Relaxed) {
-                n += 1;
-                let _ = c.insert(big.clone()).await;
-                tally.bad_inserts.fetch_add(1, Ordering::Relaxed);
-                let mut req =
-                    tonic::Request::new(junk(1 << 51 | i << 32 | n, 25, obs_dim, k, true));
+                let mut req = tonic::Request::new(big.clone());
                 req.set_timeout(Duration::from_millis(50));
                 let _ = c.insert(req).await;
                 tally.abandoned_inserts.fetch_add(1, Ordering::Relaxed);
+                pause(&stop, Duration::from_secs(10)).await;
             }
         }));
     }
-    // Huge samples: refused ones, and the largest that fits.
-    for largest in [false, true] {
+    {
         let (url, stop, tally) = (url.clone(), stop.clone(), tally.clone());
-        tasks.push(tokio::spawn(async move {
+        tasks.push(rt.spawn(async move {
+            let Ok(ch) = hec_proto::connect(url).await else {
+                return;
+            };
+            let mut c = MemoryClient::new(ch).max_encoding_message_size(64 << 20);
+            let bad = junk(1 << 51, (8_000_000 / per_step) as u32, obs_dim, k, true);
+            while !stop.load(Ordering::Relaxed) {
+                let _ = c.insert(bad.clone()).await;
+                tally.bad_inserts.fetch_add(1, Ordering::Relaxed);
+                pause(&stop, Duration::from_secs(1)).await;
+            }
+        }));
+    }
+    // Item 7: Sample(65536 × 16) ten times a second.
+    {
+        let (url, stop, tally) = (url.clone(), stop.clone(), tally.clone());
+        tasks.push(rt.spawn(async move {
             let Ok(ch) = hec_proto::connect(url).await else {
                 return;
             };
             let mut c = MemoryClient::new(ch).max_decoding_message_size(64 << 20);
-            let row = 8 * obs_dim + 4 + 48;
-            let fits = (hec_proto::MAX_MESSAGE_BYTES / 4 * 3 / row) as u32;
             while !stop.load(Ordering::Relaxed) {
-                let req = if largest {
-                    pb::SampleRequest {
-                        batch_size: fits,
-                        batches: 1,
-                    }
-                } else {
-                    pb::SampleRequest {
+                let _ = c
+                    .sample(pb::SampleRequest {
                         batch_size: 65536,
                         batches: 16,
-                    }
-                };
-                let _ = c.sample(req).await;
-                if largest {
-                    tally.largest_samples.fetch_add(1, Ordering::Relaxed);
-                } else {
-                    tally.huge_samples.fetch_add(1, Ordering::Relaxed);
-                    tokio::time::sleep(Duration::from_millis(10)).await;
-                }
+                    })
+                    .await;
+                tally.huge_samples.fetch_add(1, Ordering::Relaxed);
+                pause(&stop, Duration::from_millis(100)).await;
             }
         }));
     }
@@ -315,7 +387,14 @@ pub fn abuse(a: &AbuseArgs) -> Result<serde_json::Value> {
     let pid = server.0.id();
     let mem_url = format!("http://{mem}");
     let params_url = format!("http://{params}");
+    // The probe (Stats calls, resident memory) runs on a runtime of its own, apart from the
+    // attackers', so that their work in this process does not delay its calls.
     let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let attack_rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
         .enable_all()
         .build()?;
     let report = rt.block_on(async {
@@ -328,8 +407,8 @@ pub fn abuse(a: &AbuseArgs) -> Result<serde_json::Value> {
             }
             tokio::time::sleep(Duration::from_millis(50)).await;
         };
-        let _learner = start(&["learner", "--memory", &mem_url, "--listen", &params])?;
-        let _actor = start(&[
+        let learner = start(&["learner", "--memory", &mem_url, "--listen", &params])?;
+        let actor = start(&[
             "actor",
             "--memory",
             &mem_url,
@@ -352,7 +431,8 @@ pub fn abuse(a: &AbuseArgs) -> Result<serde_json::Value> {
             tokio::time::sleep(Duration::from_millis(200)).await;
         }
         tokio::time::sleep(Duration::from_secs(5)).await;
-        let quiet = phase(a.seconds, pid, &actor_metrics, &mut probe).await;
+        let pids = [pid, actor.0.id(), learner.0.id()];
+        let quiet = phase(a.seconds, pids, &actor_metrics, &mut probe).await;
         let cfg = hec_core::config::Config::load_for(
             Some(hec_core::config::AlgoName::Optionem),
             Some("four-rooms"),
@@ -364,13 +444,14 @@ pub fn abuse(a: &AbuseArgs) -> Result<serde_json::Value> {
         let stop = Arc::new(AtomicBool::new(false));
         let tally = Arc::new(Tally::default());
         let tasks = attack(
+            attack_rt.handle(),
             mem.clone(),
             spec.obs_dim,
             cfg.num_options(),
             stop.clone(),
             tally.clone(),
         );
-        let loud = phase(a.seconds, pid, &actor_metrics, &mut probe).await;
+        let loud = phase(a.seconds, pids, &actor_metrics, &mut probe).await;
         stop.store(true, Ordering::Relaxed);
         for t in &tasks {
             t.abort();
@@ -415,7 +496,6 @@ pub fn abuse(a: &AbuseArgs) -> Result<serde_json::Value> {
                 "nan_inserts_of_8_mb": t(&tally.bad_inserts),
                 "inserts_abandoned_after_50_ms": t(&tally.abandoned_inserts),
                 "samples_65536x16": t(&tally.huge_samples),
-                "largest_samples_that_fit": t(&tally.largest_samples),
             },
             "server_counters": {
                 "messages_too_large": m("hec_grpc_messages_too_large_total").await,

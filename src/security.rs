@@ -60,7 +60,7 @@ pub struct SecurityArgs {
     /// Servers: MiB of request messages being received at once over all calls; past it,
     /// stalled messages are failed first, then the call that does not fit
     /// (RESOURCE_EXHAUSTED). At least --max-message-mib.
-    #[arg(long, default_value_t = 128)]
+    #[arg(long, default_value_t = 64)]
     pub max_receiving_mib: usize,
     /// Servers: seconds the server waits for the rest of a request message once its first
     /// byte arrived (DEADLINE_EXCEEDED after).

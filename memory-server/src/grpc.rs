@@ -26,8 +26,8 @@ pub use hec_proto::MAX_MESSAGE_BYTES;
 pub struct MemoryGrpc {
     handle: MemoryHandle,
     security: Arc<ServerSecurity>,
-    /// Encoded bytes of one sampled transition, learned from the memory on first use.
-    row_bytes: Arc<tokio::sync::OnceCell<usize>>,
+    /// The memory's configuration, learned from it on first use.
+    config: Arc<tokio::sync::OnceCell<crate::MemoryConfig>>,
 }
 
 impl MemoryGrpc {
@@ -41,23 +41,49 @@ impl MemoryGrpc {
         Self {
             handle,
             security: Arc::new(security),
-            row_bytes: Arc::default(),
+            config: Arc::default(),
         }
     }
 
     /// Refuses a sample whose reply could not be sent (over the message limit) before the
     /// memory builds it.
-    /// An upper bound on the encoded bytes of one transition in a reply.
-    async fn row_bytes(&self) -> Result<usize, Status> {
-        self.row_bytes
+    async fn config(&self) -> Result<&crate::MemoryConfig, Status> {
+        self.config
             .get_or_try_init(|| async {
                 self.handle
-                    .query(|m| m.config().batch_row_bytes())
+                    .query(|m| m.config().clone())
                     .await
                     .map_err(unavailable)
             })
             .await
-            .copied()
+    }
+
+    /// An upper bound on the encoded bytes of one transition in a reply.
+    async fn row_bytes(&self) -> Result<usize, Status> {
+        Ok(self.config().await?.batch_row_bytes())
+    }
+
+    /// Converts `chunk` and checks its shape and every value here, off the memory's own task
+    /// (and, for a large chunk, off the runtime's workers too), so that a large bad chunk
+    /// costs the memory and every other call nothing. (The memory checks again, with the
+    /// trajectory-order checks that need its index.)
+    async fn convert(&self, chunk: pb::Chunk) -> Result<Chunk, Status> {
+        let cfg = self.config().await?.clone();
+        let large = chunk.obs.len() + chunk.next_obs.len() > 1 << 20;
+        let work = move || {
+            let c = Chunk::try_from(chunk).map_err(|e| Status::invalid_argument(e.0))?;
+            crate::validate::check_shape(&cfg, &c, cfg.max_chunk)
+                .and_then(|_| crate::validate::check_steps(&cfg, &c))
+                .map_err(|e| status_of(e.into()))?;
+            Ok(c)
+        };
+        if large {
+            tokio::task::spawn_blocking(work)
+                .await
+                .map_err(|e| Status::internal(format!("checking a chunk failed: {e}")))?
+        } else {
+            work()
+        }
     }
 
     async fn check_reply_size(&self, r: &pb::SampleRequest) -> Result<(), Status> {
@@ -155,7 +181,7 @@ impl Memory for MemoryGrpc {
     ) -> Result<Response<Self::PushStream>, Status> {
         require(&request, Role::Write)?;
         let mut inbound = request.into_inner();
-        let handle = self.handle.clone();
+        let this = self.clone();
         let (tx, rx) = mpsc::channel(64);
         tokio::spawn(async move {
             while let Some(next) = inbound.next().await {
@@ -167,9 +193,9 @@ impl Memory for MemoryGrpc {
                     }
                 };
                 let (traj, first) = (chunk.trajectory, chunk.first_step);
-                let reply = match Chunk::try_from(chunk) {
-                    Err(e) => Err(Status::invalid_argument(e.0)),
-                    Ok(chunk) => match handle.insert(chunk).await {
+                let reply = match this.convert(chunk).await {
+                    Err(s) => Err(s),
+                    Ok(chunk) => match this.handle.insert(chunk).await {
                         Ok(a) => Ok(ack(traj, first, a.stored, a.size)),
                         Err(e) => Err(status_of(e)),
                     },
@@ -187,7 +213,7 @@ impl Memory for MemoryGrpc {
         require(&request, Role::Write)?;
         let chunk = request.into_inner();
         let (traj, first) = (chunk.trajectory, chunk.first_step);
-        let chunk = Chunk::try_from(chunk).map_err(|e| Status::invalid_argument(e.0))?;
+        let chunk = self.convert(chunk).await?;
         // No server deadline: a rate-limited insert is the actors' back-pressure. A caller
         // that gives up (cancels, or its own grpc-timeout passes) drops this future, and the
         // service then never stores the chunk it was waiting with.

@@ -11,6 +11,7 @@ use hec_core::trajectory::{Batch, Bootstrap, Chunk};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::collections::VecDeque;
+use std::sync::Arc;
 use std::time::Instant;
 use tokio::sync::{mpsc, oneshot};
 
@@ -186,6 +187,9 @@ enum Command {
 #[derive(Clone, Debug)]
 pub struct MemoryHandle {
     tx: mpsc::Sender<Command>,
+    /// The stats as of the start of a re-plan, while one runs (the task answers nothing
+    /// else meanwhile).
+    busy: Arc<std::sync::Mutex<Option<MemoryStats>>>,
 }
 
 impl MemoryHandle {
@@ -286,7 +290,24 @@ impl MemoryHandle {
 
     /// Current counters.
     pub async fn stats(&self) -> Result<MemoryStats, Stopped> {
-        self.call(|reply| Command::Stats { reply }).await
+        let (reply, mut rx) = oneshot::channel();
+        self.tx
+            .send(Command::Stats { reply })
+            .await
+            .map_err(|_| Stopped)?;
+        // While a re-plan holds the task, answer with the stats as of its start: everything
+        // acknowledged before it is counted, and a probe is not held for the whole pass.
+        loop {
+            tokio::select! {
+                r = &mut rx => return r.map_err(|_| Stopped),
+                _ = tokio::time::sleep(std::time::Duration::from_millis(5)) => {
+                    let snapshot = self.busy.lock().unwrap_or_else(|p| p.into_inner()).clone();
+                    if let Some(s) = snapshot {
+                        return Ok(s);
+                    }
+                }
+            }
+        }
     }
 
     /// Runs `f` on the table inside the service task (never held back by the rate limiter).
@@ -329,6 +350,8 @@ struct Service {
     /// Set when the data directory failed: inserts are refused from then on.
     write_error: Option<String>,
     stopping: Option<oneshot::Sender<Result<(), String>>>,
+    /// See [`MemoryHandle`]'s field.
+    busy: Arc<std::sync::Mutex<Option<MemoryStats>>>,
 }
 
 impl Service {
@@ -600,6 +623,24 @@ impl Service {
         }
     }
 
+    /// The stats now.
+    fn stats_now(&self) -> MemoryStats {
+        let mut s = self.stats.clone();
+        s.size = self.memory.len();
+        s.capacity = self.memory.capacity();
+        s.trajectories = self.memory.num_trajectories();
+        s.inserted = self.memory.inserted_total();
+        s.option_usage = self.memory.option_usage();
+        s.uptime_seconds = self.started.elapsed().as_secs_f64();
+        s.waiting_inserts = self.pending_inserts.len();
+        if let Some(store) = &self.store {
+            s.log_generation = store.generation();
+            s.snapshots = store.snapshots();
+        }
+        s.write_failed = self.write_error.is_some();
+        s
+    }
+
     fn handle(&mut self, cmd: Command) {
         match cmd {
             Command::Insert { chunk, reply } => {
@@ -622,6 +663,7 @@ impl Service {
             Command::Recent { max, reply, .. } => self.pending_recent.push_back((max, reply)),
             Command::SetTargets { params, reply } => {
                 let started = Instant::now();
+                *self.busy.lock().unwrap_or_else(|p| p.into_inner()) = Some(self.stats_now());
                 let result = (self.factory)(&params).map(|mut boot| {
                     let stats = self.memory.replan(boot.as_mut());
                     self.targets = Some(boot);
@@ -633,23 +675,11 @@ impl Service {
                     self.stats.replan_version = params.version;
                     self.stats.replan_seconds = started.elapsed().as_secs_f64();
                 }
+                *self.busy.lock().unwrap_or_else(|p| p.into_inner()) = None;
                 let _ = reply.send(result);
             }
             Command::Stats { reply } => {
-                let mut s = self.stats.clone();
-                s.size = self.memory.len();
-                s.capacity = self.memory.capacity();
-                s.trajectories = self.memory.num_trajectories();
-                s.inserted = self.memory.inserted_total();
-                s.option_usage = self.memory.option_usage();
-                s.uptime_seconds = self.started.elapsed().as_secs_f64();
-                s.waiting_inserts = self.pending_inserts.len();
-                if let Some(store) = &self.store {
-                    s.log_generation = store.generation();
-                    s.snapshots = store.snapshots();
-                }
-                s.write_failed = self.write_error.is_some();
-                let _ = reply.send(s);
+                let _ = reply.send(self.stats_now());
             }
             Command::Query(f) => f(&self.memory),
             Command::Shutdown { reply } => {
@@ -741,7 +771,9 @@ fn start(
         unsynced: Vec::new(),
         write_error: None,
         stopping: None,
+        busy: Arc::default(),
     };
+    let busy = service.busy.clone();
     // Every command that is already queued is served before one commit (group commit):
     // one fsync covers all the chunks that arrived together.
     const GROUP: usize = 1024;
@@ -789,5 +821,5 @@ fn start(
         }
         service.finish();
     });
-    (MemoryHandle { tx }, task)
+    (MemoryHandle { tx, busy }, task)
 }

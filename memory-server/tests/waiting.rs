@@ -105,3 +105,58 @@ async fn the_waiting_inserts_are_bounded_and_the_next_is_refused_as_busy() {
         w.abort();
     }
 }
+
+/// Target nets that take `delay` per evaluation.
+struct Slow(Duration);
+
+impl hec_core::trajectory::Bootstrap for Slow {
+    fn bootstrap(
+        &mut self,
+        _next_obs: &[f32],
+        _options: &[u32],
+        _masks: &[u64],
+        _out: &mut hec_core::trajectory::BootstrapOut,
+    ) {
+        std::thread::sleep(self.0);
+    }
+
+    fn version(&self) -> u64 {
+        1
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stats_answer_while_a_long_replan_holds_the_memory() {
+    let (h, _task) = hec_memory::spawn(
+        ServiceConfig {
+            memory: common::config(1000),
+            ratio: 1.0,
+            min_size: 1,
+            slack: 1000,
+            seed: 1,
+            queue: 64,
+        },
+        Box::new(|_| Ok(Box::new(Slow(Duration::from_secs(3))))),
+    )
+    .expect("memory");
+    h.insert(common::chunk(1, 0, 4, 0)).await.unwrap();
+    let replanner = h.clone();
+    let replan = tokio::spawn(async move {
+        replanner
+            .set_targets(hec_core::agent::ParamSet::default())
+            .await
+    });
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(!replan.is_finished(), "the re-plan takes 3 s");
+    let s = tokio::time::timeout(Duration::from_secs(2), h.stats())
+        .await
+        .expect("Stats waited for the whole re-plan")
+        .unwrap();
+    assert_eq!(
+        s.size, 4,
+        "everything acknowledged before the re-plan is counted"
+    );
+    assert!(!replan.is_finished());
+    replan.await.unwrap().expect("the re-plan");
+    assert_eq!(h.stats().await.unwrap().replans, 1);
+}

@@ -67,7 +67,7 @@ impl Default for ReceiveLimits {
         Self {
             max_message: crate::MAX_MESSAGE_BYTES,
             max_query_message: 1 << 20,
-            max_receiving: 2 * crate::MAX_MESSAGE_BYTES,
+            max_receiving: crate::MAX_MESSAGE_BYTES,
             message_timeout: Duration::from_secs(20),
         }
     }
