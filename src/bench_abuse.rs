@@ -104,8 +104,7 @@ struct Phase {
     /// Re-plans of the memory during the phase, and the longest one's seconds.
     replans: u64,
     longest_replan_s: f64,
-    /// CPU seconds used by the server, the actor, the learner and this process (the
-    /// attackers and the probe).
+    /// CPU seconds used by the server, the actor, the learner and the attackers' process.
     cpu: [f64; 4],
 }
 
@@ -135,7 +134,7 @@ impl Phase {
                 "server": r(self.cpu[0]),
                 "actor": r(self.cpu[1]),
                 "learner": r(self.cpu[2]),
-                "attackers_and_probe": r(self.cpu[3]),
+                "attackers": r(self.cpu[3]),
             },
             "memory_replans": self.replans,
             "longest_replan_s": r(self.longest_replan_s),
@@ -147,7 +146,7 @@ impl Phase {
 /// 100 ms and a Stats call every 20 ms.
 async fn phase(
     seconds: f64,
-    pids: [u32; 3],
+    pids: [u32; 4],
     actor_metrics: &str,
     probe: &mut MemoryClient<hec_proto::security::AuthChannel>,
 ) -> Phase {
@@ -157,7 +156,7 @@ async fn phase(
             cpu_s(pids[0]),
             cpu_s(pids[1]),
             cpu_s(pids[2]),
-            cpu_s(std::process::id()),
+            cpu_s(pids[3]),
         ]
     };
     let cpu_before = cpus();
@@ -215,6 +214,54 @@ struct Tally {
     bad_inserts: AtomicU64,
     abandoned_inserts: AtomicU64,
     huge_samples: AtomicU64,
+}
+
+impl Tally {
+    fn json(&self) -> serde_json::Value {
+        let t = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        serde_json::json!({
+            "half_sent_messages": t(&self.half_sent),
+            "half_sent_failed_by_server": t(&self.half_sent_failed),
+            "silent_sockets_opened": t(&self.silent_opened),
+            "nan_inserts_of_8_mb": t(&self.bad_inserts),
+            "inserts_of_50_mb_abandoned_after_50_ms": t(&self.abandoned_inserts),
+            "samples_65536x16": t(&self.huge_samples),
+        })
+    }
+}
+
+/// `hec bench abuse --attack ADDR`: the attackers alone against the memory server at `addr`
+/// for `seconds`; prints what they did as JSON.
+pub fn attack_only(addr: &str, seconds: f64) -> Result<serde_json::Value> {
+    let cfg = hec_core::config::Config::load_for(
+        Some(hec_core::config::AlgoName::Optionem),
+        Some("four-rooms"),
+        None,
+    )?;
+    let spec = hec_core::env::make(&cfg.env, 0)
+        .context("the four-rooms environment")?
+        .spec();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let tally = Arc::new(Tally::default());
+    let tasks = attack(
+        rt.handle(),
+        addr.to_string(),
+        spec.obs_dim,
+        cfg.num_options(),
+        stop.clone(),
+        tally.clone(),
+    );
+    std::thread::sleep(Duration::from_secs_f64(seconds));
+    stop.store(true, Ordering::Relaxed);
+    for t in &tasks {
+        t.abort();
+    }
+    rt.shutdown_timeout(Duration::from_secs(2));
+    Ok(tally.json())
 }
 
 /// A chunk of `steps` steps of the memory's shape; `nan`: its last reward is NaN.
@@ -387,14 +434,8 @@ pub fn abuse(a: &AbuseArgs) -> Result<serde_json::Value> {
     let pid = server.0.id();
     let mem_url = format!("http://{mem}");
     let params_url = format!("http://{params}");
-    // The probe (Stats calls, resident memory) runs on a runtime of its own, apart from the
-    // attackers', so that their work in this process does not delay its calls.
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
-        .enable_all()
-        .build()?;
-    let attack_rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
         .enable_all()
         .build()?;
     let report = rt.block_on(async {
@@ -431,32 +472,49 @@ pub fn abuse(a: &AbuseArgs) -> Result<serde_json::Value> {
             tokio::time::sleep(Duration::from_millis(200)).await;
         }
         tokio::time::sleep(Duration::from_secs(5)).await;
-        let pids = [pid, actor.0.id(), learner.0.id()];
-        let quiet = phase(a.seconds, pids, &actor_metrics, &mut probe).await;
-        let cfg = hec_core::config::Config::load_for(
-            Some(hec_core::config::AlgoName::Optionem),
-            Some("four-rooms"),
-            None,
-        )?;
-        let spec = hec_core::env::make(&cfg.env, 0)
-            .context("the four-rooms environment")?
-            .spec();
-        let stop = Arc::new(AtomicBool::new(false));
-        let tally = Arc::new(Tally::default());
-        let tasks = attack(
-            attack_rt.handle(),
-            mem.clone(),
-            spec.obs_dim,
-            cfg.num_options(),
-            stop.clone(),
-            tally.clone(),
-        );
-        let loud = phase(a.seconds, pids, &actor_metrics, &mut probe).await;
-        stop.store(true, Ordering::Relaxed);
-        for t in &tasks {
-            t.abort();
+        let quiet = phase(
+            a.seconds,
+            [pid, actor.0.id(), learner.0.id(), std::process::id()],
+            &actor_metrics,
+            &mut probe,
+        )
+        .await;
+        // The attackers run as a process of their own: once at the lowest priority (as
+        // attackers elsewhere would not take this host's CPU; the server's handling of their
+        // traffic still does), once at the training run's.
+        let mut loud = Vec::new();
+        for niced in [true, false] {
+            let exe = std::env::current_exe().context("finding the hec binary")?;
+            let secs = format!("{}", a.seconds + 1.0);
+            let mut cmd = if niced {
+                let mut c = Command::new("nice");
+                c.args(["-n", "19"]).arg(&exe);
+                c
+            } else {
+                Command::new(&exe)
+            };
+            let attackers = cmd
+                .args(["bench", "abuse", "--attack", &mem, "--seconds", &secs])
+                .env("RUST_LOG", "error")
+                .stdout(Stdio::piped())
+                .spawn()
+                .context("starting the attackers")?;
+            let apid = attackers.id();
+            tokio::time::sleep(Duration::from_millis(500)).await;
+            let p = phase(
+                a.seconds,
+                [pid, actor.0.id(), learner.0.id(), apid],
+                &actor_metrics,
+                &mut probe,
+            )
+            .await;
+            let out = tokio::task::spawn_blocking(move || attackers.wait_with_output()).await??;
+            let tally: serde_json::Value =
+                serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null);
+            loud.push((niced, p, tally));
+            // Let the server settle before the next phase.
+            tokio::time::sleep(Duration::from_secs(5)).await;
         }
-        tokio::time::sleep(Duration::from_secs(2)).await;
         // Every step the actor saw acknowledged is held: the memory counts each transition
         // it stored once (a resend acknowledged as a duplicate stores nothing and its
         // original was counted), and the attackers stored nothing.
@@ -470,18 +528,29 @@ pub fn abuse(a: &AbuseArgs) -> Result<serde_json::Value> {
         let stats = probe.stats(pb::StatsRequest {}).await?.into_inner();
         let acked_lost = (acked_steps - stats.inserted as f64).max(0.0);
         let r = |v: f64| (v * 1000.0).round() / 1000.0;
-        let rate_ratio = (loud.acked / loud.seconds) / (quiet.acked / quiet.seconds);
-        let rss_ratio = loud.peak_rss / quiet.peak_rss;
-        let t = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        let quiet_rate = quiet.acked / quiet.seconds;
+        let attacked: Vec<serde_json::Value> = loud
+            .iter()
+            .map(|(niced, p, tally)| {
+                let mut j = p.json();
+                j["attackers_niced"] = serde_json::json!(niced);
+                j["actor_rate_ratio"] = serde_json::json!(r(p.acked / p.seconds / quiet_rate));
+                j["peak_rss_ratio"] = serde_json::json!(r(p.peak_rss / quiet.peak_rss));
+                j["attack"] = tally.clone();
+                j
+            })
+            .collect();
+        let main = &loud[0].1;
         anyhow::Ok(serde_json::json!({
             "command": format!("hec bench abuse --seconds {}", a.seconds),
             "build": if cfg!(debug_assertions) { "dev" } else { "release" },
             "without_attack": quiet.json(),
-            "under_attack": loud.json(),
-            "actor_rate_ratio": r(rate_ratio),
+            "under_attack": attacked,
+            "actor_rate_ratio": r(main.acked / main.seconds / quiet_rate),
             "actor_rate_ratio_target": 0.8,
-            "peak_rss_ratio": r(rss_ratio),
+            "peak_rss_ratio": r(main.peak_rss / quiet.peak_rss),
             "peak_rss_ratio_target": "< 2",
+            "stats_p99_ms_under_attack": attacked[0]["stats_p99_ms"],
             "stats_p99_ms_under_attack_target": 50.0,
             "acked_lost": acked_lost,
             "acked_lost_unit": "steps the actor saw acknowledged beyond the transitions the memory stored",
@@ -489,14 +558,6 @@ pub fn abuse(a: &AbuseArgs) -> Result<serde_json::Value> {
             "memory_inserted": stats.inserted,
             "memory_duplicates": m("hec_memory_duplicates_total").await,
             "memory_size": stats.size,
-            "attack": {
-                "half_sent_messages": t(&tally.half_sent),
-                "half_sent_failed_by_server": t(&tally.half_sent_failed),
-                "silent_sockets_opened": t(&tally.silent_opened),
-                "nan_inserts_of_8_mb": t(&tally.bad_inserts),
-                "inserts_abandoned_after_50_ms": t(&tally.abandoned_inserts),
-                "samples_65536x16": t(&tally.huge_samples),
-            },
             "server_counters": {
                 "messages_too_large": m("hec_grpc_messages_too_large_total").await,
                 "receive_over_budget": m("hec_grpc_receive_over_budget_total").await,

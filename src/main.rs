@@ -467,6 +467,10 @@ enum BenchCommand {
         /// Output JSON.
         #[arg(long, default_value = "docs/bench/abuse.json")]
         out: PathBuf,
+        /// Run only the attackers, against the memory server at this address (the bench
+        /// starts them so, as a process of their own).
+        #[arg(long, hide = true)]
+        attack: Option<String>,
     },
     /// A full re-plan of the memory with OptionEM's target nets, network pass included.
     Replan {
@@ -709,7 +713,20 @@ fn main() -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(&v)?);
                 Ok(())
             }
-            BenchCommand::Abuse { seconds, out } => {
+            BenchCommand::Abuse {
+                seconds,
+                attack: Some(addr),
+                ..
+            } => {
+                let v = hec::bench_abuse::attack_only(&addr, seconds)?;
+                println!("{v}");
+                Ok(())
+            }
+            BenchCommand::Abuse {
+                seconds,
+                out,
+                attack: None,
+            } => {
                 let v = hec::bench_abuse::abuse(&hec::bench_abuse::AbuseArgs {
                     seconds,
                     out: Some(out),

@@ -13,11 +13,13 @@
 //!   of time spent waiting for the client's bytes (`DEADLINE_EXCEEDED`; time the server
 //!   itself spends not reading, under back-pressure, does not count);
 //! - charges every received byte of a message to the server's budget until the message has
-//!   been handed on (tonic asks for more, or the call ends). When a frame would take the
-//!   budget over [`ReceiveLimits::max_receiving`], the messages that have made no progress
-//!   for [`STALLED`] are failed first, oldest first (`RESOURCE_EXHAUSTED`), so a stalled
-//!   client loses its call rather than an active one; if that does not free enough, the call
-//!   whose frame did not fit is failed instead.
+//!   been handed on (tonic asks for more, or the call ends). A message whose declared length
+//!   cannot fit beside what the other calls hold and have not stalled on is refused at its
+//!   header, before its body flows. When a frame would take the budget over
+//!   [`ReceiveLimits::max_receiving`], the messages that have received nothing for
+//!   [`STALLED`] are failed first, oldest first (`RESOURCE_EXHAUSTED`), so a stalled client
+//!   loses its call rather than an active one; if that does not free enough, the call whose
+//!   frame did not fit is failed instead.
 //!
 //! The layer also counts each connection's open calls, which the accept loop uses to close
 //! connections that stay idle ([`crate::accept::ConnectionLimits::idle`]). Everything it
@@ -163,8 +165,17 @@ impl Budget {
         id
     }
 
-    /// Gives back `release` bytes of `id` (messages handed on), then charges `add` more.
-    fn charge(&self, id: u64, release: usize, add: usize, partial: bool, now: Instant) -> Charge {
+    /// Gives back `release` bytes of `id` (messages handed on), then charges `add` more;
+    /// `progressed`: bytes arrived (the call is not stalled).
+    fn charge(
+        &self,
+        id: u64,
+        release: usize,
+        add: usize,
+        partial: bool,
+        progressed: bool,
+        now: Instant,
+    ) -> Charge {
         let mut l = self.ledger();
         let l = &mut *l;
         let Some(me) = l.shares.get_mut(&id) else {
@@ -176,7 +187,7 @@ impl Budget {
         let release = release.min(me.bytes);
         me.bytes = me.bytes - release + add;
         me.partial = partial;
-        if add > 0 {
+        if progressed {
             me.last = now;
         }
         l.total = l.total - release + add;
@@ -224,6 +235,22 @@ impl Budget {
         me.bytes = 0;
         me.evicted = true;
         Charge::Full(total)
+    }
+
+    /// Whether a message of `declared` bytes of `id` can be received beside what the other
+    /// calls are receiving and have not stalled on (stalled ones can be evicted for it).
+    fn admits(&self, id: u64, declared: usize, now: Instant) -> bool {
+        let l = self.ledger();
+        if l.total + declared <= self.cap {
+            return true;
+        }
+        let held: usize = l
+            .shares
+            .iter()
+            .filter(|(&k, s)| k != id && !(s.partial && now - s.last >= STALLED))
+            .map(|(_, s)| s.bytes)
+            .sum();
+        held + declared <= self.cap
     }
 
     /// Whether `id` was evicted; if not, `waker` wakes it when it is.
@@ -395,7 +422,8 @@ struct Metered {
     have: usize,
     /// Bytes of the message's body still to come (once the header is complete).
     left: usize,
-    /// Bytes charged for the message being received.
+    /// Bytes charged for the message being received (its body bytes so far; headers are not
+    /// charged, so a message of the largest size fits a budget of that size).
     partial: usize,
     /// Bytes charged for messages received in full and not yet handed on.
     done: usize,
@@ -411,8 +439,10 @@ impl Metered {
         self.have > 0
     }
 
-    /// Follows the framing through `data`; an error for a message over the limit.
-    fn follow(&mut self, mut data: &[u8]) -> Result<(), Status> {
+    /// Follows the framing through `data`; an error for a message over the limit. Returns the
+    /// largest length declared by a header that `data` completed (0: none).
+    fn follow(&mut self, mut data: &[u8]) -> Result<usize, Status> {
+        let mut declared = 0;
         while !data.is_empty() {
             if self.have < 5 {
                 if self.have == 0 {
@@ -421,7 +451,6 @@ impl Metered {
                 let take = (5 - self.have).min(data.len());
                 self.header[self.have..self.have + take].copy_from_slice(&data[..take]);
                 self.have += take;
-                self.partial += take;
                 data = &data[take..];
                 if self.have == 5 {
                     let len = u32::from_be_bytes([
@@ -438,6 +467,7 @@ impl Metered {
                         )));
                     }
                     self.left = len;
+                    declared = declared.max(len);
                 }
             } else {
                 let take = self.left.min(data.len());
@@ -450,7 +480,7 @@ impl Metered {
                 self.done += std::mem::take(&mut self.partial);
             }
         }
-        Ok(())
+        Ok(declared)
     }
 
     fn fail(&mut self, status: Status) -> Poll<Option<Result<Frame<Bytes>, Status>>> {
@@ -489,15 +519,31 @@ impl HttpBody for Metered {
                 }
                 let before = this.partial + this.done;
                 if let Some(data) = frame.data_ref() {
-                    if let Err(e) = this.follow(data) {
-                        return this.fail(e);
+                    match this.follow(data) {
+                        Err(e) => return this.fail(e),
+                        Ok(declared)
+                            if declared > 0 && !this.budget.admits(this.id, declared, now) =>
+                        {
+                            RECEIVE.over_budget.fetch_add(1, Ordering::Relaxed);
+                            let cap = this.budget.cap;
+                            return this.fail(Status::resource_exhausted(format!(
+                                "a {declared}-byte message does not fit beside the requests the server is receiving now (limit {} MiB); retry",
+                                cap >> 20
+                            )));
+                        }
+                        Ok(_) => {}
                     }
                 }
                 let added = this.partial + this.done - before;
-                match this
-                    .budget
-                    .charge(this.id, release, added, this.in_message(), now)
-                {
+                let progressed = frame.data_ref().is_some_and(|d| !d.is_empty());
+                match this.budget.charge(
+                    this.id,
+                    release,
+                    added,
+                    this.in_message(),
+                    progressed,
+                    now,
+                ) {
                     Charge::Ok => {}
                     Charge::Evicted => {
                         let e = this.evicted();
@@ -523,14 +569,20 @@ impl HttpBody for Metered {
                     this.budget.close(this.id);
                 } else {
                     this.budget
-                        .charge(this.id, release, 0, false, Instant::now());
+                        .charge(this.id, release, 0, false, false, Instant::now());
                 }
                 Poll::Ready(other)
             }
             Poll::Pending => {
                 if release > 0 {
-                    this.budget
-                        .charge(this.id, release, 0, this.in_message(), Instant::now());
+                    this.budget.charge(
+                        this.id,
+                        release,
+                        0,
+                        this.in_message(),
+                        false,
+                        Instant::now(),
+                    );
                 }
                 if !this.in_message() {
                     return Poll::Pending;
@@ -597,17 +649,23 @@ mod tests {
         let t0 = Instant::now();
         let stalled = b.open();
         let active = b.open();
-        assert!(matches!(b.charge(stalled, 0, 80, true, t0), Charge::Ok));
+        assert!(matches!(
+            b.charge(stalled, 0, 80, true, true, t0),
+            Charge::Ok
+        ));
         // Not stalled yet: the newcomer does not fit.
         let t1 = t0 + Duration::from_millis(10);
         assert!(matches!(
-            b.charge(active, 0, 40, true, t1),
+            b.charge(active, 0, 40, true, true, t1),
             Charge::Full(120)
         ));
         let again = b.open();
         let t2 = t0 + STALLED + Duration::from_millis(1);
-        assert!(matches!(b.charge(again, 0, 40, true, t2), Charge::Ok));
-        assert!(matches!(b.charge(stalled, 0, 1, true, t2), Charge::Evicted));
+        assert!(matches!(b.charge(again, 0, 40, true, true, t2), Charge::Ok));
+        assert!(matches!(
+            b.charge(stalled, 0, 1, true, true, t2),
+            Charge::Evicted
+        ));
         assert_eq!(b.ledger().total, 40);
         b.close(again);
         b.close(stalled);
