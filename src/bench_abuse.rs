@@ -32,6 +32,8 @@ use std::time::{Duration, Instant};
 pub struct AbuseArgs {
     /// Seconds of each phase (undisturbed, then under attack).
     pub seconds: f64,
+    /// The memory server's `--durability` (`sync` or `buffered`).
+    pub durability: String,
     /// Output JSON (None: print only).
     pub out: Option<PathBuf>,
 }
@@ -430,6 +432,8 @@ pub fn abuse(a: &AbuseArgs) -> Result<serde_json::Value> {
         &mem_metrics,
         "--data-dir",
         data.to_str().context("temp dir")?,
+        "--durability",
+        &a.durability,
     ])?;
     let pid = server.0.id();
     let mem_url = format!("http://{mem}");
@@ -542,7 +546,7 @@ pub fn abuse(a: &AbuseArgs) -> Result<serde_json::Value> {
             .collect();
         let main = &loud[0].1;
         anyhow::Ok(serde_json::json!({
-            "command": format!("hec bench abuse --seconds {}", a.seconds),
+            "command": format!("hec bench abuse --seconds {} --durability {}", a.seconds, a.durability),
             "build": if cfg!(debug_assertions) { "dev" } else { "release" },
             "without_attack": quiet.json(),
             "under_attack": attacked,

@@ -464,6 +464,9 @@ enum BenchCommand {
         /// Seconds of each phase.
         #[arg(long, default_value_t = 60.0)]
         seconds: f64,
+        /// The memory server's durability: `sync` (acknowledge after fsync) or `buffered`.
+        #[arg(long, default_value = "sync")]
+        durability: String,
         /// Output JSON.
         #[arg(long, default_value = "docs/bench/abuse.json")]
         out: PathBuf,
@@ -725,10 +728,12 @@ fn main() -> Result<()> {
             BenchCommand::Abuse {
                 seconds,
                 out,
+                durability,
                 attack: None,
             } => {
                 let v = hec::bench_abuse::abuse(&hec::bench_abuse::AbuseArgs {
                     seconds,
+                    durability,
                     out: Some(out),
                 })?;
                 println!("{}", serde_json::to_string_pretty(&v)?);

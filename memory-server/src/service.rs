@@ -135,6 +135,115 @@ pub enum SpawnError {
     Persist(#[from] PersistError),
 }
 
+/// Acknowledgements waiting for their log's fsync, and the fsync failure if there was one.
+type SyncJob = (
+    std::fs::File,
+    std::path::PathBuf,
+    Vec<(InsertReply, InsertAck)>,
+);
+
+/// The thread that fsyncs the log (with `sync` durability) and then sends the
+/// acknowledgements of what was written before the fsync, so that the memory's task does not
+/// wait on the disk. Jobs are done in order; one fsync of a log covers every job queued for it.
+struct Syncer {
+    tx: Option<std::sync::mpsc::Sender<SyncJob>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    failed: Arc<std::sync::Mutex<Option<String>>>,
+}
+
+impl Syncer {
+    fn new() -> Self {
+        let (tx, rx) = std::sync::mpsc::channel::<SyncJob>();
+        let failed: Arc<std::sync::Mutex<Option<String>>> = Arc::default();
+        let flag = failed.clone();
+        let thread = std::thread::Builder::new()
+            .name("hec-log-sync".into())
+            .spawn(move || {
+                while let Ok(first) = rx.recv() {
+                    let mut jobs = vec![first];
+                    jobs.extend(rx.try_iter());
+                    let mut err = flag.lock().unwrap_or_else(|p| p.into_inner()).clone();
+                    if err.is_none() {
+                        let mut synced: Vec<&std::path::Path> = Vec::new();
+                        for (f, path, _) in jobs.iter().rev() {
+                            if synced.contains(&path.as_path()) {
+                                continue;
+                            }
+                            if let Err(e) = f.sync_data() {
+                                let e = format!("fsyncing {}: {e}", path.display());
+                                tracing::error!(error = %e, "cannot sync the log; refusing inserts from now on");
+                                *flag.lock().unwrap_or_else(|p| p.into_inner()) = Some(e.clone());
+                                err = Some(e);
+                                break;
+                            }
+                            synced.push(path);
+                        }
+                    }
+                    for (_, _, acks) in jobs {
+                        for (reply, ack) in acks {
+                            let _ = reply.send(match &err {
+                                None => Ok(ack),
+                                Some(e) => Err(RequestError::Unavailable(e.clone())),
+                            });
+                        }
+                    }
+                }
+            })
+            .ok();
+        Self {
+            tx: thread.as_ref().map(|_| tx),
+            thread,
+            failed,
+        }
+    }
+
+    /// Fsyncs `file` and then sends `acks` (here and now if the thread is gone).
+    fn sync(
+        &self,
+        file: std::fs::File,
+        path: std::path::PathBuf,
+        acks: Vec<(InsertReply, InsertAck)>,
+    ) {
+        let job = match &self.tx {
+            Some(tx) => match tx.send((file, path, acks)) {
+                Ok(()) => return,
+                Err(std::sync::mpsc::SendError(job)) => job,
+            },
+            None => (file, path, acks),
+        };
+        let (file, path, acks) = job;
+        let err = file
+            .sync_data()
+            .err()
+            .map(|e| format!("fsyncing {}: {e}", path.display()));
+        if let Some(e) = &err {
+            *self.failed.lock().unwrap_or_else(|p| p.into_inner()) = Some(e.clone());
+        }
+        for (reply, ack) in acks {
+            let _ = reply.send(match &err {
+                None => Ok(ack),
+                Some(e) => Err(RequestError::Unavailable(e.clone())),
+            });
+        }
+    }
+
+    /// The fsync failure, if one happened.
+    fn failed(&self) -> Option<String> {
+        self.failed
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
+    }
+
+    /// Waits until every queued job is done.
+    fn finish(&mut self) {
+        self.tx = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
 /// Bytes of sampled rows drawn in one turn of the service task: a large Sample is drawn in
 /// pieces, with the commands that arrive meanwhile (inserts, Stats) served between them.
 const SAMPLE_PIECE_BYTES: usize = 2 << 20;
@@ -352,6 +461,7 @@ struct Service {
     stopping: Option<oneshot::Sender<Result<(), String>>>,
     /// See [`MemoryHandle`]'s field.
     busy: Arc<std::sync::Mutex<Option<MemoryStats>>>,
+    syncer: Syncer,
 }
 
 impl Service {
@@ -410,20 +520,33 @@ impl Service {
         let Some(store) = &mut self.store else {
             return;
         };
-        let committed = store.commit();
-        let failed = match committed {
-            Ok(()) => None,
+        if self.write_error.is_none() {
+            self.write_error = self.syncer.failed();
+        }
+        let out = store.write_out();
+        let failed = match &out {
+            Ok(_) => None,
             Err(e) => {
-                tracing::error!(error = %e, "cannot sync the log; refusing inserts from now on");
+                tracing::error!(error = %e, "cannot write the log; refusing inserts from now on");
                 self.write_error = Some(e.to_string());
                 Some(e.to_string())
             }
         };
-        for (reply, ack) in self.unsynced.drain(..) {
-            let _ = reply.send(match &failed {
-                None => Ok(ack),
-                Some(e) => Err(RequestError::Unavailable(e.clone())),
-            });
+        match out {
+            // The fsync, and the acknowledgements after it, on the syncer's thread: the
+            // memory goes on serving meanwhile.
+            Ok(Some((file, path))) => {
+                self.syncer
+                    .sync(file, path, std::mem::take(&mut self.unsynced))
+            }
+            _ => {
+                for (reply, ack) in self.unsynced.drain(..) {
+                    let _ = reply.send(match &failed {
+                        None => Ok(ack),
+                        Some(e) => Err(RequestError::Unavailable(e.clone())),
+                    });
+                }
+            }
         }
         if failed.is_none() && store.snapshot_due() {
             if let Err(e) = store.snapshot(&self.memory, self.last_targets.as_ref()) {
@@ -437,6 +560,8 @@ impl Service {
     /// Commits, writes the final snapshot and answers the shutdown request.
     fn finish(&mut self) {
         self.commit();
+        // Every acknowledgement waiting for its fsync goes out first.
+        self.syncer.finish();
         let result = match self.store.take() {
             Some(store) => store
                 .close(&self.memory, self.last_targets.as_ref())
@@ -772,6 +897,7 @@ fn start(
         write_error: None,
         stopping: None,
         busy: Arc::default(),
+        syncer: Syncer::new(),
     };
     let busy = service.busy.clone();
     // Every command that is already queued is served before one commit (group commit):

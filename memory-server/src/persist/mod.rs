@@ -707,6 +707,32 @@ impl Store {
         Ok(())
     }
 
+    /// [`commit`](Self::commit), except that in `sync` mode the fsync is left to the caller:
+    /// the records are written out to the OS, and the log file to fsync is returned (a
+    /// duplicate handle; `None` when nothing awaits a sync). An acknowledgement may go out
+    /// only after that fsync succeeded.
+    pub fn write_out(&mut self) -> Result<Option<(File, PathBuf)>, PersistError> {
+        if self.cfg.durability != Durability::Sync {
+            return self.commit().map(|()| None);
+        }
+        if self.dirty {
+            self.wal.flush().map_err(io("writing", &self.wal_path))?;
+            self.dirty = false;
+            self.unsynced = true;
+        }
+        if !self.unsynced {
+            return Ok(None);
+        }
+        let f = self
+            .wal
+            .get_ref()
+            .try_clone()
+            .map_err(io("duplicating the handle of", &self.wal_path))?;
+        self.unsynced = false;
+        self.last_sync = Instant::now();
+        Ok(Some((f, self.wal_path.clone())))
+    }
+
     /// Is a snapshot due? After `snapshot_every` transitions, after `snapshot_seconds` with
     /// anything new, or once the log since the last snapshot is larger than that snapshot
     /// (at least 1 MiB): a snapshot retires the logs it covers, so the directory stays
