@@ -59,9 +59,9 @@ pub struct SecurityArgs {
     pub max_query_message_kib: usize,
     /// Servers: MiB of request messages being received at once over all calls; past it,
     /// stalled messages are failed first, then the call that does not fit
-    /// (RESOURCE_EXHAUSTED). At least --max-message-mib.
-    #[arg(long, default_value_t = 64)]
-    pub max_receiving_mib: usize,
+    /// (RESOURCE_EXHAUSTED). At least --max-message-mib, which is the default.
+    #[arg(long)]
+    pub max_receiving_mib: Option<usize>,
     /// Servers: seconds the server waits for the rest of a request message once its first
     /// byte arrived (DEADLINE_EXCEEDED after).
     #[arg(long, default_value_t = 20.0)]
@@ -105,10 +105,10 @@ impl SecurityArgs {
         {
             bail!("--max-query-message-kib must be 1 to --max-message-mib × 1024");
         }
-        if self.max_receiving_mib < self.max_message_mib {
+        let max_receiving_mib = self.max_receiving_mib.unwrap_or(self.max_message_mib);
+        if max_receiving_mib < self.max_message_mib {
             bail!(
-                "--max-receiving-mib ({}) must be at least --max-message-mib ({}): a largest message could never be received",
-                self.max_receiving_mib,
+                "--max-receiving-mib ({max_receiving_mib}) must be at least --max-message-mib ({}): a largest message could never be received",
                 self.max_message_mib
             );
         }
@@ -133,7 +133,7 @@ impl SecurityArgs {
             receive: hec_proto::receive::ReceiveLimits {
                 max_message: self.max_message_mib << 20,
                 max_query_message: self.max_query_message_kib << 10,
-                max_receiving: self.max_receiving_mib << 20,
+                max_receiving: max_receiving_mib << 20,
                 message_timeout: Duration::from_secs_f64(self.message_receive_s),
             },
         })
@@ -235,6 +235,27 @@ mod tests {
         a.token_file = Some(w);
         a.read_token_file = Some(r);
         a
+    }
+
+    #[test]
+    fn the_receive_budget_follows_the_message_limit_unless_set() {
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            security: SecurityArgs,
+        }
+        let parse = |args: &[&str]| {
+            <Cli as clap::Parser>::parse_from(std::iter::once("hec").chain(args.iter().copied()))
+                .security
+                .server()
+        };
+        let s = parse(&["--max-message-mib", "128"]).unwrap();
+        assert_eq!(s.receive.max_receiving, 128 << 20);
+        assert_eq!(parse(&[]).unwrap().receive.max_receiving, 64 << 20);
+        let e = parse(&["--max-receiving-mib", "32"])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("at least --max-message-mib"), "{e}");
     }
 
     #[test]
