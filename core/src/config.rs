@@ -114,7 +114,7 @@ pub enum TrainOn {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum PolicyGradient {
-    /// ∇ log π(a|s,ω)·(M_θ¹(s,ω,a) − M_α¹(s,ω)) on the sampled action (ALGORITHM.md).
+    /// ∇ log π(a|s,ω)·(M_θ¹(s,ω,a) − M_α¹(s,ω)) on the sampled action (docs/algorithm.md, "Training").
     Sampled,
     /// Σ_a ∇π(a|s,ω)·M_θ¹(s,ω,a): the same gradient's expectation over every action.
     Expected,

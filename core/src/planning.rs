@@ -44,7 +44,7 @@
 //! - at the last step (or at a terminal step) only h = 0 exists: `best^i_t = V^i_{t,0}`,
 //!   `cross^i_t = V^j_{t,0}`.
 //!
-//! In exact arithmetic `V^i_{t,0} ≥ cand` is ALGORITHM.md's `B^i_{t+1} ≥ best^i_{t+1}`;
+//! In exact arithmetic `V^i_{t,0} ≥ cand` is the recursion's `B^i_{t+1} ≥ best^i_{t+1}`;
 //! comparing the images instead of the arguments also breaks a tie that rounding creates
 //! between h = 0 and a longer horizon the way the definition does (toward h = 0).
 //! Ties resolve to the smallest h: the comparison prefers h = 0, and among h ≥ 1 the choice

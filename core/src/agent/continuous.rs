@@ -1,4 +1,4 @@
-//! Continuous actions (ALGORITHM.md, "Objects" and "Training", continuous case): OptionEM with
+//! Continuous actions (docs/algorithm.md, "Continuous control"): OptionEM with
 //! K deterministic tanh intra-option heads, and on the same nets GEM, continuous
 //! option-critic and TD3.
 //!

@@ -1,4 +1,4 @@
-//! OptionEM for discrete actions (ALGORITHM.md, "Training"): twin M_θ^i (s → K·|A|, the
+//! OptionEM for discrete actions (docs/algorithm.md, "Training"): twin M_θ^i (s → K·|A|, the
 //! intra-option value Q_U) and M_α^i (s → K, the option value Q_Ω) regressed to the planned
 //! returns R^i on the memory timescale; softmax intra-option policies π_φ by policy gradient
 //! with advantage M_θ¹ − M_α¹ every p steps; sigmoid terminations β_η by the termination

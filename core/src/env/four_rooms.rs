@@ -1,4 +1,4 @@
-//! Sutton's Four Rooms (Sutton, Precup and Singh 1999), as ALGORITHM.md fixes it: the 13×13
+//! Sutton's Four Rooms (Sutton, Precup and Singh 1999), as docs/algorithm.md ("Four Rooms") fixes it: the 13×13
 //! layout, cells numbered row-major over the 104 free cells, actions up/down/left/right, a
 //! random free neighbour instead of the chosen move with probability `slip`, goal cell 62
 //! (the east hallway), reward 1 there, a 1000-step cap, and the optional goal switch of the
