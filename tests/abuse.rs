@@ -564,3 +564,70 @@ async fn small_defects_an_outside_client_found_stay_fixed() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("same token"), "{err}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_data_directory_stays_bounded_however_much_is_logged() {
+    let dir = tempdir("logs");
+    let data = dir.join("data");
+    // No snapshot by count or time: only the log outgrowing the last snapshot (≥ 1 MiB)
+    // retires logs.
+    let (_p, addr, _m) = server(
+        &dir,
+        &[
+            "--data-dir",
+            data.to_str().unwrap(),
+            "--durability",
+            "buffered",
+            "--snapshot-every",
+            "1000000000",
+            "--snapshot-seconds",
+            "100000",
+        ],
+    )
+    .await;
+    let mut c = client(&addr).await;
+    // (bytes of logs, of snapshots, of everything)
+    let size = |d: &Path| -> (u64, u64, u64) {
+        let (mut logs, mut snaps, mut all) = (0, 0, 0);
+        for e in std::fs::read_dir(d).unwrap() {
+            // A file retired or renamed while listing is simply not counted.
+            let Ok(e) = e else { continue };
+            let Ok(meta) = e.metadata() else { continue };
+            let n = meta.len();
+            all += n;
+            let name = e.file_name().to_string_lossy().to_string();
+            if name.starts_with("wal-") {
+                logs += n;
+            } else if name.ends_with(".snap") {
+                snaps = snaps.max(n);
+            }
+        }
+        (logs, snaps, all)
+    };
+    let mut logged = 0u64;
+    let (mut peak, mut snapshot) = (0u64, 0u64);
+    for traj in 0..8000u64 {
+        let ch = chunk(traj + 1, 0, 25, false);
+        logged += prost::Message::encoded_len(&ch) as u64;
+        c.insert(ch).await.unwrap();
+        if traj % 100 == 0 {
+            let (_, snap, all) = size(&data);
+            peak = peak.max(all);
+            snapshot = snapshot.max(snap);
+        }
+    }
+    let (logs, snap, all) = size(&data);
+    peak = peak.max(all);
+    snapshot = snapshot.max(snap);
+    // The memory holds 10 000 transitions; its snapshot is `snapshot` bytes. Two snapshots
+    // are kept, and a log is retired by the next snapshot once it outgrows the last one (at
+    // least 1 MiB): the directory stays within about four snapshots' size, whatever was
+    // logged (before, one log grew with everything ever acknowledged).
+    assert!(snapshot > 0, "no snapshot was written");
+    assert!(logged > 4 * snapshot + (8 << 20), "{logged} bytes logged");
+    let bound = 4 * snapshot.max(1 << 20) + (2 << 20);
+    assert!(
+        peak < bound,
+        "the data directory reached {peak} bytes (bound {bound}) for {logged} logged (logs now {logs})"
+    );
+}
