@@ -18,11 +18,12 @@
 //! actor saw acknowledged that the memory did not store.
 
 use crate::abuse::{half_message, status_of, RawClient};
+use crate::bench_load::{answering, Killed};
 use anyhow::{bail, Context, Result};
 use hec_proto::v1::memory_client::MemoryClient;
 use hec_proto::v1::{self as pb};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -38,23 +39,14 @@ pub struct AbuseArgs {
     pub out: Option<PathBuf>,
 }
 
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 fn port() -> Result<u16> {
     let l = std::net::TcpListener::bind("127.0.0.1:0")?;
     Ok(l.local_addr()?.port())
 }
 
-fn start(args: &[&str]) -> Result<Proc> {
+fn start(args: &[&str]) -> Result<Killed> {
     let exe = std::env::current_exe().context("finding the hec binary")?;
-    Ok(Proc(
+    Ok(Killed(
         Command::new(exe)
             .args(args)
             .env("RUST_LOG", "error")
@@ -62,25 +54,6 @@ fn start(args: &[&str]) -> Result<Proc> {
             .spawn()
             .with_context(|| format!("starting hec {}", args[0]))?,
     ))
-}
-
-/// One counter or gauge from a Prometheus page on `addr` (None if unreachable).
-async fn scrape(addr: &str, name: &str) -> Option<f64> {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let mut s = tokio::net::TcpStream::connect(addr).await.ok()?;
-    s.write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n")
-        .await
-        .ok()?;
-    let mut out = String::new();
-    tokio::time::timeout(Duration::from_secs(5), s.read_to_string(&mut out))
-        .await
-        .ok()?
-        .ok()?;
-    out.lines().find_map(|l| {
-        l.strip_prefix(name)
-            .filter(|r| r.starts_with(' '))
-            .and_then(|v| v.trim().parse().ok())
-    })
 }
 
 /// CPU seconds (user + system) process `pid` has used, from /proc.
@@ -162,7 +135,7 @@ async fn phase(
         ]
     };
     let cpu_before = cpus();
-    let acked = || scrape(actor_metrics, "hec_actor_chunks_acked_total");
+    let acked = || crate::metrics::scrape(actor_metrics, "hec_actor_chunks_acked_total");
     let before = acked().await.unwrap_or(0.0);
     let started = Instant::now();
     let mut peak: f64 = 0.0;
@@ -443,15 +416,7 @@ pub fn abuse(a: &AbuseArgs) -> Result<serde_json::Value> {
         .enable_all()
         .build()?;
     let report = rt.block_on(async {
-        let mut probe = loop {
-            if let Ok(ch) = hec_proto::connect(mem_url.clone()).await {
-                let mut c = MemoryClient::new(ch);
-                if c.stats(pb::StatsRequest {}).await.is_ok() {
-                    break c;
-                }
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        };
+        let mut probe = answering(&mem_url).await;
         let learner = start(&["learner", "--memory", &mem_url, "--listen", &params])?;
         let actor = start(&[
             "actor",
@@ -465,7 +430,7 @@ pub fn abuse(a: &AbuseArgs) -> Result<serde_json::Value> {
         // Warm-up: the actor connected and acknowledged, the learner sampling.
         let warm = Instant::now();
         loop {
-            let acked = scrape(&actor_metrics, "hec_actor_chunks_acked_total").await;
+            let acked = crate::metrics::scrape(&actor_metrics, "hec_actor_chunks_acked_total").await;
             let samples = probe.stats(pb::StatsRequest {}).await?.into_inner().samples;
             if acked.unwrap_or(0.0) > 0.0 && samples > 0 {
                 break;
@@ -524,9 +489,9 @@ pub fn abuse(a: &AbuseArgs) -> Result<serde_json::Value> {
         // original was counted), and the attackers stored nothing.
         let m = |name: &'static str| {
             let mem_metrics = mem_metrics.clone();
-            async move { scrape(&mem_metrics, name).await.unwrap_or(f64::NAN) }
+            async move { crate::metrics::scrape(&mem_metrics, name).await.unwrap_or(f64::NAN) }
         };
-        let acked_steps = scrape(&actor_metrics, "hec_actor_steps_acked_total")
+        let acked_steps = crate::metrics::scrape(&actor_metrics, "hec_actor_steps_acked_total")
             .await
             .unwrap_or(f64::NAN);
         let stats = probe.stats(pb::StatsRequest {}).await?.into_inner();

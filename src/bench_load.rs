@@ -36,12 +36,26 @@ pub struct LoadArgs {
 const CHUNK: u32 = 25;
 const PER_TRAJECTORY: u32 = 4;
 
-struct Server(Child);
+/// A child process killed and reaped when dropped.
+pub(crate) struct Killed(pub(crate) Child);
 
-impl Drop for Server {
+impl Drop for Killed {
     fn drop(&mut self) {
         let _ = self.0.kill();
         let _ = self.0.wait();
+    }
+}
+
+/// A client of the memory server at `url` once it answers `Stats` (waits as long as it takes).
+pub(crate) async fn answering(url: &str) -> MemoryClient<hec_proto::security::AuthChannel> {
+    loop {
+        if let Ok(ch) = hec_proto::connect(url.to_string()).await {
+            let mut c = MemoryClient::new(ch);
+            if c.stats(pb::StatsRequest {}).await.is_ok() {
+                return c;
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
 
@@ -197,7 +211,7 @@ pub fn load(a: &LoadArgs) -> Result<serde_json::Value> {
     };
     let listen = format!("127.0.0.1:{port}");
     let exe = std::env::current_exe().context("finding the hec binary")?;
-    let server = Server(
+    let server = Killed(
         Command::new(exe)
             .args(["memory-server", "--listen", &listen, "--config"])
             .arg(&toml)
@@ -224,15 +238,7 @@ pub fn load(a: &LoadArgs) -> Result<serde_json::Value> {
         .enable_all()
         .build()?;
     let report = rt.block_on(async {
-        let mut probe = loop {
-            if let Ok(ch) = hec_proto::connect(addr.clone()).await {
-                let mut c = MemoryClient::new(ch);
-                if c.stats(pb::StatsRequest {}).await.is_ok() {
-                    break c;
-                }
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        };
+        let mut probe = answering(&addr).await;
         let idle_rss = rss_mib(pid).0;
         let stop = Arc::new(AtomicBool::new(false));
         let started = Instant::now();

@@ -86,6 +86,28 @@ pub fn counter(out: &mut String, name: &str, help: &str, value: f64) {
     ));
 }
 
+/// One counter or gauge read from the metrics page on `addr` (None if unreachable or absent).
+pub async fn scrape(addr: &str, name: &str) -> Option<f64> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut s = tokio::net::TcpStream::connect(addr).await.ok()?;
+    s.write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n")
+        .await
+        .ok()?;
+    let mut out = String::new();
+    tokio::time::timeout(
+        std::time::Duration::from_secs(5),
+        s.read_to_string(&mut out),
+    )
+    .await
+    .ok()?
+    .ok()?;
+    out.lines().find_map(|l| {
+        l.strip_prefix(name)
+            .filter(|r| r.starts_with(' '))
+            .and_then(|v| v.trim().parse().ok())
+    })
+}
+
 /// Serves `render()` as the metrics page on `addr` until the process ends.
 pub async fn serve<F, Fut>(addr: SocketAddr, render: F) -> std::io::Result<()>
 where

@@ -16,10 +16,7 @@ const DEADLINE_EXCEEDED: i32 = 4;
 const INVALID_ARGUMENT: i32 = 3;
 
 fn tempdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hec-abuse-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::tempdir("abuse", name)
 }
 
 /// A server on fresh ports with `extra` flags; returns it, its gRPC and metrics addresses.
@@ -57,25 +54,7 @@ async fn server(dir: &Path, extra: &[&str]) -> (Proc, String, String) {
 }
 
 async fn metric(addr: &str, name: &str) -> f64 {
-    let addr = addr.to_string();
-    let name = name.to_string();
-    tokio::task::spawn_blocking(move || {
-        use std::io::{Read, Write};
-        let mut s = std::net::TcpStream::connect(&addr).unwrap();
-        s.write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n")
-            .unwrap();
-        let mut out = String::new();
-        let _ = s.read_to_string(&mut out);
-        out.lines()
-            .find_map(|l| {
-                l.strip_prefix(name.as_str())
-                    .filter(|r| r.starts_with(' '))
-                    .and_then(|v| v.trim().parse().ok())
-            })
-            .unwrap_or(-1.0)
-    })
-    .await
-    .unwrap()
+    hec::metrics::scrape(addr, name).await.unwrap_or(-1.0)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -123,18 +102,7 @@ async fn half_sent_messages_are_bounded_evicted_and_timed_out() {
         }));
     }
     // Meanwhile an honest client's small insert goes through.
-    let cfg = hec_core::config::Config::load_for(
-        Some(hec_core::config::AlgoName::Optionem),
-        Some("four-rooms"),
-        None,
-    )
-    .unwrap();
-    let obs_dim = hec_core::env::make(&cfg.env, 0).unwrap().spec().obs_dim;
-    let k = cfg.num_options();
-    let mut honest = MemoryClient::new(hec_proto::connect(format!("http://{addr}")).await.unwrap());
-    let mut ch = hec_core::trajectory::Chunk::new(7, 0, obs_dim, 1);
-    let obs = vec![0.5; obs_dim];
-    ch.push(&obs, 0, &[1.0], 1.0, &obs, 0, (1 << k) - 1, 0, 1);
+    let mut honest = client(&addr).await;
     let mut peak = 0.0f64;
     let mut codes = Vec::new();
     for h in stalled {
@@ -150,7 +118,7 @@ async fn half_sent_messages_are_bounded_evicted_and_timed_out() {
         codes.push(code);
         peak = peak.max(p.rss_mib().0);
     }
-    let ack = honest.insert(pb::Chunk::from(ch)).await;
+    let ack = honest.insert(chunk(7, 0, 1, false)).await;
     assert!(ack.is_ok(), "{ack:?}");
     assert!(codes.contains(&RESOURCE_EXHAUSTED), "{codes:?}");
     assert!(codes.contains(&DEADLINE_EXCEEDED), "{codes:?}");
@@ -234,14 +202,7 @@ async fn silent_and_idle_connections_are_closed_and_open_calls_are_not() {
 
 /// The memory's shape (OptionEM on Four Rooms, the server's default).
 fn shape() -> (usize, usize) {
-    let cfg = hec_core::config::Config::load_for(
-        Some(hec_core::config::AlgoName::Optionem),
-        Some("four-rooms"),
-        None,
-    )
-    .unwrap();
-    let spec = hec_core::env::make(&cfg.env, 0).unwrap().spec();
-    (spec.obs_dim, cfg.num_options())
+    common::memory_shape()
 }
 
 /// Steps `first .. first + len` of trajectory `traj` (`bad_reward`: a NaN in the last one).

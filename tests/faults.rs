@@ -6,7 +6,6 @@
 mod common;
 
 use common::{free_port, spawn, spawn_logged, Proc};
-use hec_core::config::{AlgoName, Config};
 use hec_core::trajectory::{Chunk, TERMINAL};
 use hec_proto::security::AuthChannel;
 use hec_proto::v1::memory_client::MemoryClient;
@@ -22,10 +21,7 @@ const CHUNK: u32 = 25;
 const CHUNKS_PER_TRAJECTORY: u32 = 4;
 
 fn tempdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hec-faults-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::tempdir("faults", name)
 }
 
 /// A TOML that lets actors insert without a learner (the sample-to-insert limiter wide open).
@@ -43,9 +39,7 @@ fn open_config(dir: &Path, capacity: usize) -> PathBuf {
 
 /// Observation and action sizes and K of the memory server's default (OptionEM, Four Rooms).
 fn shape() -> (usize, usize) {
-    let cfg = Config::load_for(Some(AlgoName::Optionem), Some("four-rooms"), None).unwrap();
-    let spec = hec_core::env::make(&cfg.env, 0).unwrap().spec();
-    (spec.obs_dim, cfg.num_options())
+    common::memory_shape()
 }
 
 /// Steps `first .. first + CHUNK` of trajectory `traj`; every value derives from (traj, step).

@@ -59,10 +59,7 @@ fn run_module(py: &Path, module: &str, args: &[&str]) -> Vec<u8> {
 }
 
 fn tempdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hec-py-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::tempdir("py", name)
 }
 
 /// The `[env]` TOML of an external environment with this action space.

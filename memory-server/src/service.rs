@@ -152,9 +152,18 @@ struct Syncer {
 }
 
 impl Syncer {
-    fn new() -> Self {
-        let (tx, rx) = std::sync::mpsc::channel::<SyncJob>();
+    /// A syncer with its thread (`persistent`: the memory has a data directory; otherwise
+    /// nothing is ever synced and no thread is started).
+    fn new(persistent: bool) -> Self {
         let failed: Arc<std::sync::Mutex<Option<String>>> = Arc::default();
+        if !persistent {
+            return Self {
+                tx: None,
+                thread: None,
+                failed,
+            };
+        }
+        let (tx, rx) = std::sync::mpsc::channel::<SyncJob>();
         let flag = failed.clone();
         let thread = std::thread::Builder::new()
             .name("hec-log-sync".into())
@@ -867,6 +876,7 @@ fn start(
     stats: MemoryStats,
 ) -> (MemoryHandle, tokio::task::JoinHandle<()>) {
     let (tx, mut rx) = mpsc::channel(cfg.queue.max(1));
+    let persistent = store.is_some();
     let mut limiter = RateLimiter::new(cfg.ratio, cfg.min_size, cfg.slack);
     // A recovered memory past `min_size` owes no samples for what it already holds.
     limiter.restored(memory.len());
@@ -897,7 +907,7 @@ fn start(
         write_error: None,
         stopping: None,
         busy: Arc::default(),
-        syncer: Syncer::new(),
+        syncer: Syncer::new(persistent),
     };
     let busy = service.busy.clone();
     // Every command that is already queued is served before one commit (group commit):

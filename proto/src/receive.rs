@@ -344,7 +344,8 @@ where
         let limits = &self.layer.limits;
         let path = req.uri().path();
         let limit = limits.limit_of(path);
-        let method: Arc<str> = path.chars().take(80).collect::<String>().into();
+        // A cheap copy (the path's bytes are shared): named only in error messages.
+        let uri = req.uri().clone();
         let budget = self.layer.budget.clone();
         let id = budget.open();
         let timeout = limits.message_timeout;
@@ -353,7 +354,7 @@ where
                 inner,
                 budget,
                 id,
-                method,
+                uri,
                 limit,
                 timeout,
                 header: [0; 5],
@@ -414,7 +415,7 @@ struct Metered {
     inner: Body,
     budget: Arc<Budget>,
     id: u64,
-    method: Arc<str>,
+    uri: http::Uri,
     limit: usize,
     timeout: Duration,
     /// Header bytes of the message being received (`have` of 5).
@@ -435,6 +436,11 @@ struct Metered {
 }
 
 impl Metered {
+    /// The call's method (`/package.Service/Method`), cut to 80 characters for messages.
+    fn method(&self) -> String {
+        self.uri.path().chars().take(80).collect()
+    }
+
     fn in_message(&self) -> bool {
         self.have > 0
     }
@@ -463,7 +469,8 @@ impl Metered {
                         RECEIVE.too_large.fetch_add(1, Ordering::Relaxed);
                         return Err(Status::resource_exhausted(format!(
                             "a {len}-byte message is over the {}-byte limit of {}",
-                            self.limit, self.method
+                            self.limit,
+                            self.method()
                         )));
                     }
                     self.left = len;
@@ -605,7 +612,7 @@ impl HttpBody for Metered {
                     let t = this.timeout;
                     return this.fail(Status::deadline_exceeded(format!(
                         "a request message of {} was not received in full within {t:?}",
-                        this.method
+                        this.method()
                     )));
                 }
                 Poll::Pending

@@ -71,3 +71,23 @@ pub(crate) fn free_port() -> u16 {
         }
     }
 }
+
+/// A fresh, empty directory `hec-{suite}-{name}-{pid}` under the system's temp directory.
+pub(crate) fn tempdir(suite: &str, name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("hec-{suite}-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Observation size and K of the memory server's default (OptionEM on Four Rooms).
+pub(crate) fn memory_shape() -> (usize, usize) {
+    let cfg = hec_core::config::Config::load_for(
+        Some(hec_core::config::AlgoName::Optionem),
+        Some("four-rooms"),
+        None,
+    )
+    .unwrap();
+    let spec = hec_core::env::make(&cfg.env, 0).unwrap().spec();
+    (spec.obs_dim, cfg.num_options())
+}
