@@ -4,9 +4,13 @@
 #   docker compose up                 # or docker-compose up; .env points both at this file
 #   docker compose up --scale actor-grpc=4 --scale actor-shm=2
 # Watch it: `docker compose logs -f`, `hec query stats` (the memory on 127.0.0.1:50051),
-# metrics on 127.0.0.1:9101 (memory) and 127.0.0.1:9102 (learner).
-# Configuration: HEC_CONFIG names a TOML file of hec settings (default deploy/hec.toml),
-# mounted read-only at /etc/hec/hec.toml in every container.
+# metrics on 127.0.0.1:9101 (memory) and 127.0.0.1:9102 (learner); each actor serves its own
+# on port 9103 inside the compose network.
+# Configuration: HEC_CONFIG names a TOML file of hec settings (default k8s/base/hec.toml, the
+# file Kubernetes' ConfigMap is made of; relative paths are from this directory), mounted
+# read-only at /etc/hec/hec.toml in every container.
+# No tokens and no TLS here: the ports are published on 127.0.0.1 only. For a network you do
+# not trust, see docs/deploy.md.
 
 x-hec: &hec
   image: ${HEC_IMAGE:-hec:local}
@@ -14,7 +18,7 @@ x-hec: &hec
   environment:
     RUST_LOG: ${RUST_LOG:-info}
   volumes:
-    - ${HEC_CONFIG:-./hec.toml}:/etc/hec/hec.toml:ro
+    - ${HEC_CONFIG:-./k8s/base/hec.toml}:/etc/hec/hec.toml:ro
     # iceoryx2's shared memory and its management files, shared by the memory server, the
     # learner and the shm actors (a tmpfs volume: memory, not disk).
     - iox-shm:/dev/shm
@@ -25,28 +29,40 @@ services:
     <<: *hec
     # Snapshots and the log of acknowledged chunks in the `data` volume: a restarted memory
     # server (crash included) has every acknowledged chunk back.
+    # --shm-clients: iceoryx2 clients that may connect, one per environment of every shm
+    # actor: `--scale actor-shm=S` with `--envs E` needs S × E <= 64 (raise both this and
+    # the learner's to go further).
     command: ["memory-server", "--config", "/etc/hec/hec.toml", "--listen", "0.0.0.0:50051",
-              "--metrics", "0.0.0.0:9101", "--shm", "--data-dir", "/data/memory"]
+              "--metrics", "0.0.0.0:9101", "--shm", "--shm-clients", "64",
+              "--data-dir", "/data/memory"]
     volumes:
-      - ${HEC_CONFIG:-./hec.toml}:/etc/hec/hec.toml:ro
+      - ${HEC_CONFIG:-./k8s/base/hec.toml}:/etc/hec/hec.toml:ro
       - iox-shm:/dev/shm
       - iox-tmp:/tmp/iceoryx2
       - data:/data
     ports: ["127.0.0.1:${HEC_MEMORY_PORT:-50051}:50051", "127.0.0.1:${HEC_MEMORY_METRICS_PORT:-9101}:9101"]
+    # start_period: recovery (snapshot load and log replay) before failures count;
+    # stop_grace_period: the final snapshot at a clean stop. Both sized from
+    # `hec config --config k8s/base/hec.toml --resources` (docs/deploy.md).
     healthcheck:
       test: ["CMD", "/usr/local/bin/hec", "health", "--addr", "http://127.0.0.1:50051"]
       interval: 2s
       timeout: 3s
       retries: 30
+      start_period: 120s
+    stop_grace_period: 60s
 
   learner:
     <<: *hec
+    # It publishes parameters over shared memory too (--shm): --shm-clients bounds the shm
+    # actors' environments subscribing, as the memory's does.
     command: ["learner", "--config", "/etc/hec/hec.toml", "--memory", "http://memory:50051",
               "--listen", "0.0.0.0:50052", "--metrics", "0.0.0.0:9102", "--shm",
+              "--shm-clients", "64",
               "--out", "/data/learner", "--checkpoint-dir", "/data/learner-checkpoints"]
     ports: ["127.0.0.1:${HEC_LEARNER_PORT:-50052}:50052", "127.0.0.1:${HEC_LEARNER_METRICS_PORT:-9102}:9102"]
     volumes:
-      - ${HEC_CONFIG:-./hec.toml}:/etc/hec/hec.toml:ro
+      - ${HEC_CONFIG:-./k8s/base/hec.toml}:/etc/hec/hec.toml:ro
       - iox-shm:/dev/shm
       - iox-tmp:/tmp/iceoryx2
       - data:/data
@@ -58,11 +74,14 @@ services:
       interval: 2s
       timeout: 3s
       retries: 30
+    stop_grace_period: 60s
 
   actor-shm:
     <<: *hec
+    # Chunks and parameters over shared memory; the actor id from the memory over gRPC.
     command: ["actor", "--config", "/etc/hec/hec.toml", "--transport", "shm", "--params", "shm",
-              "--envs", "2"]
+              "--memory", "http://memory:50051", "--envs", "2", "--metrics", "0.0.0.0:9103"]
+    expose: ["9103"]
     depends_on:
       memory:
         condition: service_healthy
@@ -72,9 +91,11 @@ services:
   actor-grpc:
     <<: *hec
     command: ["actor", "--config", "/etc/hec/hec.toml", "--transport", "grpc",
-              "--memory", "http://memory:50051", "--params", "http://learner:50052", "--envs", "2"]
+              "--memory", "http://memory:50051", "--params", "http://learner:50052", "--envs", "2",
+              "--metrics", "0.0.0.0:9103"]
+    expose: ["9103"]
     volumes:
-      - ${HEC_CONFIG:-./hec.toml}:/etc/hec/hec.toml:ro
+      - ${HEC_CONFIG:-./k8s/base/hec.toml}:/etc/hec/hec.toml:ro
     depends_on:
       memory:
         condition: service_healthy

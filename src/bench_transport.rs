@@ -218,7 +218,12 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
         tokio::spawn(hec_memory::grpc::serve(handle.clone(), listener, async {
             let _ = stopped.await;
         }));
-        let front = hec_memory::shm::serve(handle.clone(), &ns, tokio::runtime::Handle::current())?;
+        let front = hec_memory::shm::serve(
+            handle.clone(),
+            &ns,
+            hec_proto::shm::MAX_CLIENTS,
+            tokio::runtime::Handle::current(),
+        )?;
         anyhow::Ok((handle, addr, stop, front))
     })?;
     let t = templates(a.item_steps, a.obs, a.act);

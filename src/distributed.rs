@@ -38,6 +38,8 @@ pub struct LearnerOptions {
     pub metrics: Option<SocketAddr>,
     /// Also publish parameters over shared memory in this iceoryx2 namespace.
     pub shm_namespace: Option<String>,
+    /// Shared-memory parameter subscribers (actor environment loops) to size for.
+    pub shm_clients: usize,
     /// Tokens, TLS and limits.
     pub security: crate::security::SecurityArgs,
     /// Periodic whole-state checkpoints, resumed from on start.
@@ -53,6 +55,7 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
         out,
         metrics,
         shm_namespace,
+        shm_clients,
         security,
         checkpoint,
     } = o.clone();
@@ -92,7 +95,7 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
             .with_context(|| format!("binding metrics on {addr}"))?;
         }
         if let Some(ns) = shm_namespace {
-            publish_shm(ns, param_rx.clone())?;
+            publish_shm(ns, shm_clients, param_rx.clone())?;
         }
         let listener = tokio::net::TcpListener::bind(listen)
             .await
@@ -162,7 +165,11 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
 
 /// Publishes every snapshot `rx` sees over shared memory in `namespace`, from a thread of its
 /// own, until the learner drops the sender.
-fn publish_shm(namespace: &str, mut rx: watch::Receiver<Arc<ParamSet>>) -> Result<()> {
+fn publish_shm(
+    namespace: &str,
+    subscribers: usize,
+    mut rx: watch::Receiver<Arc<ParamSet>>,
+) -> Result<()> {
     use hec_proto::shm::{Names, ParamPublisher};
     use prost::Message as _;
     let names = Names::new(namespace)?;
@@ -174,18 +181,19 @@ fn publish_shm(namespace: &str, mut rx: watch::Receiver<Arc<ParamSet>>) -> Resul
         .spawn(move || {
             // Every snapshot of these nets has the first one's size; the margin covers the
             // version.
-            let publisher = match ParamPublisher::open(&names, first.encoded_len() + 64)
-                .and_then(|p| p.publish(&first).map(|_| p))
-            {
-                Ok(p) => {
-                    let _ = ready_tx.send(Ok(names.params.clone()));
-                    p
-                }
-                Err(e) => {
-                    let _ = ready_tx.send(Err(e));
-                    return;
-                }
-            };
+            let publisher =
+                match ParamPublisher::open(&names, first.encoded_len() + 64, subscribers)
+                    .and_then(|p| p.publish(&first).map(|_| p))
+                {
+                    Ok(p) => {
+                        let _ = ready_tx.send(Ok(names.params.clone()));
+                        p
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e));
+                        return;
+                    }
+                };
             loop {
                 let changed = rt.block_on(async {
                     tokio::time::timeout(Duration::from_millis(50), rx.changed()).await
@@ -284,8 +292,9 @@ pub struct ActorArgs {
     pub shm_namespace: String,
     /// Environments in this process.
     pub envs: usize,
-    /// Actor id: the high bits of this process's trajectory ids.
-    pub actor_id: u32,
+    /// The first actor id of this process (environment loop `i` takes `actor_id + i`; the
+    /// high bits of its trajectory ids); `None`: ask the memory server at `memory` for them.
+    pub actor_id: Option<u32>,
     /// Episodes per environment (None: until stopped).
     pub episodes: Option<usize>,
     /// Serve Prometheus metrics here.
@@ -309,6 +318,16 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
     if args.envs == 0 || args.envs > 256 {
         bail!("--envs must be 1 to 256");
     }
+    if let Some(id) = args.actor_id {
+        if id == 0 || u64::from(id) + args.envs as u64 > u64::from(hec_memory::MAX_ACTOR_ID) {
+            bail!(
+                "--id {id} with --envs {}: the ids {id}..{} must lie in 1..{}",
+                args.envs,
+                u64::from(id) + args.envs as u64,
+                hec_memory::MAX_ACTOR_ID
+            );
+        }
+    }
     runtime()?.block_on(async {
         let mut tasks = tokio::task::JoinSet::new();
         let steps = Arc::new(AtomicU64::new(0));
@@ -327,6 +346,30 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
                 ))
             });
         }
+        // Ids after the sinks: a sink that cannot open fails before any id is taken.
+        let first_id = match args.actor_id {
+            Some(id) => id,
+            None => {
+                let name = std::fs::read_to_string("/etc/hostname")
+                    .map(|s| s.trim().to_string())
+                    .unwrap_or_default();
+                let id = hec_actor::grpc::register(
+                    &args.memory,
+                    &args.security,
+                    args.envs as u32,
+                    &name,
+                    std::time::Duration::from_secs(600),
+                )
+                .await
+                .context("taking actor ids from the memory server (or pass --id)")?;
+                tracing::info!(
+                    first = id,
+                    count = args.envs,
+                    "actor ids from the memory server"
+                );
+                id
+            }
+        };
         if let Some(addr) = args.metrics {
             let counters: Vec<_> = sinks.iter().map(|s| s.counters()).collect();
             let (steps, version) = (steps.clone(), version.clone());
@@ -391,7 +434,7 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
             let args = args.clone();
             let (steps, version) = (steps.clone(), version.clone());
             tasks.spawn(async move {
-                let id = args.actor_id * args.envs as u32 + i as u32;
+                let id = first_id + i as u32;
                 let seed = cfg.seed ^ (u64::from(id) << 20);
                 let mut environment = crate::make_env(&cfg, seed)?;
                 let spec = environment.spec();

@@ -40,6 +40,23 @@ enum Command {
         /// A TOML file overriding the algorithm's defaults.
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Print instead, as JSON, what a memory server of this configuration needs: bytes
+        /// per transition, table, snapshot image, peak and recommended container memory,
+        /// and bounds of its recovery and final-snapshot times (for the manifests).
+        #[arg(long)]
+        resources: bool,
+        /// With --resources: the memory server's --snapshot-every (the log replayed at
+        /// recovery holds up to this many transitions).
+        #[arg(long, default_value_t = 1_000_000)]
+        snapshot_every: u64,
+    },
+    /// Archive a memory server's data directory (rename it to `<dir>.archived-<unix
+    /// seconds>`), so that a memory of another shape can start there. Refused while a server
+    /// holds the directory.
+    MemoryReset {
+        /// The data directory (the memory server's --data-dir).
+        #[arg(long, env = "HEC_DATA_DIR")]
+        data_dir: PathBuf,
     },
     /// Ask a memory server or learner whether it is serving (the standard gRPC health
     /// service); exits 0 when it is (container health checks).
@@ -129,12 +146,17 @@ struct ShmArgs {
     /// The iceoryx2 namespace the memory server, the learner and the actors share.
     #[arg(long, default_value = "default")]
     shm_namespace: String,
+    /// Shared-memory clients to size the services for: one per environment loop of every shm
+    /// actor (`--envs`); the one past it is refused with an error.
+    #[arg(long, default_value_t = hec_proto::shm::MAX_CLIENTS)]
+    shm_clients: usize,
 }
 
 impl ShmArgs {
-    /// The namespace, when shared memory is on.
-    fn namespace(&self) -> Option<&str> {
-        self.shm.then_some(self.shm_namespace.as_str())
+    /// The namespace and the number of clients, when shared memory is on.
+    fn namespace(&self) -> Option<(&str, usize)> {
+        self.shm
+            .then_some((self.shm_namespace.as_str(), self.shm_clients))
     }
 }
 
@@ -199,8 +221,9 @@ struct ActorCliArgs {
     /// Environments in this process.
     #[arg(long, default_value_t = 1)]
     envs: usize,
-    /// Actor id, below 65536 (trajectory ids carry it). Default: drawn at random, so that
-    /// replicas started alike (`docker compose --scale`, a Kubernetes Deployment) differ.
+    /// First actor id (environment loop i takes id + i; trajectory ids carry it in their top
+    /// 24 bits). Default: handed out by the memory server at --memory, so that replicas
+    /// started alike (`docker compose --scale`, a Kubernetes Deployment) never share one.
     #[arg(long)]
     id: Option<u32>,
     /// Episodes per environment (default: until stopped).
@@ -495,20 +518,6 @@ enum BenchCommand {
     },
 }
 
-/// An actor id in 1..65536 from the clock, the process id and the host name.
-fn random_actor_id() -> u32 {
-    use std::hash::{BuildHasher, Hasher};
-    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-    h.write_u32(std::process::id());
-    if let Ok(t) = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH) {
-        h.write_u128(t.as_nanos());
-    }
-    if let Ok(name) = std::fs::read_to_string("/etc/hostname") {
-        h.write(name.as_bytes());
-    }
-    1 + (h.finish() % 65535) as u32
-}
-
 fn read_config(path: &Option<PathBuf>) -> Result<Option<String>> {
     path.as_ref()
         .map(|p| {
@@ -570,7 +579,8 @@ fn main() -> Result<()> {
                     listen: args.listen,
                     out: args.out,
                     metrics: args.metrics,
-                    shm_namespace: args.shm.namespace().map(str::to_string),
+                    shm_namespace: args.shm.namespace().map(|(ns, _)| ns.to_string()),
+                    shm_clients: args.shm.shm_clients,
                     security: args.security,
                     checkpoint,
                 },
@@ -587,18 +597,40 @@ fn main() -> Result<()> {
                     shm_namespace: args.shm_namespace,
                     episodes_csv: args.episodes_csv,
                     envs: args.envs,
-                    actor_id: match args.id {
-                        Some(id) if id >= 1 << 16 => anyhow::bail!("--id must be below 65536"),
-                        Some(id) => id,
-                        None => random_actor_id(),
-                    },
+                    actor_id: args.id,
                     episodes: args.episodes,
                     metrics: args.metrics,
                     security: args.security.client()?,
                 },
             )
         }
-        Command::Config { env, algo, config } => {
+        Command::Config {
+            env,
+            algo,
+            config,
+            resources: true,
+            snapshot_every,
+        } => {
+            let cfg = load(&algo, &config, env.as_deref())?;
+            let spec = hec::env_spec(&cfg)?;
+            let memory = hec::embedded::memory_service_config(&cfg, &spec).memory;
+            let out = serde_json::json!({
+                "memory_capacity": memory.capacity,
+                "obs_dim": memory.obs_dim,
+                "action_dim": memory.action_dim,
+                "memory_server": memory.footprint(snapshot_every),
+            });
+            println!("{}", serde_json::to_string_pretty(&out)?);
+            Ok(())
+        }
+        Command::MemoryReset { data_dir } => {
+            let to = hec_memory::persist::archive(&data_dir)?;
+            println!("{}", to.display());
+            Ok(())
+        }
+        Command::Config {
+            env, algo, config, ..
+        } => {
             let cfg = load(&algo, &config, env.as_deref())?;
             print!(
                 "{}",

@@ -7,14 +7,15 @@ use hec_core::config::Config;
 use std::net::SocketAddr;
 
 /// Runs the memory server for `cfg` on `listen`.
-/// With `shm_namespace`, chunks are also taken over iceoryx2 shared memory in that namespace.
+/// With `shm_namespace` (a namespace and a number of clients), chunks are also taken over
+/// iceoryx2 shared memory in that namespace, from up to that many actor senders.
 /// With a data directory in `persist`, the memory is recovered from it first and every
 /// acknowledgement is durable; `security` sets tokens, TLS and limits.
 pub fn memory_server(
     cfg: &Config,
     listen: SocketAddr,
     metrics: Option<SocketAddr>,
-    shm_namespace: Option<&str>,
+    shm_namespace: Option<(&str, usize)>,
     security: &crate::security::SecurityArgs,
     persist: &crate::security::PersistArgs,
 ) -> Result<()> {
@@ -50,8 +51,8 @@ pub fn memory_server(
             }
         };
         let shm = match shm_namespace {
-            Some(ns) => Some(
-                hec_memory::shm::serve(handle.clone(), ns, tokio::runtime::Handle::current())
+            Some((ns, clients)) => Some(
+                hec_memory::shm::serve(handle.clone(), ns, clients, tokio::runtime::Handle::current())
                     .context("serving chunks over shared memory")?,
             ),
             None => None,

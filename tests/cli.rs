@@ -455,10 +455,18 @@ fn bench_encoding_writes_json() {
 
 #[test]
 fn actor_and_health_refuse_bad_arguments_clearly() {
-    let o = hec(&["actor", "--id", "70000", "--episodes", "1"]);
+    let o = hec(&[
+        "actor",
+        "--id",
+        "16777215",
+        "--envs",
+        "2",
+        "--episodes",
+        "1",
+    ]);
     assert!(!o.status.success());
     assert!(
-        stderr(&o).contains("--id must be below 65536"),
+        stderr(&o).contains("must lie in 1..16777216"),
         "{}",
         stderr(&o)
     );

@@ -213,3 +213,57 @@ impl GrpcParams {
         LatestParams::new(rx)
     }
 }
+
+/// Asks the memory server at `addr` for `count` actor ids (one per environment loop) and
+/// returns the first; retries with backoff (up to 5 s apart) while the server is away or
+/// unavailable, for at most `patience`. A refusal (a wrong token, a bad count, ids
+/// exhausted) fails at once.
+pub async fn register(
+    addr: &str,
+    security: &ClientSecurity,
+    count: u32,
+    name: &str,
+    patience: Duration,
+) -> Result<u32, ActorError> {
+    let deadline = tokio::time::Instant::now() + patience;
+    let mut wait = Duration::from_millis(100);
+    loop {
+        let outcome = match security.connect(addr).await {
+            Ok(c) => MemoryClient::new(c)
+                .register_actors(pb::RegisterActorsRequest {
+                    count,
+                    name: name.to_string(),
+                })
+                .await
+                .map(|r| r.into_inner()),
+            Err(e) => Err(tonic::Status::unavailable(e.to_string())),
+        };
+        let last = match outcome {
+            Ok(r) if r.count == count && r.first_id >= 1 => return Ok(r.first_id),
+            Ok(r) => {
+                return Err(ActorError::Transport(format!(
+                    "the memory at {addr} answered {} ids from {} for {count} asked",
+                    r.count, r.first_id
+                )))
+            }
+            Err(s) if matches!(s.code(), Code::Unavailable | Code::DeadlineExceeded) => s,
+            Err(s) => {
+                return Err(ActorError::Transport(format!(
+                    "the memory at {addr} refused actor ids: {}: {}",
+                    s.code(),
+                    s.message()
+                )))
+            }
+        };
+        if tokio::time::Instant::now() + wait > deadline {
+            return Err(ActorError::Transport(format!(
+                "no actor ids from the memory at {addr} within {} s: {}",
+                patience.as_secs(),
+                last.message()
+            )));
+        }
+        tracing::info!(%addr, error = %last.message(), "waiting for the memory to hand out actor ids");
+        tokio::time::sleep(wait).await;
+        wait = (wait * 2).min(Duration::from_secs(5));
+    }
+}

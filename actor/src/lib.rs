@@ -35,6 +35,9 @@ pub enum ActorError {
     /// A parameter snapshot did not fit the policy.
     #[error("bad parameters: {0}")]
     Params(String),
+    /// The memory server could not be reached or refused a request other than a push.
+    #[error("{0}")]
+    Transport(String),
 }
 
 /// Where trajectory chunks go.

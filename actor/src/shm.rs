@@ -11,7 +11,7 @@
 use crate::{ActorError, LatestParams, TrajectorySink};
 use hec_core::agent::ParamSet;
 use hec_core::trajectory::Chunk;
-use hec_proto::shm::{ChunkClient, Names, Outcome, ParamSubscriber, MAX_IN_FLIGHT};
+use hec_proto::shm::{ChunkClient, Names, OpenError, Outcome, ParamSubscriber, MAX_IN_FLIGHT};
 use hec_proto::v1 as pb;
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -172,6 +172,14 @@ impl Sender {
             if client.is_none() {
                 match ChunkClient::open(&self.names, self.max_chunk_bytes) {
                     Ok(c) => client = Some(c),
+                    // No slot for this sender: waiting does not help; the actor stops with it.
+                    Err(OpenError::Full(message)) => {
+                        tracing::error!(%message, "no shared-memory slot for this environment loop");
+                        if let Ok(mut s) = self.shared.state.lock() {
+                            s.error = Some(message);
+                        }
+                        return;
+                    }
                     Err(e) => {
                         tracing::debug!(error = %e, "shm client unavailable");
                         std::thread::sleep(backoff);
@@ -296,9 +304,20 @@ pub fn subscribe(namespace: &str) -> Result<LatestParams, ActorError> {
             let mut sub: Option<ParamSubscriber> = None;
             while !tx.is_closed() {
                 if sub.is_none() {
-                    sub = ParamSubscriber::open(&names)
-                        .map_err(|e| tracing::debug!(error = %e, "shm parameters unavailable"))
-                        .ok();
+                    sub = match ParamSubscriber::open(&names) {
+                        Ok(s) => Some(s),
+                        Err(OpenError::Full(message)) => {
+                            // The actor acts on its first parameters for ever: say so loudly,
+                            // again every minute.
+                            tracing::error!(%message, "no shared-memory slot for parameters; this environment loop gets no new parameters");
+                            std::thread::sleep(Duration::from_secs(60));
+                            None
+                        }
+                        Err(e) => {
+                            tracing::debug!(error = %e, "shm parameters unavailable");
+                            None
+                        }
+                    };
                 }
                 if let Some(s) = &sub {
                     match s.latest() {

@@ -25,6 +25,35 @@ pub struct MemoryConfig {
     pub replan_batch: usize,
 }
 
+/// Resident bytes of a memory server beyond its rows: the runtime, the binary, the target nets
+/// and the re-plan's batch buffers (measured: `memory-server/tests/footprint.rs`).
+pub const FOOTPRINT_BASE_BYTES: u64 = 128 << 20;
+/// Conservative rates of recovery and of the final snapshot (a slow network disk; measured
+/// several times faster on a laptop SSD, see docs/deploy.md).
+const RECOVERY_READ_BYTES_PER_S: f64 = 50e6;
+const RECOVERY_REPLAY_PER_S: f64 = 20e3;
+const SNAPSHOT_WRITE_BYTES_PER_S: f64 = 50e6;
+
+/// A memory server's resource needs ([`MemoryConfig::footprint`]).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Footprint {
+    /// Bytes per stored transition (table rows plus the index allowance).
+    pub bytes_per_transition: u64,
+    /// The table at capacity.
+    pub table_bytes: u64,
+    /// One snapshot's image.
+    pub snapshot_bytes: u64,
+    /// Peak resident bytes: the base, the table and a snapshot image.
+    pub peak_bytes: u64,
+    /// The memory request and limit to give the container: the peak and a quarter.
+    pub recommended_bytes: u64,
+    /// A generous bound of the time from start to serving: reading the newest snapshot and
+    /// replaying a full log.
+    pub recovery_seconds: f64,
+    /// A generous bound of the final snapshot's time at shutdown.
+    pub snapshot_seconds: f64,
+}
+
 impl Default for MemoryConfig {
     fn default() -> Self {
         Self {
@@ -46,6 +75,41 @@ impl MemoryConfig {
     /// the fields' framing.
     pub fn batch_row_bytes(&self) -> usize {
         8 * self.obs_dim + 4 * self.action_dim + 48
+    }
+
+    /// Bytes one stored transition takes in the table's columns (and again in a snapshot's
+    /// image): obs and next obs, the action as f32; reward, options, next options, mask,
+    /// flags, version, trajectory, step, links, twin bootstraps and returns, their versions
+    /// (89 bytes); plus an allowance for the trajectory index (one entry of ~64 bytes per
+    /// trajectory, counted as 8 per transition: trajectories of 8 steps or more).
+    pub fn bytes_per_transition(&self) -> usize {
+        8 * self.obs_dim + 4 * self.action_dim + 89 + 8
+    }
+
+    /// What a memory server of this shape needs, for sizing its container (`hec config
+    /// --resources`). `snapshot_every`: transitions the log may hold past the last snapshot.
+    pub fn footprint(&self, snapshot_every: u64) -> Footprint {
+        const MIB: u64 = 1 << 20;
+        let row = self.bytes_per_transition() as u64;
+        let table = row * self.capacity as u64;
+        // The snapshot image is a second copy of the rows (kept for reuse once taken); at
+        // recovery the snapshot file's bytes sit beside the table being rebuilt, likewise.
+        let snapshot = row * self.capacity as u64;
+        let peak = FOOTPRINT_BASE_BYTES + table + snapshot;
+        // A quarter of headroom, rounded up to whole 64 MiB.
+        let recommended = (peak + peak / 4).div_ceil(64 * MIB) * 64 * MIB;
+        let replayed = snapshot_every.min(u64::MAX / 2) as f64;
+        Footprint {
+            bytes_per_transition: row,
+            table_bytes: table,
+            snapshot_bytes: snapshot,
+            peak_bytes: peak,
+            recommended_bytes: recommended,
+            recovery_seconds: 30.0
+                + snapshot as f64 / RECOVERY_READ_BYTES_PER_S
+                + replayed / RECOVERY_REPLAY_PER_S,
+            snapshot_seconds: 30.0 + snapshot as f64 / SNAPSHOT_WRITE_BYTES_PER_S,
+        }
     }
 
     /// Checks every field; the error names the first bad one.

@@ -315,6 +315,30 @@ impl Memory for MemoryGrpc {
         }))
     }
 
+    async fn register_actors(
+        &self,
+        request: Request<pb::RegisterActorsRequest>,
+    ) -> Result<Response<pb::RegisterActorsReply>, Status> {
+        require(&request, Role::Write)?;
+        let r = request.into_inner();
+        let handle = self.handle.clone();
+        let count = r.count;
+        // A durable reservation (an fsync) now and then: off the runtime's workers.
+        let first = tokio::task::spawn_blocking(move || handle.register_actors(count))
+            .await
+            .map_err(|e| Status::internal(format!("handing out actor ids failed: {e}")))?
+            .map_err(|e| match e {
+                crate::ActorIdError::BadCount(_) => Status::invalid_argument(e.to_string()),
+                crate::ActorIdError::Exhausted => Status::resource_exhausted(e.to_string()),
+                _ => Status::unavailable(e.to_string()),
+            })?;
+        tracing::info!(first, count, name = %shown(&r.name), "actor ids handed out");
+        Ok(Response::new(pb::RegisterActorsReply {
+            first_id: first,
+            count,
+        }))
+    }
+
     async fn stats(
         &self,
         request: Request<pb::StatsRequest>,
@@ -537,6 +561,23 @@ pub async fn serve_secure(
 ) -> Result<(), hec_proto::security::SecurityError> {
     let (reporter, health) = tonic_health::server::health_reporter();
     reporter.set_serving::<MemoryServer<MemoryGrpc>>().await;
+    // A failed data directory stops every acknowledgement: health turns NOT_SERVING (the
+    // whole server, "", which probes ask, and hec.v1.Memory) so that an orchestrator restarts
+    // the process instead of routing actors to it.
+    let mut failure = handle.write_failure();
+    let watcher = tokio::spawn(async move {
+        while failure.borrow_and_update().is_none() {
+            if failure.changed().await.is_err() {
+                return;
+            }
+        }
+        let cause = failure.borrow().clone().unwrap_or_default();
+        tracing::error!(error = %cause, "the data directory failed: health is NOT_SERVING");
+        reporter.set_not_serving::<MemoryServer<MemoryGrpc>>().await;
+        reporter
+            .set_service_status("", tonic_health::ServingStatus::NotServing)
+            .await;
+    });
     let (reflection, reflection_alpha) = (
         reflection().build_v1().expect("valid descriptor sets"),
         reflection().build_v1alpha().expect("valid descriptor sets"),
@@ -557,5 +598,6 @@ pub async fn serve_secure(
         ))
         .serve_with_incoming_shutdown(hec_proto::incoming(listener, connections), shutdown)
         .await?;
+    watcher.abort();
     Ok(())
 }

@@ -10,6 +10,7 @@
 //! - [`table`]: [`EpisodicMemory`], the preallocated ring of transitions with its trajectory
 //!   links and index: insert (validate, evaluate, store, evict, re-plan the trajectory),
 //!   uniform sampling, the insertion-order cursor for on-policy learners, full re-planning.
+//! - [`actor_ids`]: the counter that hands every actor's environment loops ids of their own.
 //! - [`config`]: [`MemoryConfig`], the sizes and planning constants.
 //! - `validate`: the checks an incoming chunk must pass before anything is stored.
 //! - [`grpc`] and [`shm`]: the gRPC and iceoryx2 shared-memory front ends, both feeding
@@ -29,6 +30,7 @@
 //! replan(targets): every slot's s′ in batches ──▶ B¹, B² ──▶ walk every trajectory once
 //! ```
 
+pub mod actor_ids;
 pub mod bench;
 pub mod config;
 pub mod error;
@@ -40,8 +42,9 @@ pub mod shm;
 pub mod table;
 mod validate;
 
+pub use actor_ids::{ActorIdError, ActorIds, MAX_ACTOR_ID};
 pub use bench::{bench_planning, PlanningBench};
-pub use config::MemoryConfig;
+pub use config::{Footprint, MemoryConfig};
 pub use error::MemoryError;
 pub use limiter::RateLimiter;
 pub use persist::{Durability, PersistConfig, PersistError, RecoveryReport};

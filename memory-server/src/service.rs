@@ -133,6 +133,9 @@ pub enum SpawnError {
     /// The data directory could not be recovered.
     #[error(transparent)]
     Persist(#[from] PersistError),
+    /// The data directory's record of handed-out actor ids is unreadable.
+    #[error(transparent)]
+    ActorIds(#[from] crate::actor_ids::ActorIdError),
 }
 
 /// Acknowledgements waiting for their log's fsync, and the fsync failure if there was one.
@@ -308,9 +311,25 @@ pub struct MemoryHandle {
     /// The stats as of the start of a re-plan, while one runs (the task answers nothing
     /// else meanwhile).
     busy: Arc<std::sync::Mutex<Option<MemoryStats>>>,
+    /// The counter of actor ids.
+    ids: Arc<crate::actor_ids::ActorIds>,
+    /// Set (once, for good) when the data directory fails and acknowledgements stop.
+    write_failure: tokio::sync::watch::Receiver<Option<String>>,
 }
 
 impl MemoryHandle {
+    /// Hands out `count` consecutive actor ids (one per environment loop of a process) and
+    /// returns the first.
+    pub fn register_actors(&self, count: u32) -> Result<u32, crate::actor_ids::ActorIdError> {
+        self.ids.allocate(count)
+    }
+
+    /// Watches the data directory's health: `Some(cause)` from the moment writes failed (and
+    /// with them every acknowledgement) until a restart.
+    pub fn write_failure(&self) -> tokio::sync::watch::Receiver<Option<String>> {
+        self.write_failure.clone()
+    }
+
     async fn call<T>(
         &self,
         make: impl FnOnce(oneshot::Sender<T>) -> Command,
@@ -471,6 +490,9 @@ struct Service {
     /// See [`MemoryHandle`]'s field.
     busy: Arc<std::sync::Mutex<Option<MemoryStats>>>,
     syncer: Syncer,
+    /// Tells [`MemoryHandle::write_failure`]'s watchers (the health service) about
+    /// `write_error`.
+    failure: tokio::sync::watch::Sender<Option<String>>,
 }
 
 impl Service {
@@ -563,6 +585,9 @@ impl Service {
                 tracing::error!(error = %e, "snapshot failed; refusing inserts from now on (the log holds every chunk acknowledged so far)");
                 self.write_error = Some(e.to_string());
             }
+        }
+        if self.write_error.is_some() && self.failure.borrow().is_none() {
+            self.failure.send_replace(self.write_error.clone());
         }
     }
 
@@ -838,6 +863,7 @@ pub fn spawn(
         None,
         None,
         MemoryStats::default(),
+        crate::actor_ids::ActorIds::ephemeral(1),
     ))
 }
 
@@ -850,7 +876,14 @@ pub fn spawn_persistent(
     persist: PersistConfig,
 ) -> Result<(MemoryHandle, tokio::task::JoinHandle<()>, RecoveryReport), SpawnError> {
     cfg.memory.validate()?;
+    let dir = persist.dir.clone();
     let recovered = Store::open(persist, &cfg.memory, &*factory)?;
+    // Past every actor id of the recovered trajectories (and the durable mark).
+    let min_next = recovered
+        .memory
+        .max_trajectory_id()
+        .map_or(1, |t| ((t >> 40) as u32).saturating_add(1));
+    let ids = crate::actor_ids::ActorIds::open(&dir, min_next)?;
     let stats = MemoryStats {
         recovery_lost_bytes: recovered.report.lost_bytes,
         recovery_unapplied_chunks: recovered.report.unapplied_chunks,
@@ -863,6 +896,7 @@ pub fn spawn_persistent(
         Some(recovered.store),
         recovered.targets,
         stats,
+        ids,
     );
     Ok((handle, task, recovered.report))
 }
@@ -874,7 +908,9 @@ fn start(
     store: Option<Store>,
     targets: Option<(ParamSet, Box<dyn Bootstrap>)>,
     stats: MemoryStats,
+    ids: crate::actor_ids::ActorIds,
 ) -> (MemoryHandle, tokio::task::JoinHandle<()>) {
+    let (failure_tx, write_failure) = tokio::sync::watch::channel(None);
     let (tx, mut rx) = mpsc::channel(cfg.queue.max(1));
     let persistent = store.is_some();
     let mut limiter = RateLimiter::new(cfg.ratio, cfg.min_size, cfg.slack);
@@ -908,6 +944,7 @@ fn start(
         stopping: None,
         busy: Arc::default(),
         syncer: Syncer::new(persistent),
+        failure: failure_tx,
     };
     let busy = service.busy.clone();
     // Every command that is already queued is served before one commit (group commit):
@@ -957,5 +994,13 @@ fn start(
         }
         service.finish();
     });
-    (MemoryHandle { tx, busy }, task)
+    (
+        MemoryHandle {
+            tx,
+            busy,
+            ids: Arc::new(ids),
+            write_failure,
+        },
+        task,
+    )
 }

@@ -133,11 +133,13 @@ fn answer(
     }));
 }
 
-/// Starts serving chunks over shared memory in `namespace`, on a thread of its own, inserting
-/// through `handle` (whose runtime is `rt`). Returns once the iceoryx2 services are open.
+/// Starts serving chunks over shared memory in `namespace` for up to `clients` actor senders
+/// (one per environment loop), on a thread of its own, inserting through `handle` (whose
+/// runtime is `rt`). Returns once the iceoryx2 services are open.
 pub fn serve(
     handle: MemoryHandle,
     namespace: &str,
+    clients: usize,
     rt: tokio::runtime::Handle,
 ) -> Result<ShmFrontEnd, ShmError> {
     let names = Names::new(namespace)?;
@@ -150,7 +152,7 @@ pub fn serve(
         std::thread::Builder::new()
             .name("hec-shm-ingest".into())
             .spawn(move || {
-                let server = match ChunkServer::open(&names) {
+                let server = match ChunkServer::open(&names, clients) {
                     Ok(s) => {
                         let _ = ready_tx.send(Ok(()));
                         s

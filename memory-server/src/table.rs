@@ -179,6 +179,11 @@ impl EpisodicMemory {
         })
     }
 
+    /// The largest trajectory id with a stored step (its top 24 bits are an actor id).
+    pub fn max_trajectory_id(&self) -> Option<u64> {
+        self.index.keys().copied().max()
+    }
+
     /// Validates `chunk` as a whole, then stores it after the trajectory's stored steps,
     /// evaluates its bootstraps with `targets` (zero without), and re-plans the trajectory.
     /// On error nothing is stored.

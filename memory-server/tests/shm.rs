@@ -65,7 +65,8 @@ fn shm_chunks_are_stored_validated_and_read_back() {
         .unwrap();
     let (handle, _task) = rt.block_on(async { common::service(3) });
     let ns = format!("memtest-{}", std::process::id());
-    let front = hec_memory::shm::serve(handle.clone(), &ns, rt.handle().clone()).expect("serve");
+    let front =
+        hec_memory::shm::serve(handle.clone(), &ns, 64, rt.handle().clone()).expect("serve");
     let mut client = ChunkClient::<u64>::open(&Names::new(&ns).unwrap(), 1 << 16).expect("client");
 
     // A long episode in two pieces, stitched by the server.

@@ -28,10 +28,14 @@ use std::time::Duration;
 
 /// Chunks in flight per actor sender before it waits for replies.
 pub const MAX_IN_FLIGHT: usize = 16;
-/// Actor senders (one per environment) that may connect to one memory server.
+/// Actor senders (one per environment) that may connect to one memory server, unless the
+/// server says otherwise (`memory-server --shm-clients`).
 pub const MAX_CLIENTS: usize = 64;
-/// Parameter subscribers (one per shm environment loop) per learner.
+/// Parameter subscribers (one per shm environment loop) per learner, unless the learner says
+/// otherwise (`learner --shm-clients`).
 pub const MAX_PARAM_SUBSCRIBERS: usize = 64;
+/// The most clients (or subscribers) a server may size its service for.
+pub const MAX_CLIENTS_LIMIT: usize = 4096;
 
 /// Largest encoded reply; longer messages are cut to fit.
 pub const MAX_REPLY_BYTES: usize = 4096;
@@ -48,6 +52,27 @@ pub fn chunk_bytes_bound(steps: usize, obs_dim: usize, action_dim: usize) -> usi
 #[derive(Debug, thiserror::Error)]
 #[error("shared memory: {0}")]
 pub struct ShmError(pub String);
+
+/// Why an actor's port could not open.
+#[derive(Debug, thiserror::Error)]
+pub enum OpenError {
+    /// Every client slot the server sized its service for is taken: a configuration error,
+    /// which waiting does not fix.
+    #[error("shared memory: {0}")]
+    Full(String),
+    /// The service is not there (yet) or another failure; opening again later may work.
+    #[error(transparent)]
+    Other(#[from] ShmError),
+}
+
+fn check_slots(n: usize, what: &str) -> Result<usize, ShmError> {
+    if n == 0 || n > MAX_CLIENTS_LIMIT {
+        return Err(ShmError(format!(
+            "{what}: must lie in 1..={MAX_CLIENTS_LIMIT}, got {n}"
+        )));
+    }
+    Ok(n)
+}
 
 fn err<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> ShmError + '_ {
     move |e| ShmError(format!("{what}: {e:?}"))
@@ -119,47 +144,135 @@ fn service_name(s: &str) -> Result<ServiceName, ShmError> {
 
 type ChunkService = request_response::PortFactory<ipc::Service, [u8], (), [u8], ()>;
 
-fn chunk_service(node: &Node<ipc::Service>, names: &Names) -> Result<ChunkService, ShmError> {
+/// The memory server's side creates the chunk service sized for `clients` actor senders (or
+/// opens the one a previous server left, if it has at least as many slots).
+fn create_chunk_service(
+    node: &Node<ipc::Service>,
+    names: &Names,
+    clients: usize,
+) -> Result<ChunkService, ShmError> {
     node.service_builder(&service_name(&names.chunks)?)
         .request_response::<[u8], [u8]>()
-        .max_clients(MAX_CLIENTS)
+        .max_clients(clients)
         .max_servers(2)
-        .max_nodes(MAX_CLIENTS + 8)
+        .max_nodes(clients + 8)
         .max_active_requests_per_client(MAX_IN_FLIGHT)
         .max_response_buffer_size(1)
         .max_loaned_requests(2)
         .enable_safe_overflow_for_requests(false)
         .enable_safe_overflow_for_responses(false)
         .open_or_create()
-        .map_err(err("opening the chunk service"))
+        .map_err(|e| {
+            ShmError(format!(
+                "opening the chunk service {} for {clients} clients: {e:?} (a service left by \
+                 a server with fewer --shm-clients stays while its actors run: stop them, or \
+                 keep the old value)",
+                names.chunks
+            ))
+        })
 }
 
-fn ready_service(
+/// iceoryx2 failures that mean every slot the creator sized a service for is taken.
+trait Slots: std::fmt::Debug {
+    fn full(&self) -> bool;
+}
+
+macro_rules! slots {
+    ($($t:ty => $($v:ident)|+;)*) => {$(
+        impl Slots for $t {
+            fn full(&self) -> bool {
+                matches!(self, $(<$t>::$v)|+)
+            }
+        }
+    )*};
+}
+
+use iceoryx2::port::notifier::NotifierCreateError;
+use iceoryx2::port::subscriber::SubscriberCreateError;
+use iceoryx2::service::builder::event::EventOpenError;
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
+use iceoryx2::service::builder::request_response::RequestResponseOpenError;
+use iceoryx2::service::port_factory::client::ClientCreateError;
+
+slots! {
+    RequestResponseOpenError => ExceedsMaxNumberOfNodes;
+    EventOpenError => ExceedsMaxNumberOfNodes;
+    PublishSubscribeOpenError => ExceedsMaxNumberOfNodes;
+    ClientCreateError => ExceedsMaxSupportedClients;
+    NotifierCreateError => ExceedsMaxSupportedNotifiers;
+    SubscriberCreateError => ExceedsMaxSupportedSubscribers;
+}
+
+/// Actors only open what the memory server created, requiring nothing of its sizes, so that
+/// the server's `--shm-clients` decides.
+fn open_chunk_service(node: &Node<ipc::Service>, names: &Names) -> Result<ChunkService, OpenError> {
+    node.service_builder(&service_name(&names.chunks)?)
+        .request_response::<[u8], [u8]>()
+        .open()
+        .map_err(|e| full_or(e, names, "the chunk service"))
+}
+
+fn full_or(e: impl Slots, names: &Names, what: &str) -> OpenError {
+    if e.full() {
+        OpenError::Full(format!(
+            "{what} of namespace {} has no free slot ({e:?}): every shared-memory client the \
+             server was started for is connected (memory-server / learner --shm-clients; one \
+             per environment loop, --envs)",
+            names.chunks.trim_end_matches("/chunks")
+        ))
+    } else {
+        OpenError::Other(ShmError(format!("opening {what}: {e:?}")))
+    }
+}
+
+fn create_ready_service(
     node: &Node<ipc::Service>,
     names: &Names,
+    clients: usize,
 ) -> Result<event::PortFactory<ipc::Service>, ShmError> {
     node.service_builder(&service_name(&names.ready)?)
         .event()
-        .max_notifiers(MAX_CLIENTS)
+        .max_notifiers(clients)
         .max_listeners(2)
-        .max_nodes(MAX_CLIENTS + 8)
+        .max_nodes(clients + 8)
         .open_or_create()
         .map_err(err("opening the wake-up event"))
 }
 
+fn open_ready_service(
+    node: &Node<ipc::Service>,
+    names: &Names,
+) -> Result<event::PortFactory<ipc::Service>, OpenError> {
+    node.service_builder(&service_name(&names.ready)?)
+        .event()
+        .open()
+        .map_err(|e| full_or(e, names, "the wake-up event"))
+}
+
 type ParamService = publish_subscribe::PortFactory<ipc::Service, [u8], ()>;
 
-fn param_service(node: &Node<ipc::Service>, names: &Names) -> Result<ParamService, ShmError> {
+fn create_param_service(
+    node: &Node<ipc::Service>,
+    names: &Names,
+    subscribers: usize,
+) -> Result<ParamService, ShmError> {
     node.service_builder(&service_name(&names.params)?)
         .publish_subscribe::<[u8]>()
         .max_publishers(2)
-        .max_subscribers(MAX_PARAM_SUBSCRIBERS)
-        .max_nodes(MAX_PARAM_SUBSCRIBERS + 8)
+        .max_subscribers(subscribers)
+        .max_nodes(subscribers + 8)
         .history_size(1)
         .subscriber_max_buffer_size(1)
         .enable_safe_overflow(true)
         .open_or_create()
         .map_err(err("opening the parameter service"))
+}
+
+fn open_param_service(node: &Node<ipc::Service>, names: &Names) -> Result<ParamService, OpenError> {
+    node.service_builder(&service_name(&names.params)?)
+        .publish_subscribe::<[u8]>()
+        .open()
+        .map_err(|e| full_or(e, names, "the parameter service"))
 }
 
 /// The memory server's end of `chunks`: waits on a WaitSet and answers every request.
@@ -171,17 +284,19 @@ pub struct ChunkServer {
 }
 
 impl ChunkServer {
-    /// Opens (or creates) the services of `names` and attaches the wake-up event.
-    pub fn open(names: &Names) -> Result<Self, ShmError> {
+    /// Creates (or opens) the services of `names`, sized for `clients` actor senders, and
+    /// attaches the wake-up event.
+    pub fn open(names: &Names, clients: usize) -> Result<Self, ShmError> {
+        let clients = check_slots(clients, "shared-memory clients")?;
         let node = node("hec-memory-server")?;
-        let service = chunk_service(&node, names)?;
+        let service = create_chunk_service(&node, names, clients)?;
         let server = service
             .server_builder()
             .initial_max_slice_len(MAX_REPLY_BYTES)
             .allocation_strategy(AllocationStrategy::Static)
             .create()
             .map_err(err("creating the chunk server port"))?;
-        let listener = ready_service(&node, names)?
+        let listener = create_ready_service(&node, names, clients)?
             .listener_builder()
             .create()
             .map_err(err("creating the wake-up listener"))?;
@@ -291,21 +406,23 @@ pub struct ChunkClient<T> {
 }
 
 impl<T> ChunkClient<T> {
-    /// Opens (or creates) the services of `names`, for chunks of at most `max_chunk_bytes`
-    /// encoded (see [`chunk_bytes_bound`]). Each client preallocates
-    /// `(MAX_IN_FLIGHT + 2) × max_chunk_bytes` of shared memory.
-    pub fn open(names: &Names, max_chunk_bytes: usize) -> Result<Self, ShmError> {
+    /// Opens the services of `names` (which the memory server creates: until it has,
+    /// [`OpenError::Other`]), for chunks of at most `max_chunk_bytes` encoded (see
+    /// [`chunk_bytes_bound`]). [`OpenError::Full`] when every client slot the server sized
+    /// the service for is taken. Each client preallocates `(MAX_IN_FLIGHT + 2) ×
+    /// max_chunk_bytes` of shared memory.
+    pub fn open(names: &Names, max_chunk_bytes: usize) -> Result<Self, OpenError> {
         let node = node("hec-actor")?;
-        let client = chunk_service(&node, names)?
+        let client = open_chunk_service(&node, names)?
             .client_builder()
             .initial_max_slice_len(max_chunk_bytes.clamp(64, crate::MAX_MESSAGE_BYTES))
             .allocation_strategy(AllocationStrategy::Static)
             .create()
-            .map_err(err("creating the chunk client port"))?;
-        let notifier = ready_service(&node, names)?
+            .map_err(|e| full_or(e, names, "the chunk service"))?;
+        let notifier = open_ready_service(&node, names)?
             .notifier_builder()
             .create()
-            .map_err(err("creating the wake-up notifier"))?;
+            .map_err(|e| full_or(e, names, "the wake-up event"))?;
         Ok(Self {
             _node: node,
             client,
@@ -377,12 +494,14 @@ pub struct ParamPublisher {
 }
 
 impl ParamPublisher {
-    /// Opens (or creates) the parameter service of `names` for snapshots of at most
-    /// `max_bytes` encoded (a net's snapshots all have one size: pass that of the first).
-    /// Preallocates `(MAX_PARAM_SUBSCRIBERS + 3) × max_bytes` of shared memory.
-    pub fn open(names: &Names, max_bytes: usize) -> Result<Self, ShmError> {
+    /// Creates (or opens) the parameter service of `names`, sized for `subscribers`
+    /// environment loops, for snapshots of at most `max_bytes` encoded (a net's snapshots all
+    /// have one size: pass that of the first). Preallocates `(subscribers + 3) × max_bytes`
+    /// of shared memory.
+    pub fn open(names: &Names, max_bytes: usize, subscribers: usize) -> Result<Self, ShmError> {
+        let subscribers = check_slots(subscribers, "shared-memory parameter subscribers")?;
         let node = node("hec-learner")?;
-        let publisher = param_service(&node, names)?
+        let publisher = create_param_service(&node, names, subscribers)?
             .publisher_builder()
             .initial_max_slice_len(max_bytes.clamp(64, crate::MAX_MESSAGE_BYTES))
             .allocation_strategy(AllocationStrategy::Static)
@@ -424,13 +543,14 @@ pub struct ParamSubscriber {
 }
 
 impl ParamSubscriber {
-    /// Opens (or creates) the parameter service of `names`.
-    pub fn open(names: &Names) -> Result<Self, ShmError> {
+    /// Opens the parameter service of `names` (which the learner creates: until it has,
+    /// [`OpenError::Other`]; [`OpenError::Full`] when every subscriber slot is taken).
+    pub fn open(names: &Names) -> Result<Self, OpenError> {
         let node = node("hec-actor-params")?;
-        let subscriber = param_service(&node, names)?
+        let subscriber = open_param_service(&node, names)?
             .subscriber_builder()
             .create()
-            .map_err(err("creating the parameter subscriber"))?;
+            .map_err(|e| full_or(e, names, "the parameter service"))?;
         Ok(Self {
             _node: node,
             subscriber,
@@ -489,6 +609,7 @@ mod tests {
     #[test]
     fn an_oversize_chunk_is_refused_before_sending() {
         let n = names("oversize");
+        let _server = ChunkServer::open(&n, 4).unwrap();
         let mut c: ChunkClient<u32> = ChunkClient::open(&n, 1024).unwrap();
         let chunk = v1::Chunk {
             obs: vec![1; 4000],
@@ -508,9 +629,41 @@ mod tests {
     #[test]
     fn without_a_server_nothing_is_sent() {
         let n = names("noserver");
+        // Before the server: nothing to open, and it is not a lack of slots.
+        assert!(matches!(
+            ChunkClient::<u32>::open(&n, 8192),
+            Err(OpenError::Other(_))
+        ));
+        let server = ChunkServer::open(&n, 4).unwrap();
         let mut c: ChunkClient<u32> = ChunkClient::open(&n, 8192).unwrap();
+        // The server went away: the service stays while the client holds it.
+        drop(server);
         assert!(!c.send(&v1::Chunk::default(), 1).unwrap());
         assert_eq!(c.in_flight(), 0);
+    }
+
+    /// The server sizes the service; the client past its size is refused as `Full`, and the
+    /// error names the flag that sizes it. A freed slot is taken again.
+    #[test]
+    fn the_client_past_the_servers_size_is_refused_clearly() {
+        let n = names("slots");
+        let _server = ChunkServer::open(&n, 3).unwrap();
+        let mut clients: Vec<ChunkClient<u32>> = (0..3)
+            .map(|_| ChunkClient::open(&n, 1024).unwrap())
+            .collect();
+        let Err(OpenError::Full(m)) = ChunkClient::<u32>::open(&n, 1024) else {
+            panic!("a fourth client of three slots opened")
+        };
+        assert!(m.contains("--shm-clients"), "{m}");
+        clients.pop();
+        ChunkClient::<u32>::open(&n, 1024).expect("a freed slot");
+        assert!(ChunkServer::open(&names("zero"), 0).is_err());
+        assert!(ChunkServer::open(&names("many"), MAX_CLIENTS_LIMIT + 1).is_err());
+        // Subscribers likewise, sized by the publisher.
+        let p = names("subs");
+        let _publisher = ParamPublisher::open(&p, 1024, 2).unwrap();
+        let _subs: Vec<_> = (0..2).map(|_| ParamSubscriber::open(&p).unwrap()).collect();
+        assert!(matches!(ParamSubscriber::open(&p), Err(OpenError::Full(_))));
     }
 
     #[test]
@@ -521,7 +674,7 @@ mod tests {
         let server = {
             let (n, stop) = (n.clone(), stop.clone());
             std::thread::spawn(move || {
-                let s = ChunkServer::open(&n).unwrap();
+                let s = ChunkServer::open(&n, MAX_CLIENTS).unwrap();
                 ready_tx.send(()).unwrap();
                 let mut seen = Vec::new();
                 while !stop.load(Ordering::Relaxed) {
@@ -587,7 +740,7 @@ mod tests {
         let server = {
             let (n, stop) = (n.clone(), stop.clone());
             std::thread::spawn(move || {
-                let s = ChunkServer::open(&n).unwrap();
+                let s = ChunkServer::open(&n, MAX_CLIENTS).unwrap();
                 ready_tx.send(()).unwrap();
                 while !stop.load(Ordering::Relaxed) {
                     s.serve_once(Duration::from_millis(20), |round, respond| {
@@ -635,7 +788,7 @@ mod tests {
     #[test]
     fn a_late_subscriber_gets_the_newest_snapshot() {
         let n = names("params");
-        let p = ParamPublisher::open(&n, 500_000).unwrap();
+        let p = ParamPublisher::open(&n, 500_000, MAX_PARAM_SUBSCRIBERS).unwrap();
         for v in 1..=3 {
             p.publish(&v1::ParamSet {
                 version: v,

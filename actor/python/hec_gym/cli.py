@@ -91,8 +91,17 @@ def cmd_actor(args) -> int:
     from .actor import run_remote
 
     cfg = _load_config(args.config)
-    if not 0 <= args.id < 1 << 16:
-        raise SystemExit("--id must be below 65536")
+    if args.id is None:
+        from .client import MemoryClient
+
+        c = MemoryClient(args.memory, token=_token(args.token_file), tls=Tls.from_files(args.tls_ca, args.tls_domain))
+        try:
+            args.id = c.register_actors(1, socket.gethostname())
+        finally:
+            c.close()
+        log.info("actor id %d from the memory server", args.id)
+    if not 1 <= args.id < 1 << 24:
+        raise SystemExit("--id must lie in 1..16777216")
     summary = run_remote(
         env_id=args.env,
         cfg=cfg,
@@ -287,7 +296,7 @@ def parser() -> argparse.ArgumentParser:
     a.add_argument("--config", required=True, help="the resolved configuration (`hec config` prints it)")
     a.add_argument("--memory", default="127.0.0.1:50051")
     a.add_argument("--params", default="127.0.0.1:50052")
-    a.add_argument("--id", type=int, default=1, help="actor id: the high bits of its trajectory ids")
+    a.add_argument("--id", type=int, help="actor id: the top 24 bits of its trajectory ids (default: handed out by the memory server)")
     a.add_argument("--episodes", type=int, default=100)
     a.add_argument("--seed", type=int)
     a.add_argument("--token-file", help="bearer token (or HEC_TOKEN_FILE)")

@@ -117,6 +117,28 @@ class MemoryClient:
     def stats(self):
         return self._call(self.stub.Stats, pb.StatsRequest())
 
+    def register_actors(self, count: int = 1, name: str = "", patience_s: float = 600.0) -> int:
+        """Actor ids no other actor of this memory holds: returns the first of ``count``
+        consecutive ones. Retries while the server is away (UNAVAILABLE), for at most
+        ``patience_s``; any other refusal raises at once."""
+        import grpc
+
+        deadline = time.monotonic() + patience_s
+        wait = 0.1
+        while True:
+            try:
+                r = self._call(self.stub.RegisterActors, pb.RegisterActorsRequest(count=count, name=name))
+                if r.count != count or r.first_id < 1:
+                    raise RuntimeError(f"the memory at {self.addr} answered {r.count} ids from {r.first_id} for {count} asked")
+                return r.first_id
+            except grpc.RpcError as e:
+                if e.code() not in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED):
+                    raise
+                if time.monotonic() + wait > deadline:
+                    raise RuntimeError(f"no actor ids from the memory at {self.addr} within {patience_s} s: {e.details()}") from e
+                time.sleep(wait)
+                wait = min(wait * 2, 5.0)
+
     def trajectory(self, trajectory_id: int):
         return self._call(self.stub.GetTrajectory, pb.GetTrajectoryRequest(id=trajectory_id))
 

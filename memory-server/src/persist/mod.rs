@@ -113,7 +113,7 @@ pub enum PersistError {
         source: std::io::Error,
     },
     /// The data directory holds a memory of another shape than the configured one.
-    #[error("{path} was written by a memory with {what}; start with the same settings or move the data directory away")]
+    #[error("{path} was written by a memory with {what}; start with the same settings, or archive the data directory (`hec memory-reset --data-dir DIR`) to start empty")]
     Mismatch {
         /// The snapshot.
         path: PathBuf,
@@ -370,6 +370,43 @@ pub struct Store {
     snapshots: u64,
     /// The data directory's lock, held as long as the store lives.
     _lock: File,
+}
+
+/// Archives the data directory `dir` for a fresh start (a new table shape): renames it to
+/// `<dir>.archived-<unix seconds>` (with `-2`, `-3`, … if taken) under its lock, so that no
+/// server holds it meanwhile, and returns the new path. Nothing is deleted.
+pub fn archive(dir: &Path) -> Result<PathBuf, PersistError> {
+    if !dir.is_dir() {
+        return Err(PersistError::Io {
+            op: "archiving",
+            path: dir.to_path_buf(),
+            source: std::io::Error::new(
+                std::io::ErrorKind::NotFound,
+                "no such data directory (nothing to reset)",
+            ),
+        });
+    }
+    let _lock = lock_dir(dir)?;
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let name = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "data".into());
+    let mut to = dir.with_file_name(format!("{name}.archived-{secs}"));
+    let mut n = 2;
+    while to.exists() {
+        to = dir.with_file_name(format!("{name}.archived-{secs}-{n}"));
+        n += 1;
+    }
+    fs::rename(dir, &to).map_err(io("archiving", dir))?;
+    if let Some(parent) = to.parent().filter(|p| !p.as_os_str().is_empty()) {
+        File::open(parent)
+            .and_then(|f| f.sync_all())
+            .map_err(io("syncing", parent))?;
+    }
+    Ok(to)
 }
 
 /// Takes the exclusive lock on `dir/LOCK` and writes this process's id into it.

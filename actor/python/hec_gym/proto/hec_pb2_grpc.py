@@ -70,6 +70,11 @@ class MemoryStub:
                 request_serializer=hec__pb2.StatsRequest.SerializeToString,
                 response_deserializer=hec__pb2.StatsReply.FromString,
                 _registered_method=True)
+        self.RegisterActors = channel.unary_unary(
+                '/hec.v1.Memory/RegisterActors',
+                request_serializer=hec__pb2.RegisterActorsRequest.SerializeToString,
+                response_deserializer=hec__pb2.RegisterActorsReply.FromString,
+                _registered_method=True)
         self.GetTrajectory = channel.unary_unary(
                 '/hec.v1.Memory/GetTrajectory',
                 request_serializer=hec__pb2.GetTrajectoryRequest.SerializeToString,
@@ -146,6 +151,13 @@ class MemoryServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def RegisterActors(self, request, context):
+        """Actor ids that no other actor of this memory holds (needs the write token).
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
     def GetTrajectory(self, request, context):
         """Missing associated documentation comment in .proto file."""
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
@@ -207,6 +219,11 @@ def add_MemoryServicer_to_server(servicer, server):
                     servicer.Stats,
                     request_deserializer=hec__pb2.StatsRequest.FromString,
                     response_serializer=hec__pb2.StatsReply.SerializeToString,
+            ),
+            'RegisterActors': grpc.unary_unary_rpc_method_handler(
+                    servicer.RegisterActors,
+                    request_deserializer=hec__pb2.RegisterActorsRequest.FromString,
+                    response_serializer=hec__pb2.RegisterActorsReply.SerializeToString,
             ),
             'GetTrajectory': grpc.unary_unary_rpc_method_handler(
                     servicer.GetTrajectory,
@@ -419,6 +436,33 @@ class Memory:
             '/hec.v1.Memory/Stats',
             hec__pb2.StatsRequest.SerializeToString,
             hec__pb2.StatsReply.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def RegisterActors(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hec.v1.Memory/RegisterActors',
+            hec__pb2.RegisterActorsRequest.SerializeToString,
+            hec__pb2.RegisterActorsReply.FromString,
             options,
             channel_credentials,
             insecure,
