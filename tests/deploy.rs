@@ -502,3 +502,65 @@ async fn the_memory_servers_peak_resident_memory_stays_within_hec_config_resourc
     drop(server);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_shm_actor_past_the_memorys_shm_clients_stops_with_an_error_that_names_the_flag() {
+    let dir = tempdir("shm-clients");
+    let cfg = open_config(&dir, 10_000);
+    let ns = format!("deploy-{}", std::process::id());
+    let addr_s = format!("127.0.0.1:{}", free_port());
+    let addr = format!("http://{addr_s}");
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let _server = spawn_logged(
+        &[
+            "memory-server",
+            "--listen",
+            &addr_s,
+            "--config",
+            cfg.to_str().unwrap(),
+            "--shm",
+            "--shm-namespace",
+            &ns,
+            "--shm-clients",
+            "2",
+        ],
+        Some(&dir.join("memory.log")),
+    );
+    connect(&addr, deadline).await;
+    let log = dir.join("actor.log");
+    // Three environment loops, one client each, for two slots.
+    let mut actor = spawn_logged(
+        &[
+            "actor",
+            "--transport",
+            "shm",
+            "--shm-namespace",
+            &ns,
+            "--memory",
+            &addr,
+            "--params",
+            "http://127.0.0.1:9",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--envs",
+            "3",
+            "--episodes",
+            "100000",
+        ],
+        Some(&log),
+    );
+    let status = loop {
+        if let Some(s) = actor.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the actor runs on without a slot for one of its environments"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    assert!(!status.success());
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(text.contains("--shm-clients"), "{text}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

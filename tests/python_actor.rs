@@ -419,7 +419,8 @@ fn a_python_actor_trains_cartpole_with_the_rust_memory_and_learner() {
             &mem,
             "--params",
             &par,
-            "--id",
+            // No --id: the memory server hands one out.
+            "--seed",
             "7",
             "--episodes",
             "60",
@@ -441,7 +442,9 @@ fn a_python_actor_trains_cartpole_with_the_rust_memory_and_learner() {
         "parameters reached the actor: {summary}"
     );
 
-    // Every step the actor took is in the memory, in trajectories of actor 7.
+    // Every step the actor took is in the memory, in trajectories of the id it was given.
+    let actor = summary["actor"].as_u64().unwrap();
+    assert!((1..1 << 24).contains(&actor), "{summary}");
     let stats = run_module(&py, "hec_gym.cli", &["query", "stats", "--memory", &mem]);
     let stats: Value = serde_json::from_slice(stats.trim_ascii()).unwrap();
     let size: u64 = stats["size"]
@@ -466,7 +469,7 @@ fn a_python_actor_trains_cartpole_with_the_rust_memory_and_learner() {
     let top = String::from_utf8(top.stdout).unwrap();
     let first: Value = serde_json::from_str(top.lines().next().expect("a top trajectory")).unwrap();
     let id: u64 = first["id"].as_str().map(|s| s.parse().unwrap()).unwrap();
-    assert_eq!(id >> 40, 7, "trajectory ids carry the actor id");
+    assert_eq!(id >> 40, actor, "trajectory ids carry the actor id");
     // Episodes acted on by later parameter versions, reported per episode.
     let lines = std::fs::read_to_string(&episodes).unwrap();
     let versions: Vec<u64> = lines

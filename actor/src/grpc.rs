@@ -247,6 +247,12 @@ pub async fn register(
                 )))
             }
             Err(s) if matches!(s.code(), Code::Unavailable | Code::DeadlineExceeded) => s,
+            Err(s) if matches!(s.code(), Code::Unauthenticated | Code::PermissionDenied) => {
+                return Err(ActorError::Transport(format!(
+                    "the memory server refused this actor's token: {}",
+                    s.message()
+                )))
+            }
             Err(s) => {
                 return Err(ActorError::Transport(format!(
                     "the memory at {addr} refused actor ids: {}: {}",

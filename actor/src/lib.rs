@@ -277,6 +277,10 @@ pub async fn run<S: TrajectorySink, P: ParamSource>(
                     Chunk::new(traj_id, first, spec.obs_dim, spec.actions.dim()),
                 );
                 sink.push(full).await?;
+                // Acting and a push with room in the buffer never wait: without this an
+                // environment loop holds its runtime worker until its buffer fills, and the
+                // other loops of the process (and its metrics) wait behind it.
+                tokio::task::yield_now().await;
             }
             if done {
                 report.solved = out.terminal;

@@ -93,10 +93,6 @@ impl ShmSink {
             rejected,
         })
     }
-
-    fn buffered(&self) -> usize {
-        self.shared.state.lock().map(|s| s.queue.len()).unwrap_or(0)
-    }
 }
 
 impl TrajectorySink for ShmSink {
@@ -117,13 +113,27 @@ impl TrajectorySink for ShmSink {
             s.queue.push_back(chunk.into());
         }
         self.shared.wake.notify_one();
-        // Acting goes on while the buffer has room; only a full buffer waits for the server.
+        // Acting goes on while the buffer has room; only a full buffer waits for the server,
+        // or for the sender's failure (which may come while the buffer is full: a sender
+        // that found no free slot after the memory appeared).
         let mut backoff = Duration::from_millis(1);
-        while self.buffered() >= self.max_buffered {
+        loop {
+            {
+                let mut s = self
+                    .shared
+                    .state
+                    .lock()
+                    .map_err(|_| ActorError::Push("the shm sender panicked".into()))?;
+                if let Some(e) = s.error.take() {
+                    return Err(ActorError::Push(e));
+                }
+                if s.queue.len() < self.max_buffered {
+                    return Ok(());
+                }
+            }
             tokio::time::sleep(backoff).await;
             backoff = (backoff * 2).min(Duration::from_millis(200));
         }
-        Ok(())
     }
 }
 
