@@ -203,3 +203,176 @@ pub fn encoding(floats: usize, rounds: usize, out: &Path) -> Result<serde_json::
     write_json(out, &value)?;
     Ok(value)
 }
+
+/// [`train_time`]'s warm-up of random actions, in steps (every algorithm's default is at
+/// least this).
+pub const LEARNING_STARTS: usize = 1000;
+
+/// One run of [`train_time`]: an algorithm on an environment.
+#[derive(Clone, Debug)]
+pub struct TrainTimeCase {
+    /// The algorithm.
+    pub algo: hec_core::config::AlgoName,
+    /// The environment.
+    pub env: &'static str,
+    /// Options (K) for the option-based algorithms.
+    pub options: Option<usize>,
+}
+
+/// The paper's training-time claim measured here: embedded runs (actor, memory and learner as
+/// tasks of one single-threaded runtime, so that their times add up to the wall clock) of
+/// each case for `episodes` episodes from the same seeds; per run, the wall-clock seconds per
+/// 1000 environment steps with learning and its split into acting, storing (the memory's
+/// inserts: checks, bootstraps of new states, the trajectory's re-plan), re-planning (whole
+/// memory, new targets) and updating (the learner's gradient steps), each per 1000 steps.
+pub fn train_time(
+    cases: &[TrainTimeCase],
+    episodes_for: impl Fn(&str) -> usize,
+    seeds: &[u64],
+    out: &Path,
+) -> Result<serde_json::Value> {
+    use hec_core::config::Config;
+    let mut rows = Vec::new();
+    for case in cases {
+        let mut runs = Vec::new();
+        for &seed in seeds {
+            let mut cfg = Config::load_for(Some(case.algo), Some(case.env), None)?;
+            if let Some(k) = case.options {
+                cfg.algo.options = k;
+            }
+            cfg.seed = seed;
+            cfg.train.episodes = episodes_for(case.env);
+            // Learning from the first thousand steps for every algorithm alike, so that a
+            // short budget measures training, not the random warm-up.
+            cfg.train.learning_starts = cfg.train.learning_starts.min(LEARNING_STARTS);
+            let r = crate::embedded::run(
+                &cfg,
+                &crate::embedded::RunOptions {
+                    out_dir: None,
+                    progress: false,
+                },
+            )?;
+            let steps = r.actor.steps.max(1) as f64;
+            let per_k = |s: f64| s / steps * 1000.0;
+            let acting = r.actor.seconds - r.actor.push_seconds;
+            let storing = r.memory.insert_seconds_total;
+            let replanning = r.memory.replan_seconds_total;
+            let updating = r.learner.update_seconds;
+            runs.push(serde_json::json!({
+                "seed": seed,
+                "steps": r.actor.steps,
+                "episodes": r.episodes.len(),
+                "learner_updates": r.learner.steps,
+                "replans": r.memory.replans,
+                "seconds": r.seconds,
+                "seconds_per_1k_steps": per_k(r.seconds),
+                "acting_per_1k_steps": per_k(acting),
+                "storing_per_1k_steps": per_k(storing),
+                "replanning_per_1k_steps": per_k(replanning),
+                "updating_per_1k_steps": per_k(updating),
+                "other_per_1k_steps": per_k((r.seconds - acting - storing - replanning - updating).max(0.0)),
+                "mean_steps_last_10_episodes": r.episodes.iter().rev().take(10).map(|e| e.steps as f64).sum::<f64>()
+                    / r.episodes.len().clamp(1, 10) as f64,
+            }));
+        }
+        let mean = |key: &str| {
+            runs.iter()
+                .map(|r| r[key].as_f64().unwrap_or(0.0))
+                .sum::<f64>()
+                / runs.len().max(1) as f64
+        };
+        rows.push(serde_json::json!({
+            "algo": case.algo.as_str(),
+            "env": case.env,
+            "options": case.options,
+            "episodes": episodes_for(case.env),
+            "seconds_per_1k_steps": mean("seconds_per_1k_steps"),
+            "acting_per_1k_steps": mean("acting_per_1k_steps"),
+            "storing_per_1k_steps": mean("storing_per_1k_steps"),
+            "replanning_per_1k_steps": mean("replanning_per_1k_steps"),
+            "updating_per_1k_steps": mean("updating_per_1k_steps"),
+            "other_per_1k_steps": mean("other_per_1k_steps"),
+            "runs": runs,
+        }));
+    }
+    // OptionEM's time over each other algorithm's, per environment.
+    let mut ratios = Vec::new();
+    for a in &rows {
+        if a["algo"] != "optionem" {
+            continue;
+        }
+        for b in &rows {
+            if b["env"] == a["env"] && b["algo"] != "optionem" {
+                ratios.push(serde_json::json!({
+                    "env": a["env"],
+                    "optionem_over": b["algo"],
+                    "time_ratio": a["seconds_per_1k_steps"].as_f64().unwrap_or(0.0)
+                        / b["seconds_per_1k_steps"].as_f64().unwrap_or(1.0).max(1e-12),
+                }));
+            }
+        }
+    }
+    let value = serde_json::json!({
+        "what": "wall-clock seconds per 1000 environment steps with learning, embedded (one single-threaded runtime), split by component; mean over seeds",
+        "seeds": seeds,
+        "cases": rows,
+        "optionem_time_ratios": ratios,
+    });
+    write_json(out, &value)?;
+    Ok(value)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The split adds up: acting, storing, re-planning and updating happen on the one runtime
+    /// thread, so together they never exceed the wall clock, and each run learned (updates,
+    /// and OptionEM's re-plans) within its budget.
+    #[test]
+    fn train_time_splits_add_up_to_at_most_the_wall_clock() {
+        use hec_core::config::AlgoName;
+        let dir = std::env::temp_dir().join(format!("hec-train-time-{}", std::process::id()));
+        let out = dir.join("train-time.json");
+        let cases = [
+            TrainTimeCase {
+                algo: AlgoName::Optionem,
+                env: "four-rooms",
+                options: Some(4),
+            },
+            TrainTimeCase {
+                algo: AlgoName::Oc,
+                env: "four-rooms",
+                options: Some(4),
+            },
+        ];
+        let v = train_time(&cases, |_| 20, &[3], &out).unwrap();
+        assert_eq!(
+            serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(&out).unwrap())
+                .unwrap(),
+            v
+        );
+        for c in v["cases"].as_array().unwrap() {
+            let run = &c["runs"][0];
+            let f = |k: &str| run[k].as_f64().unwrap();
+            let parts = f("acting_per_1k_steps")
+                + f("storing_per_1k_steps")
+                + f("replanning_per_1k_steps")
+                + f("updating_per_1k_steps");
+            assert!(
+                parts > 0.0 && parts <= f("seconds_per_1k_steps") * 1.001,
+                "{c}"
+            );
+            assert!(run["learner_updates"].as_u64().unwrap() > 0, "{c}");
+            assert!(f("updating_per_1k_steps") > 0.0, "{c}");
+            if c["algo"] == "optionem" {
+                assert!(run["replans"].as_u64().unwrap() > 0, "{c}");
+                assert!(f("replanning_per_1k_steps") > 0.0, "{c}");
+            }
+        }
+        let ratios = v["optionem_time_ratios"].as_array().unwrap();
+        assert_eq!(ratios.len(), 1);
+        assert_eq!(ratios[0]["optionem_over"], "oc");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -498,6 +498,23 @@ enum BenchCommand {
         #[arg(long, hide = true)]
         attack: Option<String>,
     },
+    /// The paper's training-time claim: wall-clock per 1000 environment steps with learning
+    /// for OptionEM (K = 4), option-critic and (continuous actions only) GEM on Four Rooms and
+    /// the point U-maze, split into acting, storing, re-planning and updating.
+    TrainTime {
+        /// Episodes per Four Rooms run.
+        #[arg(long, default_value_t = 300)]
+        four_rooms_episodes: usize,
+        /// Episodes per point U-maze run.
+        #[arg(long, default_value_t = 8)]
+        maze_episodes: usize,
+        /// Seeds (each case runs once per seed).
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        seeds: Vec<u64>,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/train-time.json")]
+        out: PathBuf,
+    },
     /// A full re-plan of the memory with OptionEM's target nets, network pass included.
     Replan {
         /// Transitions in the memory.
@@ -791,6 +808,32 @@ fn main() -> Result<()> {
                     torch_script,
                     out,
                 })?;
+                println!("{}", serde_json::to_string_pretty(&v)?);
+                Ok(())
+            }
+            BenchCommand::TrainTime {
+                four_rooms_episodes,
+                maze_episodes,
+                seeds,
+                out,
+            } => {
+                use hec_core::config::AlgoName;
+                let case = |algo, env, options| bench::TrainTimeCase { algo, env, options };
+                let cases = [
+                    case(AlgoName::Optionem, "four-rooms", Some(4)),
+                    case(AlgoName::Oc, "four-rooms", Some(4)),
+                    case(AlgoName::Gem, "point-umaze", None),
+                    case(AlgoName::Optionem, "point-umaze", Some(4)),
+                    case(AlgoName::Oc, "point-umaze", Some(4)),
+                ];
+                let episodes = |env: &str| {
+                    if env == "four-rooms" {
+                        four_rooms_episodes
+                    } else {
+                        maze_episodes
+                    }
+                };
+                let v = bench::train_time(&cases, episodes, &seeds, &out)?;
                 println!("{}", serde_json::to_string_pretty(&v)?);
                 Ok(())
             }

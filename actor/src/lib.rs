@@ -141,6 +141,12 @@ pub struct ActorSummary {
     pub option_map: Vec<Vec<u64>>,
     /// The goal cell and slip in force at the end, where the environment is a known grid MDP.
     pub grid_task: Option<(usize, f32)>,
+    /// Seconds in this loop, from start to the last episode's end.
+    pub seconds: f64,
+    /// Of those, seconds handing chunks to the sink (waiting for its room included) and
+    /// letting the process's other tasks run after each; the rest is acting: the
+    /// environment, the policy and the bookkeeping.
+    pub push_seconds: f64,
 }
 
 /// Runs `cfg.episodes` episodes, pushing chunks to `sink` and a report per episode to
@@ -166,6 +172,7 @@ pub async fn run<S: TrajectorySink, P: ParamSource>(
     let mut summary = ActorSummary::default();
     let mut total_steps = 0usize;
     let map_from = cfg.episodes.saturating_sub(cfg.map_last_episodes);
+    let started = std::time::Instant::now();
 
     let random_option = |policy: &dyn Policy, obs: &[f32], rng: &mut ChaCha8Rng| -> u32 {
         let mask = policy.option_mask(obs);
@@ -276,11 +283,13 @@ pub async fn run<S: TrajectorySink, P: ParamSource>(
                     &mut chunk,
                     Chunk::new(traj_id, first, spec.obs_dim, spec.actions.dim()),
                 );
+                let pushing = std::time::Instant::now();
                 sink.push(full).await?;
                 // Acting and a push with room in the buffer never wait: without this an
                 // environment loop holds its runtime worker until its buffer fills, and the
                 // other loops of the process (and its metrics) wait behind it.
                 tokio::task::yield_now().await;
+                summary.push_seconds += pushing.elapsed().as_secs_f64();
             }
             if done {
                 report.solved = out.terminal;
@@ -296,5 +305,6 @@ pub async fn run<S: TrajectorySink, P: ParamSource>(
     }
     summary.steps = total_steps as u64;
     summary.grid_task = env.grid_task();
+    summary.seconds = started.elapsed().as_secs_f64();
     Ok(summary)
 }

@@ -113,6 +113,12 @@ pub struct LoopSummary {
     pub published: u64,
     /// Mean value loss over the last 1000 steps.
     pub recent_value_loss: f32,
+    /// Seconds in the learner's updates (the gradient steps on all timescales).
+    pub update_seconds: f64,
+    /// Seconds waiting for batches from the memory (the rate limiter's waits included).
+    pub fetch_seconds: f64,
+    /// Seconds waiting for the memory to re-plan with new targets.
+    pub replan_seconds: f64,
 }
 
 /// Runs the learner until `shutdown` turns true (or the memory goes away).
@@ -210,13 +216,17 @@ async fn run_loop<M: MemoryClient, P: ParamPublisher>(
         if *shutdown.borrow() {
             break;
         }
+        let fetching = std::time::Instant::now();
         let data = tokio::select! {
             biased;
             _ = shutdown.changed() => break,
             d = fetch(learner.need(), memory, cfg.recent_max) => d?,
         };
+        summary.fetch_seconds += fetching.elapsed().as_secs_f64();
         let _span = tracing::trace_span!("learner_step", step = learner.steps()).entered();
+        let updating = std::time::Instant::now();
         let report = learner.update(&data);
+        summary.update_seconds += updating.elapsed().as_secs_f64();
         loss_acc += report.value_loss as f64;
         loss_n += 1;
         if loss_n == 1000 {
@@ -226,7 +236,9 @@ async fn run_loop<M: MemoryClient, P: ParamPublisher>(
         }
         if report.replan {
             if let Some(targets) = learner.target_params() {
+                let replanning = std::time::Instant::now();
                 memory.set_targets(targets).await?;
+                summary.replan_seconds += replanning.elapsed().as_secs_f64();
                 summary.replans += 1;
             }
         }

@@ -54,6 +54,11 @@ pub struct MemoryStats {
     pub replan_version: u64,
     /// Seconds the last re-plan took.
     pub replan_seconds: f64,
+    /// Seconds all re-plans took together (building the bootstrap included).
+    pub replan_seconds_total: f64,
+    /// Seconds the memory spent storing chunks (checking, bootstrapping their new states,
+    /// re-planning their trajectories), acknowledged or refused.
+    pub insert_seconds_total: f64,
     /// Stored transitions per option.
     pub option_usage: Vec<u64>,
     /// Seconds since the service started.
@@ -499,6 +504,12 @@ impl Service {
     /// Validates, logs (with persistence on) and stores `chunk`; the acknowledgement goes out
     /// at once, or after the next [`commit`](Self::commit) when it must be durable first.
     fn insert_and_reply(&mut self, chunk: &Chunk, reply: InsertReply) {
+        let started = Instant::now();
+        self.store_chunk(chunk, reply);
+        self.stats.insert_seconds_total += started.elapsed().as_secs_f64();
+    }
+
+    fn store_chunk(&mut self, chunk: &Chunk, reply: InsertReply) {
         if let Some(e) = &self.write_error {
             let _ = reply.send(Err(RequestError::Unavailable(e.clone())));
             return;
@@ -833,6 +844,7 @@ impl Service {
                     self.stats.replans += 1;
                     self.stats.replan_version = params.version;
                     self.stats.replan_seconds = started.elapsed().as_secs_f64();
+                    self.stats.replan_seconds_total += self.stats.replan_seconds;
                 }
                 *self.busy.lock().unwrap_or_else(|p| p.into_inner()) = None;
                 let _ = reply.send(result);
