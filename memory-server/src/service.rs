@@ -265,6 +265,29 @@ impl Syncer {
 /// pieces, with the commands that arrive meanwhile (inserts, Stats) served between them.
 const SAMPLE_PIECE_BYTES: usize = 2 << 20;
 
+/// Where a re-plan's outcome goes.
+type ReplanReply = oneshot::Sender<Result<ReplanStats, String>>;
+
+/// A re-plan in progress: the bootstraps of the stored slots in pieces of `replan_batch`,
+/// with the other commands served between pieces; then, in one go, the slots that arrived
+/// meanwhile (stored with the old targets' bootstraps) and the walk of every trajectory.
+/// Until it ends, inserts are bootstrapped with the old targets and samples see the old plan
+/// (a trajectory that grows meanwhile is re-walked with what its slots hold).
+struct ReplanJob {
+    params: Box<ParamSet>,
+    boot: Box<dyn Bootstrap>,
+    reply: ReplanReply,
+    started: Instant,
+    /// The next slot index of the first pass, which covers the `len` slots stored at the
+    /// start.
+    next: usize,
+    len: usize,
+    /// The insertion sequence number at the start: later transitions are done again at the
+    /// end.
+    seq: u64,
+    seconds_bootstrap: f64,
+}
+
 /// A Sample being drawn.
 struct SampleJob {
     n: usize,
@@ -481,6 +504,9 @@ struct Service {
     pending_samples: VecDeque<(usize, usize, oneshot::Sender<Vec<Batch>>)>,
     /// The sample being drawn, piece by piece.
     building: Option<SampleJob>,
+    /// The re-plan in progress, and the target sets that came during it (served in order).
+    replanning: Option<ReplanJob>,
+    pending_targets: VecDeque<(Box<ParamSet>, ReplanReply)>,
     /// Waiting `Recent` calls, served in order as transitions arrive.
     pending_recent: VecDeque<(usize, oneshot::Sender<Batch>)>,
     /// The data directory, with persistence on.
@@ -590,7 +616,8 @@ impl Service {
                 }
             }
         }
-        if failed.is_none() && store.snapshot_due() {
+        // Not in the middle of a re-plan: a snapshot holds one plan's bootstraps.
+        if failed.is_none() && self.replanning.is_none() && store.snapshot_due() {
             if let Err(e) = store.snapshot(&self.memory, self.last_targets.as_ref()) {
                 // The data directory is failing: stop acknowledging until a restart.
                 tracing::error!(error = %e, "snapshot failed; refusing inserts from now on (the log holds every chunk acknowledged so far)");
@@ -604,6 +631,10 @@ impl Service {
 
     /// Commits, writes the final snapshot and answers the shutdown request.
     fn finish(&mut self) {
+        // A re-plan under way ends first, so that the final snapshot holds one plan.
+        while self.replanning.is_some() {
+            self.replan_piece();
+        }
         self.commit();
         // Every acknowledgement waiting for its fsync goes out first.
         self.syncer.finish();
@@ -705,6 +736,93 @@ impl Service {
     }
 
     /// Serves whatever the limiter now allows, until nothing moves.
+    /// Starts the next waiting re-plan, unless one runs. A table that fits in one piece is
+    /// re-planned at once.
+    fn start_replan(&mut self) {
+        while self.replanning.is_none() {
+            let Some((params, reply)) = self.pending_targets.pop_front() else {
+                return;
+            };
+            match (self.factory)(&params) {
+                Err(e) => {
+                    let _ = reply.send(Err(e));
+                }
+                Ok(boot) => {
+                    self.replanning = Some(ReplanJob {
+                        params,
+                        boot,
+                        reply,
+                        started: Instant::now(),
+                        next: 0,
+                        len: self.memory.len(),
+                        seq: self.memory.inserted_total(),
+                        seconds_bootstrap: 0.0,
+                    });
+                    self.replan_piece();
+                }
+            }
+        }
+    }
+
+    /// Does one piece of the running re-plan; the last one finishes it.
+    fn replan_piece(&mut self) {
+        let Some(job) = self.replanning.as_mut() else {
+            return;
+        };
+        if job.next < job.len {
+            let t = Instant::now();
+            // A piece holds the task for one evaluation of the nets: Stats answers meanwhile
+            // with the stats as of its start.
+            *self.busy.lock().unwrap_or_else(|p| p.into_inner()) = Some(self.stats_now());
+            let Some(job) = self.replanning.as_mut() else {
+                return;
+            };
+            let batch = self.memory.config().replan_batch;
+            // The slots stored at the start, as many as are still stored (never fewer while
+            // the ring is full; it never shrinks).
+            let len = job.len.min(self.memory.len());
+            job.next = self
+                .memory
+                .rebootstrap(job.boot.as_mut(), job.next.min(len), batch);
+            job.len = len;
+            job.seconds_bootstrap += t.elapsed().as_secs_f64();
+            *self.busy.lock().unwrap_or_else(|p| p.into_inner()) = None;
+            if job.next < job.len {
+                return;
+            }
+        }
+        let Some(mut job) = self.replanning.take() else {
+            return;
+        };
+        *self.busy.lock().unwrap_or_else(|p| p.into_inner()) = Some(self.stats_now());
+        let t = Instant::now();
+        for range in self.memory.slots_since(job.seq) {
+            let mut at = range.start;
+            while at < range.end {
+                let piece = self.memory.config().replan_batch.min(range.end - at);
+                at = self.memory.rebootstrap(job.boot.as_mut(), at, piece);
+            }
+        }
+        job.seconds_bootstrap += t.elapsed().as_secs_f64();
+        let walking = Instant::now();
+        let trajectories = self.memory.walk_all();
+        let stats = ReplanStats {
+            transitions: self.memory.len(),
+            trajectories,
+            version: job.boot.version(),
+            seconds_bootstrap: job.seconds_bootstrap,
+            seconds_walk: walking.elapsed().as_secs_f64(),
+        };
+        self.targets = Some(job.boot);
+        self.last_targets = Some(*job.params);
+        self.stats.replans += 1;
+        self.stats.replan_version = stats.version;
+        self.stats.replan_seconds = job.started.elapsed().as_secs_f64();
+        self.stats.replan_seconds_total += self.stats.replan_seconds;
+        *self.busy.lock().unwrap_or_else(|p| p.into_inner()) = None;
+        let _ = job.reply.send(Ok(stats));
+    }
+
     fn drain(&mut self) {
         loop {
             let mut progressed = false;
@@ -832,22 +950,8 @@ impl Service {
             }
             Command::Recent { max, reply, .. } => self.pending_recent.push_back((max, reply)),
             Command::SetTargets { params, reply } => {
-                let started = Instant::now();
-                *self.busy.lock().unwrap_or_else(|p| p.into_inner()) = Some(self.stats_now());
-                let result = (self.factory)(&params).map(|mut boot| {
-                    let stats = self.memory.replan(boot.as_mut());
-                    self.targets = Some(boot);
-                    stats
-                });
-                if result.is_ok() {
-                    self.last_targets = Some(*params.clone());
-                    self.stats.replans += 1;
-                    self.stats.replan_version = params.version;
-                    self.stats.replan_seconds = started.elapsed().as_secs_f64();
-                    self.stats.replan_seconds_total += self.stats.replan_seconds;
-                }
-                *self.busy.lock().unwrap_or_else(|p| p.into_inner()) = None;
-                let _ = reply.send(result);
+                self.pending_targets.push_back((params, reply));
+                self.start_replan();
             }
             Command::Stats { reply } => {
                 let _ = reply.send(self.stats_now());
@@ -948,6 +1052,8 @@ fn start(
         pending_insert_bytes: 0,
         pending_samples: VecDeque::new(),
         building: None,
+        replanning: None,
+        pending_targets: VecDeque::new(),
         pending_recent: VecDeque::new(),
         store,
         last_targets,
@@ -966,14 +1072,19 @@ fn start(
         let mut tick = tokio::time::interval(std::time::Duration::from_secs(1));
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         loop {
-            let cmd = if service.building.is_some() {
-                // A sample is being drawn: let the other tasks run, serve what arrived, and
-                // draw its next piece.
+            let cmd = if service.building.is_some() || service.replanning.is_some() {
+                // A sample is being drawn or a re-plan runs: let the other tasks run, serve
+                // what arrived, and do the next piece (of the sample first).
                 tokio::task::yield_now().await;
                 match rx.try_recv() {
                     Ok(c) => Some(c),
                     Err(mpsc::error::TryRecvError::Empty) => {
-                        service.build_sample();
+                        if service.building.is_some() {
+                            service.build_sample();
+                        } else {
+                            service.replan_piece();
+                            service.start_replan();
+                        }
                         if service.building.is_none() {
                             service.drain();
                         }

@@ -387,38 +387,76 @@ impl EpisodicMemory {
     /// If `targets` fills its output with other lengths than it was given.
     pub fn replan(&mut self, targets: &mut dyn Bootstrap) -> ReplanStats {
         let started = Instant::now();
-        let version = targets.version();
-        let (batch, d) = (self.cfg.replan_batch, self.cfg.obs_dim);
         let mut start = 0;
         while start < self.len {
-            let end = (start + batch).min(self.len);
-            let s = &self.slots;
-            resolve(
-                Some(&mut *targets),
-                &s.next_obs[start * d..end * d],
-                &s.options[start..end],
-                &s.next_masks[start..end],
-                &s.flags[start..end],
-                &mut self.scratch,
-            );
-            self.slots.boot[start..end].copy_from_slice(&self.scratch.boot);
-            self.slots.boot_version[start..end].fill(version);
-            start = end;
+            start = self.rebootstrap(targets, start, self.cfg.replan_batch);
         }
         let seconds_bootstrap = started.elapsed().as_secs_f64();
         let walking = Instant::now();
+        let trajectories = self.walk_all();
+        ReplanStats {
+            transitions: self.len,
+            trajectories,
+            version: targets.version(),
+            seconds_bootstrap,
+            seconds_walk: walking.elapsed().as_secs_f64(),
+        }
+    }
+
+    /// One piece of a re-plan: the bootstraps of up to `max` stored slots from slot index
+    /// `start` on, with `targets`; returns the next slot index to do (`len()` when done). The
+    /// returns are not walked: [`walk_all`](Self::walk_all) does that once every piece is in.
+    pub fn rebootstrap(&mut self, targets: &mut dyn Bootstrap, start: usize, max: usize) -> usize {
+        let version = targets.version();
+        let d = self.cfg.obs_dim;
+        let end = (start + max.max(1)).min(self.len);
+        if start >= end {
+            return self.len;
+        }
+        let s = &self.slots;
+        resolve(
+            Some(&mut *targets),
+            &s.next_obs[start * d..end * d],
+            &s.options[start..end],
+            &s.next_masks[start..end],
+            &s.flags[start..end],
+            &mut self.scratch,
+        );
+        self.slots.boot[start..end].copy_from_slice(&self.scratch.boot);
+        self.slots.boot_version[start..end].fill(version);
+        end
+    }
+
+    /// The slot index ranges (at most two, the ring wraps) holding the transitions inserted
+    /// from insertion sequence number `from` on, oldest first.
+    pub fn slots_since(&self, from: u64) -> Vec<std::ops::Range<usize>> {
+        let first = from.max(self.inserted - self.len as u64);
+        if first >= self.inserted {
+            return Vec::new();
+        }
+        let cap = self.cfg.capacity as u64;
+        let (a, b) = ((first % cap) as usize, (self.inserted % cap) as usize);
+        let mut out = Vec::with_capacity(2);
+        if a < b {
+            out.push(a..b);
+        } else {
+            out.push(a..self.cfg.capacity);
+            if b > 0 {
+                out.push(0..b);
+            }
+        }
+        out
+    }
+
+    /// Re-walks every stored trajectory from its bootstraps (the planner's pass of a
+    /// re-plan); returns the number walked.
+    pub fn walk_all(&mut self) -> usize {
         let mut trajectories = 0;
         for info in self.index.values().filter(|info| info.head != NONE) {
             walk(&mut self.slots, &mut self.scratch, info.head, &self.cfg);
             trajectories += 1;
         }
-        ReplanStats {
-            transitions: self.len,
-            trajectories,
-            version,
-            seconds_bootstrap,
-            seconds_walk: walking.elapsed().as_secs_f64(),
-        }
+        trajectories
     }
 
     /// Stored transitions.

@@ -678,3 +678,19 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn slots_since_names_the_ring_slots_of_the_newest_transitions() {
+    let mut m = EpisodicMemory::new(common::config(10)).unwrap();
+    assert!(m.slots_since(0).is_empty());
+    for traj in 0..5u64 {
+        m.insert(&common::chunk(traj, 0, 5, 0), None).unwrap();
+    }
+    // 25 inserted into 10 slots: seq s lives in slot s % 10, the oldest stored is 15.
+    assert_eq!(m.slots_since(20), vec![0..5]);
+    assert_eq!(m.slots_since(12), vec![5..10, 0..5]);
+    assert_eq!(m.slots_since(17), vec![7..10, 0..5]);
+    assert!(m.slots_since(25).is_empty());
+    m.insert(&common::chunk(9, 0, 5, 0), None).unwrap();
+    assert_eq!(m.slots_since(25), vec![5..10]);
+}

@@ -160,3 +160,95 @@ async fn stats_answer_while_a_long_replan_holds_the_memory() {
     replan.await.unwrap().expect("the re-plan");
     assert_eq!(h.stats().await.unwrap().replans, 1);
 }
+
+/// The fake target nets of `common`, taking `delay` per evaluation.
+struct SlowFake(common::FakeTargets, Duration);
+
+impl hec_core::trajectory::Bootstrap for SlowFake {
+    fn bootstrap(
+        &mut self,
+        next_obs: &[f32],
+        options: &[u32],
+        masks: &[u64],
+        out: &mut hec_core::trajectory::BootstrapOut,
+    ) {
+        std::thread::sleep(self.1);
+        self.0.bootstrap(next_obs, options, masks, out);
+    }
+
+    fn version(&self) -> u64 {
+        self.0.version
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn inserts_and_samples_are_served_while_a_replan_runs_and_the_result_is_a_full_replans() {
+    let config = ServiceConfig {
+        memory: common::config(1000),
+        ratio: 1.0,
+        min_size: 1,
+        slack: 1_000_000,
+        seed: 1,
+        queue: 64,
+    };
+    // 700 stored transitions in pieces of 7 at 30 ms each: a re-plan of about 3 s.
+    let (h, _task) = hec_memory::spawn(
+        config.clone(),
+        Box::new(|p| {
+            Ok(Box::new(SlowFake(
+                common::FakeTargets::new(p.version),
+                Duration::from_millis(30),
+            )))
+        }),
+    )
+    .expect("memory");
+    for traj in 0..35u64 {
+        h.insert(common::chunk(traj, 0, 20, 0)).await.unwrap();
+    }
+    let replanner = h.clone();
+    let replan = tokio::spawn(async move {
+        replanner
+            .set_targets(hec_core::agent::ParamSet {
+                version: 5,
+                ..Default::default()
+            })
+            .await
+    });
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    // While it runs: a new trajectory, a grown one, and samples, each answered in well under
+    // the re-plan's time.
+    let t0 = std::time::Instant::now();
+    h.insert(common::chunk(100, 0, 10, 0)).await.unwrap();
+    h.insert(common::chunk(3, 20, 10, 0)).await.unwrap();
+    let batches = h.sample(16, 2).await.unwrap();
+    assert_eq!(batches.len(), 2);
+    assert!(
+        t0.elapsed() < Duration::from_secs(1),
+        "served in {:?}",
+        t0.elapsed()
+    );
+    assert!(!replan.is_finished(), "the re-plan is still running");
+    let stats = replan.await.unwrap().expect("the re-plan");
+    assert_eq!(stats.transitions, 720);
+    assert_eq!(stats.version, 5);
+
+    // The same table re-planned in one go with the same nets: every planned value agrees.
+    let mut reference = hec_memory::EpisodicMemory::new(config.memory).unwrap();
+    for traj in 0..35u64 {
+        reference
+            .insert(&common::chunk(traj, 0, 20, 0), None)
+            .unwrap();
+    }
+    reference
+        .insert(&common::chunk(100, 0, 10, 0), None)
+        .unwrap();
+    reference
+        .insert(&common::chunk(3, 20, 10, 0), None)
+        .unwrap();
+    reference.replan(&mut common::FakeTargets::new(5));
+    for traj in (0..35u64).chain([100]) {
+        let got = h.query(move |m| m.planned(traj)).await.unwrap();
+        assert_eq!(got, reference.planned(traj), "trajectory {traj}");
+        assert!(got.unwrap().iter().all(|s| s.planned_with == 5));
+    }
+}
