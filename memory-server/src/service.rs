@@ -52,9 +52,11 @@ pub struct MemoryStats {
     pub replans: u64,
     /// Version of the targets of the last re-plan (0: none).
     pub replan_version: u64,
-    /// Seconds the last re-plan took.
+    /// Seconds the last re-plan took, from its start to its end (commands served between its
+    /// pieces included).
     pub replan_seconds: f64,
-    /// Seconds all re-plans took together (building the bootstrap included).
+    /// Seconds the memory's task spent re-planning, all re-plans together (its pieces and
+    /// its final pass; not the commands served between pieces).
     pub replan_seconds_total: f64,
     /// Seconds the memory spent storing chunks (checking, bootstrapping their new states,
     /// re-planning their trajectories), acknowledged or refused.
@@ -818,7 +820,7 @@ impl Service {
         self.stats.replans += 1;
         self.stats.replan_version = stats.version;
         self.stats.replan_seconds = job.started.elapsed().as_secs_f64();
-        self.stats.replan_seconds_total += self.stats.replan_seconds;
+        self.stats.replan_seconds_total += stats.seconds_bootstrap + stats.seconds_walk;
         *self.busy.lock().unwrap_or_else(|p| p.into_inner()) = None;
         let _ = job.reply.send(Ok(stats));
     }
