@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::{free_port, spawn, spawn_logged, Proc};
+use common::{connect, exit_status, free_port, open_config, spawn, spawn_logged, Proc};
 use hec_core::trajectory::{Chunk, TERMINAL};
 use hec_proto::security::AuthChannel;
 use hec_proto::v1::memory_client::MemoryClient;
@@ -17,19 +17,6 @@ use std::time::{Duration, Instant};
 
 fn tempdir(name: &str) -> PathBuf {
     common::tempdir("deploy", name)
-}
-
-/// Inserts open to every actor without a learner (the limiter wide open).
-fn open_config(dir: &Path, capacity: usize) -> PathBuf {
-    let p = dir.join("hec.toml");
-    std::fs::write(
-        &p,
-        format!(
-            "[env]\nname = \"four-rooms\"\n[train]\nmemory_capacity = {capacity}\nratio_slack = 1000000000\nupdates_per_step = 1000000.0\nlearning_starts = 1\n"
-        ),
-    )
-    .unwrap();
-    p
 }
 
 /// `steps` steps from `first` of trajectory `traj`, the last one terminal when `last`.
@@ -62,18 +49,6 @@ fn chunk(traj: u64, first: u32, steps: u32, last: bool) -> Chunk {
 async fn client(addr: &str) -> Option<MemoryClient<AuthChannel>> {
     let ch = hec_proto::connect(addr.to_string()).await.ok()?;
     Some(MemoryClient::new(ch).max_decoding_message_size(hec_proto::MAX_MESSAGE_BYTES))
-}
-
-async fn connect(addr: &str, deadline: Instant) -> MemoryClient<AuthChannel> {
-    loop {
-        if let Some(mut c) = client(addr).await {
-            if c.stats(pb::StatsRequest {}).await.is_ok() {
-                return c;
-            }
-        }
-        assert!(Instant::now() < deadline, "{addr} did not come up");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
 }
 
 fn memory_server(listen: &str, cfg: &Path, data: Option<&Path>, log: &Path) -> Proc {
@@ -194,14 +169,8 @@ async fn a_thousand_actors_started_at_once_get_distinct_ids_also_after_a_crash()
         })
         .collect();
     for a in &mut actors {
-        loop {
-            if let Some(s) = a.0.try_wait().unwrap() {
-                assert!(s.success(), "an actor failed: {s}");
-                break;
-            }
-            assert!(Instant::now() < deadline, "actors did not finish");
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
+        let s = exit_status(a, deadline, "actors did not finish").await;
+        assert!(s.success(), "an actor failed: {s}");
     }
     let listed = c
         .list_trajectories(pb::ListTrajectoriesRequest {
@@ -406,16 +375,7 @@ async fn a_data_directory_of_another_shape_is_archived_by_memory_reset_and_the_m
     )
     .unwrap();
     let mut refused = memory_server(&addr_s, &big, Some(&data), &log);
-    let status = loop {
-        if let Some(s) = refused.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "a mismatched data dir was accepted"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    };
+    let status = exit_status(&mut refused, deadline, "a mismatched data dir was accepted").await;
     assert!(!status.success());
     let text = std::fs::read_to_string(&log).unwrap();
     assert!(text.contains("hec memory-reset"), "{text}");
@@ -549,16 +509,12 @@ async fn an_shm_actor_past_the_memorys_shm_clients_stops_with_an_error_that_name
         ],
         Some(&log),
     );
-    let status = loop {
-        if let Some(s) = actor.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "the actor runs on without a slot for one of its environments"
-        );
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    };
+    let status = exit_status(
+        &mut actor,
+        deadline,
+        "the actor runs on without a slot for one of its environments",
+    )
+    .await;
     assert!(!status.success());
     let text = std::fs::read_to_string(&log).unwrap();
     assert!(text.contains("--shm-clients"), "{text}");

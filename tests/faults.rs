@@ -5,9 +5,8 @@
 
 mod common;
 
-use common::{free_port, spawn, spawn_logged, Proc};
+use common::{connect, exit_status, free_port, open_config, spawn, spawn_logged, Proc};
 use hec_core::trajectory::{Chunk, TERMINAL};
-use hec_proto::security::AuthChannel;
 use hec_proto::v1::memory_client::MemoryClient;
 use hec_proto::v1::{self as pb};
 use std::collections::HashMap;
@@ -22,19 +21,6 @@ const CHUNKS_PER_TRAJECTORY: u32 = 4;
 
 fn tempdir(name: &str) -> PathBuf {
     common::tempdir("faults", name)
-}
-
-/// A TOML that lets actors insert without a learner (the sample-to-insert limiter wide open).
-fn open_config(dir: &Path, capacity: usize) -> PathBuf {
-    let p = dir.join("hec.toml");
-    std::fs::write(
-        &p,
-        format!(
-            "[env]\nname = \"four-rooms\"\n[train]\nmemory_capacity = {capacity}\nratio_slack = 1000000000\nupdates_per_step = 1000000.0\nlearning_starts = 1\n"
-        ),
-    )
-    .unwrap();
-    p
 }
 
 /// Observation and action sizes and K of the memory server's default (OptionEM, Four Rooms).
@@ -67,20 +53,6 @@ fn chunk(traj: u64, first: u32, obs_dim: usize, k: usize) -> Chunk {
     c
 }
 
-async fn connect(addr: &str, deadline: Instant) -> MemoryClient<AuthChannel> {
-    loop {
-        if let Ok(ch) = hec_proto::connect(addr.to_string()).await {
-            let mut c =
-                MemoryClient::new(ch).max_decoding_message_size(hec_proto::MAX_MESSAGE_BYTES);
-            if c.stats(pb::StatsRequest {}).await.is_ok() {
-                return c;
-            }
-        }
-        assert!(Instant::now() < deadline, "{addr} did not come up");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-}
-
 fn memory_server(listen: &str, cfg: &Path, data: &Path, log: &Path, extra: &[&str]) -> Proc {
     let mut args = vec![
         "memory-server",
@@ -95,21 +67,6 @@ fn memory_server(listen: &str, cfg: &Path, data: &Path, log: &Path, extra: &[&st
     ];
     args.extend_from_slice(extra);
     spawn_logged(&args, Some(log))
-}
-
-/// How `p` exited, waiting for it until `deadline` (then failing with `still_running`).
-async fn exit_status(
-    p: &mut Proc,
-    deadline: Instant,
-    still_running: &str,
-) -> std::process::ExitStatus {
-    loop {
-        if let Some(s) = p.0.try_wait().unwrap() {
-            return s;
-        }
-        assert!(Instant::now() < deadline, "{still_running}");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
 }
 
 /// What one pusher knows: per trajectory, the steps acknowledged and the chunk whose fate

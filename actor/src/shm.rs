@@ -93,19 +93,25 @@ impl ShmSink {
             rejected,
         })
     }
+
+    /// The shared state, or the sender's failure (taken: reported once).
+    fn state(&self) -> Result<std::sync::MutexGuard<'_, State>, ActorError> {
+        let mut s = self
+            .shared
+            .state
+            .lock()
+            .map_err(|_| ActorError::Push("the shm sender panicked".into()))?;
+        match s.error.take() {
+            Some(e) => Err(ActorError::Push(e)),
+            None => Ok(s),
+        }
+    }
 }
 
 impl TrajectorySink for ShmSink {
     async fn push(&mut self, chunk: Chunk) -> Result<(), ActorError> {
         {
-            let mut s = self
-                .shared
-                .state
-                .lock()
-                .map_err(|_| ActorError::Push("the shm sender panicked".into()))?;
-            if let Some(e) = s.error.take() {
-                return Err(ActorError::Push(e));
-            }
+            let mut s = self.state()?;
             if s.queue.len() >= self.max_buffered {
                 s.queue.pop_front();
                 self.dropped.fetch_add(1, Ordering::Relaxed);
@@ -118,18 +124,8 @@ impl TrajectorySink for ShmSink {
         // that found no free slot after the memory appeared).
         let mut backoff = Duration::from_millis(1);
         loop {
-            {
-                let mut s = self
-                    .shared
-                    .state
-                    .lock()
-                    .map_err(|_| ActorError::Push("the shm sender panicked".into()))?;
-                if let Some(e) = s.error.take() {
-                    return Err(ActorError::Push(e));
-                }
-                if s.queue.len() < self.max_buffered {
-                    return Ok(());
-                }
+            if self.state()?.queue.len() < self.max_buffered {
+                return Ok(());
             }
             tokio::time::sleep(backoff).await;
             backoff = (backoff * 2).min(Duration::from_millis(200));

@@ -766,37 +766,40 @@ impl Service {
         }
     }
 
+    /// Publishes (or clears) the stats [`MemoryHandle::stats`] answers with while the task is
+    /// held by a piece of a re-plan.
+    fn set_busy(&self, held: bool) {
+        let snapshot = held.then(|| self.stats_now());
+        *self.busy.lock().unwrap_or_else(|p| p.into_inner()) = snapshot;
+    }
+
     /// Does one piece of the running re-plan; the last one finishes it.
     fn replan_piece(&mut self) {
-        let Some(job) = self.replanning.as_mut() else {
+        let Some(job) = self.replanning.as_ref() else {
             return;
         };
         if job.next < job.len {
-            let t = Instant::now();
             // A piece holds the task for one evaluation of the nets: Stats answers meanwhile
             // with the stats as of its start.
-            *self.busy.lock().unwrap_or_else(|p| p.into_inner()) = Some(self.stats_now());
+            self.set_busy(true);
+            let t = Instant::now();
+            let batch = self.memory.config().replan_batch;
             let Some(job) = self.replanning.as_mut() else {
                 return;
             };
-            let batch = self.memory.config().replan_batch;
-            // The slots stored at the start, as many as are still stored (never fewer while
-            // the ring is full; it never shrinks).
-            let len = job.len.min(self.memory.len());
-            job.next = self
-                .memory
-                .rebootstrap(job.boot.as_mut(), job.next.min(len), batch);
-            job.len = len;
+            // The ring never shrinks: the `len` slots stored at the start are all still there.
+            job.next = self.memory.rebootstrap(job.boot.as_mut(), job.next, batch);
             job.seconds_bootstrap += t.elapsed().as_secs_f64();
-            *self.busy.lock().unwrap_or_else(|p| p.into_inner()) = None;
-            if job.next < job.len {
+            let more = job.next < job.len;
+            self.set_busy(false);
+            if more {
                 return;
             }
         }
         let Some(mut job) = self.replanning.take() else {
             return;
         };
-        *self.busy.lock().unwrap_or_else(|p| p.into_inner()) = Some(self.stats_now());
+        self.set_busy(true);
         let t = Instant::now();
         for range in self.memory.slots_since(job.seq) {
             let mut at = range.start;
@@ -821,7 +824,7 @@ impl Service {
         self.stats.replan_version = stats.version;
         self.stats.replan_seconds = job.started.elapsed().as_secs_f64();
         self.stats.replan_seconds_total += stats.seconds_bootstrap + stats.seconds_walk;
-        *self.busy.lock().unwrap_or_else(|p| p.into_inner()) = None;
+        self.set_busy(false);
         let _ = job.reply.send(Ok(stats));
     }
 

@@ -106,22 +106,23 @@ async fn the_waiting_inserts_are_bounded_and_the_next_is_refused_as_busy() {
     }
 }
 
-/// Target nets that take `delay` per evaluation.
-struct Slow(Duration);
+/// The fake target nets of `common`, taking the given time per evaluation.
+struct SlowFake(common::FakeTargets, Duration);
 
-impl hec_core::trajectory::Bootstrap for Slow {
+impl hec_core::trajectory::Bootstrap for SlowFake {
     fn bootstrap(
         &mut self,
-        _next_obs: &[f32],
-        _options: &[u32],
-        _masks: &[u64],
-        _out: &mut hec_core::trajectory::BootstrapOut,
+        next_obs: &[f32],
+        options: &[u32],
+        masks: &[u64],
+        out: &mut hec_core::trajectory::BootstrapOut,
     ) {
-        std::thread::sleep(self.0);
+        std::thread::sleep(self.1);
+        self.0.bootstrap(next_obs, options, masks, out);
     }
 
     fn version(&self) -> u64 {
-        1
+        self.0.version
     }
 }
 
@@ -136,7 +137,12 @@ async fn stats_answer_while_a_long_replan_holds_the_memory() {
             seed: 1,
             queue: 64,
         },
-        Box::new(|_| Ok(Box::new(Slow(Duration::from_secs(3))))),
+        Box::new(|_| {
+            Ok(Box::new(SlowFake(
+                common::FakeTargets::new(1),
+                Duration::from_secs(3),
+            )))
+        }),
     )
     .expect("memory");
     h.insert(common::chunk(1, 0, 4, 0)).await.unwrap();
@@ -159,26 +165,6 @@ async fn stats_answer_while_a_long_replan_holds_the_memory() {
     assert!(!replan.is_finished());
     replan.await.unwrap().expect("the re-plan");
     assert_eq!(h.stats().await.unwrap().replans, 1);
-}
-
-/// The fake target nets of `common`, taking `delay` per evaluation.
-struct SlowFake(common::FakeTargets, Duration);
-
-impl hec_core::trajectory::Bootstrap for SlowFake {
-    fn bootstrap(
-        &mut self,
-        next_obs: &[f32],
-        options: &[u32],
-        masks: &[u64],
-        out: &mut hec_core::trajectory::BootstrapOut,
-    ) {
-        std::thread::sleep(self.1);
-        self.0.bootstrap(next_obs, options, masks, out);
-    }
-
-    fn version(&self) -> u64 {
-        self.0.version
-    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -91,3 +91,53 @@ pub(crate) fn memory_shape() -> (usize, usize) {
     let spec = hec_core::env::make(&cfg.env, 0).unwrap().spec();
     (spec.obs_dim, cfg.num_options())
 }
+
+/// A TOML that lets actors insert without a learner (the sample-to-insert limiter wide open),
+/// Four Rooms with a memory of `capacity`, written to `dir/hec.toml`.
+pub(crate) fn open_config(dir: &std::path::Path, capacity: usize) -> std::path::PathBuf {
+    let p = dir.join("hec.toml");
+    std::fs::write(
+        &p,
+        format!(
+            "[env]\nname = \"four-rooms\"\n[train]\nmemory_capacity = {capacity}\nratio_slack = 1000000000\nupdates_per_step = 1000000.0\nlearning_starts = 1\n"
+        ),
+    )
+    .unwrap();
+    p
+}
+
+/// A memory client of the server at `addr` once it answers Stats, waiting until `deadline`.
+pub(crate) async fn connect(
+    addr: &str,
+    deadline: std::time::Instant,
+) -> hec_proto::v1::memory_client::MemoryClient<hec_proto::security::AuthChannel> {
+    loop {
+        if let Ok(ch) = hec_proto::connect(addr.to_string()).await {
+            let mut c = hec_proto::v1::memory_client::MemoryClient::new(ch)
+                .max_decoding_message_size(hec_proto::MAX_MESSAGE_BYTES);
+            if c.stats(hec_proto::v1::StatsRequest {}).await.is_ok() {
+                return c;
+            }
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "{addr} did not come up"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+}
+
+/// How `p` exited, waiting for it until `deadline` (then failing with `still_running`).
+pub(crate) async fn exit_status(
+    p: &mut Proc,
+    deadline: std::time::Instant,
+    still_running: &str,
+) -> std::process::ExitStatus {
+    loop {
+        if let Some(s) = p.0.try_wait().unwrap() {
+            return s;
+        }
+        assert!(std::time::Instant::now() < deadline, "{still_running}");
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+}
