@@ -46,11 +46,6 @@ fn chunk(traj: u64, first: u32, steps: u32, last: bool) -> Chunk {
     c
 }
 
-async fn client(addr: &str) -> Option<MemoryClient<AuthChannel>> {
-    let ch = hec_proto::connect(addr.to_string()).await.ok()?;
-    Some(MemoryClient::new(ch).max_decoding_message_size(hec_proto::MAX_MESSAGE_BYTES))
-}
-
 fn memory_server(listen: &str, cfg: &Path, data: Option<&Path>, log: &Path) -> Proc {
     let mut args = vec![
         "memory-server",
@@ -70,30 +65,25 @@ fn memory_server(listen: &str, cfg: &Path, data: Option<&Path>, log: &Path) -> P
     spawn_logged(&args, Some(log))
 }
 
-/// 1000 registrations at once, each on its own connection (as 1000 actor processes starting
-/// together would), for 1–3 ids each.
+/// 1000 registrations at once, each on its own connection and through the actor's own
+/// registration (with its retries), as 1000 actor processes starting together would, for 1–3
+/// ids each.
 async fn register_many(addr: &str, n: u32) -> Vec<(u32, u32)> {
     let mut tasks = tokio::task::JoinSet::new();
     for i in 0..n {
         let addr = addr.to_string();
         tasks.spawn(async move {
             let count = 1 + i % 3;
-            let mut c = loop {
-                if let Some(c) = client(&addr).await {
-                    break c;
-                }
-                tokio::time::sleep(Duration::from_millis(20)).await;
-            };
-            let r = c
-                .register_actors(pb::RegisterActorsRequest {
-                    count,
-                    name: format!("actor-{i}"),
-                })
-                .await
-                .expect("ids handed out")
-                .into_inner();
-            assert_eq!(r.count, count);
-            (r.first_id, count)
+            let first = hec_actor::grpc::register(
+                &addr,
+                &Default::default(),
+                count,
+                &format!("actor-{i}"),
+                Duration::from_secs(120),
+            )
+            .await
+            .expect("ids handed out");
+            (first, count)
         });
     }
     let mut out = Vec::new();

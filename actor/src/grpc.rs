@@ -214,9 +214,21 @@ impl GrpcParams {
     }
 }
 
+/// Whether a failed call is worth another try: the server is away or unavailable, or the
+/// connection broke under the call (closed, reset, a broken pipe: the client's transport
+/// reports these, and its statuses carry the transport error as their source, which a status
+/// the server sent never does). Many actors starting at once against one server see the
+/// latter.
+fn retryable(s: &tonic::Status) -> bool {
+    matches!(
+        s.code(),
+        Code::Unavailable | Code::DeadlineExceeded | Code::Cancelled
+    ) || (s.code() == Code::Unknown && std::error::Error::source(s).is_some())
+}
+
 /// Asks the memory server at `addr` for `count` actor ids (one per environment loop) and
 /// returns the first; retries with backoff (up to 5 s apart) while the server is away or
-/// unavailable, for at most `patience`. A refusal (a wrong token, a bad count, ids
+/// unavailable or the connection breaks under the call, for at most `patience`. A refusal (a wrong token, a bad count, ids
 /// exhausted) fails at once.
 pub async fn register(
     addr: &str,
@@ -246,7 +258,7 @@ pub async fn register(
                     r.count, r.first_id
                 )))
             }
-            Err(s) if matches!(s.code(), Code::Unavailable | Code::DeadlineExceeded) => s,
+            Err(s) if retryable(&s) => s,
             Err(s) if matches!(s.code(), Code::Unauthenticated | Code::PermissionDenied) => {
                 return Err(ActorError::Transport(format!(
                     "the memory server refused this actor's token: {}",
@@ -271,5 +283,29 @@ pub async fn register(
         tracing::info!(%addr, error = %last.message(), "waiting for the memory to hand out actor ids");
         tokio::time::sleep(wait).await;
         wait = (wait * 2).min(Duration::from_secs(5));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn registration_retries_a_broken_connection_but_not_a_refusal() {
+        assert!(retryable(&tonic::Status::unavailable("away")));
+        assert!(retryable(&tonic::Status::cancelled("connection closed")));
+        // What the client's transport makes of a broken pipe: Unknown, with its error as the
+        // source.
+        let broken = tonic::Status::from_error(Box::new(std::io::Error::new(
+            std::io::ErrorKind::BrokenPipe,
+            "stream closed because of a broken pipe",
+        )));
+        assert_eq!(broken.code(), Code::Unknown);
+        assert!(retryable(&broken));
+        // The same code sent by a server carries no source: a failure of the call, not of
+        // the connection.
+        assert!(!retryable(&tonic::Status::unknown("handler failed")));
+        assert!(!retryable(&tonic::Status::invalid_argument("count")));
+        assert!(!retryable(&tonic::Status::unauthenticated("token")));
     }
 }
