@@ -45,23 +45,16 @@ pub fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
         .with_context(|| format!("writing {}", path.display()))
 }
 
-/// A full re-plan of a memory of `transitions` (obs f32[`obs_dim`], 8 discrete actions, K = 4
-/// options, `traj_len`-step trajectories) with OptionEM's target nets of `hidden` widths: the
-/// batched network pass over every stored next state, then the O(T) walk of every trajectory.
-pub fn replan(
-    transitions: usize,
-    traj_len: usize,
+/// OptionEM's target nets (K = 4, 8 discrete actions, `hidden` widths, fresh initialisation)
+/// as the memory's bootstrap evaluator, for the re-plan benches.
+pub(crate) fn bench_targets(
     obs_dim: usize,
     hidden: &[usize],
-    out: &Path,
-) -> Result<serde_json::Value> {
+    traj_len: usize,
+) -> Result<Box<dyn hec_core::trajectory::Bootstrap>> {
     use hec_core::agent;
     use hec_core::config::{AlgoName, Config};
     use hec_core::env::{ActionSpace, EnvSpec};
-    use hec_core::trajectory::{Chunk, OPTION_START, SWITCHED, TRUNCATED};
-    use hec_memory::{EpisodicMemory, MemoryConfig};
-    use rand::{Rng, SeedableRng};
-
     let mut cfg = Config::defaults_for(AlgoName::Optionem);
     cfg.algo.hidden = hidden.to_vec();
     let spec = EnvSpec {
@@ -71,9 +64,17 @@ pub fn replan(
     };
     let learner = agent::build_learner(&cfg, &spec, 1)?;
     let targets = learner.target_params().context("OptionEM has targets")?;
-    let mut boot = agent::build_bootstrap(&cfg, &spec, &targets)?;
-    let mut memory = EpisodicMemory::new(MemoryConfig {
-        capacity: transitions,
+    Ok(agent::build_bootstrap(&cfg, &spec, &targets)?)
+}
+
+/// An empty memory of `capacity` transitions shaped for [`fill_memory`].
+pub(crate) fn bench_memory(
+    capacity: usize,
+    obs_dim: usize,
+    traj_len: usize,
+) -> Result<hec_memory::EpisodicMemory> {
+    Ok(hec_memory::EpisodicMemory::new(hec_memory::MemoryConfig {
+        capacity,
         obs_dim,
         action_dim: 1,
         num_options: 4,
@@ -81,10 +82,26 @@ pub fn replan(
         floor: true,
         max_chunk: traj_len,
         replan_batch: 8192,
-    })?;
-    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    })?)
+}
+
+/// Stores `transitions` random transitions (uniform observations, 8 actions, K = 4, an option
+/// start or a switch on 5% of the steps each) as `traj_len`-step trajectories, one chunk each,
+/// without target nets; returns the seconds spent in the inserts alone (making the chunks is
+/// not counted).
+pub(crate) fn fill_memory(
+    memory: &mut hec_memory::EpisodicMemory,
+    transitions: usize,
+    traj_len: usize,
+    seed: u64,
+) -> Result<f64> {
+    use hec_core::trajectory::{Chunk, OPTION_START, SWITCHED, TRUNCATED};
+    use rand::{Rng, SeedableRng};
+    let obs_dim = memory.config().obs_dim;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let mut obs = vec![0.0f32; obs_dim];
     let mut next = vec![0.0f32; obs_dim];
+    let mut seconds = 0.0;
     for id in 0..transitions.div_ceil(traj_len) as u64 {
         let n = traj_len.min(transitions - id as usize * traj_len);
         let mut chunk = Chunk::new(id, 0, obs_dim, 1);
@@ -115,9 +132,56 @@ pub fn replan(
                 1,
             );
         }
+        let t = std::time::Instant::now();
         memory.insert(&chunk, None)?;
+        seconds += t.elapsed().as_secs_f64();
     }
+    Ok(seconds)
+}
+
+/// A full re-plan of a memory of `transitions` (obs f32[`obs_dim`], 8 discrete actions, K = 4
+/// options, `traj_len`-step trajectories) with OptionEM's target nets of `hidden` widths: the
+/// batched network pass over every stored next state, then the O(T) walk of every trajectory.
+/// With `torch` (a Python with torch, and `bench/peers/torch_replan.py`), the same network pass
+/// in PyTorch runs first, on the same number of threads, and the ratio is reported.
+pub fn replan(
+    transitions: usize,
+    traj_len: usize,
+    obs_dim: usize,
+    hidden: &[usize],
+    torch: Option<(&Path, &Path)>,
+    out: &Path,
+) -> Result<serde_json::Value> {
+    let mut boot = bench_targets(obs_dim, hidden, traj_len)?;
+    let mut memory = bench_memory(transitions, obs_dim, traj_len)?;
+    fill_memory(&mut memory, transitions, traj_len, 5)?;
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let peer = match torch {
+        Some((python, script)) => {
+            let widths: Vec<String> = hidden.iter().map(|h| h.to_string()).collect();
+            let mut cmd = std::process::Command::new(python);
+            cmd.arg(script)
+                .args(["--transitions", &transitions.to_string()])
+                .args(["--obs", &obs_dim.to_string()])
+                .args(["--hidden", &widths.join(",")])
+                .args(["--options", "4", "--actions", "8", "--batch", "8192"])
+                .args(["--threads", &threads.to_string()]);
+            Some(run_peer(&mut cmd, "the PyTorch re-plan peer")?)
+        }
+        None => None,
+    };
     let stats = memory.replan(boot.as_mut());
+    // Multiply-adds per input: the policy and the twin M_θ (K·A outputs each), the twin M_α
+    // (K outputs each).
+    let macs = |out: usize| {
+        let w: Vec<usize> = std::iter::once(obs_dim)
+            .chain(hidden.iter().copied())
+            .chain(std::iter::once(out))
+            .collect();
+        w.windows(2).map(|p| p[0] * p[1]).sum::<usize>()
+    };
+    let flops = 2.0 * (3 * macs(4 * 8) + 2 * macs(4)) as f64 * stats.transitions as f64;
+    let torch_seconds = peer.as_ref().and_then(|p| p["seconds"].as_f64());
     let value = serde_json::json!({
         "transitions": stats.transitions,
         "trajectories": stats.trajectories,
@@ -125,8 +189,11 @@ pub fn replan(
         "hidden": hidden,
         "options": 4,
         "actions": 8,
-        "threads": std::thread::available_parallelism().map_or(1, |n| n.get()),
+        "threads": threads,
         "seconds_network": stats.seconds_bootstrap,
+        "gflops": flops / stats.seconds_bootstrap.max(1e-12) / 1e9,
+        "torch": peer,
+        "torch_ratio": torch_seconds.map(|t| t / stats.seconds_bootstrap.max(1e-12)),
         "seconds_walk": stats.seconds_walk,
         "seconds_total": stats.seconds_bootstrap + stats.seconds_walk,
         "transitions_per_s": stats.transitions as f64 / (stats.seconds_bootstrap + stats.seconds_walk).max(1e-12),

@@ -135,6 +135,13 @@ pub fn learner(a: &LearnerBenchArgs) -> Result<serde_json::Value> {
                 "batch": n,
                 "hec_updates_per_s": hec,
                 "torch_updates_per_s": torch_ups,
+                // The peer's fastest mode (eager, fused Adam, or fused and torch.compile) is
+                // the one the ratio counts against; every mode's rate is kept beside it.
+                "torch_mode": torch.as_ref().and_then(|t| t.get("mode")).cloned(),
+                "torch_updates_per_s_by_mode": torch
+                    .as_ref()
+                    .and_then(|t| t.get("updates_per_s_by_mode"))
+                    .cloned(),
                 "ratio": torch_ups.map(|t| hec / t),
             }));
         }

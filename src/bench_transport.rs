@@ -206,6 +206,7 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
         slack: usize::MAX >> 2,
         seed: 7,
         queue: 1024,
+        replan: Default::default(),
     };
     let (handle, addr, stop, front) = server_rt.block_on(async {
         let (handle, _task) = hec_memory::spawn(

@@ -78,6 +78,12 @@ pub fn memory_service_config(cfg: &Config, spec: &env::EnvSpec) -> ServiceConfig
         slack: cfg.train.ratio_slack,
         seed: cfg.seed ^ 0x6d65_6d6f,
         queue: 1024,
+        replan: match cfg.memory.replan {
+            hec_core::config::ReplanKind::Full => hec_memory::ReplanMode::Full,
+            hec_core::config::ReplanKind::Rolling => hec_memory::ReplanMode::Rolling {
+                slice: cfg.memory.replan_slice,
+            },
+        },
     }
 }
 

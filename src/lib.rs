@@ -27,6 +27,7 @@ pub mod bench;
 pub mod bench_abuse;
 pub mod bench_learner;
 pub mod bench_load;
+pub mod bench_scaling;
 pub mod bench_transport;
 pub mod distributed;
 pub mod embedded;

@@ -515,6 +515,38 @@ enum BenchCommand {
         #[arg(long, default_value = "docs/bench/train-time.json")]
         out: PathBuf,
     },
+    /// How the memory's costs grow with its size: inserts, resident memory, full and rolling
+    /// re-plans, sampling latency; log-log slopes and a plot.
+    Scaling {
+        /// Memory sizes in transitions.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "10000,100000,1000000,10000000"
+        )]
+        sizes: Vec<usize>,
+        /// Observation width.
+        #[arg(long, default_value_t = 30)]
+        obs_dim: usize,
+        /// Hidden layer widths of the target nets.
+        #[arg(long, value_delimiter = ',', default_value = "256,256")]
+        hidden: Vec<usize>,
+        /// Steps per trajectory.
+        #[arg(long, default_value_t = 1000)]
+        traj_len: usize,
+        /// Transitions per rolling re-plan.
+        #[arg(long, default_value_t = 16_384)]
+        slice: usize,
+        /// Batches drawn for the sampling latency.
+        #[arg(long, default_value_t = 2000)]
+        samples: usize,
+        /// Transitions per drawn batch.
+        #[arg(long, default_value_t = 256)]
+        sample_batch: usize,
+        /// Output JSON (the plot goes beside it, as .png).
+        #[arg(long, default_value = "docs/bench/scaling.json")]
+        out: PathBuf,
+    },
     /// A full re-plan of the memory with OptionEM's target nets, network pass included.
     Replan {
         /// Transitions in the memory.
@@ -529,6 +561,12 @@ enum BenchCommand {
         /// Hidden layer widths.
         #[arg(long, value_delimiter = ',', default_value = "256,256")]
         hidden: Vec<usize>,
+        /// A Python with torch: the same network pass in PyTorch runs first, in this command.
+        #[arg(long)]
+        torch_python: Option<PathBuf>,
+        /// The PyTorch peer's script.
+        #[arg(long, default_value = "bench/peers/torch_replan.py")]
+        torch_script: PathBuf,
         /// Output JSON.
         #[arg(long, default_value = "docs/bench/replan.json")]
         out: PathBuf,
@@ -837,14 +875,41 @@ fn main() -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(&v)?);
                 Ok(())
             }
+            BenchCommand::Scaling {
+                sizes,
+                obs_dim,
+                hidden,
+                traj_len,
+                slice,
+                samples,
+                sample_batch,
+                out,
+            } => {
+                let v = hec::bench_scaling::scaling(&hec::bench_scaling::ScalingArgs {
+                    sizes,
+                    obs_dim,
+                    hidden,
+                    traj_len,
+                    slice,
+                    samples,
+                    sample_batch,
+                    plot: out.with_extension("png"),
+                    out,
+                })?;
+                println!("{}", serde_json::to_string_pretty(&v)?);
+                Ok(())
+            }
             BenchCommand::Replan {
                 transitions,
                 traj_len,
                 obs_dim,
                 hidden,
+                torch_python,
+                torch_script,
                 out,
             } => {
-                let v = bench::replan(transitions, traj_len, obs_dim, &hidden, &out)?;
+                let torch = torch_python.as_deref().map(|p| (p, torch_script.as_path()));
+                let v = bench::replan(transitions, traj_len, obs_dim, &hidden, torch, &out)?;
                 println!("{}", serde_json::to_string_pretty(&v)?);
                 Ok(())
             }

@@ -400,3 +400,95 @@ pub fn maze_option_map(path: &Path, title: &str, counts: &[Vec<u64>], map: &Maze
     root.present().map_err(err)?;
     Ok(())
 }
+
+/// Series of positive (x, y) points on log–log axes (both drawn as log10, labelled as powers
+/// of ten), one colour each, points joined by lines. Each series is scaled to its own first
+/// point (y / y₀), so that quantities of different units share the axes and a slope reads as
+/// growth: 1 is linear, 0 is flat.
+pub fn log_log(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    series: &[(&str, &[(f64, f64)])],
+) -> Result<()> {
+    let text = fonts();
+    let logged: Vec<(&str, Vec<(f64, f64)>)> = series
+        .iter()
+        .map(|(name, pts)| {
+            let pts: Vec<(f64, f64)> = pts
+                .iter()
+                .copied()
+                .filter(|(x, y)| *x > 0.0 && *y > 0.0)
+                .collect();
+            let y0 = pts.first().map_or(1.0, |p| p.1);
+            (
+                *name,
+                pts.iter()
+                    .map(|(x, y)| (x.log10(), (y / y0).log10()))
+                    .collect(),
+            )
+        })
+        .collect();
+    let all = logged.iter().flat_map(|(_, p)| p.iter());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64, 0.0f64);
+    for &(x, y) in all {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    if !x0.is_finite() {
+        (x0, x1) = (0.0, 1.0);
+    }
+    let (x0, x1) = (x0.floor(), x1.ceil().max(x0.floor() + 1.0));
+    let (y0, y1) = ((y0 - 0.2).floor(), (y1 + 0.2).ceil());
+    let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let mut builder = ChartBuilder::on(&root);
+    builder.margin(15);
+    if text {
+        builder
+            .caption(title, ("sans-serif", 22))
+            .x_label_area_size(45)
+            .y_label_area_size(70);
+    }
+    let mut chart = builder.build_cartesian_2d(x0..x1, y0..y1).map_err(err)?;
+    if text {
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc("relative to the smallest size")
+            .x_label_formatter(&|v| format!("1e{v:.0}"))
+            .y_label_formatter(&|v| format!("1e{v:.0}"))
+            .x_labels((x1 - x0) as usize + 1)
+            .y_labels((y1 - y0) as usize + 1)
+            .draw()
+            .map_err(err)?;
+    }
+    for (i, (name, pts)) in logged.iter().enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        let s = chart
+            .draw_series(LineSeries::new(pts.iter().copied(), colour.stroke_width(2)))
+            .map_err(err)?;
+        if text {
+            s.label(*name).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
+        }
+        chart
+            .draw_series(pts.iter().map(|&p| Circle::new(p, 4, colour.filled())))
+            .map_err(err)?;
+    }
+    if text {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .draw()
+            .map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}

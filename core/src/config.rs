@@ -451,6 +451,39 @@ pub struct Config {
     pub algo: AlgoConfig,
     /// Training loop.
     pub train: TrainConfig,
+    /// The memory server's re-planning.
+    pub memory: MemorySection,
+}
+
+/// What a target set re-plans in the memory (`memory.replan`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ReplanKind {
+    /// Every stored transition and every trajectory: the paper's re-plan, O(stored) each time.
+    #[default]
+    Full,
+    /// The next `memory.replan_slice` stored transitions, round the ring, and the
+    /// trajectories they belong to: a constant cost whatever the memory holds.
+    Rolling,
+}
+
+/// The `[memory]` section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MemorySection {
+    /// `full` or `rolling`.
+    pub replan: ReplanKind,
+    /// Transitions re-evaluated per target set by a rolling re-plan.
+    pub replan_slice: usize,
+}
+
+impl Default for MemorySection {
+    fn default() -> Self {
+        Self {
+            replan: ReplanKind::Full,
+            replan_slice: 16_384,
+        }
+    }
 }
 
 /// Overlays `over` onto `base`, table by table.
@@ -865,6 +898,7 @@ impl Config {
         positive("train.updates_per_step", t.updates_per_step)?;
         at_least_one("train.publish_every", t.publish_every)?;
         at_least_one("train.chunk_len", t.chunk_len)?;
+        at_least_one("memory.replan_slice", self.memory.replan_slice)?;
         if t.chunk_len > t.memory_capacity {
             return Err(invalid(
                 "train.chunk_len",
@@ -989,6 +1023,24 @@ mod tests {
                 .expect("continuous defaults validate");
         }
         assert_eq!(Config::from_toml("").unwrap(), Config::default());
+    }
+
+    #[test]
+    fn the_memory_section_picks_the_replan() {
+        let c = Config::load(
+            None,
+            Some("[memory]\nreplan = \"rolling\"\nreplan_slice = 4096"),
+        )
+        .unwrap();
+        assert_eq!(c.memory.replan, ReplanKind::Rolling);
+        assert_eq!(c.memory.replan_slice, 4096);
+        assert_eq!(
+            Config::load(None, None).unwrap().memory.replan,
+            ReplanKind::Full
+        );
+        assert!(err_field("[memory]\nreplan_slice = 0").contains("memory.replan_slice"));
+        let e = Config::load(None, Some("[memory]\nreplan = \"sometimes\"")).unwrap_err();
+        assert!(e.to_string().contains("rolling"), "{e}");
     }
 
     #[test]

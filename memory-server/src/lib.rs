@@ -49,8 +49,9 @@ pub use error::MemoryError;
 pub use limiter::RateLimiter;
 pub use persist::{Durability, PersistConfig, PersistError, RecoveryReport};
 pub use service::{
-    spawn, spawn_persistent, BootstrapFactory, InsertAck, MemoryHandle, MemoryStats, RequestError,
-    ServiceConfig, SpawnError, Stopped, MAX_WAITING_INSERTS, MAX_WAITING_INSERT_BYTES,
+    spawn, spawn_persistent, BootstrapFactory, InsertAck, MemoryHandle, MemoryStats, ReplanMode,
+    RequestError, ServiceConfig, SpawnError, Stopped, MAX_WAITING_INSERTS,
+    MAX_WAITING_INSERT_BYTES,
 };
 pub use table::{
     EpisodicMemory, InsertOutcome, NearTransition, PlannedStep, ReplanStats, TrajectorySummary,

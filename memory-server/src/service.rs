@@ -33,6 +33,24 @@ pub struct ServiceConfig {
     pub seed: u64,
     /// Bound of the command queue.
     pub queue: usize,
+    /// What one target set re-plans.
+    pub replan: ReplanMode,
+}
+
+/// What a new target set re-plans.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ReplanMode {
+    /// Every stored transition's bootstraps, then every trajectory: O(stored) per target set.
+    #[default]
+    Full,
+    /// The bootstraps of the next `slice` stored slots (a cursor that goes round the ring, so
+    /// that every slot is re-evaluated once per `stored / slice` target sets), then the
+    /// trajectories with a step among them: a cost per target set that does not grow with the
+    /// memory. Transitions inserted meanwhile are bootstrapped with the new targets too.
+    Rolling {
+        /// Slots per target set (≥ 1).
+        slice: usize,
+    },
 }
 
 /// Counters and gauges of the memory.
@@ -280,10 +298,15 @@ struct ReplanJob {
     boot: Box<dyn Bootstrap>,
     reply: ReplanReply,
     started: Instant,
-    /// The next slot index of the first pass, which covers the `len` slots stored at the
-    /// start.
-    next: usize,
-    len: usize,
+    /// The slot index ranges of the first pass, taken off the front as their pieces are done:
+    /// every stored slot for a full re-plan, the cursor's slice for a rolling one. The ring
+    /// never shrinks, so slots stored at the start are all still there at the end.
+    todo: VecDeque<std::ops::Range<usize>>,
+    /// The ranges of the first pass, for a rolling re-plan's walk (empty for a full one,
+    /// which walks everything).
+    slice: Vec<std::ops::Range<usize>>,
+    /// Transitions in the first pass.
+    transitions: usize,
     /// The insertion sequence number at the start: later transitions are done again at the
     /// end.
     seq: u64,
@@ -493,6 +516,10 @@ impl MemoryHandle {
 
 struct Service {
     started: Instant,
+    /// What a target set re-plans.
+    replan: ReplanMode,
+    /// Where the next rolling re-plan's slice starts (a slot index).
+    rolling_cursor: usize,
     memory: EpisodicMemory,
     limiter: RateLimiter,
     factory: BootstrapFactory,
@@ -750,19 +777,47 @@ impl Service {
                     let _ = reply.send(Err(e));
                 }
                 Ok(boot) => {
+                    let len = self.memory.len();
+                    let (todo, slice): (VecDeque<_>, Vec<_>) = match self.replan {
+                        ReplanMode::Full => {
+                            (VecDeque::from_iter(std::iter::once(0..len)), Vec::new())
+                        }
+                        ReplanMode::Rolling { slice } => {
+                            let ranges = self.rolling_slice(slice.max(1));
+                            (ranges.iter().cloned().collect(), ranges)
+                        }
+                    };
                     self.replanning = Some(ReplanJob {
                         params,
                         boot,
                         reply,
                         started: Instant::now(),
-                        next: 0,
-                        len: self.memory.len(),
+                        transitions: todo.iter().map(|r| r.len()).sum(),
+                        todo,
+                        slice,
                         seq: self.memory.inserted_total(),
                         seconds_bootstrap: 0.0,
                     });
                     self.replan_piece();
                 }
             }
+        }
+    }
+
+    /// The next `slice` stored slots from the rolling cursor, which goes round the stored
+    /// slots (one range, or two where it wraps), and moves the cursor past them.
+    fn rolling_slice(&mut self, slice: usize) -> Vec<std::ops::Range<usize>> {
+        let len = self.memory.len();
+        if len == 0 {
+            return Vec::new();
+        }
+        let n = slice.min(len);
+        let start = self.rolling_cursor % len;
+        self.rolling_cursor = (start + n) % len;
+        if start + n <= len {
+            std::iter::once(start..start + n).collect()
+        } else {
+            vec![start..len, 0..start + n - len]
         }
     }
 
@@ -778,7 +833,7 @@ impl Service {
         let Some(job) = self.replanning.as_ref() else {
             return;
         };
-        if job.next < job.len {
+        if let Some(range) = job.todo.front().cloned() {
             // A piece holds the task for one evaluation of the nets: Stats answers meanwhile
             // with the stats as of its start.
             self.set_busy(true);
@@ -787,10 +842,18 @@ impl Service {
             let Some(job) = self.replanning.as_mut() else {
                 return;
             };
-            // The ring never shrinks: the `len` slots stored at the start are all still there.
-            job.next = self.memory.rebootstrap(job.boot.as_mut(), job.next, batch);
+            let piece = batch.min(range.len());
+            let next = self
+                .memory
+                .rebootstrap(job.boot.as_mut(), range.start, piece)
+                .min(range.end);
+            if next >= range.end {
+                job.todo.pop_front();
+            } else if let Some(front) = job.todo.front_mut() {
+                front.start = next;
+            }
             job.seconds_bootstrap += t.elapsed().as_secs_f64();
-            let more = job.next < job.len;
+            let more = !job.todo.is_empty();
             self.set_busy(false);
             if more {
                 return;
@@ -801,7 +864,8 @@ impl Service {
         };
         self.set_busy(true);
         let t = Instant::now();
-        for range in self.memory.slots_since(job.seq) {
+        let arrived = self.memory.slots_since(job.seq);
+        for range in &arrived {
             let mut at = range.start;
             while at < range.end {
                 let piece = self.memory.config().replan_batch.min(range.end - at);
@@ -810,9 +874,19 @@ impl Service {
         }
         job.seconds_bootstrap += t.elapsed().as_secs_f64();
         let walking = Instant::now();
-        let trajectories = self.memory.walk_all();
+        let trajectories = match self.replan {
+            ReplanMode::Full => self.memory.walk_all(),
+            ReplanMode::Rolling { .. } => {
+                job.slice.extend(arrived.iter().cloned());
+                self.memory.walk_touched(&job.slice)
+            }
+        };
+        let transitions = job.transitions + arrived.iter().map(|r| r.len()).sum::<usize>();
         let stats = ReplanStats {
-            transitions: self.memory.len(),
+            transitions: match self.replan {
+                ReplanMode::Full => self.memory.len(),
+                ReplanMode::Rolling { .. } => transitions,
+            },
             trajectories,
             version: job.boot.version(),
             seconds_bootstrap: job.seconds_bootstrap,
@@ -1044,6 +1118,8 @@ fn start(
     };
     let mut service = Service {
         started: Instant::now(),
+        replan: cfg.replan,
+        rolling_cursor: 0,
         memory,
         limiter,
         factory,

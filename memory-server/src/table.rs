@@ -459,6 +459,28 @@ impl EpisodicMemory {
         trajectories
     }
 
+    /// Re-walks every trajectory with a step in one of the slot index `ranges` (the walk of a
+    /// rolling re-plan, whose bootstraps changed only there); returns the number walked. Each
+    /// is walked once, whole, however many of its steps the ranges hold.
+    pub fn walk_touched(&mut self, ranges: &[std::ops::Range<usize>]) -> usize {
+        let mut heads: Vec<u32> = Vec::new();
+        let mut seen: std::collections::HashSet<u64> = std::collections::HashSet::new();
+        for range in ranges {
+            for i in range.start..range.end.min(self.len) {
+                let id = self.slots.traj[i];
+                if seen.insert(id) {
+                    if let Some(info) = self.index.get(&id).filter(|info| info.head != NONE) {
+                        heads.push(info.head);
+                    }
+                }
+            }
+        }
+        for &head in &heads {
+            walk(&mut self.slots, &mut self.scratch, head, &self.cfg);
+        }
+        heads.len()
+    }
+
     /// Stored transitions.
     pub fn len(&self) -> usize {
         self.len

@@ -182,6 +182,7 @@ fn service_config() -> ServiceConfig {
         slack: 1_000_000,
         seed: 1,
         queue: 64,
+        replan: Default::default(),
     }
 }
 

@@ -24,6 +24,7 @@ fn start_with(min_size: usize) -> MemoryHandle {
             slack: 1000,
             seed: 1,
             queue: 64,
+            replan: Default::default(),
         },
         Box::new(|_| Err("no target nets here".into())),
     )

@@ -16,6 +16,7 @@ fn held() -> MemoryHandle {
             slack: 2,
             seed: 1,
             queue: 64,
+            replan: Default::default(),
         },
         Box::new(|_| Err("no target nets here".into())),
     )
@@ -106,26 +107,6 @@ async fn the_waiting_inserts_are_bounded_and_the_next_is_refused_as_busy() {
     }
 }
 
-/// The fake target nets of `common`, taking the given time per evaluation.
-struct SlowFake(common::FakeTargets, Duration);
-
-impl hec_core::trajectory::Bootstrap for SlowFake {
-    fn bootstrap(
-        &mut self,
-        next_obs: &[f32],
-        options: &[u32],
-        masks: &[u64],
-        out: &mut hec_core::trajectory::BootstrapOut,
-    ) {
-        std::thread::sleep(self.1);
-        self.0.bootstrap(next_obs, options, masks, out);
-    }
-
-    fn version(&self) -> u64 {
-        self.0.version
-    }
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn stats_answer_while_a_long_replan_holds_the_memory() {
     let (h, _task) = hec_memory::spawn(
@@ -136,9 +117,10 @@ async fn stats_answer_while_a_long_replan_holds_the_memory() {
             slack: 1000,
             seed: 1,
             queue: 64,
+            replan: Default::default(),
         },
         Box::new(|_| {
-            Ok(Box::new(SlowFake(
+            Ok(Box::new(common::SlowFake(
                 common::FakeTargets::new(1),
                 Duration::from_secs(3),
             )))
@@ -176,12 +158,13 @@ async fn inserts_and_samples_are_served_while_a_replan_runs_and_the_result_is_a_
         slack: 1_000_000,
         seed: 1,
         queue: 64,
+        replan: Default::default(),
     };
     // 700 stored transitions in pieces of 7 at 30 ms each: a re-plan of about 3 s.
     let (h, _task) = hec_memory::spawn(
         config.clone(),
         Box::new(|p| {
-            Ok(Box::new(SlowFake(
+            Ok(Box::new(common::SlowFake(
                 common::FakeTargets::new(p.version),
                 Duration::from_millis(30),
             )))

@@ -44,6 +44,7 @@ pub fn service(obs_dim: usize) -> (MemoryHandle, tokio::task::JoinHandle<()>) {
             slack: 1_000_000,
             seed: 1,
             queue: 64,
+            replan: Default::default(),
         },
         Box::new(|_| Err("this test serves no target nets".into())),
     )
@@ -214,4 +215,24 @@ pub fn plan_steps(traj: u64, steps: &[StepRec]) -> Vec<PlanStep> {
             }
         })
         .collect()
+}
+
+/// The fake target nets, taking the given time per evaluation.
+pub struct SlowFake(pub FakeTargets, pub std::time::Duration);
+
+impl Bootstrap for SlowFake {
+    fn bootstrap(
+        &mut self,
+        next_obs: &[f32],
+        options: &[u32],
+        masks: &[u64],
+        out: &mut BootstrapOut,
+    ) {
+        std::thread::sleep(self.1);
+        self.0.bootstrap(next_obs, options, masks, out);
+    }
+
+    fn version(&self) -> u64 {
+        self.0.version
+    }
 }
