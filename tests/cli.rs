@@ -426,6 +426,88 @@ fn bench_replan_writes_json() {
     assert_eq!(v["transitions"], 5000);
     assert_eq!(v["trajectories"], 50);
     assert!(v["seconds_network"].as_f64().expect("seconds") > 0.0);
+    assert!(v["gflops"].as_f64().expect("gflops") > 0.0);
+    assert!(v["torch_ratio"].is_null(), "no peer was asked for");
+}
+
+#[test]
+fn bench_replan_runs_the_peer_it_is_given_and_reports_the_ratio() {
+    let dir = scratch("bench-replan-peer");
+    let out = dir.join("replan.json");
+    // A stand-in for the PyTorch peer: checks the shape it is asked for, answers 2 seconds.
+    let peer = dir.join("peer.py");
+    std::fs::write(
+        &peer,
+        "import json, sys\n\
+         a = sys.argv[1:]\n\
+         assert a[a.index('--transitions') + 1] == '3000', a\n\
+         assert a[a.index('--hidden') + 1] == '16,16', a\n\
+         print('warming up')\n\
+         print(json.dumps({'seconds': 2.0, 'mode': 'eager'}))\n",
+    )
+    .expect("peer");
+    let o = hec(&[
+        "bench",
+        "replan",
+        "--transitions",
+        "3000",
+        "--traj-len",
+        "100",
+        "--hidden",
+        "16,16",
+        "--torch-python",
+        "python3",
+        "--torch-script",
+        peer.to_str().expect("utf-8"),
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).expect("json")).expect("parse");
+    let net = v["seconds_network"].as_f64().expect("seconds");
+    let ratio = v["torch_ratio"].as_f64().expect("ratio");
+    assert!(
+        (ratio - 2.0 / net).abs() < 1e-6 * ratio,
+        "{ratio} against {net}"
+    );
+    assert_eq!(v["torch"]["mode"], "eager");
+}
+
+#[test]
+fn bench_scaling_writes_json_and_plot() {
+    let dir = scratch("bench-scaling");
+    let out = dir.join("scaling.json");
+    let o = hec(&[
+        "bench",
+        "scaling",
+        "--sizes",
+        "3000,300",
+        "--obs-dim",
+        "4",
+        "--hidden",
+        "8",
+        "--traj-len",
+        "100",
+        "--slice",
+        "500",
+        "--samples",
+        "10",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).expect("json")).expect("parse");
+    let sizes = v["sizes"].as_array().expect("sizes");
+    assert_eq!(sizes.len(), 2);
+    assert_eq!(sizes[0]["transitions"], 300, "smallest first");
+    assert!(v["slopes"]["full_replan_seconds"].is_number());
+    assert!(dir.join("scaling.png").exists());
+    // A size below one trajectory is refused with the rule.
+    let o = hec(&["bench", "scaling", "--sizes", "50", "--traj-len", "100"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--traj-len"), "{}", stderr(&o));
 }
 
 #[test]
