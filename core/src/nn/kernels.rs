@@ -1,9 +1,10 @@
 //! The per-layer arithmetic of forward and backward, on flat column-major slices.
 //!
 //! A sample-major batch of width `d` is a column-major `d × batch` matrix, so activations are
-//! viewed in place. Large products go through nalgebra's `gemm`, which hands them to
-//! `matrixmultiply` when every dimension exceeds `SMALL_DIM`.
+//! viewed in place. Products with every dimension above `SMALL_DIM` go through our blocked
+//! [`gemm`](super::gemm); smaller ones (acting on one state, say) through nalgebra's loops.
 
+use super::gemm::{gemm, MatRef};
 use nalgebra::{DMatrixView, DMatrixViewMut, Dyn};
 
 /// LayerNorm's variance floor, as in `torch.nn.LayerNorm`.
@@ -68,7 +69,13 @@ pub(super) struct Dims {
     pub(super) batch: usize,
 }
 
-/// Whether a layer's output is too narrow for `matrixmultiply` (nalgebra would fall back to
+/// Whether a product is large enough for the blocked [`gemm`]: packing pays off once every
+/// dimension exceeds `SMALL_DIM`.
+fn blocked(m: usize, n: usize, k: usize) -> bool {
+    m > SMALL_DIM && n > SMALL_DIM && k > SMALL_DIM
+}
+
+/// Whether a layer's output is too narrow for a blocked product (nalgebra would fall back to
 /// its scalar column loops): value heads of 1 to 5 outputs. Such layers take the dot-product
 /// and axpy kernels below, which vectorise over the wide dimension instead.
 fn skinny(d: Dims) -> bool {
@@ -122,6 +129,14 @@ pub(super) fn linear_dense(w: &[f32], b: &[f32], x: &[f32], z: &mut [f32], d: Di
     for col in z.chunks_exact_mut(d.fan_out) {
         col.copy_from_slice(b);
     }
+    if blocked(d.fan_out, d.batch, d.fan_in) {
+        let (w, x) = (
+            MatRef::col_major(w, d.fan_out),
+            MatRef::col_major(x, d.fan_in),
+        );
+        gemm(d.fan_out, d.batch, d.fan_in, 1.0, w, x, 1.0, z, d.fan_out);
+        return;
+    }
     let mut zm = DMatrixViewMut::from_slice(&mut z[..d.fan_out * d.batch], d.fan_out, d.batch);
     zm.gemm(
         1.0,
@@ -161,6 +176,16 @@ pub(super) fn weight_grad_dense(dw: &mut [f32], delta: &[f32], x: &[f32], d: Dim
                 *v += rows[o * d.fan_in + i];
             }
         }
+        return;
+    }
+    if blocked(d.fan_out, d.fan_in, d.batch) {
+        let (delta, xt) = (
+            MatRef::col_major(delta, d.fan_out),
+            MatRef::transposed(x, d.fan_in),
+        );
+        gemm(
+            d.fan_out, d.fan_in, d.batch, 1.0, delta, xt, 1.0, dw, d.fan_out,
+        );
         return;
     }
     let mut dwm = DMatrixViewMut::from_slice(dw, d.fan_out, d.fan_in);
@@ -208,12 +233,20 @@ pub(super) fn input_grad(w: &[f32], delta: &[f32], dx: &mut [f32], d: Dims) {
         }
         return;
     }
+    if blocked(d.fan_in, d.batch, d.fan_out) {
+        // The packing takes the strided transpose as is.
+        let (wt, delta) = (
+            MatRef::transposed(w, d.fan_out),
+            MatRef::col_major(delta, d.fan_out),
+        );
+        gemm(
+            d.fan_in, d.batch, d.fan_out, 1.0, wt, delta, 0.0, dx, d.fan_in,
+        );
+        return;
+    }
     let delta = view(delta, d.fan_out, d.batch);
     let mut dxm = DMatrixViewMut::from_slice(&mut dx[..d.fan_in * d.batch], d.fan_in, d.batch);
-    if d.fan_in > SMALL_DIM && d.fan_out > SMALL_DIM && d.batch > SMALL_DIM {
-        // Big enough for matrixmultiply, which takes the strided transpose as is.
-        dxm.gemm(1.0, &view_t(w, d.fan_in, d.fan_out), &delta, 0.0);
-    } else {
+    {
         // nalgebra's small-product loop would walk Wᵀ with a stride; dot products over W's
         // contiguous columns are faster.
         dxm.gemm_tr(1.0, &view(w, d.fan_out, d.fan_in), &delta, 0.0);

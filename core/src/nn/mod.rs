@@ -10,6 +10,7 @@
 //! - [`ParamVector`]: a versioned copy of a net's parameters, as broadcast to actors.
 //! - [`softmax_in_place`], [`log_softmax`], [`sigmoid`]: stable for large inputs.
 
+mod gemm;
 mod kernels;
 mod mlp;
 mod ops;
