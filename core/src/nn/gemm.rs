@@ -78,16 +78,17 @@ pub(crate) fn best_kernel() -> Kernel {
     })
 }
 
-/// Reusable packing buffers, one set per thread.
+/// Reusable packing buffers.
 #[derive(Default)]
 struct Packs {
     a: Vec<f32>,
     b: Vec<f32>,
 }
 
-thread_local! {
-    static PACKS: std::cell::RefCell<Packs> = std::cell::RefCell::new(Packs::default());
-}
+/// Packing buffers not in use. The learner runs its nets on short-lived scoped threads, so
+/// per-thread buffers would be allocated (and their pages faulted in) on every update; these
+/// are taken for one product and put back.
+static PACKS: std::sync::Mutex<Vec<Packs>> = std::sync::Mutex::new(Vec::new());
 
 /// `C ← α·A·B + β·C`: `A` is `m × k`, `B` is `k × n`, `C` is column-major `m × n` with column
 /// stride `ldc` (≥ m). `β = 0` overwrites `C` (whatever it held, NaN included).
@@ -142,9 +143,13 @@ pub(crate) fn gemm_with(
         scale(c, m, n, ldc, beta);
         return;
     }
-    PACKS.with(|p| {
-        let mut p = p.borrow_mut();
-        let Packs { a: pa, b: pb } = &mut *p;
+    let mut packs = PACKS
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .pop()
+        .unwrap_or_default();
+    {
+        let Packs { a: pa, b: pb } = &mut packs;
         for jc in (0..n).step_by(NC) {
             let nc = NC.min(n - jc);
             for pc in (0..k).step_by(KC) {
@@ -186,7 +191,8 @@ pub(crate) fn gemm_with(
                 }
             }
         }
-    });
+    }
+    PACKS.lock().unwrap_or_else(|e| e.into_inner()).push(packs);
 }
 
 /// `C ← β·C` over the `m × n` block (β = 0 writes zeros).
@@ -210,16 +216,31 @@ fn pack_a(buf: &mut Vec<f32>, a: MatRef<'_>, ic: usize, mc: usize, pc: usize, kc
     for r in 0..panels {
         let rows = MR.min(mc - r * MR);
         let panel = &mut buf[r * MR * kc..(r + 1) * MR * kc];
-        for (p, dst) in panel.chunks_exact_mut(MR).enumerate() {
-            if a.rs == 1 {
+        if a.rs == 1 {
+            for (p, dst) in panel.chunks_exact_mut(MR).enumerate() {
                 let start = (ic + r * MR) + (pc + p) * a.cs;
                 dst[..rows].copy_from_slice(&a.data[start..start + rows]);
-            } else {
-                for (i, d) in dst[..rows].iter_mut().enumerate() {
-                    *d = a.at(ic + r * MR + i, pc + p);
+                dst[rows..].fill(0.0);
+            }
+        } else {
+            // A transpose: each row of A is read along its length (contiguous when cs = 1)
+            // and written down the panel.
+            for i in 0..rows {
+                let row = ic + r * MR + i;
+                if a.cs == 1 {
+                    let src = &a.data[row * a.rs + pc..][..kc];
+                    for (dst, &v) in panel[i..].iter_mut().step_by(MR).zip(src) {
+                        *dst = v;
+                    }
+                } else {
+                    for p in 0..kc {
+                        panel[p * MR + i] = a.at(row, pc + p);
+                    }
                 }
             }
-            dst[rows..].fill(0.0);
+            for dst in panel.chunks_exact_mut(MR) {
+                dst[rows..].fill(0.0);
+            }
         }
     }
 }
@@ -241,6 +262,13 @@ fn pack_b(buf: &mut Vec<f32>, b: MatRef<'_>, pc: usize, kc: usize, jc: usize, nc
                 for j in 0..NR {
                     dst[j] = c[j][p];
                 }
+            }
+        } else if b.cs == 1 {
+            // A transpose: each row of B holds the panel's columns side by side.
+            for (p, dst) in panel.chunks_exact_mut(NR).enumerate() {
+                let start = (pc + p) * b.rs + col0;
+                dst[..cols].copy_from_slice(&b.data[start..start + cols]);
+                dst[cols..].fill(0.0);
             }
         } else {
             for (p, dst) in panel.chunks_exact_mut(NR).enumerate() {
@@ -545,5 +573,95 @@ mod tests {
             2,
         );
         assert_eq!(c, vec![1.0; 6]);
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+
+    /// GFLOP/s of ours and of nalgebra/matrixmultiply at the nets' shapes, one thread, one
+    /// after the other: `HEC_GEMM_JSON=docs/bench/gemm.json cargo test --release -p hec-core
+    /// --lib gemm_shapes -- --ignored --nocapture` (the JSON only where the variable is set).
+    #[test]
+    #[ignore]
+    fn gemm_shapes() {
+        use nalgebra::{DMatrixView, DMatrixViewMut};
+        // (m, n, k, A transposed, B transposed): forward, weight grad, input grad of the
+        // learner's 400×300 nets at batch 128 and 256, and the re-plan's 256-wide layer.
+        let shapes = [
+            (400, 128, 9, false, false),
+            (300, 128, 400, false, false),
+            (300, 400, 128, false, true),
+            (400, 9, 128, false, true),
+            (400, 128, 300, true, false),
+            (9, 128, 400, true, false),
+            (300, 256, 400, false, false),
+            (300, 400, 256, false, true),
+            (400, 256, 300, true, false),
+            (256, 4096, 256, false, false),
+        ];
+        let mut rows = Vec::new();
+        for (m, n, k, ta, tb) in shapes {
+            let a: Vec<f32> = (0..m * k).map(|v| (v % 7) as f32 * 0.1).collect();
+            let b: Vec<f32> = (0..k * n).map(|v| (v % 5) as f32 * 0.1).collect();
+            let mut c = vec![0.0f32; m * n];
+            let reps = (1e10 / (2.0 * (m * n * k) as f64)).max(10.0) as usize;
+            let ar = if ta {
+                MatRef::transposed(&a, k)
+            } else {
+                MatRef::col_major(&a, m)
+            };
+            let br = if tb {
+                MatRef::transposed(&b, n)
+            } else {
+                MatRef::col_major(&b, k)
+            };
+            gemm(m, n, k, 1.0, ar, br, 1.0, &mut c, m);
+            let t = std::time::Instant::now();
+            for _ in 0..reps {
+                gemm(m, n, k, 1.0, ar, br, 1.0, &mut c, m);
+            }
+            let ours = t.elapsed().as_secs_f64() / reps as f64;
+            let av = if ta {
+                DMatrixView::from_slice_with_strides(&a[..], m, k, k, 1)
+            } else {
+                DMatrixView::from_slice_with_strides(&a[..], m, k, 1, m)
+            };
+            let bv = if tb {
+                DMatrixView::from_slice_with_strides(&b[..], k, n, n, 1)
+            } else {
+                DMatrixView::from_slice_with_strides(&b[..], k, n, 1, k)
+            };
+            let t = std::time::Instant::now();
+            for _ in 0..reps {
+                let mut cm = DMatrixViewMut::from_slice(&mut c, m, n);
+                cm.gemm(1.0, &av, &bv, 1.0);
+            }
+            let theirs = t.elapsed().as_secs_f64() / reps as f64;
+            let gf = |s: f64| 2.0 * (m * n * k) as f64 / s / 1e9;
+            println!(
+                "{m:>4}x{n:<4}x{k:<4} ta={ta:<5} tb={tb:<5} ours {:6.1} GFLOP/s  matrixmultiply {:6.1}  ratio {:.2}",
+                gf(ours),
+                gf(theirs),
+                theirs / ours
+            );
+            rows.push(serde_json::json!({
+                "m": m, "n": n, "k": k, "a_transposed": ta, "b_transposed": tb,
+                "hec_gflops": gf(ours), "matrixmultiply_gflops": gf(theirs),
+                "ratio": theirs / ours,
+            }));
+        }
+        if let Ok(path) = std::env::var("HEC_GEMM_JSON") {
+            let v = serde_json::json!({
+                "what": "C = A·B + C, f32, one thread: hec's blocked GEMM (AVX2+FMA kernel where \
+                         detected) against matrixmultiply through nalgebra, at the shapes of \
+                         the learner's 400x300 nets (batch 128, 256: forward, weight and input \
+                         gradients) and of the re-plan's 256-wide layer (4096 states per thread)",
+                "kernel": format!("{:?}", best_kernel()),
+                "shapes": rows,
+            });
+            std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap() + "\n").unwrap();
+        }
     }
 }
