@@ -12,6 +12,11 @@
 //! obs f32[obs], next obs f32[obs], action f32[act], reward, option, next option, option mask,
 //! flags and parameter version (Reverb's: obs, action, reward, done, option: we move more bytes
 //! per transition). Items are `item_steps`-step chunks of 1000-step trajectories.
+//!
+//! Beside the rates: the writers' own CPU time per stored transition (the actor's cost of the
+//! transport: the gRPC client runtime's threads, the shared-memory writer threads; from
+//! `/proc`, so Linux only), and the acknowledgement latency of one chunk at a time (p50, p99;
+//! no load behind it) over each transport.
 
 use anyhow::{bail, Context, Result};
 use hec_core::trajectory::{Chunk, OPTION_START, TERMINAL};
@@ -95,6 +100,109 @@ fn reverb(a: &TransportArgs, python: &PathBuf) -> Result<serde_json::Value> {
     crate::bench::run_peer(&mut cmd, "the Reverb anchor")
 }
 
+/// Clock ticks per second of `/proc/*/stat` times (`USER_HZ`, 100 on every Linux ABI).
+const TICKS_PER_S: f64 = 100.0;
+
+/// User + system CPU seconds from the text of a `/proc/.../stat` file.
+fn stat_cpu_seconds(stat: &str) -> Option<f64> {
+    // Fields after the command name (which may hold spaces) start with the state (field 3);
+    // utime and stime are fields 14 and 15.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: u64 = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
+    Some(ticks as f64 / TICKS_PER_S)
+}
+
+/// CPU seconds used so far by the calling thread (0 where `/proc` is not there).
+fn this_thread_cpu_seconds() -> f64 {
+    std::fs::read_to_string("/proc/thread-self/stat")
+        .ok()
+        .and_then(|s| stat_cpu_seconds(&s))
+        .unwrap_or(0.0)
+}
+
+/// CPU seconds used so far by this process's threads whose name starts with `prefix`.
+fn threads_cpu_seconds(prefix: &str) -> f64 {
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return 0.0;
+    };
+    tasks
+        .flatten()
+        .filter(|t| {
+            std::fs::read_to_string(t.path().join("comm"))
+                .is_ok_and(|c| c.trim_end().starts_with(prefix))
+        })
+        .filter_map(|t| std::fs::read_to_string(t.path().join("stat")).ok())
+        .filter_map(|s| stat_cpu_seconds(&s))
+        .sum()
+}
+
+/// The `q` quantile (nearest rank) of `v`, sorted in place, in microseconds.
+fn quantile_us(v: &mut [Duration], q: f64) -> f64 {
+    v.sort_unstable();
+    let i = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len().max(1)) - 1;
+    v.get(i).map_or(f64::NAN, |d| d.as_secs_f64() * 1e6)
+}
+
+/// Chunks sent one at a time for the acknowledgement latency.
+const LATENCY_CHUNKS: u64 = 2000;
+
+/// gRPC: one chunk in flight on a Push stream, from handing it over to its acknowledgement.
+async fn grpc_latency(addr: String, t: [pb::Chunk; 3], item_steps: usize) -> Result<Vec<Duration>> {
+    let mut c = MemoryClient::new(hec_proto::connect(addr).await?)
+        .max_encoding_message_size(hec_proto::MAX_MESSAGE_BYTES);
+    let (tx, rx) = tokio::sync::mpsc::channel(1);
+    let mut acks = c
+        .push(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await?
+        .into_inner();
+    let mut out = Vec::with_capacity(LATENCY_CHUNKS as usize);
+    for n in 0..LATENCY_CHUNKS {
+        // Writer ids far from the throughput writers': fresh trajectories.
+        let chunk = nth(&t, 1000, n, item_steps);
+        let t0 = Instant::now();
+        tx.send(chunk).await.context("the push stream closed")?;
+        acks.message().await?.context("no acknowledgement")?;
+        out.push(t0.elapsed());
+    }
+    Ok(out)
+}
+
+/// Shared memory: one chunk in flight, the client polling without sleeping.
+fn shm_latency(
+    ns: &str,
+    t: &[pb::Chunk; 3],
+    item_steps: usize,
+    obs: usize,
+    act: usize,
+) -> Result<Vec<Duration>> {
+    use hec_proto::shm::{chunk_bytes_bound, ChunkClient, Names, Outcome};
+    let mut c: ChunkClient<()> =
+        ChunkClient::open(&Names::new(ns)?, chunk_bytes_bound(item_steps, obs, act))?;
+    let mut out = Vec::with_capacity(LATENCY_CHUNKS as usize);
+    for n in 0..LATENCY_CHUNKS {
+        let chunk = nth(t, 1001, n, item_steps);
+        let t0 = Instant::now();
+        if !c.send(&chunk, ())? {
+            bail!("no memory server on shared memory");
+        }
+        // One chunk in flight: the first outcome is its own.
+        let outcome = loop {
+            if let Some(o) = c.poll()?.into_iter().next() {
+                break o;
+            }
+            std::thread::yield_now();
+        };
+        match outcome {
+            Outcome::Replied(_, r) if r.code == 0 => {}
+            Outcome::Replied(_, r) => bail!("shm insert refused: {}", r.message),
+            Outcome::Lost(_) => bail!("the memory server went away"),
+        }
+        out.push(t0.elapsed());
+    }
+    Ok(out)
+}
+
 async fn grpc_writer(
     addr: String,
     writer: usize,
@@ -136,8 +244,9 @@ fn shm_writer(
     obs: usize,
     act: usize,
     seconds: f64,
-) -> Result<(u64, f64)> {
+) -> Result<(u64, f64, f64)> {
     use hec_proto::shm::{chunk_bytes_bound, ChunkClient, Names, Outcome, MAX_IN_FLIGHT};
+    let cpu0 = this_thread_cpu_seconds();
     let mut c: ChunkClient<()> =
         ChunkClient::open(&Names::new(&ns)?, chunk_bytes_bound(item_steps, obs, act))?;
     let t0 = Instant::now();
@@ -161,7 +270,8 @@ fn shm_writer(
             }
         }
         if !sending && c.in_flight() == 0 {
-            return Ok((stored, t0.elapsed().as_secs_f64()));
+            let cpu = this_thread_cpu_seconds() - cpu0;
+            return Ok((stored, t0.elapsed().as_secs_f64(), cpu));
         }
         std::thread::sleep(Duration::from_micros(50));
     }
@@ -230,7 +340,8 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
     let t = templates(a.item_steps, a.obs, a.act);
 
     // gRPC insert: W writers, each on a Push stream with its acknowledgements.
-    let grpc = client_rt.block_on(async {
+    let client_cpu0 = threads_cpu_seconds("bench-client");
+    let (grpc, grpc_stored) = client_rt.block_on(async {
         let mut tasks = Vec::new();
         for w in 0..a.writers {
             tasks.push(tokio::spawn(grpc_writer(
@@ -247,11 +358,12 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
             n += k;
             secs = secs.max(s);
         }
-        anyhow::Ok(n as f64 / secs)
+        anyhow::Ok((n as f64 / secs, n))
     })?;
+    let grpc_cpu = threads_cpu_seconds("bench-client") - client_cpu0;
 
     // Shared-memory insert: W writer threads, MAX_IN_FLIGHT chunks in flight each.
-    let shm = {
+    let (shm, shm_stored, shm_cpu) = {
         let threads: Vec<_> = (0..a.writers)
             .map(|w| {
                 let (ns, t, a) = (ns.clone(), t.clone(), a.clone());
@@ -260,16 +372,21 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
                 })
             })
             .collect();
-        let (mut n, mut secs) = (0u64, 0f64);
+        let (mut n, mut secs, mut cpu) = (0u64, 0f64, 0f64);
         for th in threads {
-            let (k, s) = th
+            let (k, s, c) = th
                 .join()
                 .map_err(|_| anyhow::anyhow!("shm writer panicked"))??;
             n += k;
             secs = secs.max(s);
+            cpu += c;
         }
-        n as f64 / secs
+        (n as f64 / secs, n, cpu)
     };
+
+    // Acknowledgement latency, one chunk in flight, no other load.
+    let mut grpc_lat = client_rt.block_on(grpc_latency(addr.clone(), t.clone(), a.item_steps))?;
+    let mut shm_lat = shm_latency(&ns, &t, a.item_steps, a.obs, a.act)?;
 
     // gRPC sample, the learner's way: one SampleStream of `batch`-transition batches (with
     // R¹, R²), the server sampling ahead while the client decodes; and, for reference, one
@@ -319,6 +436,15 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
         "shm_insert_per_s": round(shm),
         "sample_per_s": round(sample),
         "sample_unary_per_s": round(sample_unary),
+        // The writers' CPU per stored transition (gRPC: the client runtime's threads, which
+        // run nothing else meanwhile; shm: the writer threads), microseconds; None off Linux.
+        "grpc_actor_cpu_us_per_transition": (grpc_cpu > 0.0).then(|| grpc_cpu * 1e6 / grpc_stored.max(1) as f64),
+        "shm_actor_cpu_us_per_transition": (shm_cpu > 0.0).then(|| shm_cpu * 1e6 / shm_stored.max(1) as f64),
+        "latency_chunks": LATENCY_CHUNKS,
+        "grpc_ack_p50_us": quantile_us(&mut grpc_lat, 0.5),
+        "grpc_ack_p99_us": quantile_us(&mut grpc_lat, 0.99),
+        "shm_ack_p50_us": quantile_us(&mut shm_lat, 0.5),
+        "shm_ack_p99_us": quantile_us(&mut shm_lat, 0.99),
         "command": format!(
             "hec bench transport --seconds {} --writers {} --item-steps {} --batch {}{}",
             a.seconds,
@@ -344,4 +470,26 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
     }
     crate::bench::write_json(&a.out, &v)?;
     Ok(v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cpu_times_are_read_past_a_command_name_with_spaces_and_parentheses() {
+        // pid (comm) state ppid ... utime stime: fields 14 and 15.
+        let stat = "4242 (bench (shm) w) S 1 2 3 4 5 6 7 8 9 10 250 50 0 0 20 0 1 0";
+        assert_eq!(stat_cpu_seconds(stat), Some(3.0));
+        assert_eq!(stat_cpu_seconds("garbage"), None);
+        assert!(this_thread_cpu_seconds() >= 0.0);
+    }
+
+    #[test]
+    fn latency_quantiles_by_nearest_rank() {
+        let mut v: Vec<Duration> = (1..=100).rev().map(Duration::from_micros).collect();
+        assert_eq!(quantile_us(&mut v, 0.5), 50.0);
+        assert_eq!(quantile_us(&mut v, 0.99), 99.0);
+        assert!(quantile_us(&mut [], 0.5).is_nan());
+    }
 }

@@ -475,6 +475,34 @@ fn bench_replan_runs_the_peer_it_is_given_and_reports_the_ratio() {
 }
 
 #[test]
+fn bench_transport_reports_rates_actor_cpu_and_ack_latency() {
+    let dir = scratch("bench-transport");
+    let out = dir.join("transport.json");
+    let o = hec(&[
+        "bench",
+        "transport",
+        "--seconds",
+        "0.5",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).expect("json")).expect("parse");
+    for k in [
+        "grpc_insert_per_s",
+        "shm_insert_per_s",
+        "grpc_actor_cpu_us_per_transition",
+        "shm_actor_cpu_us_per_transition",
+        "grpc_ack_p50_us",
+        "shm_ack_p99_us",
+    ] {
+        assert!(v[k].as_f64().is_some_and(|x| x > 0.0), "{k}: {}", v[k]);
+    }
+    assert!(v["grpc_ack_p50_us"].as_f64() <= v["grpc_ack_p99_us"].as_f64());
+}
+
+#[test]
 fn bench_scaling_writes_json_and_plot() {
     let dir = scratch("bench-scaling");
     let out = dir.join("scaling.json");
