@@ -284,6 +284,8 @@ pub struct TrainTimeCase {
     pub env: &'static str,
     /// Options (K) for the option-based algorithms.
     pub options: Option<usize>,
+    /// A rolling re-plan of this many transitions per target set (None: the full re-plan).
+    pub rolling: Option<usize>,
 }
 
 /// The paper's training-time claim measured here: embedded runs (actor, memory and learner as
@@ -306,6 +308,10 @@ pub fn train_time(
             let mut cfg = Config::load_for(Some(case.algo), Some(case.env), None)?;
             if let Some(k) = case.options {
                 cfg.algo.options = k;
+            }
+            if let Some(slice) = case.rolling {
+                cfg.memory.replan = hec_core::config::ReplanKind::Rolling;
+                cfg.memory.replan_slice = slice;
             }
             cfg.seed = seed;
             cfg.train.episodes = episodes_for(case.env);
@@ -352,6 +358,8 @@ pub fn train_time(
             "algo": case.algo.as_str(),
             "env": case.env,
             "options": case.options,
+            "replan": if case.rolling.is_some() { "rolling" } else { "full" },
+            "replan_slice": case.rolling,
             "episodes": episodes_for(case.env),
             "seconds_per_1k_steps": mean("seconds_per_1k_steps"),
             "acting_per_1k_steps": mean("acting_per_1k_steps"),
@@ -372,6 +380,7 @@ pub fn train_time(
             if b["env"] == a["env"] && b["algo"] != "optionem" {
                 ratios.push(serde_json::json!({
                     "env": a["env"],
+                    "optionem_replan": a["replan"],
                     "optionem_over": b["algo"],
                     "time_ratio": a["seconds_per_1k_steps"].as_f64().unwrap_or(0.0)
                         / b["seconds_per_1k_steps"].as_f64().unwrap_or(1.0).max(1e-12),
@@ -406,18 +415,30 @@ mod tests {
                 algo: AlgoName::Optionem,
                 env: "four-rooms",
                 options: Some(4),
+                rolling: None,
             },
             TrainTimeCase {
                 algo: AlgoName::Oc,
                 env: "four-rooms",
                 options: Some(4),
+                rolling: None,
+            },
+            TrainTimeCase {
+                algo: AlgoName::Optionem,
+                env: "four-rooms",
+                options: Some(4),
+                rolling: Some(100),
             },
         ];
         let v = train_time(&cases, |_| 20, &[3], &out).unwrap();
         // The file holds the same cases (floats compared loosely: JSON text rounds them).
         let written: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
-        assert_eq!(written["cases"].as_array().unwrap().len(), 2);
+        assert_eq!(written["cases"].as_array().unwrap().len(), 3);
+        assert_eq!(
+            (&v["cases"][0]["replan"], &v["cases"][2]["replan"]),
+            (&serde_json::json!("full"), &serde_json::json!("rolling"))
+        );
         assert_eq!(
             written["cases"][1]["runs"][0]["steps"],
             v["cases"][1]["runs"][0]["steps"]
@@ -441,8 +462,9 @@ mod tests {
             }
         }
         let ratios = v["optionem_time_ratios"].as_array().unwrap();
-        assert_eq!(ratios.len(), 1);
-        assert_eq!(ratios[0]["optionem_over"], "oc");
+        assert_eq!(ratios.len(), 2, "each OptionEM case against option-critic");
+        assert!(ratios.iter().all(|r| r["optionem_over"] == "oc"));
+        assert_eq!(ratios[1]["optionem_replan"], "rolling");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -511,6 +511,10 @@ enum BenchCommand {
         /// Seeds (each case runs once per seed).
         #[arg(long, value_delimiter = ',', default_value = "1,2")]
         seeds: Vec<u64>,
+        /// OptionEM also with a rolling re-plan of this many transitions per target set
+        /// (0: not).
+        #[arg(long, default_value_t = 2048)]
+        rolling_slice: usize,
         /// Output JSON.
         #[arg(long, default_value = "docs/bench/train-time.json")]
         out: PathBuf,
@@ -853,17 +857,31 @@ fn main() -> Result<()> {
                 four_rooms_episodes,
                 maze_episodes,
                 seeds,
+                rolling_slice,
                 out,
             } => {
                 use hec_core::config::AlgoName;
-                let case = |algo, env, options| bench::TrainTimeCase { algo, env, options };
-                let cases = [
+                let case = |algo, env, options| bench::TrainTimeCase {
+                    algo,
+                    env,
+                    options,
+                    rolling: None,
+                };
+                let mut cases = vec![
                     case(AlgoName::Optionem, "four-rooms", Some(4)),
                     case(AlgoName::Oc, "four-rooms", Some(4)),
                     case(AlgoName::Gem, "point-umaze", None),
                     case(AlgoName::Optionem, "point-umaze", Some(4)),
                     case(AlgoName::Oc, "point-umaze", Some(4)),
                 ];
+                if rolling_slice > 0 {
+                    for env in ["four-rooms", "point-umaze"] {
+                        cases.push(bench::TrainTimeCase {
+                            rolling: Some(rolling_slice),
+                            ..case(AlgoName::Optionem, env, Some(4))
+                        });
+                    }
+                }
                 let episodes = |env: &str| {
                     if env == "four-rooms" {
                         four_rooms_episodes
