@@ -6,8 +6,10 @@
 //! `MR × NR` tile of `C` from one panel of each. On x86-64 with AVX2 and FMA (detected at run
 //! time, so the binary still runs on any x86-64) the micro-kernel holds a 16 × 6 tile in twelve
 //! 8-lane registers and does 12 fused multiply-adds per step of `k`; elsewhere a portable
-//! kernel of the same shape runs. Edge tiles are computed whole on zero-padded panels and only
-//! their valid part is written.
+//! kernel of the same shape runs. A `B` whose rows are contiguous (the forward pass and the
+//! input gradient) is read in place, six columns side by side, and only its last partial panel
+//! is packed. Edge tiles are computed whole on zero-padded panels and only their valid part is
+//! written; whole tiles are scaled straight into `C`.
 
 use std::sync::OnceLock;
 
