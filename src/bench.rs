@@ -36,6 +36,23 @@ pub fn run_peer(cmd: &mut std::process::Command, what: &str) -> Result<serde_jso
     Ok(serde_json::from_str(line)?)
 }
 
+/// The `q` quantile of `v` by nearest rank (`v` sorted in place; not empty).
+pub(crate) fn quantile(v: &mut [f64], q: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let i = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+    v[i]
+}
+
+/// User + system CPU seconds from the text of a `/proc/.../stat` file: fields 14 and 15, in
+/// clock ticks of 1/100 s (`USER_HZ` on every Linux ABI).
+pub(crate) fn stat_cpu_seconds(stat: &str) -> Option<f64> {
+    // Fields after the command name (which may hold spaces or parentheses), from the state on.
+    let (_, rest) = stat.rsplit_once(')')?;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: u64 = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
+    Some(ticks as f64 / 100.0)
+}
+
 /// Writes pretty JSON, creating the directory.
 pub fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
     if let Some(dir) = path.parent() {

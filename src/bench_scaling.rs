@@ -4,7 +4,7 @@
 //! of a fixed slice, and the latency of drawing a batch. A log–log fit of each against the size
 //! gives its growth: about 1 for a full re-plan, about 0 for a rolling one and for sampling.
 
-use crate::bench::{bench_memory, bench_targets, fill_memory, write_json};
+use crate::bench::{bench_memory, bench_targets, fill_memory, quantile, write_json};
 use anyhow::Result;
 use hec_core::trajectory::Batch;
 use rand::SeedableRng;
@@ -36,17 +36,8 @@ pub struct ScalingArgs {
 
 /// This process's resident memory (`VmRSS`), in bytes.
 fn rss_bytes() -> Option<u64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
-    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb * 1024)
-}
-
-/// The `q` quantile of `v` (sorted in place), nearest rank.
-fn quantile(v: &mut [f64], q: f64) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let i = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
-    v[i]
+    let (rss_mib, _) = crate::bench_load::rss_mib(std::process::id());
+    (rss_mib > 0.0).then(|| (rss_mib * 1024.0) as u64 * 1024)
 }
 
 /// The least-squares slope of log10(y) against log10(x).
@@ -84,11 +75,7 @@ fn measure(a: &ScalingArgs, size: usize) -> Result<serde_json::Value> {
     for k in 0..3 {
         let start = (k * size / 3).min(size - slice);
         let t = Instant::now();
-        let mut at = start;
-        while at < start + slice {
-            let piece = memory.config().replan_batch.min(start + slice - at);
-            at = memory.rebootstrap(boot.as_mut(), at, piece);
-        }
+        memory.rebootstrap_range(boot.as_mut(), start..start + slice);
         let touched: Vec<_> = std::iter::once(start..start + slice).collect();
         let walked = memory.walk_touched(&touched);
         rolling.push((t.elapsed().as_secs_f64(), walked));

@@ -18,6 +18,7 @@
 //! `/proc`, so Linux only), and the acknowledgement latency of one chunk at a time (p50, p99;
 //! no load behind it) over each transport.
 
+use crate::bench::stat_cpu_seconds;
 use anyhow::{bail, Context, Result};
 use hec_core::trajectory::{Chunk, OPTION_START, TERMINAL};
 use hec_memory::{MemoryConfig, ServiceConfig};
@@ -100,19 +101,6 @@ fn reverb(a: &TransportArgs, python: &PathBuf) -> Result<serde_json::Value> {
     crate::bench::run_peer(&mut cmd, "the Reverb anchor")
 }
 
-/// Clock ticks per second of `/proc/*/stat` times (`USER_HZ`, 100 on every Linux ABI).
-const TICKS_PER_S: f64 = 100.0;
-
-/// User + system CPU seconds from the text of a `/proc/.../stat` file.
-fn stat_cpu_seconds(stat: &str) -> Option<f64> {
-    // Fields after the command name (which may hold spaces) start with the state (field 3);
-    // utime and stime are fields 14 and 15.
-    let rest = &stat[stat.rfind(')')? + 2..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks: u64 = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
-    Some(ticks as f64 / TICKS_PER_S)
-}
-
 /// CPU seconds used so far by the calling thread (0 where `/proc` is not there).
 fn this_thread_cpu_seconds() -> f64 {
     std::fs::read_to_string("/proc/thread-self/stat")
@@ -137,11 +125,13 @@ fn threads_cpu_seconds(prefix: &str) -> f64 {
         .sum()
 }
 
-/// The `q` quantile (nearest rank) of `v`, sorted in place, in microseconds.
+/// The `q` quantile (nearest rank) of `v`, in microseconds (NaN when empty).
 fn quantile_us(v: &mut [Duration], q: f64) -> f64 {
-    v.sort_unstable();
-    let i = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len().max(1)) - 1;
-    v.get(i).map_or(f64::NAN, |d| d.as_secs_f64() * 1e6)
+    let mut us: Vec<f64> = v.iter().map(|d| d.as_secs_f64() * 1e6).collect();
+    if us.is_empty() {
+        return f64::NAN;
+    }
+    crate::bench::quantile(&mut us, q)
 }
 
 /// Chunks sent one at a time for the acknowledgement latency.

@@ -866,11 +866,8 @@ impl Service {
         let t = Instant::now();
         let arrived = self.memory.slots_since(job.seq);
         for range in &arrived {
-            let mut at = range.start;
-            while at < range.end {
-                let piece = self.memory.config().replan_batch.min(range.end - at);
-                at = self.memory.rebootstrap(job.boot.as_mut(), at, piece);
-            }
+            self.memory
+                .rebootstrap_range(job.boot.as_mut(), range.clone());
         }
         job.seconds_bootstrap += t.elapsed().as_secs_f64();
         let walking = Instant::now();

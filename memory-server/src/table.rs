@@ -387,10 +387,7 @@ impl EpisodicMemory {
     /// If `targets` fills its output with other lengths than it was given.
     pub fn replan(&mut self, targets: &mut dyn Bootstrap) -> ReplanStats {
         let started = Instant::now();
-        let mut start = 0;
-        while start < self.len {
-            start = self.rebootstrap(targets, start, self.cfg.replan_batch);
-        }
+        self.rebootstrap_range(targets, 0..self.len);
         let seconds_bootstrap = started.elapsed().as_secs_f64();
         let walking = Instant::now();
         let trajectories = self.walk_all();
@@ -425,6 +422,19 @@ impl EpisodicMemory {
         self.slots.boot[start..end].copy_from_slice(&self.scratch.boot);
         self.slots.boot_version[start..end].fill(version);
         end
+    }
+
+    /// The bootstraps of the stored slots in `range`, in pieces of `replan_batch`, with
+    /// `targets` (the returns are not walked).
+    pub fn rebootstrap_range(
+        &mut self,
+        targets: &mut dyn Bootstrap,
+        range: std::ops::Range<usize>,
+    ) {
+        let (mut at, end) = (range.start, range.end.min(self.len));
+        while at < end {
+            at = self.rebootstrap(targets, at, (end - at).min(self.cfg.replan_batch));
+        }
     }
 
     /// The slot index ranges (at most two, the ring wraps) holding the transitions inserted
