@@ -244,13 +244,16 @@ fn shm_writer(
     let (mut n, mut stored) = (0u64, 0u64);
     loop {
         let sending = Instant::now() < deadline;
+        let mut progressed = false;
         while sending && c.in_flight() < MAX_IN_FLIGHT {
             if !c.send(&nth(&t, writer, n, item_steps), ())? {
                 bail!("no memory server on shared memory");
             }
             n += 1;
+            progressed = true;
         }
         for o in c.poll()? {
+            progressed = true;
             match o {
                 Outcome::Replied(_, r) if r.code == 0 => {
                     stored += u64::from(r.ack.map_or(0, |a| a.stored));
@@ -263,7 +266,10 @@ fn shm_writer(
             let cpu = this_thread_cpu_seconds() - cpu0;
             return Ok((stored, t0.elapsed().as_secs_f64(), cpu));
         }
-        std::thread::sleep(Duration::from_micros(50));
+        // As an actor's sender does: wait only when nothing moved.
+        if !progressed {
+            std::thread::sleep(Duration::from_micros(50));
+        }
     }
 }
 

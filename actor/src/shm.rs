@@ -278,7 +278,7 @@ impl Sender {
             if !progressed {
                 let in_flight = client.as_ref().map_or(0, |c| c.in_flight());
                 let wait = if in_flight > 0 {
-                    Duration::from_micros(200)
+                    Duration::from_micros(50)
                 } else {
                     Duration::from_millis(50)
                 };

@@ -411,24 +411,44 @@ impl MemoryHandle {
 
     /// Stores chunks in order, queueing them all before waiting for the first acknowledgement
     /// (one round trip to the service for the lot), and hands each result to
-    /// `on_result(index, result)` as soon as it is in, in order.
+    /// `on_result(index, result)` as soon as it is in, in order. `chunks` is drawn one by one
+    /// as each is queued, so a lazily decoding iterator decodes the next chunk while the
+    /// service stores the last one.
     pub async fn insert_all_with(
         &self,
-        chunks: Vec<Chunk>,
+        chunks: impl IntoIterator<Item = Chunk>,
         mut on_result: impl FnMut(usize, Result<InsertAck, RequestError>),
     ) {
-        let mut pending = Vec::with_capacity(chunks.len());
+        let mut pending = VecDeque::new();
+        let mut done = 0;
         for chunk in chunks {
             let (reply, rx) = oneshot::channel();
             let sent = self.tx.send(Command::Insert {
                 chunk: Box::new(chunk),
                 reply,
             });
-            pending.push(sent.await.ok().map(|_| rx));
+            pending.push_back(sent.await.ok().map(|_| rx));
+            // The results already in go out before the next chunk is drawn, so that a
+            // caller answering each at once lets its sender go on meanwhile.
+            while let Some(Some(rx)) = pending.front_mut() {
+                match rx.try_recv() {
+                    Ok(r) => {
+                        pending.pop_front();
+                        on_result(done, r);
+                        done += 1;
+                    }
+                    Err(oneshot::error::TryRecvError::Empty) => break,
+                    Err(oneshot::error::TryRecvError::Closed) => {
+                        pending.pop_front();
+                        on_result(done, Err(Stopped.into()));
+                        done += 1;
+                    }
+                }
+            }
         }
-        for (i, rx) in pending.into_iter().enumerate() {
+        for rx in pending {
             on_result(
-                i,
+                done,
                 match rx {
                     Some(rx) => match rx.await {
                         Ok(r) => r,
@@ -437,6 +457,7 @@ impl MemoryHandle {
                     None => Err(Stopped.into()),
                 },
             );
+            done += 1;
         }
     }
 

@@ -71,7 +71,7 @@ fn answer(
     counters
         .requests
         .fetch_add(round.len() as u64, Ordering::Relaxed);
-    let mut settle = |i: usize, r: pb::ShmReply| {
+    let settle = |i: usize, r: pb::ShmReply| {
         if r.code == 0 {
             counters.stored.fetch_add(1, Ordering::Relaxed);
         } else {
@@ -80,10 +80,12 @@ fn answer(
         }
         respond(i, r);
     };
-    let mut chunks = Vec::with_capacity(round.len());
-    // For each chunk sent to the memory: its request index, trajectory and first step.
-    let mut heads = Vec::with_capacity(round.len());
-    for (i, bytes) in round.iter().enumerate() {
+    // Decoded one by one as the memory takes them (the next is decoded while the last is
+    // stored); an undecodable one is answered at once. For each chunk sent to the memory:
+    // its request index, trajectory and first step.
+    let heads = std::cell::RefCell::new(Vec::with_capacity(round.len()));
+    let settle = std::cell::RefCell::new(settle);
+    let chunks = round.iter().enumerate().filter_map(|(i, bytes)| {
         let decoded = pb::Chunk::decode(*bytes)
             .map_err(|e| format!("undecodable hec.v1.Chunk ({} bytes): {e}", bytes.len()))
             .and_then(|c| {
@@ -94,21 +96,24 @@ fn answer(
             });
         match decoded {
             Ok((head, c)) => {
-                heads.push(head);
-                chunks.push(c);
+                heads.borrow_mut().push(head);
+                Some(c)
             }
-            Err(message) => settle(
-                i,
-                pb::ShmReply {
-                    code: tonic::Code::InvalidArgument as i32,
-                    message,
-                    ack: None,
-                },
-            ),
+            Err(message) => {
+                (settle.borrow_mut())(
+                    i,
+                    pb::ShmReply {
+                        code: tonic::Code::InvalidArgument as i32,
+                        message,
+                        ack: None,
+                    },
+                );
+                None
+            }
         }
-    }
+    });
     rt.block_on(handle.insert_all_with(chunks, |k, result| {
-        let (i, traj, first) = heads[k];
+        let (i, traj, first) = heads.borrow()[k];
         let reply = match result {
             Ok(a) => pb::ShmReply {
                 code: 0,
@@ -129,7 +134,7 @@ fn answer(
                 }
             }
         };
-        settle(i, reply);
+        (settle.borrow_mut())(i, reply);
     }));
 }
 

@@ -279,46 +279,47 @@ impl EpisodicMemory {
         );
 
         let first_seq = self.inserted;
-        let mut evicted = 0;
-        self.index.entry(id).or_insert(TrajInfo {
+        let cap = self.cfg.capacity;
+        let start = (self.inserted % cap as u64) as usize;
+        // The steps past the free slots overwrite the oldest ones, which follow the free
+        // slots round the ring: unlinked first, oldest first.
+        let free = cap - self.len;
+        let evicted = n.saturating_sub(free);
+        self.evict_oldest((start + free) % cap, evicted);
+        self.len += n - evicted;
+        // The trajectory's entry, taken out of the index while its steps are linked (the
+        // evictions above may have changed or removed nothing of it: it is not finished).
+        let mut info = self.index.remove(&id).unwrap_or(TrajInfo {
             head: NONE,
             tail: NONE,
             len: 0,
             next_step: 0,
             finished: false,
         });
+        if info.tail == NONE {
+            self.stored_trajectories += 1;
+        }
+        // The chunk's slots run from `start` round the ring: at most two runs of the columns.
+        let head_run = n.min(cap - start);
+        self.write_steps(start, chunk, 0..head_run, version);
+        self.write_steps(0, chunk, head_run..n, version);
         for k in 0..n {
-            let slot = (self.inserted % self.cfg.capacity as u64) as usize;
-            if self.len == self.cfg.capacity {
-                self.evict(slot);
-                evicted += 1;
-            } else {
-                self.len += 1;
-            }
-            self.write_step(slot, chunk, k, version);
-            let info = self
-                .index
-                .get_mut(&id)
-                .expect("the chunk's trajectory is indexed");
+            let slot = (start + k) % cap;
             let s = &mut self.slots;
             s.prev[slot] = info.tail;
             s.next[slot] = NONE;
             if info.tail == NONE {
                 info.head = slot as u32;
-                self.stored_trajectories += 1;
             } else {
                 s.next[info.tail as usize] = slot as u32;
             }
             info.tail = slot as u32;
-            info.len += 1;
-            self.inserted += 1;
         }
-        let info = self
-            .index
-            .get_mut(&id)
-            .expect("the chunk's trajectory is indexed");
+        self.inserted += n as u64;
+        info.len += n as u32;
         info.next_step = next_step;
         info.finished = chunk.ends_trajectory();
+        self.index.insert(id, info);
         let (head, finished) = (info.head, info.finished);
         let replanned = walk(&mut self.slots, &mut self.scratch, head, &self.cfg);
         InsertOutcome {
@@ -528,49 +529,79 @@ impl EpisodicMemory {
         &self.cfg
     }
 
-    /// Unlinks the oldest slot from its trajectory (it is always the head) before a write.
-    fn evict(&mut self, slot: usize) {
-        let s = &mut self.slots;
-        let id = s.traj[slot];
-        let info = self
-            .index
-            .get_mut(&id)
-            .expect("a stored slot's trajectory is indexed");
-        debug_assert_eq!(info.head as usize, slot, "the oldest slot is a head");
-        let successor = s.next[slot];
-        info.head = successor;
-        info.len -= 1;
-        if successor == NONE {
-            info.tail = NONE;
-        } else {
-            s.prev[successor as usize] = NONE;
-        }
-        if info.len == 0 {
-            self.stored_trajectories -= 1;
-            if info.finished {
-                self.index.remove(&id);
+    /// Unlinks the `count` oldest stored slots, `start` on round the ring, from their
+    /// trajectories before they are overwritten. The oldest slot is always a head, and a run
+    /// of consecutive slots of one trajectory are its oldest steps in order: one index lookup
+    /// per run.
+    fn evict_oldest(&mut self, start: usize, count: usize) {
+        let cap = self.cfg.capacity;
+        let mut k = 0;
+        while k < count {
+            let s = &mut self.slots;
+            let first = (start + k) % cap;
+            let id = s.traj[first];
+            let mut run = 1;
+            while k + run < count && s.traj[(start + k + run) % cap] == id {
+                run += 1;
             }
+            let info = self
+                .index
+                .get_mut(&id)
+                .expect("a stored slot's trajectory is indexed");
+            debug_assert_eq!(info.head as usize, first, "the oldest slot is a head");
+            let last = (start + k + run - 1) % cap;
+            let successor = s.next[last];
+            for j in 0..run {
+                let slot = (start + k + j) % cap;
+                debug_assert!(j + 1 == run || s.next[slot] as usize == (slot + 1) % cap);
+                s.next[slot] = NONE;
+            }
+            info.head = successor;
+            info.len -= run as u32;
+            if successor == NONE {
+                info.tail = NONE;
+            } else {
+                s.prev[successor as usize] = NONE;
+            }
+            if info.len == 0 {
+                self.stored_trajectories -= 1;
+                if info.finished {
+                    self.index.remove(&id);
+                }
+            }
+            k += run;
         }
-        s.next[slot] = NONE;
     }
 
-    /// Copies step `k` of `chunk` into `slot` (links are set by the caller).
-    fn write_step(&mut self, slot: usize, chunk: &Chunk, k: usize, version: u64) {
+    /// Copies the chunk's steps `ks` into the slots from `first` on, column by column (links
+    /// are set by the caller).
+    fn write_steps(
+        &mut self,
+        first: usize,
+        chunk: &Chunk,
+        ks: std::ops::Range<usize>,
+        version: u64,
+    ) {
         let (d, a) = (self.cfg.obs_dim, self.cfg.action_dim);
+        let slots = first..first + ks.len();
         let s = &mut self.slots;
-        s.obs[slot * d..(slot + 1) * d].copy_from_slice(&chunk.obs[k * d..(k + 1) * d]);
-        s.next_obs[slot * d..(slot + 1) * d].copy_from_slice(&chunk.next_obs[k * d..(k + 1) * d]);
-        s.actions[slot * a..(slot + 1) * a].copy_from_slice(&chunk.actions[k * a..(k + 1) * a]);
-        s.rewards[slot] = chunk.rewards[k];
-        s.options[slot] = chunk.options[k];
-        s.next_options[slot] = chunk.next_options[k];
-        s.next_masks[slot] = chunk.next_masks[k];
-        s.flags[slot] = chunk.flags[k];
-        s.versions[slot] = chunk.versions[k];
-        s.traj[slot] = chunk.trajectory;
-        s.step[slot] = chunk.first_step + k as u32;
-        s.boot[slot] = self.scratch.boot[k];
-        s.boot_version[slot] = version;
+        s.obs[slots.start * d..slots.end * d].copy_from_slice(&chunk.obs[ks.start * d..ks.end * d]);
+        s.next_obs[slots.start * d..slots.end * d]
+            .copy_from_slice(&chunk.next_obs[ks.start * d..ks.end * d]);
+        s.actions[slots.start * a..slots.end * a]
+            .copy_from_slice(&chunk.actions[ks.start * a..ks.end * a]);
+        s.rewards[slots.clone()].copy_from_slice(&chunk.rewards[ks.clone()]);
+        s.options[slots.clone()].copy_from_slice(&chunk.options[ks.clone()]);
+        s.next_options[slots.clone()].copy_from_slice(&chunk.next_options[ks.clone()]);
+        s.next_masks[slots.clone()].copy_from_slice(&chunk.next_masks[ks.clone()]);
+        s.flags[slots.clone()].copy_from_slice(&chunk.flags[ks.clone()]);
+        s.versions[slots.clone()].copy_from_slice(&chunk.versions[ks.clone()]);
+        s.traj[slots.clone()].fill(chunk.trajectory);
+        for (step, k) in s.step[slots.clone()].iter_mut().zip(ks.clone()) {
+            *step = chunk.first_step + k as u32;
+        }
+        s.boot[slots.clone()].copy_from_slice(&self.scratch.boot[ks]);
+        s.boot_version[slots].fill(version);
     }
 
     /// Slots of a trajectory from `head` on, following `next`.
