@@ -619,7 +619,8 @@ impl Service {
         }
         let before = self.memory.len();
         let targets = self.targets.as_deref_mut().map(|t| t as &mut dyn Bootstrap);
-        self.memory.store_checked(chunk, next_step, targets);
+        // Planned before the next read of the memory (see `planned`), not chunk by chunk.
+        self.memory.store_deferred(chunk, next_step, targets);
         self.limiter.inserted(chunk.len(), before);
         let ack = InsertAck {
             stored: chunk.len(),
@@ -668,6 +669,7 @@ impl Service {
         }
         // Not in the middle of a re-plan: a snapshot holds one plan's bootstraps.
         if failed.is_none() && self.replanning.is_none() && store.snapshot_due() {
+            self.memory.plan_stale();
             if let Err(e) = store.snapshot(&self.memory, self.last_targets.as_ref()) {
                 // The data directory is failing: stop acknowledging until a restart.
                 tracing::error!(error = %e, "snapshot failed; refusing inserts from now on (the log holds every chunk acknowledged so far)");
@@ -688,6 +690,7 @@ impl Service {
         self.commit();
         // Every acknowledgement waiting for its fsync goes out first.
         self.syncer.finish();
+        self.memory.plan_stale();
         let result = match self.store.take() {
             Some(store) => store
                 .close(&self.memory, self.last_targets.as_ref())
@@ -712,6 +715,7 @@ impl Service {
     /// `reply`; the cursor moves only if the reply was delivered to the caller. Returns how
     /// many were delivered.
     fn take_recent(&mut self, max: usize, reply: oneshot::Sender<Batch>) -> Option<usize> {
+        self.memory.plan_stale();
         let mut b = Batch::default();
         let before = self.cursor;
         let after = self
@@ -798,6 +802,8 @@ impl Service {
                     let _ = reply.send(Err(e));
                 }
                 Ok(boot) => {
+                    // Every trajectory planned with the old targets before the new ones.
+                    self.memory.plan_stale();
                     let len = self.memory.len();
                     let (todo, slice): (VecDeque<_>, Vec<_>) = match self.replan {
                         ReplanMode::Full => {
@@ -982,6 +988,7 @@ impl Service {
             self.building = None;
             return;
         }
+        self.memory.plan_stale();
         let piece = (SAMPLE_PIECE_BYTES / self.memory.config().batch_row_bytes()).max(1);
         let mut budget = piece;
         while budget > 0 && job.done < job.batches {
@@ -1053,7 +1060,10 @@ impl Service {
             Command::Stats { reply } => {
                 let _ = reply.send(self.stats_now());
             }
-            Command::Query(f) => f(&self.memory),
+            Command::Query(f) => {
+                self.memory.plan_stale();
+                f(&self.memory)
+            }
             Command::Shutdown { reply } => {
                 self.stopping = Some(reply);
                 return;

@@ -85,6 +85,8 @@ struct TrajInfo {
     next_step: u32,
     /// A TERMINAL or TRUNCATED step was stored: no further chunk is accepted.
     finished: bool,
+    /// Steps were stored since its returns were last planned (it is in `stale`).
+    stale: bool,
 }
 
 /// The ring's columns, one entry (or `dim` entries) per slot.
@@ -137,6 +139,9 @@ pub struct EpisodicMemory {
     inserted: u64,
     /// Trajectories with at least one stored step.
     stored_trajectories: usize,
+    /// Trajectories stored by [`store_deferred`](Self::store_deferred) whose returns wait
+    /// for [`plan_stale`](Self::plan_stale).
+    stale: Vec<u64>,
 }
 
 impl EpisodicMemory {
@@ -176,6 +181,7 @@ impl EpisodicMemory {
             len: 0,
             inserted: 0,
             stored_trajectories: 0,
+            stale: Vec::new(),
         })
     }
 
@@ -198,6 +204,23 @@ impl EpisodicMemory {
     ) -> Result<InsertOutcome, MemoryError> {
         let next_step = self.check(chunk)?;
         Ok(self.store_checked(chunk, next_step, targets))
+    }
+
+    /// [`insert`](Self::insert) that leaves an unfinished trajectory's returns to the next
+    /// [`plan_stale`](Self::plan_stale) (see [`store_deferred`](Self::store_deferred)): a
+    /// server that reads the memory less often than chunks arrive plans each trajectory once
+    /// per read instead of once per chunk.
+    ///
+    /// # Panics
+    ///
+    /// As [`insert`](Self::insert).
+    pub fn insert_deferred(
+        &mut self,
+        chunk: &Chunk,
+        targets: Option<&mut dyn Bootstrap>,
+    ) -> Result<InsertOutcome, MemoryError> {
+        let next_step = self.check(chunk)?;
+        Ok(self.store_deferred(chunk, next_step, targets))
     }
 
     /// Runs every check [`insert`](Self::insert) runs, storing nothing: `Ok` means the insert
@@ -266,6 +289,25 @@ impl EpisodicMemory {
         next_step: u32,
         targets: Option<&mut dyn Bootstrap>,
     ) -> InsertOutcome {
+        let mut out = self.store_unplanned(chunk, next_step, targets);
+        let info = self
+            .index
+            .get_mut(&out.trajectory)
+            .expect("the chunk's trajectory is indexed");
+        // A trajectory left stale by `store_deferred` is planned here whole: it leaves the list.
+        info.stale = false;
+        let head = info.head;
+        out.replanned = walk(&mut self.slots, &mut self.scratch, head, &self.cfg);
+        out
+    }
+
+    /// Stores a checked chunk and links it, leaving its trajectory's returns as they were.
+    fn store_unplanned(
+        &mut self,
+        chunk: &Chunk,
+        next_step: u32,
+        targets: Option<&mut dyn Bootstrap>,
+    ) -> InsertOutcome {
         let n = chunk.len();
         let id = chunk.trajectory;
         // Evaluate before touching storage: a failing net leaves the memory as it was.
@@ -295,6 +337,7 @@ impl EpisodicMemory {
             len: 0,
             next_step: 0,
             finished: false,
+            stale: false,
         });
         if info.tail == NONE {
             self.stored_trajectories += 1;
@@ -320,16 +363,66 @@ impl EpisodicMemory {
         info.next_step = next_step;
         info.finished = chunk.ends_trajectory();
         self.index.insert(id, info);
-        let (head, finished) = (info.head, info.finished);
-        let replanned = walk(&mut self.slots, &mut self.scratch, head, &self.cfg);
         InsertOutcome {
             trajectory: id,
             first_seq,
             stored: n,
             evicted,
-            replanned,
-            finished,
+            replanned: 0,
+            finished: info.finished,
         }
+    }
+
+    /// [`store_checked`](Self::store_checked) that leaves the returns of an unfinished
+    /// trajectory to the next [`plan_stale`](Self::plan_stale): a trajectory that arrives
+    /// in many chunks is planned once per read of the memory rather than once per chunk. A
+    /// chunk that ends its trajectory is planned at once.
+    ///
+    /// # Panics
+    ///
+    /// As [`store_checked`](Self::store_checked).
+    pub(crate) fn store_deferred(
+        &mut self,
+        chunk: &Chunk,
+        next_step: u32,
+        targets: Option<&mut dyn Bootstrap>,
+    ) -> InsertOutcome {
+        let mut out = self.store_unplanned(chunk, next_step, targets);
+        let info = self
+            .index
+            .get_mut(&out.trajectory)
+            .expect("the chunk's trajectory is indexed");
+        if out.finished {
+            info.stale = false;
+            let head = info.head;
+            out.replanned = walk(&mut self.slots, &mut self.scratch, head, &self.cfg);
+        } else if !info.stale {
+            info.stale = true;
+            self.stale.push(out.trajectory);
+        }
+        out
+    }
+
+    /// Plans the returns of every trajectory [`store_deferred`](Self::store_deferred) left
+    /// stale; returns the transitions planned. Every read of the returns (samples, recent
+    /// transitions, queries, snapshots) must come after it.
+    pub fn plan_stale(&mut self) -> usize {
+        let mut planned = 0;
+        for id in std::mem::take(&mut self.stale) {
+            if let Some(info) = self.index.get_mut(&id).filter(|info| info.stale) {
+                info.stale = false;
+                if info.head != NONE {
+                    let head = info.head;
+                    planned += walk(&mut self.slots, &mut self.scratch, head, &self.cfg);
+                }
+            }
+        }
+        planned
+    }
+
+    /// True when no trajectory waits for [`plan_stale`](Self::plan_stale).
+    pub fn is_planned(&self) -> bool {
+        self.stale.is_empty()
     }
 
     /// Fills `out` (cleared first) with `n` transitions drawn uniformly, with replacement,
@@ -354,6 +447,7 @@ impl EpisodicMemory {
         rng: &mut impl Rng,
         out: &mut Batch,
     ) -> Result<(), MemoryError> {
+        debug_assert!(self.is_planned(), "sampling returns not yet planned");
         if n > 0 && self.len == 0 {
             return Err(MemoryError::EmptyMemory { requested: n });
         }
@@ -367,6 +461,7 @@ impl EpisodicMemory {
     /// ≥ `cursor`, in insertion order, skipping those already evicted. Returns the cursor to
     /// pass next time: one past the last transition returned.
     pub fn recent(&self, cursor: u64, max: usize, out: &mut Batch) -> u64 {
+        debug_assert!(self.is_planned(), "reading returns not yet planned");
         let oldest = self.inserted - self.len as u64;
         let start = cursor.max(oldest);
         let end = self
@@ -462,6 +557,11 @@ impl EpisodicMemory {
     /// Re-walks every stored trajectory from its bootstraps (the planner's pass of a
     /// re-plan); returns the number walked.
     pub fn walk_all(&mut self) -> usize {
+        for id in std::mem::take(&mut self.stale) {
+            if let Some(info) = self.index.get_mut(&id) {
+                info.stale = false;
+            }
+        }
         let mut trajectories = 0;
         for info in self.index.values().filter(|info| info.head != NONE) {
             walk(&mut self.slots, &mut self.scratch, info.head, &self.cfg);

@@ -450,6 +450,8 @@ struct TrajModel {
 
 struct Model {
     cap: usize,
+    /// Chunks go in through `insert_deferred`; returns are planned only before reads.
+    deferred: bool,
     ring: VecDeque<(u64, u64, u32)>,
     next_seq: u64,
     trajs: HashMap<u64, TrajModel>,
@@ -461,10 +463,11 @@ struct Model {
 }
 
 impl Model {
-    fn new(cap: usize) -> Self {
+    fn new(cap: usize, deferred: bool) -> Self {
         let actors = (0..4).map(|a| (a as u64 * 1000, 0)).collect();
         Self {
             cap,
+            deferred,
             ring: VecDeque::new(),
             next_seq: 0,
             trajs: HashMap::new(),
@@ -494,7 +497,12 @@ impl Model {
                     beta,
                     ..FakeTargets::new(v)
                 });
-                let result = mem.insert(&c, nets.as_mut().map(|n| n as &mut dyn Bootstrap));
+                let nets = nets.as_mut().map(|n| n as &mut dyn Bootstrap);
+                let result = if self.deferred {
+                    mem.insert_deferred(&c, nets)
+                } else {
+                    mem.insert(&c, nets)
+                };
                 if len as usize > self.cap {
                     prop_assert!(
                         matches!(result, Err(MemoryError::ChunkOverCapacity { .. })),
@@ -519,9 +527,15 @@ impl Model {
                 }
                 let t = &mut self.trajs.get_mut(&traj).unwrap();
                 t.finished = end != 0;
+                // Deferred, only a finished trajectory is planned at once.
+                let replanned = if self.deferred && end == 0 {
+                    0
+                } else {
+                    t.stored
+                };
                 prop_assert_eq!(
                     (out.stored, out.evicted, out.replanned, out.finished),
-                    (len as usize, evicted, t.stored, end != 0)
+                    (len as usize, evicted, replanned, end != 0)
                 );
                 if end != 0 {
                     self.episodes += 1;
@@ -571,6 +585,7 @@ impl Model {
                 }
             }
             Op::Sample(n) => {
+                mem.plan_stale();
                 let mut batch = Batch::default();
                 let result = mem.sample(n, rng, &mut batch);
                 if self.ring.is_empty() && n > 0 {
@@ -586,6 +601,7 @@ impl Model {
                 }
             }
             Op::Recent(max) => {
+                mem.plan_stale();
                 let mut batch = Batch::default();
                 let next = mem.recent(self.cursor, max, &mut batch);
                 let expected: Vec<_> = self
@@ -607,8 +623,17 @@ impl Model {
         Ok(())
     }
 
-    fn verify(&self, mem: &EpisodicMemory) -> Result<(), TestCaseError> {
+    /// Checks the table against the model; the returns too when `plan` (deferred, after
+    /// planning what is stale; eager, they must be right after every operation).
+    fn verify(&self, mem: &mut EpisodicMemory, plan: bool) -> Result<(), TestCaseError> {
         mem.check_invariants().map_err(TestCaseError::fail)?;
+        if self.deferred {
+            if !plan {
+                return Ok(());
+            }
+            mem.plan_stale();
+        }
+        prop_assert!(mem.is_planned());
         prop_assert_eq!(mem.len(), self.ring.len());
         prop_assert_eq!(mem.inserted_total(), self.next_seq);
         prop_assert_eq!(
@@ -662,19 +687,22 @@ proptest! {
     #![proptest_config(config_for_props())]
 
     /// Random interleaved actors on small rings: after every operation the links, the index and
-    /// the counts agree, the stored data is the pushed suffix, and R is the planner's answer on it.
+    /// the counts agree, the stored data is the pushed suffix, and R is the planner's answer on it;
+    /// the same with planning deferred to the reads (R checked after every third operation).
     #[test]
     fn interleaved_actors_keep_the_table_consistent(
         capacity in 1usize..=40,
         ops in prop::collection::vec(op(), 1..80),
         seed in any::<u64>(),
+        deferred in any::<bool>(),
     ) {
         let mut mem = memory(capacity);
-        let mut model = Model::new(capacity);
+        let mut model = Model::new(capacity, deferred);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        for op in &ops {
+        for (i, op) in ops.iter().enumerate() {
             model.apply(&mut mem, op, &mut rng)?;
-            model.verify(&mem)?;
+            // Deferred, several chunks pile up between plans.
+            model.verify(&mut mem, i % 3 == 2 || i + 1 == ops.len())?;
         }
     }
 }

@@ -69,9 +69,10 @@ pub struct WireError(pub String);
 
 /// Little-endian f32 bytes of `v` (the form of every float tensor in `hec.proto`).
 pub fn f32_bytes(v: &[f32]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(v.len() * 4);
-    for x in v {
-        out.extend_from_slice(&x.to_le_bytes());
+    // Zeroed, then filled four bytes at a time: the loop compiles to a vectorised copy.
+    let mut out = vec![0u8; v.len() * 4];
+    for (o, x) in out.chunks_exact_mut(4).zip(v) {
+        o.copy_from_slice(&x.to_le_bytes());
     }
     out
 }

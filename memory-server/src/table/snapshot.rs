@@ -16,6 +16,7 @@ fn bad(msg: String) -> DecodeError {
 impl EpisodicMemory {
     /// Appends the table's state to `w`.
     pub(crate) fn encode_state(&self, w: &mut Writer) {
+        debug_assert!(self.is_planned(), "a snapshot of returns not yet planned");
         let (d, a) = (self.cfg.obs_dim, self.cfg.action_dim);
         w.u64(self.len as u64);
         w.u64(self.inserted);
@@ -84,6 +85,7 @@ impl EpisodicMemory {
                     1 => true,
                     v => return Err(bad(format!("index finished flag {v} of trajectory {id}"))),
                 },
+                stale: false,
             };
             if !link_ok(info.head) || !link_ok(info.tail) || info.len as usize > cap {
                 return Err(bad(format!(
