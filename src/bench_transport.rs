@@ -335,7 +335,11 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
     })?;
     let t = templates(a.item_steps, a.obs, a.act);
 
+    // The memory's side: its runtime's threads (the service, the gRPC server) and the
+    // shared-memory ingest thread.
+    let server_cpu = || threads_cpu_seconds("bench-memory") + threads_cpu_seconds("hec-shm-ingest");
     // gRPC insert: W writers, each on a Push stream with its acknowledgements.
+    let server_cpu0 = server_cpu();
     let client_cpu0 = threads_cpu_seconds("bench-client");
     let (grpc, grpc_stored) = client_rt.block_on(async {
         let mut tasks = Vec::new();
@@ -357,6 +361,8 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
         anyhow::Ok((n as f64 / secs, n))
     })?;
     let grpc_cpu = threads_cpu_seconds("bench-client") - client_cpu0;
+    let grpc_server_cpu = server_cpu() - server_cpu0;
+    let server_cpu0 = server_cpu();
 
     // Shared-memory insert: W writer threads, MAX_IN_FLIGHT chunks in flight each.
     let (shm, shm_stored, shm_cpu) = {
@@ -379,6 +385,7 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
         }
         (n as f64 / secs, n, cpu)
     };
+    let shm_server_cpu = server_cpu() - server_cpu0;
 
     // Acknowledgement latency, one chunk in flight, no other load.
     let mut grpc_lat = client_rt.block_on(grpc_latency(addr.clone(), t.clone(), a.item_steps))?;
@@ -436,6 +443,10 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
         // run nothing else meanwhile; shm: the writer threads), microseconds; None off Linux.
         "grpc_actor_cpu_us_per_transition": (grpc_cpu > 0.0).then(|| grpc_cpu * 1e6 / grpc_stored.max(1) as f64),
         "shm_actor_cpu_us_per_transition": (shm_cpu > 0.0).then(|| shm_cpu * 1e6 / shm_stored.max(1) as f64),
+        // The memory's CPU per stored transition (its runtime's threads and the shm ingest
+        // thread), microseconds; None off Linux.
+        "grpc_server_cpu_us_per_transition": (grpc_server_cpu > 0.0).then(|| grpc_server_cpu * 1e6 / grpc_stored.max(1) as f64),
+        "shm_server_cpu_us_per_transition": (shm_server_cpu > 0.0).then(|| shm_server_cpu * 1e6 / shm_stored.max(1) as f64),
         "latency_chunks": LATENCY_CHUNKS,
         "grpc_ack_p50_us": quantile_us(&mut grpc_lat, 0.5),
         "grpc_ack_p99_us": quantile_us(&mut grpc_lat, 0.99),
