@@ -289,16 +289,7 @@ impl EpisodicMemory {
         next_step: u32,
         targets: Option<&mut dyn Bootstrap>,
     ) -> InsertOutcome {
-        let mut out = self.store_unplanned(chunk, next_step, targets);
-        let info = self
-            .index
-            .get_mut(&out.trajectory)
-            .expect("the chunk's trajectory is indexed");
-        // A trajectory left stale by `store_deferred` is planned here whole: it leaves the list.
-        info.stale = false;
-        let head = info.head;
-        out.replanned = walk(&mut self.slots, &mut self.scratch, head, &self.cfg);
-        out
+        self.store(chunk, next_step, targets, false)
     }
 
     /// Stores a checked chunk and links it, leaving its trajectory's returns as they were.
@@ -387,18 +378,33 @@ impl EpisodicMemory {
         next_step: u32,
         targets: Option<&mut dyn Bootstrap>,
     ) -> InsertOutcome {
+        self.store(chunk, next_step, targets, true)
+    }
+
+    /// Stores a checked chunk, then plans its trajectory, or with `defer` (unless the chunk
+    /// ends it) leaves it stale for [`plan_stale`](Self::plan_stale).
+    fn store(
+        &mut self,
+        chunk: &Chunk,
+        next_step: u32,
+        targets: Option<&mut dyn Bootstrap>,
+        defer: bool,
+    ) -> InsertOutcome {
         let mut out = self.store_unplanned(chunk, next_step, targets);
         let info = self
             .index
             .get_mut(&out.trajectory)
             .expect("the chunk's trajectory is indexed");
-        if out.finished {
+        if defer && !out.finished {
+            if !info.stale {
+                info.stale = true;
+                self.stale.push(out.trajectory);
+            }
+        } else {
+            // Planned here whole: a trajectory left stale before leaves the list.
             info.stale = false;
             let head = info.head;
             out.replanned = walk(&mut self.slots, &mut self.scratch, head, &self.cfg);
-        } else if !info.stale {
-            info.stale = true;
-            self.stale.push(out.trajectory);
         }
         out
     }
