@@ -619,7 +619,7 @@ impl Service {
         }
         let before = self.memory.len();
         let targets = self.targets.as_deref_mut().map(|t| t as &mut dyn Bootstrap);
-        // Planned before the next read of the memory (see `planned`), not chunk by chunk.
+        // Planned before the next read of the memory (`plan_stale`), not chunk by chunk.
         self.memory.store_deferred(chunk, next_step, targets);
         self.limiter.inserted(chunk.len(), before);
         let ack = InsertAck {

@@ -139,7 +139,7 @@ pub struct EpisodicMemory {
     inserted: u64,
     /// Trajectories with at least one stored step.
     stored_trajectories: usize,
-    /// Trajectories stored by [`store_deferred`](Self::store_deferred) whose returns wait
+    /// Trajectories stored by [`insert_deferred`](Self::insert_deferred) whose returns wait
     /// for [`plan_stale`](Self::plan_stale).
     stale: Vec<u64>,
 }
@@ -292,12 +292,14 @@ impl EpisodicMemory {
         self.store(chunk, next_step, targets, false)
     }
 
-    /// Stores a checked chunk and links it, leaving its trajectory's returns as they were.
-    fn store_unplanned(
+    /// Stores a checked chunk and links it, then plans its trajectory, or with `defer`
+    /// (unless the chunk ends it) leaves it stale for [`plan_stale`](Self::plan_stale).
+    fn store(
         &mut self,
         chunk: &Chunk,
         next_step: u32,
         targets: Option<&mut dyn Bootstrap>,
+        defer: bool,
     ) -> InsertOutcome {
         let n = chunk.len();
         let id = chunk.trajectory;
@@ -353,13 +355,24 @@ impl EpisodicMemory {
         info.len += n as u32;
         info.next_step = next_step;
         info.finished = chunk.ends_trajectory();
+        let replanned = if defer && !info.finished {
+            if !info.stale {
+                info.stale = true;
+                self.stale.push(id);
+            }
+            0
+        } else {
+            // Planned here whole: a trajectory left stale before leaves the list.
+            info.stale = false;
+            walk(&mut self.slots, &mut self.scratch, info.head, &self.cfg)
+        };
         self.index.insert(id, info);
         InsertOutcome {
             trajectory: id,
             first_seq,
             stored: n,
             evicted,
-            replanned: 0,
+            replanned,
             finished: info.finished,
         }
     }
@@ -381,35 +394,7 @@ impl EpisodicMemory {
         self.store(chunk, next_step, targets, true)
     }
 
-    /// Stores a checked chunk, then plans its trajectory, or with `defer` (unless the chunk
-    /// ends it) leaves it stale for [`plan_stale`](Self::plan_stale).
-    fn store(
-        &mut self,
-        chunk: &Chunk,
-        next_step: u32,
-        targets: Option<&mut dyn Bootstrap>,
-        defer: bool,
-    ) -> InsertOutcome {
-        let mut out = self.store_unplanned(chunk, next_step, targets);
-        let info = self
-            .index
-            .get_mut(&out.trajectory)
-            .expect("the chunk's trajectory is indexed");
-        if defer && !out.finished {
-            if !info.stale {
-                info.stale = true;
-                self.stale.push(out.trajectory);
-            }
-        } else {
-            // Planned here whole: a trajectory left stale before leaves the list.
-            info.stale = false;
-            let head = info.head;
-            out.replanned = walk(&mut self.slots, &mut self.scratch, head, &self.cfg);
-        }
-        out
-    }
-
-    /// Plans the returns of every trajectory [`store_deferred`](Self::store_deferred) left
+    /// Plans the returns of every trajectory [`insert_deferred`](Self::insert_deferred) left
     /// stale; returns the transitions planned. Every read of the returns (samples, recent
     /// transitions, queries, snapshots) must come after it.
     pub fn plan_stale(&mut self) -> usize {
