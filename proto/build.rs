@@ -14,6 +14,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .build_client(true)
         // Malformed request bytes are the caller's error (INVALID_ARGUMENT), not INTERNAL.
         .codec_path("crate::codec::StrictCodec")
+        // A chunk's float columns as `Bytes`: over gRPC they are slices of the received
+        // buffer, so converting them to floats is their only copy (the shared-memory path has
+        // its own single-copy decoder, `wire::decode_chunk`).
+        .bytes(".hec.v1.Chunk.obs")
+        .bytes(".hec.v1.Chunk.actions")
+        .bytes(".hec.v1.Chunk.rewards")
+        .bytes(".hec.v1.Chunk.next_obs")
         .compile_fds(fds)?;
     Ok(())
 }

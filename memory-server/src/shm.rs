@@ -6,7 +6,6 @@ use crate::grpc::status_of;
 use crate::service::MemoryHandle;
 use hec_proto::shm::{ChunkServer, Names, ShmError};
 use hec_proto::v1 as pb;
-use prost::Message;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -86,14 +85,9 @@ fn answer(
     let heads = std::cell::RefCell::new(Vec::with_capacity(round.len()));
     let settle = std::cell::RefCell::new(settle);
     let chunks = round.iter().enumerate().filter_map(|(i, bytes)| {
-        let decoded = pb::Chunk::decode(*bytes)
-            .map_err(|e| format!("undecodable hec.v1.Chunk ({} bytes): {e}", bytes.len()))
-            .and_then(|c| {
-                let head = (i, c.trajectory, c.first_step);
-                hec_core::trajectory::Chunk::try_from(c)
-                    .map(|c| (head, c))
-                    .map_err(|e| e.0)
-            });
+        let decoded = hec_proto::wire::decode_chunk(bytes)
+            .map(|c| ((i, c.trajectory, c.first_step), c))
+            .map_err(|e| e.0);
         match decoded {
             Ok((head, c)) => {
                 heads.borrow_mut().push(head);

@@ -196,7 +196,7 @@ async fn pushed_trajectories_read_back_and_bad_chunks_change_nothing() {
     nan.rewards[1] = f32::NAN;
     bad.push((nan.into(), Code::InvalidArgument, "reward"));
     let mut ragged = pb::Chunk::from(episode(15, 3, 4, 1.0));
-    ragged.next_obs.pop();
+    ragged.next_obs.truncate(ragged.next_obs.len() - 1);
     bad.push((ragged, Code::InvalidArgument, "next_obs"));
     let mut dims = pb::Chunk::from(episode(11, 3, 4, 1.0));
     dims.obs_dim = 5;

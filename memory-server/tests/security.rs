@@ -312,7 +312,7 @@ async fn malformed_requests_get_their_status_and_change_nothing() {
     ragged.obs.truncate(ragged.obs.len() - 4);
     cases.push(("an observation short", ragged, Code::InvalidArgument));
     let mut odd = pb::Chunk::from(episode(5, 0, 3, false));
-    odd.rewards.pop();
+    odd.rewards.truncate(odd.rewards.len() - 1);
     cases.push((
         "float bytes not a multiple of 4",
         odd,
@@ -360,7 +360,9 @@ async fn malformed_requests_get_their_status_and_change_nothing() {
     // Stored steps sent again with other content (a resend of the very same chunk is a
     // duplicate, acknowledged: memory-server/tests/grpc.rs).
     let mut conflicting: pb::Chunk = episode(1, 0, 6, false).into();
-    conflicting.rewards[..4].copy_from_slice(&1.5f32.to_le_bytes());
+    let mut rewards = conflicting.rewards.to_vec();
+    rewards[..4].copy_from_slice(&1.5f32.to_le_bytes());
+    conflicting.rewards = rewards.into();
     cases.push((
         "a replayed chunk that differs",
         conflicting,

@@ -11,12 +11,14 @@
 //! - [`FILE_DESCRIPTOR_SET`]: the encoded descriptors, for server reflection.
 //! - `From`/`Into` conversions between the wire and core types.
 //! - [`shm`]: the same-host transport over iceoryx2 shared memory.
+//! - [`wire`]: a direct decoder of chunk encodings into the core type (one copy per column).
 
 pub mod accept;
 pub mod codec;
 pub mod receive;
 pub mod security;
 pub mod shm;
+pub mod wire;
 
 /// Generated from `hec.proto`.
 #[allow(missing_docs, unreachable_pub, clippy::all, clippy::pedantic)]
@@ -97,10 +99,10 @@ impl From<Chunk> for v1::Chunk {
             first_step: c.first_step,
             obs_dim: c.obs_dim as u32,
             action_dim: c.action_dim as u32,
-            obs: f32_bytes(&c.obs),
-            actions: f32_bytes(&c.actions),
-            rewards: f32_bytes(&c.rewards),
-            next_obs: f32_bytes(&c.next_obs),
+            obs: f32_bytes(&c.obs).into(),
+            actions: f32_bytes(&c.actions).into(),
+            rewards: f32_bytes(&c.rewards).into(),
+            next_obs: f32_bytes(&c.next_obs).into(),
             options: c.options,
             next_options: c.next_options,
             next_masks: c.next_masks,
@@ -217,7 +219,7 @@ mod tests {
     #[test]
     fn a_ragged_float_field_is_refused_by_name() {
         let mut wire: v1::Chunk = Chunk::new(1, 0, 2, 1).into();
-        wire.next_obs = vec![0; 7];
+        wire.next_obs = vec![0; 7].into();
         let e = Chunk::try_from(wire).unwrap_err();
         assert!(e.0.contains("next_obs") && e.0.contains("7 bytes"), "{e}");
         let p = v1::ParamSet {

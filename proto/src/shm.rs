@@ -592,10 +592,10 @@ mod tests {
                 first_step: u32::MAX,
                 obs_dim: u32::MAX,
                 action_dim: u32::MAX,
-                obs: crate::f32_bytes(&vec![f32::MAX; steps * obs]),
-                actions: crate::f32_bytes(&vec![f32::MAX; steps * act]),
-                rewards: crate::f32_bytes(&vec![f32::MAX; steps]),
-                next_obs: crate::f32_bytes(&vec![f32::MAX; steps * obs]),
+                obs: crate::f32_bytes(&vec![f32::MAX; steps * obs]).into(),
+                actions: crate::f32_bytes(&vec![f32::MAX; steps * act]).into(),
+                rewards: crate::f32_bytes(&vec![f32::MAX; steps]).into(),
+                next_obs: crate::f32_bytes(&vec![f32::MAX; steps * obs]).into(),
                 options: vec![u32::MAX; steps],
                 next_options: vec![u32::MAX; steps],
                 next_masks: vec![u64::MAX; steps],
@@ -612,7 +612,7 @@ mod tests {
         let _server = ChunkServer::open(&n, 4).unwrap();
         let mut c: ChunkClient<u32> = ChunkClient::open(&n, 1024).unwrap();
         let chunk = v1::Chunk {
-            obs: vec![1; 4000],
+            obs: vec![1; 4000].into(),
             ..Default::default()
         };
         let e = c.send(&chunk, 0).unwrap_err();
@@ -709,7 +709,7 @@ mod tests {
             let chunk = v1::Chunk {
                 trajectory: if i == 5 { 7 } else { 1 },
                 first_step: i,
-                obs: crate::f32_bytes(&[i as f32; 1000]),
+                obs: crate::f32_bytes(&[i as f32; 1000]).into(),
                 ..Default::default()
             };
             assert!(c.send(&chunk, i).unwrap());
