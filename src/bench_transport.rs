@@ -13,6 +13,10 @@
 //! flags and parameter version (Reverb's: obs, action, reward, done, option: we move more bytes
 //! per transition). Items are `item_steps`-step chunks of 1000-step trajectories.
 //!
+//! Each transport's insert rate is measured `repeats` times, gRPC and shared memory
+//! alternating, and the median is reported beside every measurement: this machine has modes
+//! that last a measurement or two, and a single one of either side can be caught in one.
+//!
 //! Beside the rates: the writers' own CPU time per stored transition (the actor's cost of the
 //! transport: the gRPC client runtime's threads, the shared-memory writer threads; from
 //! `/proc`, so Linux only), and the acknowledgement latency of one chunk at a time (p50, p99;
@@ -32,6 +36,9 @@ use std::time::{Duration, Instant};
 pub struct TransportArgs {
     /// Seconds per measurement.
     pub seconds: f64,
+    /// Insert measurements per transport, alternating gRPC and shared memory; the rates
+    /// reported are the medians, each measurement is listed.
+    pub repeats: usize,
     /// Concurrent writers.
     pub writers: usize,
     /// Steps per inserted item (chunk).
@@ -123,6 +130,17 @@ fn threads_cpu_seconds(prefix: &str) -> f64 {
         .filter_map(|t| std::fs::read_to_string(t.path().join("stat")).ok())
         .filter_map(|s| stat_cpu_seconds(&s))
         .sum()
+}
+
+/// The median of `v` (the mean of the middle two for an even count; NaN when empty).
+fn median(v: impl Iterator<Item = f64>) -> f64 {
+    let mut v: Vec<f64> = v.collect();
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
+    }
 }
 
 /// The `q` quantile (nearest rank) of `v`, in microseconds (NaN when empty).
@@ -276,8 +294,18 @@ fn shm_writer(
 /// Measures Reverb (when its Python is given), then our gRPC insert, shared-memory insert
 /// and gRPC sample rates; writes the JSON to `a.out`.
 pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
-    if a.writers == 0 || a.item_steps == 0 || a.batch == 0 || a.obs == 0 || a.act == 0 {
-        bail!("--writers, --item-steps, --batch, --obs and --act must be at least 1");
+    if a.writers == 0
+        || a.item_steps == 0
+        || a.batch == 0
+        || a.obs == 0
+        || a.act == 0
+        || a.repeats == 0
+    {
+        bail!("--repeats, --writers, --item-steps, --batch, --obs and --act must be at least 1");
+    }
+    // Writer ids: 2 × writers per repeat, below the latency writers' 1000 and 1001.
+    if a.repeats.saturating_mul(2).saturating_mul(a.writers) > 900 {
+        bail!("--repeats × --writers must be at most 450");
     }
     let peer = match &a.reverb_python {
         Some(py) => Some(reverb(a, py)?),
@@ -338,39 +366,58 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
     // The memory's side: its runtime's threads (the service, the gRPC server) and the
     // shared-memory ingest thread.
     let server_cpu = || threads_cpu_seconds("bench-memory") + threads_cpu_seconds("hec-shm-ingest");
-    // gRPC insert: W writers, each on a Push stream with its acknowledgements.
-    let server_cpu0 = server_cpu();
-    let client_cpu0 = threads_cpu_seconds("bench-client");
-    let (grpc, grpc_stored) = client_rt.block_on(async {
-        let mut tasks = Vec::new();
-        for w in 0..a.writers {
-            tasks.push(tokio::spawn(grpc_writer(
-                addr.clone(),
-                w,
-                t.clone(),
-                a.item_steps,
-                a.seconds,
-            )));
-        }
-        let (mut n, mut secs) = (0u64, 0f64);
-        for task in tasks {
-            let (k, s) = task.await??;
-            n += k;
-            secs = secs.max(s);
-        }
-        anyhow::Ok((n as f64 / secs, n))
-    })?;
-    let grpc_cpu = threads_cpu_seconds("bench-client") - client_cpu0;
-    let grpc_server_cpu = server_cpu() - server_cpu0;
-    let server_cpu0 = server_cpu();
+    // Insert measurements, gRPC then shared memory, `repeats` times over (this machine has
+    // modes that last a measurement or two: the medians are what is reported). Per
+    // measurement: transitions per second, transitions stored, writers' CPU, memory's CPU.
+    let mut grpc_runs: Vec<(f64, u64, f64, f64)> = Vec::new();
+    let mut shm_runs: Vec<(f64, u64, f64, f64)> = Vec::new();
+    for rep in 0..a.repeats {
+        // Fresh writer ids each measurement: fresh trajectories.
+        let base = rep * 2 * a.writers;
+        // gRPC insert: W writers, each on a Push stream with its acknowledgements.
+        let server_cpu0 = server_cpu();
+        let client_cpu0 = threads_cpu_seconds("bench-client");
+        let (rate, stored) = client_rt.block_on(async {
+            let mut tasks = Vec::new();
+            for w in 0..a.writers {
+                tasks.push(tokio::spawn(grpc_writer(
+                    addr.clone(),
+                    base + w,
+                    t.clone(),
+                    a.item_steps,
+                    a.seconds,
+                )));
+            }
+            let (mut n, mut secs) = (0u64, 0f64);
+            for task in tasks {
+                let (k, s) = task.await??;
+                n += k;
+                secs = secs.max(s);
+            }
+            anyhow::Ok((n as f64 / secs, n))
+        })?;
+        grpc_runs.push((
+            rate,
+            stored,
+            threads_cpu_seconds("bench-client") - client_cpu0,
+            server_cpu() - server_cpu0,
+        ));
 
-    // Shared-memory insert: W writer threads, MAX_IN_FLIGHT chunks in flight each.
-    let (shm, shm_stored, shm_cpu) = {
+        // Shared-memory insert: W writer threads, MAX_IN_FLIGHT chunks in flight each.
+        let server_cpu0 = server_cpu();
         let threads: Vec<_> = (0..a.writers)
             .map(|w| {
                 let (ns, t, a) = (ns.clone(), t.clone(), a.clone());
                 std::thread::spawn(move || {
-                    shm_writer(ns, a.writers + w, t, a.item_steps, a.obs, a.act, a.seconds)
+                    shm_writer(
+                        ns,
+                        base + a.writers + w,
+                        t,
+                        a.item_steps,
+                        a.obs,
+                        a.act,
+                        a.seconds,
+                    )
                 })
             })
             .collect();
@@ -383,9 +430,16 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
             secs = secs.max(s);
             cpu += c;
         }
-        (n as f64 / secs, n, cpu)
+        shm_runs.push((n as f64 / secs, n, cpu, server_cpu() - server_cpu0));
+    }
+    let grpc = median(grpc_runs.iter().map(|r| r.0));
+    let shm = median(shm_runs.iter().map(|r| r.0));
+    // CPU per stored transition over all measurements of a transport, microseconds.
+    let per_transition = |runs: &[(f64, u64, f64, f64)], cpu: fn(&(f64, u64, f64, f64)) -> f64| {
+        let stored: u64 = runs.iter().map(|r| r.1).sum();
+        let secs: f64 = runs.iter().map(cpu).sum();
+        (secs > 0.0).then(|| secs * 1e6 / stored.max(1) as f64)
     };
-    let shm_server_cpu = server_cpu() - server_cpu0;
 
     // Acknowledgement latency, one chunk in flight, no other load.
     let mut grpc_lat = client_rt.block_on(grpc_latency(addr.clone(), t.clone(), a.item_steps))?;
@@ -435,26 +489,32 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
         "batch": a.batch,
         "seconds": a.seconds,
         "memory_size_after": size,
+        "repeats": a.repeats,
         "grpc_insert_per_s": round(grpc),
         "shm_insert_per_s": round(shm),
+        "shm_over_grpc": (shm / grpc * 100.0).round() / 100.0,
+        // Each measurement's rates, in the order they ran (gRPC i just before shared memory i).
+        "grpc_insert_runs": grpc_runs.iter().map(|r| round(r.0)).collect::<Vec<_>>(),
+        "shm_insert_runs": shm_runs.iter().map(|r| round(r.0)).collect::<Vec<_>>(),
         "sample_per_s": round(sample),
         "sample_unary_per_s": round(sample_unary),
         // The writers' CPU per stored transition (gRPC: the client runtime's threads, which
         // run nothing else meanwhile; shm: the writer threads), microseconds; None off Linux.
-        "grpc_actor_cpu_us_per_transition": (grpc_cpu > 0.0).then(|| grpc_cpu * 1e6 / grpc_stored.max(1) as f64),
-        "shm_actor_cpu_us_per_transition": (shm_cpu > 0.0).then(|| shm_cpu * 1e6 / shm_stored.max(1) as f64),
+        "grpc_actor_cpu_us_per_transition": per_transition(&grpc_runs, |r| r.2),
+        "shm_actor_cpu_us_per_transition": per_transition(&shm_runs, |r| r.2),
         // The memory's CPU per stored transition (its runtime's threads and the shm ingest
         // thread), microseconds; None off Linux.
-        "grpc_server_cpu_us_per_transition": (grpc_server_cpu > 0.0).then(|| grpc_server_cpu * 1e6 / grpc_stored.max(1) as f64),
-        "shm_server_cpu_us_per_transition": (shm_server_cpu > 0.0).then(|| shm_server_cpu * 1e6 / shm_stored.max(1) as f64),
+        "grpc_server_cpu_us_per_transition": per_transition(&grpc_runs, |r| r.3),
+        "shm_server_cpu_us_per_transition": per_transition(&shm_runs, |r| r.3),
         "latency_chunks": LATENCY_CHUNKS,
         "grpc_ack_p50_us": quantile_us(&mut grpc_lat, 0.5),
         "grpc_ack_p99_us": quantile_us(&mut grpc_lat, 0.99),
         "shm_ack_p50_us": quantile_us(&mut shm_lat, 0.5),
         "shm_ack_p99_us": quantile_us(&mut shm_lat, 0.99),
         "command": format!(
-            "hec bench transport --seconds {} --writers {} --item-steps {} --batch {}{}",
+            "hec bench transport --seconds {} --repeats {} --writers {} --item-steps {} --batch {}{}",
             a.seconds,
+            a.repeats,
             a.writers,
             a.item_steps,
             a.batch,
@@ -490,6 +550,13 @@ mod tests {
         assert_eq!(stat_cpu_seconds(stat), Some(3.0));
         assert_eq!(stat_cpu_seconds("garbage"), None);
         assert!(this_thread_cpu_seconds() >= 0.0);
+    }
+
+    #[test]
+    fn medians_of_odd_and_even_counts() {
+        assert_eq!(median([3.0, 1.0, 2.0].into_iter()), 2.0);
+        assert_eq!(median([4.0, 1.0, 2.0, 3.0].into_iter()), 2.5);
+        assert!(median(std::iter::empty()).is_nan());
     }
 
     #[test]

@@ -405,6 +405,10 @@ enum BenchCommand {
         /// Seconds per measurement.
         #[arg(long, default_value_t = 8.0)]
         seconds: f64,
+        /// Insert measurements per transport, gRPC and shared memory alternating (the rates
+        /// reported are their medians).
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
         /// Concurrent writers.
         #[arg(long, default_value_t = 1)]
         writers: usize,
@@ -765,6 +769,7 @@ fn main() -> Result<()> {
             }
             BenchCommand::Transport {
                 seconds,
+                repeats,
                 writers,
                 item_steps,
                 batch,
@@ -776,6 +781,7 @@ fn main() -> Result<()> {
             } => {
                 let v = hec::bench_transport::transport(&hec::bench_transport::TransportArgs {
                     seconds,
+                    repeats,
                     writers,
                     item_steps,
                     batch,

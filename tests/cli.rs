@@ -483,12 +483,29 @@ fn bench_transport_reports_rates_actor_cpu_and_ack_latency() {
         "transport",
         "--seconds",
         "0.5",
+        "--repeats",
+        "2",
         "--out",
         out.to_str().expect("utf-8"),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&out).expect("json")).expect("parse");
+    // Two measurements of each transport; the reported rate is their median (their mean).
+    for t in ["grpc", "shm"] {
+        let runs: Vec<f64> = v[format!("{t}_insert_runs")]
+            .as_array()
+            .expect("runs")
+            .iter()
+            .map(|x| x.as_f64().expect("rate"))
+            .collect();
+        assert_eq!(runs.len(), 2, "{t}");
+        let mid = v[format!("{t}_insert_per_s")].as_f64().expect("rate");
+        assert!(
+            (mid - (runs[0] + runs[1]) / 2.0).abs() <= 1.0,
+            "{t}: {mid} of {runs:?}"
+        );
+    }
     for k in [
         "grpc_insert_per_s",
         "shm_insert_per_s",
