@@ -171,9 +171,11 @@ fn head_actions(
     }
 }
 
-/// Whether this machine has a second core for the learner's two-way splits.
+/// Whether this machine has a second core for the learner's two-way splits (asked once: the
+/// standard library reads the cgroup's CPU quota from files on every call).
 fn parallel() -> bool {
-    std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2)
+    static TWO: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *TWO.get_or_init(|| std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2))
 }
 
 /// Rows of a batch for one half of the policy step.

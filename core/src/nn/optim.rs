@@ -88,19 +88,25 @@ impl Adam {
         let t = self.t as f64;
         let bc1 = 1.0 - f64::from(beta1).powf(t);
         let bc2 = 1.0 - f64::from(beta2).powf(t);
-        let step_size = (f64::from(lr) / bc1) as f32;
-        let inv_sqrt_bc2 = (1.0 / bc2.sqrt()) as f32;
-        for (((p, &g), m), v) in params
-            .iter_mut()
-            .zip(grads)
-            .zip(&mut self.m)
-            .zip(&mut self.v)
-        {
-            *m = beta1 * *m + (1.0 - beta1) * g;
-            *v = beta2 * *v + (1.0 - beta2) * g * g;
-            let denom = v.sqrt() * inv_sqrt_bc2 + eps;
-            *p -= step_size * *m / denom;
+        let k = AdamStep {
+            beta1,
+            beta2,
+            eps,
+            step_size: (f64::from(lr) / bc1) as f32,
+            inv_sqrt_bc2: (1.0 / bc2.sqrt()) as f32,
+        };
+        let (m, v) = (&mut self.m[..], &mut self.v[..]);
+        #[cfg(target_arch = "x86_64")]
+        if super::gemm::best_kernel() == super::gemm::Kernel::Fma {
+            // SAFETY: `Kernel::Fma` is only chosen where AVX2 and FMA were detected at run
+            // time; the function reads and writes only through the slices it is given.
+            #[allow(unsafe_code)]
+            unsafe {
+                adam_avx2(params, grads, m, v, k)
+            };
+            return;
         }
+        adam_update(params, grads, m, v, k);
     }
 
     /// Changes the learning rate for later steps (schedules); moments are kept.
@@ -117,6 +123,39 @@ impl Adam {
     pub fn steps(&self) -> u64 {
         self.t
     }
+}
+
+/// The constants of one Adam step.
+#[derive(Clone, Copy)]
+struct AdamStep {
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
+    /// α / (1 − β₁ᵗ).
+    step_size: f32,
+    /// 1 / √(1 − β₂ᵗ).
+    inv_sqrt_bc2: f32,
+}
+
+/// Adam's element-wise update. Inlined into [`adam_avx2`] too, where the same operations in
+/// the same order run eight lanes wide: IEEE square roots and divisions are exact and nothing
+/// is contracted into fused multiply-adds, so both give the same bits.
+#[inline(always)]
+fn adam_update(params: &mut [f32], grads: &[f32], m: &mut [f32], v: &mut [f32], k: AdamStep) {
+    for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(m).zip(v) {
+        *m = k.beta1 * *m + (1.0 - k.beta1) * g;
+        *v = k.beta2 * *v + (1.0 - k.beta2) * g * g;
+        let denom = v.sqrt() * k.inv_sqrt_bc2 + k.eps;
+        *p -= k.step_size * *m / denom;
+    }
+}
+
+/// [`adam_update`] compiled for AVX2 (8-lane square roots and divisions: about 1.8× the
+/// baseline x86-64 build's 4-lane ones on the learner's nets).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn adam_avx2(params: &mut [f32], grads: &[f32], m: &mut [f32], v: &mut [f32], k: AdamStep) {
+    adam_update(params, grads, m, v, k);
 }
 
 /// Plain gradient descent: `params -= lr * grads`.
@@ -175,6 +214,63 @@ pub fn clip_grad_norm(grads: &mut [f32], max_norm: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    type StepFn<'a> = dyn Fn(&mut [f32], &[f32], &mut [f32], &mut [f32]) + 'a;
+
+    /// The AVX2 build of the update gives the portable build's bits, at lengths around the
+    /// vector widths and on gradients from tiny to huge; and `Adam::step` is that update.
+    #[test]
+    fn the_vectorised_step_gives_the_portable_steps_bits() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        let k = AdamStep {
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            step_size: 3e-4,
+            inv_sqrt_bc2: 1.7,
+        };
+        for n in [1, 3, 7, 8, 9, 15, 16, 17, 31, 64, 1000, 4099] {
+            let mut draw = |scale: f32| -> Vec<f32> {
+                (0..n)
+                    .map(|_| {
+                        rng.gen_range(-1.0f32..1.0) * scale * 10f32.powi(rng.gen_range(-20..20))
+                    })
+                    .collect()
+            };
+            let (p, g, m) = (draw(1.0), draw(1.0), draw(1e-3));
+            let v: Vec<f32> = draw(1e-3).iter().map(|x| x * x).collect();
+            let run = |f: &StepFn<'_>| {
+                let (mut p, mut m, mut v) = (p.clone(), m.clone(), v.clone());
+                f(&mut p, &g, &mut m, &mut v);
+                [p, m, v].map(|x| x.iter().map(|y| y.to_bits()).collect::<Vec<_>>())
+            };
+            let portable = run(&|p, g, m, v| adam_update(p, g, m, v, k));
+            #[cfg(target_arch = "x86_64")]
+            if crate::nn::gemm::best_kernel() == crate::nn::gemm::Kernel::Fma {
+                // SAFETY: AVX2 and FMA were detected.
+                #[allow(unsafe_code)]
+                let avx = run(&|p, g, m, v| unsafe { adam_avx2(p, g, m, v, k) });
+                assert_eq!(avx, portable, "n = {n}");
+            }
+            // Through the optimiser, at its first step.
+            let cfg = AdamConfig::default();
+            let mut adam = Adam::new(n, cfg);
+            let mut q = p.clone();
+            adam.step(&mut q, &g);
+            let first = AdamStep {
+                beta1: cfg.beta1,
+                beta2: cfg.beta2,
+                eps: cfg.eps,
+                step_size: (f64::from(cfg.lr) / (1.0 - f64::from(cfg.beta1))) as f32,
+                inv_sqrt_bc2: (1.0 / (1.0 - f64::from(cfg.beta2)).sqrt()) as f32,
+            };
+            let (mut r, mut m0, mut v0) = (p.clone(), vec![0.0; n], vec![0.0; n]);
+            adam_update(&mut r, &g, &mut m0, &mut v0, first);
+            let bits = |x: &[f32]| x.iter().map(|y| y.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&q), bits(&r), "n = {n}");
+        }
+    }
 
     fn close(a: f32, b: f32) -> bool {
         (a - b).abs() <= 1e-6 * (1.0 + b.abs())
