@@ -156,6 +156,58 @@ pub(crate) fn fill_memory(
     Ok(seconds)
 }
 
+/// Twelve independent chains of 8-lane fused multiply-adds, `rounds` times: 192 FLOPs a round
+/// with nothing but the FMA units in the way (twelve chains hide the FMA latency of two
+/// pipes).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn fma_chains(rounds: u64) -> f32 {
+    use std::arch::x86_64::{
+        _mm256_add_ps, _mm256_cvtss_f32, _mm256_fmadd_ps, _mm256_set1_ps, _mm256_setzero_ps,
+    };
+    let (a, b) = (_mm256_set1_ps(1.000_000_1), _mm256_set1_ps(0.999_999_9));
+    let mut acc = [_mm256_setzero_ps(); 12];
+    for _ in 0..rounds {
+        for x in acc.iter_mut() {
+            *x = _mm256_fmadd_ps(*x, a, b);
+        }
+    }
+    let sum = acc
+        .iter()
+        .fold(_mm256_setzero_ps(), |s, &x| _mm256_add_ps(s, x));
+    _mm256_cvtss_f32(sum)
+}
+
+/// This machine's f32 FMA peak on `threads` threads, GFLOP/s (each thread runs
+/// [`fma_chains`] for about half a second); None without AVX2 and FMA. The ceiling any
+/// product here (ours or PyTorch's) can approach.
+pub fn fma_peak_gflops(threads: usize) -> Option<f64> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        let rounds = 100_000_000u64;
+        let t = std::time::Instant::now();
+        let sink: f32 = std::thread::scope(|scope| {
+            let runs: Vec<_> = (0..threads.max(1))
+                .map(|_| {
+                    scope.spawn(move || {
+                        // SAFETY: AVX2 and FMA were detected just above.
+                        #[allow(unsafe_code)]
+                        unsafe {
+                            fma_chains(rounds)
+                        }
+                    })
+                })
+                .collect();
+            runs.into_iter().map(|r| r.join().unwrap_or(0.0)).sum()
+        });
+        let secs = t.elapsed().as_secs_f64();
+        std::hint::black_box(sink);
+        return Some(rounds as f64 * 192.0 * threads.max(1) as f64 / secs / 1e9);
+    }
+    let _ = threads;
+    None
+}
+
 /// A full re-plan of a memory of `transitions` (obs f32[`obs_dim`], 8 discrete actions, K = 4
 /// options, `traj_len`-step trajectories) with OptionEM's target nets of `hidden` widths: the
 /// batched network pass over every stored next state, then the O(T) walk of every trajectory.
@@ -199,6 +251,8 @@ pub fn replan(
     };
     let flops = 2.0 * (3 * macs(4 * 8) + 2 * macs(4)) as f64 * stats.transitions as f64;
     let torch_seconds = peer.as_ref().and_then(|p| p["seconds"].as_f64());
+    let gflops = flops / stats.seconds_bootstrap.max(1e-12) / 1e9;
+    let peak = fma_peak_gflops(threads);
     let value = serde_json::json!({
         "transitions": stats.transitions,
         "trajectories": stats.trajectories,
@@ -208,7 +262,12 @@ pub fn replan(
         "actions": 8,
         "threads": threads,
         "seconds_network": stats.seconds_bootstrap,
-        "gflops": flops / stats.seconds_bootstrap.max(1e-12) / 1e9,
+        "gflops": gflops,
+        // The machine's f32 FMA peak on the same threads, and the share of it each side's
+        // pass reaches.
+        "fma_peak_gflops": peak,
+        "share_of_peak": peak.map(|p| gflops / p),
+        "torch_share_of_peak": peak.and_then(|p| torch_seconds.map(|t| flops / t / 1e9 / p)),
         "torch": peer,
         "torch_ratio": torch_seconds.map(|t| t / stats.seconds_bootstrap.max(1e-12)),
         "seconds_walk": stats.seconds_walk,

@@ -472,6 +472,21 @@ fn bench_replan_runs_the_peer_it_is_given_and_reports_the_ratio() {
         "{ratio} against {net}"
     );
     assert_eq!(v["torch"]["mode"], "eager");
+    // Where the machine has AVX2 and FMA, both sides' passes as shares of its FMA peak.
+    if let Some(peak) = v["fma_peak_gflops"].as_f64() {
+        let gflops = v["gflops"].as_f64().expect("gflops");
+        let ours = v["share_of_peak"].as_f64().expect("share");
+        let theirs = v["torch_share_of_peak"].as_f64().expect("torch share");
+        assert!(
+            peak > 0.0 && (ours * peak - gflops).abs() < 1e-6 * gflops,
+            "{v}"
+        );
+        let torch_gflops = gflops * net / 2.0;
+        assert!(
+            (theirs * peak - torch_gflops).abs() < 1e-6 * torch_gflops,
+            "{v}"
+        );
+    }
 }
 
 #[test]
