@@ -116,18 +116,40 @@ fn this_thread_cpu_seconds() -> f64 {
         .unwrap_or(0.0)
 }
 
-/// CPU seconds used so far by this process's threads whose name starts with `prefix`.
-fn threads_cpu_seconds(prefix: &str) -> f64 {
+/// The `/proc` task directories of this process's threads whose name starts with `prefix`.
+fn threads_named(prefix: &str) -> Vec<PathBuf> {
     let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
-        return 0.0;
+        return Vec::new();
     };
     tasks
         .flatten()
+        .map(|t| t.path())
         .filter(|t| {
-            std::fs::read_to_string(t.path().join("comm"))
-                .is_ok_and(|c| c.trim_end().starts_with(prefix))
+            std::fs::read_to_string(t.join("comm")).is_ok_and(|c| c.trim_end().starts_with(prefix))
         })
-        .filter_map(|t| std::fs::read_to_string(t.path().join("stat")).ok())
+        .collect()
+}
+
+/// Context switches (voluntary: the thread waited; involuntary: it was preempted) so far of
+/// this process's threads whose name starts with `prefix` (0 where `/proc` is not there).
+fn threads_switches(prefix: &str) -> u64 {
+    threads_named(prefix)
+        .iter()
+        .filter_map(|t| std::fs::read_to_string(t.join("status")).ok())
+        .map(|s| {
+            s.lines()
+                .filter(|l| l.contains("ctxt_switches:"))
+                .filter_map(|l| l.split_whitespace().last()?.parse::<u64>().ok())
+                .sum::<u64>()
+        })
+        .sum()
+}
+
+/// CPU seconds used so far by this process's threads whose name starts with `prefix`.
+fn threads_cpu_seconds(prefix: &str) -> f64 {
+    threads_named(prefix)
+        .iter()
+        .filter_map(|t| std::fs::read_to_string(t.join("stat")).ok())
         .filter_map(|s| stat_cpu_seconds(&s))
         .sum()
 }
@@ -366,6 +388,10 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
     // The memory's side: its runtime's threads (the service, the gRPC server) and the
     // shared-memory ingest thread.
     let server_cpu = || threads_cpu_seconds("bench-memory") + threads_cpu_seconds("hec-shm-ingest");
+    // And their context switches: the memory's threads waking up and going to sleep.
+    let server_switches = || threads_switches("bench-memory") + threads_switches("hec-shm-ingest");
+    let mut switches: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    let chunks_of = |stored: u64| (stored as f64 / a.item_steps as f64).max(1.0);
     // Insert measurements, gRPC then shared memory, `repeats` times over (this machine has
     // modes that last a measurement or two: the medians are what is reported). Per
     // measurement: transitions per second, transitions stored, writers' CPU, memory's CPU.
@@ -376,6 +402,7 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
         let base = rep * 2 * a.writers;
         // gRPC insert: W writers, each on a Push stream with its acknowledgements.
         let server_cpu0 = server_cpu();
+        let switches0 = server_switches();
         let client_cpu0 = threads_cpu_seconds("bench-client");
         let (rate, stored) = client_rt.block_on(async {
             let mut tasks = Vec::new();
@@ -396,6 +423,7 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
             }
             anyhow::Ok((n as f64 / secs, n))
         })?;
+        switches[0].push((server_switches() - switches0) as f64 / chunks_of(stored));
         grpc_runs.push((
             rate,
             stored,
@@ -405,6 +433,7 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
 
         // Shared-memory insert: W writer threads, MAX_IN_FLIGHT chunks in flight each.
         let server_cpu0 = server_cpu();
+        let switches0 = server_switches();
         let threads: Vec<_> = (0..a.writers)
             .map(|w| {
                 let (ns, t, a) = (ns.clone(), t.clone(), a.clone());
@@ -430,6 +459,7 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
             secs = secs.max(s);
             cpu += c;
         }
+        switches[1].push((server_switches() - switches0) as f64 / chunks_of(n));
         shm_runs.push((n as f64 / secs, n, cpu, server_cpu() - server_cpu0));
     }
     let grpc = median(grpc_runs.iter().map(|r| r.0));
@@ -506,6 +536,10 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
         // thread), microseconds; None off Linux.
         "grpc_server_cpu_us_per_transition": per_transition(&grpc_runs, |r| r.3),
         "shm_server_cpu_us_per_transition": per_transition(&shm_runs, |r| r.3),
+        // The memory's threads' context switches per stored chunk, each measurement (Linux
+        // only): how often its threads slept and were woken (or preempted) per chunk.
+        "grpc_server_switches_per_chunk_runs": switches[0].iter().map(|x| (x * 100.0).round() / 100.0).collect::<Vec<_>>(),
+        "shm_server_switches_per_chunk_runs": switches[1].iter().map(|x| (x * 100.0).round() / 100.0).collect::<Vec<_>>(),
         "latency_chunks": LATENCY_CHUNKS,
         "grpc_ack_p50_us": quantile_us(&mut grpc_lat, 0.5),
         "grpc_ack_p99_us": quantile_us(&mut grpc_lat, 0.99),

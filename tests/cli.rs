@@ -520,6 +520,15 @@ fn bench_transport_reports_rates_actor_cpu_and_ack_latency() {
             (mid - (runs[0] + runs[1]) / 2.0).abs() <= 1.0,
             "{t}: {mid} of {runs:?}"
         );
+        // The memory's threads wait for work at least once per measurement.
+        let switches = v[format!("{t}_server_switches_per_chunk_runs")]
+            .as_array()
+            .expect("switches");
+        assert_eq!(switches.len(), 2, "{t}");
+        assert!(
+            switches.iter().all(|x| x.as_f64().is_some_and(|x| x > 0.0)),
+            "{v}"
+        );
     }
     for k in [
         "grpc_insert_per_s",
