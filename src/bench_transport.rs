@@ -154,6 +154,35 @@ fn threads_cpu_seconds(prefix: &str) -> f64 {
         .sum()
 }
 
+/// The memory's CPU seconds and its threads' context switches, so far or over a measurement.
+#[derive(Clone, Copy)]
+struct MemoryMeter {
+    cpu: f64,
+    switches: u64,
+}
+
+impl MemoryMeter {
+    /// What was used since `before`.
+    fn since(self, before: Self) -> Self {
+        Self {
+            cpu: self.cpu - before.cpu,
+            switches: self.switches - before.switches,
+        }
+    }
+}
+
+/// One insert measurement of one transport.
+struct Insertion {
+    /// Transitions stored per second.
+    rate: f64,
+    /// Transitions stored.
+    stored: u64,
+    /// The writers' CPU seconds.
+    writer_cpu: f64,
+    /// What the memory used meanwhile.
+    memory: MemoryMeter,
+}
+
 /// The median of `v` (the mean of the middle two for an even count; NaN when empty).
 fn median(v: impl Iterator<Item = f64>) -> f64 {
     let mut v: Vec<f64> = v.collect();
@@ -386,23 +415,21 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
     let t = templates(a.item_steps, a.obs, a.act);
 
     // The memory's side: its runtime's threads (the service, the gRPC server) and the
-    // shared-memory ingest thread.
-    let server_cpu = || threads_cpu_seconds("bench-memory") + threads_cpu_seconds("hec-shm-ingest");
-    // And their context switches: the memory's threads waking up and going to sleep.
-    let server_switches = || threads_switches("bench-memory") + threads_switches("hec-shm-ingest");
-    let mut switches: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
-    let chunks_of = |stored: u64| (stored as f64 / a.item_steps as f64).max(1.0);
+    // shared-memory ingest thread; their CPU seconds and context switches (waking up and
+    // going to sleep) so far.
+    let memory_now = || MemoryMeter {
+        cpu: threads_cpu_seconds("bench-memory") + threads_cpu_seconds("hec-shm-ingest"),
+        switches: threads_switches("bench-memory") + threads_switches("hec-shm-ingest"),
+    };
     // Insert measurements, gRPC then shared memory, `repeats` times over (this machine has
-    // modes that last a measurement or two: the medians are what is reported). Per
-    // measurement: transitions per second, transitions stored, writers' CPU, memory's CPU.
-    let mut grpc_runs: Vec<(f64, u64, f64, f64)> = Vec::new();
-    let mut shm_runs: Vec<(f64, u64, f64, f64)> = Vec::new();
+    // modes that last a measurement or two: the medians are what is reported).
+    let mut grpc_runs: Vec<Insertion> = Vec::new();
+    let mut shm_runs: Vec<Insertion> = Vec::new();
     for rep in 0..a.repeats {
         // Fresh writer ids each measurement: fresh trajectories.
         let base = rep * 2 * a.writers;
         // gRPC insert: W writers, each on a Push stream with its acknowledgements.
-        let server_cpu0 = server_cpu();
-        let switches0 = server_switches();
+        let memory0 = memory_now();
         let client_cpu0 = threads_cpu_seconds("bench-client");
         let (rate, stored) = client_rt.block_on(async {
             let mut tasks = Vec::new();
@@ -423,17 +450,15 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
             }
             anyhow::Ok((n as f64 / secs, n))
         })?;
-        switches[0].push((server_switches() - switches0) as f64 / chunks_of(stored));
-        grpc_runs.push((
+        grpc_runs.push(Insertion {
             rate,
             stored,
-            threads_cpu_seconds("bench-client") - client_cpu0,
-            server_cpu() - server_cpu0,
-        ));
+            writer_cpu: threads_cpu_seconds("bench-client") - client_cpu0,
+            memory: memory_now().since(memory0),
+        });
 
         // Shared-memory insert: W writer threads, MAX_IN_FLIGHT chunks in flight each.
-        let server_cpu0 = server_cpu();
-        let switches0 = server_switches();
+        let memory0 = memory_now();
         let threads: Vec<_> = (0..a.writers)
             .map(|w| {
                 let (ns, t, a) = (ns.clone(), t.clone(), a.clone());
@@ -459,16 +484,29 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
             secs = secs.max(s);
             cpu += c;
         }
-        switches[1].push((server_switches() - switches0) as f64 / chunks_of(n));
-        shm_runs.push((n as f64 / secs, n, cpu, server_cpu() - server_cpu0));
+        shm_runs.push(Insertion {
+            rate: n as f64 / secs,
+            stored: n,
+            writer_cpu: cpu,
+            memory: memory_now().since(memory0),
+        });
     }
-    let grpc = median(grpc_runs.iter().map(|r| r.0));
-    let shm = median(shm_runs.iter().map(|r| r.0));
+    let grpc = median(grpc_runs.iter().map(|r| r.rate));
+    let shm = median(shm_runs.iter().map(|r| r.rate));
     // CPU per stored transition over all measurements of a transport, microseconds.
-    let per_transition = |runs: &[(f64, u64, f64, f64)], cpu: fn(&(f64, u64, f64, f64)) -> f64| {
-        let stored: u64 = runs.iter().map(|r| r.1).sum();
+    let per_transition = |runs: &[Insertion], cpu: fn(&Insertion) -> f64| {
+        let stored: u64 = runs.iter().map(|r| r.stored).sum();
         let secs: f64 = runs.iter().map(cpu).sum();
         (secs > 0.0).then(|| secs * 1e6 / stored.max(1) as f64)
+    };
+    // The memory's context switches per stored chunk of each measurement.
+    let switches_per_chunk = |runs: &[Insertion]| -> Vec<f64> {
+        runs.iter()
+            .map(|r| {
+                let chunks = (r.stored as f64 / a.item_steps as f64).max(1.0);
+                (r.memory.switches as f64 / chunks * 100.0).round() / 100.0
+            })
+            .collect()
     };
 
     // Acknowledgement latency, one chunk in flight, no other load.
@@ -524,22 +562,22 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
         "shm_insert_per_s": round(shm),
         "shm_over_grpc": (shm / grpc * 100.0).round() / 100.0,
         // Each measurement's rates, in the order they ran (gRPC i just before shared memory i).
-        "grpc_insert_runs": grpc_runs.iter().map(|r| round(r.0)).collect::<Vec<_>>(),
-        "shm_insert_runs": shm_runs.iter().map(|r| round(r.0)).collect::<Vec<_>>(),
+        "grpc_insert_runs": grpc_runs.iter().map(|r| round(r.rate)).collect::<Vec<_>>(),
+        "shm_insert_runs": shm_runs.iter().map(|r| round(r.rate)).collect::<Vec<_>>(),
         "sample_per_s": round(sample),
         "sample_unary_per_s": round(sample_unary),
         // The writers' CPU per stored transition (gRPC: the client runtime's threads, which
         // run nothing else meanwhile; shm: the writer threads), microseconds; None off Linux.
-        "grpc_actor_cpu_us_per_transition": per_transition(&grpc_runs, |r| r.2),
-        "shm_actor_cpu_us_per_transition": per_transition(&shm_runs, |r| r.2),
+        "grpc_actor_cpu_us_per_transition": per_transition(&grpc_runs, |r| r.writer_cpu),
+        "shm_actor_cpu_us_per_transition": per_transition(&shm_runs, |r| r.writer_cpu),
         // The memory's CPU per stored transition (its runtime's threads and the shm ingest
         // thread), microseconds; None off Linux.
-        "grpc_server_cpu_us_per_transition": per_transition(&grpc_runs, |r| r.3),
-        "shm_server_cpu_us_per_transition": per_transition(&shm_runs, |r| r.3),
+        "grpc_server_cpu_us_per_transition": per_transition(&grpc_runs, |r| r.memory.cpu),
+        "shm_server_cpu_us_per_transition": per_transition(&shm_runs, |r| r.memory.cpu),
         // The memory's threads' context switches per stored chunk, each measurement (Linux
         // only): how often its threads slept and were woken (or preempted) per chunk.
-        "grpc_server_switches_per_chunk_runs": switches[0].iter().map(|x| (x * 100.0).round() / 100.0).collect::<Vec<_>>(),
-        "shm_server_switches_per_chunk_runs": switches[1].iter().map(|x| (x * 100.0).round() / 100.0).collect::<Vec<_>>(),
+        "grpc_server_switches_per_chunk_runs": switches_per_chunk(&grpc_runs),
+        "shm_server_switches_per_chunk_runs": switches_per_chunk(&shm_runs),
         "latency_chunks": LATENCY_CHUNKS,
         "grpc_ack_p50_us": quantile_us(&mut grpc_lat, 0.5),
         "grpc_ack_p99_us": quantile_us(&mut grpc_lat, 0.99),

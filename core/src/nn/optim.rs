@@ -77,24 +77,7 @@ impl Adam {
             self.m.len()
         );
         self.t += 1;
-        let AdamConfig {
-            lr,
-            beta1,
-            beta2,
-            eps,
-        } = self.cfg;
-        // In f64: β^t for t in the millions underflows gracefully there, and the corrections
-        // near t = 1 are differences of nearly equal numbers.
-        let t = self.t as f64;
-        let bc1 = 1.0 - f64::from(beta1).powf(t);
-        let bc2 = 1.0 - f64::from(beta2).powf(t);
-        let k = AdamStep {
-            beta1,
-            beta2,
-            eps,
-            step_size: (f64::from(lr) / bc1) as f32,
-            inv_sqrt_bc2: (1.0 / bc2.sqrt()) as f32,
-        };
+        let k = AdamStep::new(self.cfg, self.t);
         let (m, v) = (&mut self.m[..], &mut self.v[..]);
         #[cfg(target_arch = "x86_64")]
         if super::gemm::best_kernel() == super::gemm::Kernel::Fma {
@@ -135,6 +118,24 @@ struct AdamStep {
     step_size: f32,
     /// 1 / √(1 − β₂ᵗ).
     inv_sqrt_bc2: f32,
+}
+
+impl AdamStep {
+    /// The constants of step `t` (from 1) with `cfg`.
+    fn new(cfg: AdamConfig, t: u64) -> Self {
+        // In f64: β^t for t in the millions underflows gracefully there, and the corrections
+        // near t = 1 are differences of nearly equal numbers.
+        let t = t as f64;
+        let bc1 = 1.0 - f64::from(cfg.beta1).powf(t);
+        let bc2 = 1.0 - f64::from(cfg.beta2).powf(t);
+        Self {
+            beta1: cfg.beta1,
+            beta2: cfg.beta2,
+            eps: cfg.eps,
+            step_size: (f64::from(cfg.lr) / bc1) as f32,
+            inv_sqrt_bc2: (1.0 / bc2.sqrt()) as f32,
+        }
+    }
 }
 
 /// Adam's element-wise update. Inlined into [`adam_avx2`] too, where the same operations in
@@ -258,13 +259,7 @@ mod tests {
             let mut adam = Adam::new(n, cfg);
             let mut q = p.clone();
             adam.step(&mut q, &g);
-            let first = AdamStep {
-                beta1: cfg.beta1,
-                beta2: cfg.beta2,
-                eps: cfg.eps,
-                step_size: (f64::from(cfg.lr) / (1.0 - f64::from(cfg.beta1))) as f32,
-                inv_sqrt_bc2: (1.0 / (1.0 - f64::from(cfg.beta2)).sqrt()) as f32,
-            };
+            let first = AdamStep::new(cfg, 1);
             let (mut r, mut m0, mut v0) = (p.clone(), vec![0.0; n], vec![0.0; n]);
             adam_update(&mut r, &g, &mut m0, &mut v0, first);
             let bits = |x: &[f32]| x.iter().map(|y| y.to_bits()).collect::<Vec<_>>();
