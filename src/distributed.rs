@@ -151,16 +151,38 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
                 }
             }
         };
-        if let Some(s) = summary {
+        if let Some(s) = &summary {
             tracing::info!(steps = s.steps, replans = s.replans, "learner stopped");
         }
         if let Some(dir) = out {
             std::fs::create_dir_all(&dir)?;
             crate::embedded::write_checkpoint(&dir.join("checkpoint.json"), &learner.checkpoint())?;
+            if let Some(s) = &summary {
+                write_summary(&dir.join(LEARNER_SUMMARY), s)?;
+            }
         }
         let _ = server.await;
         anyhow::Ok(())
     })
+}
+
+/// The file `hec learner --out DIR` writes its loop's summary to when it stops.
+pub const LEARNER_SUMMARY: &str = "learner-summary.json";
+
+/// The learner loop's counters as JSON: steps, re-plans, published snapshots and the seconds
+/// spent updating, fetching batches and waiting for re-plans.
+fn write_summary(path: &std::path::Path, s: &hec_learner::LoopSummary) -> Result<()> {
+    let value = serde_json::json!({
+        "steps": s.steps,
+        "replans": s.replans,
+        "published": s.published,
+        "recent_value_loss": s.recent_value_loss,
+        "update_seconds": s.update_seconds,
+        "fetch_seconds": s.fetch_seconds,
+        "replan_seconds": s.replan_seconds,
+    });
+    std::fs::write(path, serde_json::to_string_pretty(&value)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// Publishes every snapshot `rx` sees over shared memory in `namespace`, from a thread of its

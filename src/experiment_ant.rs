@@ -58,7 +58,7 @@ pub struct AntSpec {
 }
 
 /// A child process stopped with SIGTERM (then SIGKILL after 20 s) when dropped.
-struct Guard(Child);
+pub(crate) struct Guard(pub(crate) Child);
 
 impl Drop for Guard {
     fn drop(&mut self) {
@@ -100,14 +100,25 @@ fn env_kwargs(spec: &AntSpec, env: &str, run: usize) -> String {
 
 /// Runs `python -m hec_gym.cli ARGS`, returning its stdout.
 fn hec_gym(spec: &AntSpec, args: &[&str]) -> Result<String> {
-    let out = Command::new(&spec.python)
+    hec_gym_with(&spec.python, "hec_gym[mujoco]", "--mujoco", args)
+}
+
+/// Runs `PYTHON -m hec_gym.cli ARGS` (the package with `extra`, installed by
+/// `scripts/python-env.sh FLAG`), returning its stdout.
+pub(crate) fn hec_gym_with(
+    python: &Path,
+    extra: &str,
+    flag: &str,
+    args: &[&str],
+) -> Result<String> {
+    let out = Command::new(python)
         .args(["-m", "hec_gym.cli"])
         .args(args)
         .output()
-        .with_context(|| format!("running {} -m hec_gym.cli", spec.python.display()))?;
+        .with_context(|| format!("running {} -m hec_gym.cli", python.display()))?;
     if !out.status.success() {
         bail!(
-            "hec_gym {} failed (is hec_gym[mujoco] installed? scripts/python-env.sh --mujoco): {}",
+            "hec_gym {} failed (is {extra} installed? scripts/python-env.sh {flag}): {}",
             args.join(" "),
             String::from_utf8_lossy(&out.stderr)
         );
@@ -115,13 +126,13 @@ fn hec_gym(spec: &AntSpec, args: &[&str]) -> Result<String> {
     Ok(String::from_utf8(out.stdout)?)
 }
 
-fn free_port() -> Result<u16> {
+pub(crate) fn free_port() -> Result<u16> {
     Ok(std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port())
 }
 
-fn spawn(hec: &Path, args: &[&str], log: &Path) -> Result<Guard> {
+pub(crate) fn spawn(hec: &Path, args: &[&str], log: &Path) -> Result<Guard> {
     let log = std::fs::File::create(log)?;
     Ok(Guard(
         Command::new(hec)
@@ -134,7 +145,7 @@ fn spawn(hec: &Path, args: &[&str], log: &Path) -> Result<Guard> {
     ))
 }
 
-fn wait_serving(addr: &str, proc: &mut Guard) -> Result<()> {
+pub(crate) fn wait_serving(addr: &str, proc: &mut Guard) -> Result<()> {
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         if let Some(status) = proc.0.try_wait()? {

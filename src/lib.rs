@@ -9,6 +9,8 @@
 //! - [`experiment`]: many seeded runs of several algorithms (the paper's Four Rooms figure),
 //!   statistics, CSVs, plots and the results JSON.
 //! - [`experiment_ant`]: `hec experiment ant-maze`, the MuJoCo Ant tasks through Python actors.
+//! - [`experiment_atari`]: `hec experiment atari-timing`, training time per 1000 steps of GEM
+//!   and OptionEM on the 57 Atari games through vectorised Python actors.
 //! - [`metrics`]: the Prometheus text endpoint every process can serve.
 //! - [`plot`]: PNG plots (learning curves with a ±sd band, option maps on the grid).
 //! - [`distributed`]: `hec learner` and `hec actor`, the other two processes.
@@ -33,6 +35,7 @@ pub mod distributed;
 pub mod embedded;
 pub mod experiment;
 pub mod experiment_ant;
+pub mod experiment_atari;
 pub mod experiment_maze;
 pub mod metrics;
 pub mod plot;

@@ -303,7 +303,7 @@ enum QueryCommand {
 
 #[derive(clap::Args, Debug)]
 struct ExperimentArgs {
-    /// Which experiment: four-rooms, point-umaze, point-wall or ant-maze.
+    /// Which experiment: four-rooms, point-umaze, point-wall, ant-maze or atari-timing.
     name: String,
     /// Algorithms, comma separated (default: optionem,moc,oc,ac on four-rooms;
     /// optionem,oc,moc,gem,td3 on the point mazes).
@@ -369,9 +369,28 @@ struct ExperimentArgs {
     /// ant-maze: walls of Ant-Wall.
     #[arg(long, default_value_t = 2)]
     walls: usize,
-    /// ant-maze: the Python with hec_gym[mujoco] (default: $HEC_PYTHON, else .venv/bin/python).
+    /// ant-maze, atari-timing: the Python with hec_gym[mujoco] or hec_gym[atari] (default:
+    /// $HEC_PYTHON, else .venv/bin/python).
     #[arg(long)]
     python: Option<PathBuf>,
+    /// atari-timing: the games, comma separated, or `all` (the 57 of the Atari-57 benchmark).
+    #[arg(long, value_delimiter = ',', default_value = "all")]
+    games: Vec<String>,
+    /// atari-timing: environment steps per run (all copies together).
+    #[arg(long, default_value_t = 10_000)]
+    steps: usize,
+    /// atari-timing: copies of the game the actor process steps at once.
+    #[arg(long, default_value_t = 4)]
+    num_envs: usize,
+    /// atari-timing: a game is cut after this many agent steps.
+    #[arg(long, default_value_t = 1250)]
+    max_game_steps: usize,
+    /// atari-timing: OptionEM's number of options (GEM runs one).
+    #[arg(long, default_value_t = 4)]
+    atari_options: usize,
+    /// atari-timing: games of the random policy per game.
+    #[arg(long, default_value_t = 3)]
+    random_games: usize,
 }
 
 #[derive(Subcommand, Debug)]
@@ -1044,15 +1063,63 @@ fn run_ant(args: ExperimentArgs) -> Result<()> {
     Ok(())
 }
 
+fn run_atari(args: ExperimentArgs) -> Result<()> {
+    use hec::experiment_atari as atari;
+    let games: Vec<String> = if args.games.iter().any(|g| g == "all") {
+        atari::GAMES_57.iter().map(|g| g.to_string()).collect()
+    } else {
+        args.games.iter().map(|g| g.trim().to_string()).collect()
+    };
+    let unknown = atari::unknown_games(&games);
+    if !unknown.is_empty() {
+        bail!(
+            "--games: not Atari-57 games: {} (expected `all` or names such as Pong, MsPacman)",
+            unknown.join(", ")
+        );
+    }
+    let python = args
+        .python
+        .or_else(|| std::env::var_os("HEC_PYTHON").map(PathBuf::from))
+        .unwrap_or_else(|| PathBuf::from(".venv/bin/python"));
+    let spec = atari::AtariSpec {
+        games,
+        options: args.atari_options,
+        steps: args.steps,
+        num_envs: args.num_envs,
+        max_game_steps: args.max_game_steps,
+        learning_starts: 1000,
+        random_games: args.random_games.max(1),
+        seed: args.seed,
+        config_toml: read_config(&args.config)?,
+        out_dir: args
+            .out
+            .unwrap_or_else(|| PathBuf::from("runs/atari-timing")),
+        json_path: args
+            .json
+            .unwrap_or_else(|| PathBuf::from("docs/results/atari-timing.json")),
+        python,
+        hec: std::env::current_exe().context("locating the hec binary")?,
+    };
+    let doc = atari::run(&spec)?;
+    println!(
+        "{} games: OptionEM's time over GEM's, mean {:.3}, median {:.3}",
+        doc["games_run"], doc["mean_time_ratio"], doc["median_time_ratio"]
+    );
+    Ok(())
+}
+
 fn run_experiment(args: ExperimentArgs) -> Result<()> {
     if args.name == "ant-maze" {
         return run_ant(args);
+    }
+    if args.name == "atari-timing" {
+        return run_atari(args);
     }
     let maze = match args.name.as_str() {
         "four-rooms" => false,
         "point-umaze" | "point-wall" => true,
         other => {
-            bail!("unknown experiment `{other}` (expected four-rooms, point-umaze, point-wall or ant-maze)")
+            bail!("unknown experiment `{other}` (expected four-rooms, point-umaze, point-wall, ant-maze or atari-timing)")
         }
     };
     let default_algos = if maze {

@@ -175,6 +175,18 @@ async fn render(
         "Duration of the last re-plan.",
         s.replan_seconds,
     );
+    counter(
+        &mut out,
+        "hec_memory_replan_seconds_total",
+        "Seconds the memory spent re-planning, all re-plans together.",
+        s.replan_seconds_total,
+    );
+    counter(
+        &mut out,
+        "hec_memory_insert_seconds_total",
+        "Seconds the memory spent storing chunks (checks, bootstraps of new states, the trajectory's re-plan).",
+        s.insert_seconds_total,
+    );
     gauge(
         &mut out,
         "hec_memory_replan_version",

@@ -89,6 +89,9 @@ class ActorSummary:
     duplicate_chunks: int = 0
     final_version: int = 0
     params_received: int = 0
+    #: Seconds handing chunks to the sender (its backpressure included) and waiting for the
+    #: last acknowledgements.
+    push_seconds: float = 0.0
     trace: list = field(default_factory=list)
 
 
@@ -168,7 +171,9 @@ def run(env, policy: Policy, settings: ActorSettings, sender, params, on_episode
             chunk.push(obs, option, action, float(reward), next_obs, next_option, mask, flags, policy.version)
             done = terminated or truncated
             if done or len(chunk) >= chunk_len:
+                t = time.perf_counter()
                 sender.push(chunk.message())
+                summary.push_seconds += time.perf_counter() - t
                 chunk = ChunkBuilder(traj, chunk.first_step + len(chunk), shape)
             if done:
                 report["terminal"] = bool(terminated)
@@ -203,10 +208,17 @@ def run_remote(
     wait_params_s: float = 0.0,
     learning_starts: int | None = None,
     tls=None,
-) -> ActorSummary:
+    num_envs: int = 1,
+    steps: int | None = None,
+):
     """One actor process's work: builds the environment and policy from the resolved hec
     configuration ``cfg``, subscribes to parameters, pushes to the memory, and waits for every
-    chunk's acknowledgement at the end."""
+    chunk's acknowledgement at the end. With ``num_envs`` > 1 or a ``steps`` budget it steps
+    ``num_envs`` copies at once (:func:`hec_gym.vector.run_vector`, a
+    :class:`~hec_gym.vector.VectorSummary`); else one (:func:`run`, an :class:`ActorSummary`)."""
+    vectorised = num_envs > 1 or steps is not None
+    if vectorised and (trace_dims or trace_last):
+        raise ValueError("traces are recorded by the single-environment actor only (--num-envs 1, no --steps)")
     env_cfg = cfg.get("env", {})
     if env_cfg.get("name") != f"gym:{env_id}":
         raise ValueError(
@@ -240,16 +252,26 @@ def run_remote(
         )
     policy = Policy(ActingConfig.from_config(cfg), shape)
     train = cfg.get("train", {})
+    starts = int(train.get("learning_starts", 0)) if learning_starts is None else learning_starts
+    chunk_len = max(int(train.get("chunk_len", 1)), 16)
+    if vectorised:
+        from .vector import VectorSettings, make_vector, run_vector
+
+        env.close()
+        env = make_vector(env_id, num_envs, env_kwargs)
+        vsettings = VectorSettings(
+            actor_id=actor_id, episodes=episodes, steps=steps, learning_starts=starts, chunk_len=chunk_len, seed=seed
+        )
     settings = ActorSettings(
         actor_id=actor_id,
         episodes=episodes,
-        learning_starts=int(train.get("learning_starts", 0)) if learning_starts is None else learning_starts,
-        chunk_len=max(int(train.get("chunk_len", 1)), 16),
+        learning_starts=starts,
+        chunk_len=chunk_len,
         seed=seed,
         trace_dims=tuple(trace_dims),
         trace_last=trace_last,
     )
-    sender = ChunkSender(memory, token=token, tls=tls)
+    sender = ChunkSender(memory, token=token, tls=tls, window=2 * num_envs)
     sub = ParamsSubscriber(params_addr, token=token, tls=tls)
     if wait_params_s > 0 and not sub.wait(wait_params_s):
         log.warning("no parameters from %s after %.0fs; acting with random actions", params_addr, wait_params_s)
@@ -263,8 +285,14 @@ def run_remote(
         log.info("episode %d: %d steps, return %.3f, version %d", r["episode"], r["steps"], r["return"], r["version"])
 
     try:
-        summary = run(env, policy, settings, sender, sub, on_episode)
-        if not sender.close(timeout=60.0):
+        if vectorised:
+            summary = run_vector(env, policy, vsettings, sender, sub, on_episode)
+        else:
+            summary = run(env, policy, settings, sender, sub, on_episode)
+        t = time.perf_counter()
+        closed = sender.close(timeout=60.0)
+        summary.push_seconds += time.perf_counter() - t
+        if not closed:
             raise RuntimeError(f"chunks still unacknowledged by {memory} after 60 s")
     finally:
         sub.stop()

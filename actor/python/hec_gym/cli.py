@@ -1,7 +1,9 @@
 """``hec-gym``: Gymnasium environments for hec.
 
     hec-gym spec ENV                 the [env] section hec memory-server / learner take
-    hec-gym actor --env ENV ...      one actor process (push over gRPC, parameters over gRPC)
+    hec-gym actor --env ENV ...      one actor process (push over gRPC, parameters over gRPC;
+                                     --num-envs N steps N copies at once)
+    hec-gym random ENV               scores of a random policy
     hec-gym query stats|topk|...     memory contents, from Python
     hec-gym train ENV                memory server, learner and actors on this machine
 """
@@ -77,6 +79,44 @@ def cmd_layout(args) -> int:
     return 0
 
 
+def cmd_random(args) -> int:
+    """Scores of a uniformly random policy: the baseline the Atari literature reports beside
+    its agents (the game's own score, ``info["game_score"]``, or the episode's return)."""
+    import numpy as np
+
+    from . import envs
+
+    if args.games < 1:
+        raise SystemExit("--games must be at least 1")
+    env = envs.make(args.env, **_kwargs(args.env_kwargs))
+    rng = np.random.default_rng(args.seed)
+    env.action_space.seed(args.seed)
+    scores, steps, ret = [], 0, 0.0
+    try:
+        env.reset(seed=args.seed)
+        while len(scores) < args.games:
+            _, reward, terminated, truncated, info = env.step(env.action_space.sample())
+            steps += 1
+            ret += float(reward)
+            if terminated or truncated:
+                if "game_score" in info:
+                    scores.append(float(info["game_score"]))
+                elif not atari_env(args.env):
+                    scores.append(ret)
+                ret = 0.0
+                env.reset(seed=int(rng.integers(1 << 31)))
+    finally:
+        env.close()
+    print(json.dumps({"env": args.env, "games": len(scores), "steps": steps, "scores": scores, "mean_score": sum(scores) / len(scores)}))
+    return 0
+
+
+def atari_env(env_id: str) -> bool:
+    from . import atari
+
+    return atari.is_atari(env_id)
+
+
 def _load_config(path: str) -> dict:
     try:
         with open(path, "rb") as f:
@@ -102,6 +142,12 @@ def cmd_actor(args) -> int:
         log.info("actor id %d from the memory server", args.id)
     if not 1 <= args.id < 1 << 24:
         raise SystemExit("--id must lie in 1..16777216")
+    if args.num_envs < 1:
+        raise SystemExit("--num-envs must be at least 1")
+    if args.steps is not None and args.steps < 1:
+        raise SystemExit("--steps must be at least 1")
+    if args.episodes is None and args.steps is None:
+        args.episodes = 100
     summary = run_remote(
         env_id=args.env,
         cfg=cfg,
@@ -118,6 +164,8 @@ def cmd_actor(args) -> int:
         wait_params_s=args.wait_params_s,
         learning_starts=args.learning_starts,
         tls=Tls.from_files(args.tls_ca, args.tls_domain),
+        num_envs=args.num_envs,
+        steps=args.steps,
     )
     result = {
         "actor": args.id,
@@ -132,7 +180,18 @@ def cmd_actor(args) -> int:
         "duplicate_chunks": summary.duplicate_chunks,
         "final_version": summary.final_version,
         "params_received": summary.params_received,
+        "num_envs": args.num_envs,
+        "push_seconds": summary.push_seconds,
     }
+    if hasattr(summary, "env_seconds"):
+        scores = summary.game_scores
+        result.update(
+            cut_episodes=summary.cut_episodes,
+            env_seconds=summary.env_seconds,
+            policy_seconds=summary.policy_seconds,
+            games=len(scores),
+            mean_game_score=sum(scores) / len(scores) if scores else None,
+        )
     if args.trace_out and summary.trace:
         with open(args.trace_out, "w", encoding="utf-8") as f:
             json.dump(summary.trace, f)
@@ -291,13 +350,22 @@ def parser() -> argparse.ArgumentParser:
     m.add_argument("--env-kwargs", help="JSON object passed to gymnasium.make")
     m.set_defaults(func=cmd_layout)
 
+    r = sub.add_parser("random", help="scores of a uniformly random policy (JSON)")
+    r.add_argument("env")
+    r.add_argument("--env-kwargs", help="JSON object passed to gymnasium.make")
+    r.add_argument("--games", type=int, default=3, help="games (episodes; for Atari whole games over every life)")
+    r.add_argument("--seed", type=int, default=0)
+    r.set_defaults(func=cmd_random)
+
     a = sub.add_parser("actor", help="run one actor process")
     a.add_argument("--env", required=True)
     a.add_argument("--config", required=True, help="the resolved configuration (`hec config` prints it)")
     a.add_argument("--memory", default="127.0.0.1:50051")
     a.add_argument("--params", default="127.0.0.1:50052")
     a.add_argument("--id", type=int, help="actor id: the top 24 bits of its trajectory ids (default: handed out by the memory server)")
-    a.add_argument("--episodes", type=int, default=100)
+    a.add_argument("--episodes", type=int, help="episodes to run (default 100 unless --steps is given)")
+    a.add_argument("--steps", type=int, help="stop after this many environment steps, all copies together (running episodes are cut)")
+    a.add_argument("--num-envs", type=int, default=1, help="copies of the environment this process steps at once (Gymnasium's vector API)")
     a.add_argument("--seed", type=int)
     a.add_argument("--token-file", help="bearer token (or HEC_TOKEN_FILE)")
     a.add_argument("--tls-ca", help="PEM certificate of the CA to trust: the servers speak TLS (or HEC_TLS_CA)")

@@ -116,8 +116,13 @@ register()
 
 
 def make(env_id: str, **kwargs) -> gym.Env:
-    """``gymnasium.make`` that also knows the hec/ ids and gymnasium-robotics' ids when that
-    package is installed."""
+    """``gymnasium.make`` that also knows the hec/ ids, gymnasium-robotics' ids when that
+    package is installed, and the Atari games (``ALE/<Game>-v5``, preprocessed by
+    :func:`hec_gym.atari.make`, which takes the keyword arguments)."""
+    from . import atari
+
+    if atari.is_atari(env_id):
+        return atari.make(env_id, **kwargs)
     if env_id not in gym.registry:
         try:
             import gymnasium_robotics

@@ -185,3 +185,63 @@ class Policy:
 
     def random_option(self, rng: np.random.Generator) -> int:
         return int(rng.integers(self.k))
+
+    # Batched, for the vectorised actor: N observations (an (N, obs_dim) array) at once, one
+    # forward pass per net. The random draws are the caller's, so that row i is exactly what the
+    # single-observation methods above give for obs[i] with the same draws (the parity test).
+    def options_from(self, obs: np.ndarray, explore_u: np.ndarray, random_options: np.ndarray) -> np.ndarray:
+        """pi_Omega: a random option (``random_options``) where ``explore_u`` < epsilon, else the
+        greedy one."""
+        n = len(obs)
+        if "option_value" not in self.specs:
+            return np.zeros(n, dtype=np.int64)
+        greedy = np.argmax(self._net("option_value").forward(obs), axis=1)
+        return np.where(np.asarray(explore_u) < self.cfg.option_epsilon, np.asarray(random_options), greedy).astype(np.int64)
+
+    def choose_options(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        n = len(obs)
+        return self.options_from(obs, rng.random(n), rng.integers(self.k, size=n))
+
+    def action_probs_batch(self, obs: np.ndarray, options: np.ndarray) -> np.ndarray:
+        """Discrete: row i is pi(.|obs[i], options[i])."""
+        logits = self._net("policy").forward(obs)
+        n = self.shape.actions
+        cols = np.asarray(options)[:, None] * n + np.arange(n)[None, :]
+        z = np.take_along_axis(logits, cols, axis=1) / np.float32(self.cfg.temperature)
+        e = np.exp(z - z.max(axis=1, keepdims=True))
+        return (e / e.sum(axis=1, keepdims=True)).astype(np.float32)
+
+    def actions_from(self, obs: np.ndarray, options: np.ndarray, draws: np.ndarray) -> np.ndarray:
+        """(N, action_dim) actions. Discrete: ``draws`` are N uniforms, each sampling its row's
+        action by the inverse of the cumulative distribution; continuous: (N, action_dim)
+        standard normals scaled by the exploration noise."""
+        options = np.asarray(options)
+        if not self.shape.continuous:
+            probs = self.action_probs_batch(obs, options)
+            cum = np.cumsum(probs, axis=1)
+            chosen = (cum <= np.asarray(draws)[:, None]).sum(axis=1)
+            chosen = np.minimum(chosen, probs.shape[1] - 1)
+            return chosen.astype(np.float32)[:, None]
+        pre = self._net("policy").forward(obs)
+        d = self.shape.action_dim
+        cols = options[:, None] * d + np.arange(d)[None, :]
+        u = np.tanh(np.take_along_axis(pre, cols, axis=1))
+        u = u + np.float32(self.cfg.exploration_noise) * np.asarray(draws, dtype=np.float32)
+        return (self.mid + self.half * np.clip(u, -1.0, 1.0)).astype(np.float32)
+
+    def act_batch(self, obs: np.ndarray, options: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        n = len(obs)
+        if self.shape.continuous:
+            return self.actions_from(obs, options, rng.standard_normal((n, self.shape.action_dim)))
+        return self.actions_from(obs, options, rng.random(n))
+
+    def termination_probs(self, obs: np.ndarray, options: np.ndarray) -> np.ndarray:
+        """beta(obs[i], options[i]) for every row (0 without terminations)."""
+        if "termination" not in self.specs:
+            return np.zeros(len(obs), dtype=np.float32)
+        z = self._net("termination").forward(obs)
+        z = np.take_along_axis(z, np.asarray(options)[:, None], axis=1)[:, 0]
+        return (1.0 / (1.0 + np.exp(-z.astype(np.float32)))).astype(np.float32)
+
+    def terminations_from(self, obs: np.ndarray, options: np.ndarray, draws: np.ndarray) -> np.ndarray:
+        return np.asarray(draws) < self.termination_probs(obs, options)
