@@ -370,7 +370,42 @@ pub fn summarise(doc: &mut Value) -> String {
     doc["median_time_ratio"] = json!(median(&ratios));
     doc["games_optionem_faster"] = json!(ratios.iter().filter(|&&r| r < 1.0).count());
     let f = |v: &Value| v.as_f64().map_or("–".to_string(), |x| format!("{x:.1}"));
-    let mut md = String::from(
+    let b = &doc["budget"];
+    let mut md = format!(
+        "# Atari: training time of GEM and OptionEM\n\n\
+         Written by `{}` (`--replot` rewrites this file from the JSON beside it).\n\n\
+         Per game, GEM (OptionEM with one option: the same nets, memory and planner with no option \
+         choice) and OptionEM with K = {} train for {} environment steps each, through `hec \
+         memory-server`, `hec learner` and one Python actor stepping {} copies of `ALE/<Game>-v5` \
+         (sticky actions 0.25, frame skip 4, RAM observations, episodic life, clipped rewards; a \
+         game is cut after {} steps) as processes on this machine's cores. Nets {:?}, batch {}, {} \
+         update per step, a full re-plan every {} updates, learning from step {}, seed {}.\n\n\
+         Seconds are wall-clock per 1000 environment steps with learning; the split comes from the \
+         processes' own counters: acting (the actor's environment steps and nets), transport \
+         (handing chunks to gRPC, including the waits while the memory's rate limiter holds \
+         acknowledgements until the learner has caught up), storing and re-planning (the memory), \
+         updating (the learner). The processes run in parallel, so the parts overlap and do not add \
+         up to the total. The ratio is OptionEM's seconds over GEM's: below 1, OptionEM is faster.\n\n\
+         Scores are the game's own (unclipped, over all lives) averaged over the final quarter of the \
+         games of each run, beside a random policy's over {} games with the same cap. With a budget \
+         of {} steps (the Atari literature trains for 50 million and more) they are a sanity check \
+         that the path works, not a ranking.\n\n",
+        doc["command"].as_str().unwrap_or("hec experiment atari-timing"),
+        b["options"],
+        b["steps_per_run"],
+        b["num_envs"],
+        b["max_game_steps"],
+        b["hidden"].as_array().map(|h| h.iter().filter_map(Value::as_u64).collect::<Vec<_>>()).unwrap_or_default(),
+        b["batch_size"],
+        b["updates_per_step"],
+        b["replan_every"],
+        b["learning_starts"],
+        b["seed"],
+        b["random_games"],
+        b["steps_per_run"],
+    );
+    md.push_str(&overview(doc, &games));
+    md.push_str(
         "| game | GEM s/1k | OptionEM s/1k | ratio | GEM acting / transport / storing / re-planning / updating | OptionEM acting / transport / storing / re-planning / updating | random | GEM score | OptionEM score |\n|---|---|---|---|---|---|---|---|---|\n",
     );
     let split = |v: &Value| {
@@ -397,14 +432,60 @@ pub fn summarise(doc: &mut Value) -> String {
             f(&g["optionem"]["final_score"]),
         ));
     }
-    md.push_str(&format!(
-        "\n{} games; OptionEM's time over GEM's: mean {:.3}, median {:.3}; OptionEM faster on {} of them.\n",
+    md
+}
+
+/// The summary paragraph and the mean over games of each variant's seconds and split.
+fn overview(doc: &Value, games: &Map<String, Value>) -> String {
+    let mean_of = |label: &str, key: &str| {
+        let xs: Vec<f64> = games
+            .values()
+            .filter_map(|g| {
+                let v = &g[label];
+                if key == "total" {
+                    v["seconds_per_1k_steps"].as_f64()
+                } else {
+                    v["split_per_1k_steps"][key].as_f64()
+                }
+            })
+            .collect();
+        mean_sd(&xs).0
+    };
+    let mut md = format!(
+        "**{} games. OptionEM's time over GEM's: mean {:.3}, median {:.3}; OptionEM faster on {} of \
+         them.**\n\n| mean over games, s per 1000 steps | total | acting | transport | storing | \
+         re-planning | updating |\n|---|---|---|---|---|---|---|\n",
         games.len(),
         doc["mean_time_ratio"].as_f64().unwrap_or(0.0),
         doc["median_time_ratio"].as_f64().unwrap_or(0.0),
         doc["games_optionem_faster"]
-    ));
+    );
+    for (name, label) in [("GEM", "gem"), ("OptionEM", "optionem")] {
+        md.push_str(&format!("| {name} |"));
+        for key in [
+            "total",
+            "acting",
+            "transport",
+            "storing",
+            "replanning",
+            "updating",
+        ] {
+            md.push_str(&format!(" {:.3} |", mean_of(label, key)));
+        }
+        md.push('\n');
+    }
+    md.push('\n');
     md
+}
+
+/// Rewrites the Markdown beside `json_path` from the JSON (no training).
+pub fn rewrite_markdown(json_path: &Path) -> Result<()> {
+    let text = std::fs::read_to_string(json_path)
+        .with_context(|| format!("reading {}", json_path.display()))?;
+    let mut doc: Value = serde_json::from_str(&text)?;
+    let md = summarise(&mut doc);
+    std::fs::write(json_path.with_extension("md"), md)?;
+    Ok(())
 }
 
 /// Runs every game of `spec` (GEM, then OptionEM), writing the JSON and the Markdown table after
@@ -525,6 +606,7 @@ mod tests {
         assert_eq!(doc["median_time_ratio"], 1.5);
         assert_eq!(doc["games_optionem_faster"], 1);
         assert!(md.contains("| A | 2.00 | 1.00 | 0.50 |"), "{md}");
+        assert!(md.contains("mean 2.000, median 1.500"), "{md}");
         assert_eq!(median(&[3.0, 1.0, 2.0, 10.0]), 2.5);
         assert_eq!(median(&[]), 0.0);
     }

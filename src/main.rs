@@ -309,7 +309,8 @@ struct ExperimentArgs {
     /// optionem,oc,moc,gem,td3 on the point mazes).
     #[arg(long, value_delimiter = ',')]
     algos: Option<Vec<String>>,
-    /// Mazes: draw the learning curves again from the runs' CSVs under --out, without training.
+    /// Mazes: draw the learning curves again from the runs' CSVs under --out, without training;
+    /// atari-timing: rewrite the Markdown table from the results JSON.
     #[arg(long)]
     replot: bool,
     /// Mazes: the numbers of options of OptionEM and option-critic.
@@ -1100,6 +1101,9 @@ fn run_atari(args: ExperimentArgs) -> Result<()> {
         python,
         hec: std::env::current_exe().context("locating the hec binary")?,
     };
+    if args.replot {
+        return atari::rewrite_markdown(&spec.json_path);
+    }
     let doc = atari::run(&spec)?;
     println!(
         "{} games: OptionEM's time over GEM's, mean {:.3}, median {:.3}",

@@ -586,3 +586,76 @@ fn a_python_actor_speaks_tls_with_a_token() {
     assert!(err.contains("UNAUTHENTICATED"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// CI's Atari run: one short game of Pong per variant through a real memory server, learner
+/// and vectorised Python actor (`hec experiment atari-timing`), and the results it writes.
+#[test]
+fn an_atari_game_trains_through_the_memory_server_and_learner() {
+    let py = python();
+    let ale = Command::new(&py)
+        .args(["-c", "import ale_py"])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ale,
+        "no ale-py in {} (scripts/python-env.sh --atari)",
+        py.display()
+    );
+    let dir = tempdir("atari");
+    let json_path = dir.join("atari-timing.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_hec"))
+        .args(["experiment", "atari-timing", "--games", "Pong"])
+        .args([
+            "--steps",
+            "600",
+            "--num-envs",
+            "2",
+            "--max-game-steps",
+            "250",
+        ])
+        .args(["--random-games", "1"])
+        .arg("--json")
+        .arg(&json_path)
+        .arg("--out")
+        .arg(dir.join("runs"))
+        .arg("--python")
+        .arg(&py)
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "hec experiment atari-timing failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let doc: Value = serde_json::from_str(&std::fs::read_to_string(&json_path).unwrap()).unwrap();
+    let pong = &doc["games"]["Pong"];
+    assert_eq!(pong["gym_id"], "ALE/Pong-v5");
+    for (label, k) in [("gem", 1), ("optionem", 4)] {
+        let v = &pong[label];
+        assert_eq!(v["options"], k, "{v}");
+        assert!(v["steps"].as_u64().unwrap() >= 600, "{v}");
+        // Learning from step 300: the learner updated and the memory re-planned.
+        assert!(v["learner_updates"].as_u64().unwrap() > 0, "{v}");
+        // Two copies of 300 steps with games cut at 250: each finished a game.
+        assert!(v["games"].as_u64().unwrap() >= 2, "{v}");
+        let score = v["final_score"].as_f64().unwrap();
+        assert!((-21.0..=21.0).contains(&score), "{v}");
+        let split = v["split_per_1k_steps"].as_object().unwrap();
+        for part in ["acting", "transport", "storing", "replanning", "updating"] {
+            let x = split[part].as_f64().unwrap();
+            assert!(x >= 0.0 && x.is_finite(), "{part}: {v}");
+        }
+        assert!(split["acting"].as_f64().unwrap() > 0.0, "{v}");
+        assert!(split["storing"].as_f64().unwrap() > 0.0, "{v}");
+        assert!(split["updating"].as_f64().unwrap() > 0.0, "{v}");
+    }
+    let ratio = pong["time_ratio"].as_f64().unwrap();
+    let expected = pong["optionem_seconds_per_1k_steps"].as_f64().unwrap()
+        / pong["gem_seconds_per_1k_steps"].as_f64().unwrap();
+    assert!((ratio - expected).abs() < 1e-9, "{pong}");
+    assert_eq!(doc["median_time_ratio"], pong["time_ratio"]);
+    assert!(doc["random_score"].is_null() && pong["random_score"].as_f64().is_some());
+    let md = std::fs::read_to_string(json_path.with_extension("md")).unwrap();
+    assert!(md.contains("| Pong |"), "{md}");
+}

@@ -28,10 +28,10 @@ from .cli import local_servers, tomllib
 from .policy import ActingConfig, Policy
 
 CASES = [
-    # (label, env id, env kwargs, TOML over the defaults, steps)
-    ("CartPole-v1, [100] nets, K = 4", "CartPole-v1", {}, "", 30000),
-    ("hec/AntUMaze-v0, [64, 64] nets, K = 4", "hec/AntUMaze-v0", {"max_episode_steps": 500}, "[algo]\nhidden = [64, 64]\n", 6000),
-    ("hec/AntUMaze-v0, [400, 300] nets, K = 4", "hec/AntUMaze-v0", {"max_episode_steps": 500}, "", 4000),
+    # (label, env id, env kwargs, TOML over the defaults, steps, copies for the vectorised actor)
+    ("CartPole-v1, [100] nets, K = 4", "CartPole-v1", {}, "", 30000, 16),
+    ("hec/AntUMaze-v0, [64, 64] nets, K = 4", "hec/AntUMaze-v0", {"max_episode_steps": 500}, "[algo]\nhidden = [64, 64]\n", 6000, 0),
+    ("hec/AntUMaze-v0, [400, 300] nets, K = 4", "hec/AntUMaze-v0", {"max_episode_steps": 500}, "", 4000, 0),
 ]
 
 
@@ -91,11 +91,29 @@ def nets_only(env_id, kwargs, cfg, steps, seed=0) -> tuple:
     return total / dt, total / episodes
 
 
-def full_actor(hec, env_id, kwargs, config, episodes, tmp, python) -> dict:
+def vector_nets_only(env_id, kwargs, cfg, steps, num_envs, seed=0) -> float:
+    """:func:`nets_only` for the vectorised actor with ``num_envs`` copies."""
+    from .vector import VectorSettings, make_vector, run_vector
+
+    env = envs.make(env_id, **kwargs)
+    shape = envs.shape_of(env)
+    env.close()
+    policy = Policy(ActingConfig.from_config(cfg), shape)
+    rng = np.random.default_rng(seed)
+    params = {n: (0.1 * rng.standard_normal(s.num_params())).astype(np.float32) for n, s in policy.specs.items()}
+    vec = make_vector(env_id, num_envs, kwargs)
+    settings = VectorSettings(actor_id=1, episodes=None, steps=steps, learning_starts=0, chunk_len=16, seed=seed)
+    summary = run_vector(vec, policy, settings, _Null(), _Fixed((1, params)))
+    vec.close()
+    return summary.steps / summary.seconds
+
+
+def full_actor(hec, env_id, kwargs, config, episodes, tmp, python, num_envs=1, steps=None) -> dict:
+    budget = ["--episodes", str(episodes)] if steps is None else ["--steps", str(steps), "--num-envs", str(num_envs)]
     with local_servers(hec, ["--config", config], tmp) as (mem, par):
         out = subprocess.run(
             [python, "-m", "hec_gym.cli", "actor", "--env", env_id, "--env-kwargs", json.dumps(kwargs), "--config", config,
-             "--memory", mem, "--params", par, "--episodes", str(episodes), "--learning-starts", "0", "--wait-params-s", "30"],
+             "--memory", mem, "--params", par, *budget, "--learning-starts", "0", "--wait-params-s", "30"],
             capture_output=True, text=True,
         )
     if out.returncode != 0:
@@ -111,7 +129,7 @@ def main(argv=None) -> int:
     p.add_argument("--scale", type=float, default=1.0, help="multiply every case's steps")
     args = p.parse_args(argv)
     results = []
-    for label, env_id, kwargs, user, steps in CASES:
+    for label, env_id, kwargs, user, steps, num_envs in CASES:
         steps = max(100, int(steps * args.scale))
         with tempfile.TemporaryDirectory() as tmp:
             env = envs.make(env_id, **kwargs)
@@ -124,6 +142,10 @@ def main(argv=None) -> int:
             nets, mean_len = nets_only(env_id, kwargs, cfg, steps)
             episodes = max(1, round(steps / mean_len))
             actor = full_actor(args.hec, env_id, kwargs, config, episodes, tmp, sys.executable)
+            vector = None
+            if num_envs:
+                vnets = vector_nets_only(env_id, kwargs, cfg, steps, num_envs)
+                vector = full_actor(args.hec, env_id, kwargs, config, 0, tmp, sys.executable, num_envs=num_envs, steps=steps)
         row = {
             "ratio_nets_to_gymnasium_loop": nets / bare,
             "case": label,
@@ -138,11 +160,21 @@ def main(argv=None) -> int:
             "params_version_acting": actor["final_version"],
             "ratio_actor_to_gymnasium_loop": actor["steps_per_s"] / bare,
         }
+        if vector is not None:
+            row.update(
+                vector_envs=num_envs,
+                vector_with_hec_nets_steps_per_s=vnets,
+                vector_hec_actor_grpc_steps_per_s=vector["steps_per_s"],
+                vector_actor_steps=vector["steps"],
+                vector_acked_chunks=vector["acked_chunks"],
+                ratio_vector_nets_to_single_nets=vnets / nets,
+                ratio_vector_actor_to_single_actor=vector["steps_per_s"] / actor["steps_per_s"],
+            )
         print(json.dumps(row), flush=True)
         results.append(row)
     doc = {
-        "what": "environment steps per second of one Python actor process (hec_gym): the bare Gymnasium loop with random actions, the loop acting with hec's nets in numpy, and the whole actor pushing 16-step chunks over gRPC to hec memory-server (rate limiter open) with parameters from hec learner; ratio = whole actor / bare loop",
-        "command": "python -m hec_gym.bench --hec target/debug/hec",
+        "what": "environment steps per second of one Python actor process (hec_gym): the bare Gymnasium loop with random actions, the loop acting with hec's nets in numpy, and the whole actor pushing 16-step chunks over gRPC to hec memory-server (rate limiter open) with parameters from hec learner; ratio = whole actor / bare loop; vector_*: the same two for one process stepping vector_envs copies at once (--num-envs), and their ratios to the single-environment actor",
+        "command": "python -m hec_gym.bench --hec target/release/hec",
         "algo": args.algo,
         "python": platform.python_version(),
         "numpy": np.__version__,

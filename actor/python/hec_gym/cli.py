@@ -82,14 +82,11 @@ def cmd_layout(args) -> int:
 def cmd_random(args) -> int:
     """Scores of a uniformly random policy: the baseline the Atari literature reports beside
     its agents (the game's own score, ``info["game_score"]``, or the episode's return)."""
-    import numpy as np
-
     from . import envs
 
     if args.games < 1:
         raise SystemExit("--games must be at least 1")
     env = envs.make(args.env, **_kwargs(args.env_kwargs))
-    rng = np.random.default_rng(args.seed)
     env.action_space.seed(args.seed)
     scores, steps, ret = [], 0, 0.0
     try:
@@ -104,7 +101,9 @@ def cmd_random(args) -> int:
                 elif not atari_env(args.env):
                     scores.append(ret)
                 ret = 0.0
-                env.reset(seed=int(rng.integers(1 << 31)))
+                # No seed: a seeded reset starts a new game, an unseeded one after a lost life
+                # goes on with the same game (hec_gym.atari's episodic life).
+                env.reset()
     finally:
         env.close()
     print(json.dumps({"env": args.env, "games": len(scores), "steps": steps, "scores": scores, "mean_score": sum(scores) / len(scores)}))

@@ -185,7 +185,7 @@ class ChunkSender:
         #: parameters instead of running ahead of the learner.
         self.window = max(1, window)
         self.metadata = _metadata(token)
-        self.pending: queue.Queue = queue.Queue(maxsize=buffer)
+        self.pending: queue.Queue = queue.Queue(maxsize=max(buffer, self.window))
         self.inflight: collections.deque = collections.deque()
         self.lock = threading.Lock()
         self.acked = 0
@@ -218,8 +218,8 @@ class ChunkSender:
                 raise RuntimeError(f"pushing to {self.addr} failed: {self.fatal}")
             if self._closing:
                 raise RuntimeError("push after close")
-        self.pending.put(chunk)
-        with self.lock:
+            # Never full: the window is at most the buffer.
+            self.pending.put_nowait(chunk)
             self._idle.notify_all()
 
     def close(self, timeout: float = 30.0) -> bool:

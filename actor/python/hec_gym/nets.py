@@ -96,3 +96,39 @@ class Mlp:
                 z = np.maximum(z, 0.0)
             x = z.astype(np.float32, copy=False)
         return x[0] if single else x
+
+
+class StackedMlp:
+    """Several nets of one architecture evaluated on the same inputs in one pass: each layer is a
+    single batched matmul over the nets, so the per-call overhead of numpy is paid once.
+    ``forward`` returns an array (nets, batch, output)."""
+
+    def __init__(self, nets):
+        nets = list(nets)
+        if not nets or any(n.spec != nets[0].spec for n in nets):
+            raise ValueError("stacked nets must share one architecture")
+        self.spec = nets[0].spec
+        self.layers = []
+        for parts in zip(*(n.layers for n in nets)):
+            wt = np.stack([p[0] for p in parts])
+            b = np.stack([p[1] for p in parts])[:, None, :]
+            ln = None
+            if parts[0][2] is not None:
+                ln = (np.stack([p[2][0] for p in parts])[:, None, :], np.stack([p[2][1] for p in parts])[:, None, :])
+            self.layers.append((wt, b, ln, parts[0][3]))
+
+    def forward(self, x) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float32)
+        if x.ndim != 2 or x.shape[1] != self.spec.input:
+            raise ValueError(f"input must be (batch, {self.spec.input}), got {x.shape}")
+        for wt, b, ln, hidden in self.layers:
+            z = np.matmul(x, wt) + b
+            if hidden:
+                if ln is not None:
+                    gamma, beta = ln
+                    mean = z.mean(axis=2, keepdims=True)
+                    var = ((z - mean) ** 2).mean(axis=2, keepdims=True)
+                    z = gamma * ((z - mean) / np.sqrt(var + LN_EPS)) + beta
+                z = np.maximum(z, 0.0)
+            x = z.astype(np.float32, copy=False)
+        return x

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .nets import Mlp, MlpSpec
+from .nets import Mlp, MlpSpec, StackedMlp
 
 OPTION_ALGOS = ("optionem", "oc", "moc")
 CONTINUOUS_ALGOS = ("optionem", "oc", "gem", "td3")
@@ -120,6 +120,11 @@ class Policy:
                 raise ValueError(f"net `{name}`: {e}") from None
         self.nets = nets
         self.version = int(version)
+        # Option values and terminations share an architecture and, in the vectorised actor,
+        # their inputs: one pass computes both.
+        self._values_terminations = (
+            StackedMlp([nets["option_value"], nets["termination"]]) if "option_value" in nets and "termination" in nets else None
+        )
 
     def _net(self, name: str) -> Mlp:
         try:
@@ -192,11 +197,8 @@ class Policy:
     def options_from(self, obs: np.ndarray, explore_u: np.ndarray, random_options: np.ndarray) -> np.ndarray:
         """pi_Omega: a random option (``random_options``) where ``explore_u`` < epsilon, else the
         greedy one."""
-        n = len(obs)
-        if "option_value" not in self.specs:
-            return np.zeros(n, dtype=np.int64)
-        greedy = np.argmax(self._net("option_value").forward(obs), axis=1)
-        return np.where(np.asarray(explore_u) < self.cfg.option_epsilon, np.asarray(random_options), greedy).astype(np.int64)
+        values = self._net("option_value").forward(obs) if "option_value" in self.specs else None
+        return self.options_from_values(values, explore_u, random_options)
 
     def choose_options(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         n = len(obs)
@@ -245,3 +247,19 @@ class Policy:
 
     def terminations_from(self, obs: np.ndarray, options: np.ndarray, draws: np.ndarray) -> np.ndarray:
         return np.asarray(draws) < self.termination_probs(obs, options)
+
+    def values_and_terminations(self, obs: np.ndarray, options: np.ndarray):
+        """Every option's value (N, K) and beta(obs[i], options[i]) (N,), in one pass where the
+        algorithm has both nets; (None, zeros) without options."""
+        if self._values_terminations is None:
+            values = self._net("option_value").forward(obs) if "option_value" in self.specs else None
+            return values, self.termination_probs(obs, options)
+        values, z = self._values_terminations.forward(obs)
+        z = np.take_along_axis(z, np.asarray(options)[:, None], axis=1)[:, 0]
+        return values, (1.0 / (1.0 + np.exp(-z.astype(np.float32)))).astype(np.float32)
+
+    def options_from_values(self, values, explore_u: np.ndarray, random_options: np.ndarray) -> np.ndarray:
+        """:meth:`options_from` with the option values already computed (None: one option)."""
+        if values is None:
+            return np.zeros(len(explore_u), dtype=np.int64)
+        return np.where(np.asarray(explore_u) < self.cfg.option_epsilon, np.asarray(random_options), np.argmax(values, axis=1)).astype(np.int64)

@@ -150,7 +150,7 @@ def run_vector(vec: gym.vector.VectorEnv, policy: Policy, settings: VectorSettin
         e = next_episode
         next_episode += 1
         chunks[i] = ChunkBuilder((settings.actor_id << 40) | e, 0, shape)
-        return {"episode": e, "env": i, "steps": 0, "return": 0.0, "option_steps": [0] * k, "switches": 0}
+        return {"episode": e, "env": int(i), "steps": 0, "return": 0.0, "option_steps": [0] * k, "switches": 0}
 
     reports = [begin(i) for i in range(n)]
     t = time.perf_counter()
@@ -196,13 +196,20 @@ def run_vector(vec: gym.vector.VectorEnv, policy: Policy, settings: VectorSettin
             final_info = info.get("final_info", {})
         s.steps += int(live.sum())
         t = time.perf_counter()
-        # beta at s_{t+1}, also on a truncated step, whose bootstrap needs it.
+        # beta at s_{t+1}, also on a truncated step, whose bootstrap needs it; the option values
+        # there come from the same pass, for the copies that switch.
         switched = np.zeros(n, dtype=bool)
-        if policy.nets:
-            switched = live & ~terminated & policy.terminations_from(next_obs, options, rng.random(n))
         next_options = options.copy()
-        if switched.any():
-            next_options[switched] = pick(next_obs[switched])
+        if policy.nets:
+            values, beta = policy.values_and_terminations(next_obs, options)
+            switched = live & ~terminated & (rng.random(n) < beta)
+            if switched.any():
+                if warm():
+                    next_options[switched] = rng.integers(k, size=int(switched.sum()))
+                else:
+                    m = int(switched.sum())
+                    picked_values = None if values is None else values[switched]
+                    next_options[switched] = policy.options_from_values(picked_values, rng.random(m), rng.integers(k, size=m))
         s.policy_seconds += time.perf_counter() - t
         version = policy.version
         # The budget ends with this step: what is still running is cut here.
