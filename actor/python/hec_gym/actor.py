@@ -95,6 +95,26 @@ class ActorSummary:
     trace: list = field(default_factory=list)
 
 
+class Follower:
+    """Keeps ``policy`` on the newest parameters of ``params`` (``poll(seen)`` returns
+    ``(seq, version, nets)`` of a snapshot newer than sequence number ``seen``, or None)."""
+
+    def __init__(self, policy: Policy, params):
+        self.policy = policy
+        self.params = params
+        self.seen = 0
+
+    def refresh(self) -> int:
+        """Loads a newer snapshot if there is one; 1 if it did, else 0."""
+        snap = self.params.poll(self.seen)
+        if snap is None:
+            return 0
+        seq, version, nets = snap
+        self.policy.load(version, nets)
+        self.seen = seq
+        return 1
+
+
 def all_options(k: int) -> int:
     return (1 << k) - 1 if k < 64 else (1 << 64) - 1
 
@@ -116,16 +136,10 @@ def run(env, policy: Policy, settings: ActorSettings, sender, params, on_episode
     low = np.asarray(shape.low, dtype=np.float32) if shape.continuous else None
     high = np.asarray(shape.high, dtype=np.float32) if shape.continuous else None
 
-    seen = 0
+    follower = Follower(policy, params)
 
     def refresh():
-        nonlocal seen
-        snap = params.poll(seen)
-        if snap is not None:
-            seq, version, nets = snap
-            policy.load(version, nets)
-            seen = seq
-            summary.params_received += 1
+        summary.params_received += follower.refresh()
 
     def warm() -> bool:
         return total < settings.learning_starts or not policy.nets

@@ -15,6 +15,13 @@ import numpy as np
 LN_EPS = np.float32(1e-5)
 
 
+def layer_norm(z: np.ndarray, gamma, beta) -> np.ndarray:
+    """LayerNorm over the last axis: population variance, eps = 1e-5."""
+    mean = z.mean(axis=-1, keepdims=True)
+    var = ((z - mean) ** 2).mean(axis=-1, keepdims=True)
+    return gamma * ((z - mean) / np.sqrt(var + LN_EPS)) + beta
+
+
 @dataclass(frozen=True)
 class MlpSpec:
     """The architecture of one net."""
@@ -89,10 +96,7 @@ class Mlp:
             z = x @ wt + b
             if hidden:
                 if ln is not None:
-                    gamma, beta = ln
-                    mean = z.mean(axis=1, keepdims=True)
-                    var = ((z - mean) ** 2).mean(axis=1, keepdims=True)
-                    z = gamma * ((z - mean) / np.sqrt(var + LN_EPS)) + beta
+                    z = layer_norm(z, *ln)
                 z = np.maximum(z, 0.0)
             x = z.astype(np.float32, copy=False)
         return x[0] if single else x
@@ -125,10 +129,7 @@ class StackedMlp:
             z = np.matmul(x, wt) + b
             if hidden:
                 if ln is not None:
-                    gamma, beta = ln
-                    mean = z.mean(axis=2, keepdims=True)
-                    var = ((z - mean) ** 2).mean(axis=2, keepdims=True)
-                    z = gamma * ((z - mean) / np.sqrt(var + LN_EPS)) + beta
+                    z = layer_norm(z, *ln)
                 z = np.maximum(z, 0.0)
             x = z.astype(np.float32, copy=False)
         return x

@@ -26,7 +26,7 @@ import numpy as np
 from gymnasium import spaces
 
 from . import envs
-from .actor import OPTION_START, SWITCHED, TERMINAL, TRUNCATED, ChunkBuilder, all_options
+from .actor import OPTION_START, SWITCHED, TERMINAL, TRUNCATED, ChunkBuilder, Follower, all_options
 from .policy import Policy
 
 
@@ -111,16 +111,10 @@ def run_vector(vec: gym.vector.VectorEnv, policy: Policy, settings: VectorSettin
     chunk_len = max(1, settings.chunk_len)
     s = VectorSummary()
     started = time.monotonic()
-    seen = 0
+    follower = Follower(policy, params)
 
     def refresh():
-        nonlocal seen
-        snap = params.poll(seen)
-        if snap is not None:
-            seq, version, nets = snap
-            policy.load(version, nets)
-            seen = seq
-            s.params_received += 1
+        s.params_received += follower.refresh()
 
     def warm() -> bool:
         return s.steps < settings.learning_starts or not policy.nets
