@@ -173,6 +173,7 @@ fn summary_pb(s: &crate::TrajectorySummary) -> pb::TrajectorySummary {
 #[tonic::async_trait]
 impl Memory for MemoryGrpc {
     type PushStream = BoxStream<pb::PushAck>;
+    type PushBatchStream = BoxStream<pb::PushBatchAck>;
     type SampleStreamStream = BoxStream<pb::SampleReply>;
 
     async fn push(
@@ -202,6 +203,56 @@ impl Memory for MemoryGrpc {
                 };
                 let failed = reply.is_err();
                 if tx.send(reply).await.is_err() || failed {
+                    return;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn push_batch(
+        &self,
+        request: Request<Streaming<pb::ChunkBatch>>,
+    ) -> Result<Response<Self::PushBatchStream>, Status> {
+        require(&request, Role::Write)?;
+        let mut inbound = request.into_inner();
+        let this = self.clone();
+        let (tx, rx) = mpsc::channel(64);
+        tokio::spawn(async move {
+            while let Some(next) = inbound.next().await {
+                let batch = match next {
+                    Ok(b) => b,
+                    Err(status) => {
+                        let _ = tx.send(Err(status)).await;
+                        return;
+                    }
+                };
+                if batch.chunks.is_empty() {
+                    let empty = Status::invalid_argument("a ChunkBatch needs at least one chunk");
+                    let _ = tx.send(Err(empty)).await;
+                    return;
+                }
+                let mut acks = Vec::with_capacity(batch.chunks.len());
+                let mut failure = None;
+                for chunk in batch.chunks {
+                    let (traj, first) = (chunk.trajectory, chunk.first_step);
+                    let stored = match this.convert(chunk).await {
+                        Err(s) => Err(s),
+                        Ok(chunk) => this.handle.insert(chunk).await.map_err(status_of),
+                    };
+                    match stored {
+                        Ok(a) => acks.push(ack(traj, first, a.stored, a.size)),
+                        Err(s) => {
+                            failure = Some(s);
+                            break;
+                        }
+                    }
+                }
+                if !acks.is_empty() && tx.send(Ok(pb::PushBatchAck { acks })).await.is_err() {
+                    return;
+                }
+                if let Some(status) = failure {
+                    let _ = tx.send(Err(status)).await;
                     return;
                 }
             }

@@ -459,3 +459,79 @@ async fn chunks_above_grpc_default_limit_are_accepted() {
         .into_inner();
     assert_eq!(s.batches[0].rewards.len(), 6000 * 4);
 }
+
+#[tokio::test]
+async fn batched_pushes_store_in_order_and_stop_at_the_first_bad_chunk() {
+    let (addr, _stop) = start(4).await;
+    let mut c = client(&addr).await;
+    let batch = |ids: &[u64]| pb::ChunkBatch {
+        chunks: ids
+            .iter()
+            .map(|&id| episode(id, 3 + id as usize, 4, id as f32).into())
+            .collect(),
+    };
+    // Two batches: one acknowledgement each, listing its chunks in order.
+    let mut acks = c
+        .push_batch(tokio_stream::iter(vec![batch(&[1, 2, 3]), batch(&[4])]))
+        .await
+        .expect("push")
+        .into_inner();
+    let first = acks.message().await.expect("ack").expect("one");
+    let got: Vec<(u64, u32)> = first
+        .acks
+        .iter()
+        .map(|a| (a.trajectory, a.stored))
+        .collect();
+    assert_eq!(got, vec![(1, 4), (2, 5), (3, 6)]);
+    assert_eq!(first.acks[2].size, 4 + 5 + 6);
+    let second = acks.message().await.expect("ack").expect("two");
+    assert_eq!(second.acks.len(), 1);
+    assert_eq!(second.acks[0].size, 4 + 5 + 6 + 7);
+    assert!(acks.message().await.expect("end").is_none());
+    // Stored as pushed one by one: the trajectory reads back whole.
+    let t = c
+        .get_trajectory(pb::GetTrajectoryRequest { id: 2 })
+        .await
+        .expect("get")
+        .into_inner();
+    assert_eq!(
+        Chunk::try_from(t.steps.expect("steps")).expect("well-formed"),
+        episode(2, 5, 4, 2.0)
+    );
+    // A bad chunk in the middle: the ones before it are acknowledged, then its status ends the
+    // stream, and neither it nor the ones after it are stored.
+    let mut bad = batch(&[5, 6, 7]);
+    let mut nan = episode(6, 9, 4, 6.0);
+    nan.rewards[2] = f32::NAN;
+    bad.chunks[1] = nan.into();
+    let mut acks = c
+        .push_batch(tokio_stream::iter(vec![bad]))
+        .await
+        .expect("push")
+        .into_inner();
+    let partial = acks
+        .message()
+        .await
+        .expect("ack")
+        .expect("the first chunk's");
+    assert_eq!(partial.acks.len(), 1);
+    assert_eq!(partial.acks[0].trajectory, 5);
+    let e = acks.message().await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument, "{e}");
+    let stats = c
+        .stats(pb::StatsRequest {})
+        .await
+        .expect("stats")
+        .into_inner();
+    assert_eq!(stats.size, 4 + 5 + 6 + 7 + 8);
+    assert_eq!(stats.trajectories, 5);
+    // An empty batch is refused with a clear error.
+    let mut acks = c
+        .push_batch(tokio_stream::iter(vec![pb::ChunkBatch { chunks: vec![] }]))
+        .await
+        .expect("push")
+        .into_inner();
+    let e = acks.message().await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    assert!(e.message().contains("at least one chunk"), "{e}");
+}

@@ -44,6 +44,7 @@ use tonic::Status;
 pub const LARGE_METHODS: &[&str] = &[
     "/hec.v1.Memory/Insert",
     "/hec.v1.Memory/Push",
+    "/hec.v1.Memory/PushBatch",
     "/hec.v1.Memory/Replan",
 ];
 

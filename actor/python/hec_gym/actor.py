@@ -285,7 +285,7 @@ def run_remote(
         trace_dims=tuple(trace_dims),
         trace_last=trace_last,
     )
-    sender = ChunkSender(memory, token=token, tls=tls, window=2 * num_envs)
+    sender = ChunkSender(memory, token=token, tls=tls, window=2 * num_envs, batch=num_envs if vectorised else 1)
     sub = ParamsSubscriber(params_addr, token=token, tls=tls)
     if wait_params_s > 0 and not sub.wait(wait_params_s):
         log.warning("no parameters from %s after %.0fs; acting with random actions", params_addr, wait_params_s)

@@ -171,15 +171,28 @@ class MemoryClient:
         return self._call(self.stub.Insert, chunk)
 
 
-class ChunkSender:
-    """Pushes chunks over one ``Push`` stream from a background thread, in order, at most
-    ``window`` unacknowledged; on a lost connection it reconnects (with backoff) and resends every
-    unacknowledged chunk; a chunk the memory refuses (INVALID_ARGUMENT, FAILED_PRECONDITION,
-    OUT_OF_RANGE) is dropped, counted and logged, and the rest are resent."""
+#: Most bytes of chunk tensors one ``PushBatch`` message carries (well under the servers' limit).
+BATCH_BYTES = 8 * 1024 * 1024
 
-    def __init__(self, addr: str, token: str | None = None, window: int = 2, buffer: int = 256, tls: Tls | None = None):
+
+class ChunkSender:
+    """Pushes chunks over one stream from a background thread, in order, at most ``window``
+    unacknowledged; on a lost connection it reconnects (with backoff) and resends every
+    unacknowledged chunk; a chunk the memory refuses (INVALID_ARGUMENT, FAILED_PRECONDITION,
+    OUT_OF_RANGE) is dropped, counted and logged, and the rest are resent.
+
+    With ``batch`` > 1 the stream is ``PushBatch``: the chunks queued when the stream takes the
+    next message go together, up to ``batch`` of them (and ``BATCH_BYTES``), so that a process
+    pushing many short chunks pays grpcio's per-message cost once per batch. A memory without
+    ``PushBatch`` (UNIMPLEMENTED) gets ``Push``, one chunk per message."""
+
+    def __init__(
+        self, addr: str, token: str | None = None, window: int = 2, buffer: int = 256, tls: Tls | None = None, batch: int = 1
+    ):
         self.addr = addr
         self.tls = tls
+        #: Most chunks per message (1: the Push stream).
+        self.batch = max(1, batch)
         #: Chunks pushed but not yet acknowledged at most (queued and in flight): with the
         #: memory's rate limiter holding acknowledgements, this keeps the actor acting on fresh
         #: parameters instead of running ahead of the learner.
@@ -238,10 +251,17 @@ class ChunkSender:
         return done
 
     def _requests(self, generation: int, resend):
-        yield from (c for c, _ in resend)
+        """The stream's messages: the chunks to resend, then each chunk as it is queued (Push),
+        or what is queued at once in one ChunkBatch (PushBatch)."""
+        batch = self.batch
+        if batch == 1:
+            yield from (c for c, _ in resend)
+        else:
+            for i in range(0, len(resend), batch):
+                yield pb.ChunkBatch(chunks=[c for c, _ in resend[i : i + batch]])
         while True:
             with self.lock:
-                # Taking a chunk and checking that this stream is still the current one are
+                # Taking chunks and checking that this stream is still the current one are
                 # one step, so a stream that has ended never takes a chunk the next one needs.
                 if self.generation != generation or self._closing:
                     return
@@ -251,7 +271,29 @@ class ChunkSender:
                     self._idle.wait(0.05)
                     continue
                 self.inflight.append([chunk, False])
-            yield chunk
+                if batch == 1:
+                    message = chunk
+                else:
+                    chunks, size = [chunk], len(chunk.obs) + len(chunk.next_obs)
+                    while len(chunks) < batch and size < BATCH_BYTES:
+                        try:
+                            more = self.pending.get_nowait()
+                        except queue.Empty:
+                            break
+                        self.inflight.append([more, False])
+                        chunks.append(more)
+                        size += len(more.obs) + len(more.next_obs)
+                    message = pb.ChunkBatch(chunks=chunks)
+            yield message
+
+    def _acknowledged(self, acks) -> None:
+        with self.lock:
+            for ack in acks:
+                if self.inflight:
+                    self.inflight.popleft()
+                self.acked += 1
+                self.memory_size = ack.size
+            self._idle.notify_all()
 
     def _run(self) -> None:
         try:
@@ -276,19 +318,24 @@ class ChunkSender:
             ch = channel(self.addr, self.tls)
             stub = pb_grpc.MemoryStub(ch)
             try:
-                for ack in stub.Push(self._requests(generation, resend), metadata=self.metadata):
-                    backoff = 0.05
-                    with self.lock:
-                        if self.inflight:
-                            self.inflight.popleft()
-                        self.acked += 1
-                        self.memory_size = ack.size
-                        self._idle.notify_all()
+                requests = self._requests(generation, resend)
+                if self.batch == 1:
+                    for ack in stub.Push(requests, metadata=self.metadata):
+                        backoff = 0.05
+                        self._acknowledged((ack,))
+                else:
+                    for reply in stub.PushBatch(requests, metadata=self.metadata):
+                        backoff = 0.05
+                        self._acknowledged(reply.acks)
                 with self.lock:
                     if self._closing:
                         return
             except grpc.RpcError as e:
                 code = e.code()
+                if code == grpc.StatusCode.UNIMPLEMENTED and self.batch > 1:
+                    log.warning("%s has no PushBatch: pushing one chunk per message", self.addr)
+                    self.batch = 1
+                    continue
                 with self.lock:
                     if code in REJECTED and self.inflight:
                         bad, resent = self.inflight.popleft()

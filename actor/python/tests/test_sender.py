@@ -21,6 +21,7 @@ class FlakyMemory(pb_grpc.MemoryServicer):
         self.refuse = set(refuse)  # trajectory ids refused with INVALID_ARGUMENT
         self.delay = delay
         self.streams = 0
+        self.batch_sizes = []
 
     def Push(self, request_iterator, context):
         with self.lock:
@@ -38,6 +39,40 @@ class FlakyMemory(pb_grpc.MemoryServicer):
             yield pb.PushAck(trajectory=chunk.trajectory, stored=1, size=n)
             if broken:
                 context.abort(grpc.StatusCode.UNAVAILABLE, "going away")
+
+
+    def PushBatch(self, request_iterator, context):
+        """Push's behaviour with several chunks per message: acknowledgements per batch, and on
+        a refused chunk or a break those of the batch's chunks stored before it first."""
+        with self.lock:
+            self.streams += 1
+        for batch in request_iterator:
+            acks = []
+            with self.lock:
+                self.batch_sizes.append(len(batch.chunks))
+            for chunk in batch.chunks:
+                if chunk.trajectory in self.refuse:
+                    if acks:
+                        yield pb.PushBatchAck(acks=acks)
+                    context.abort(grpc.StatusCode.INVALID_ARGUMENT, "bad chunk")
+                time.sleep(self.delay)
+                with self.lock:
+                    self.stored.append(chunk.trajectory)
+                    n = len(self.stored)
+                    broken = bool(self.break_after) and n == self.break_after[0]
+                    if broken:
+                        self.break_after.pop(0)
+                acks.append(pb.PushAck(trajectory=chunk.trajectory, stored=1, size=n))
+                if broken:
+                    yield pb.PushBatchAck(acks=acks)
+                    context.abort(grpc.StatusCode.UNAVAILABLE, "going away")
+            yield pb.PushBatchAck(acks=acks)
+
+
+class OldMemory(FlakyMemory):
+    """A memory from before PushBatch: the servicer's default answers UNIMPLEMENTED."""
+
+    PushBatch = pb_grpc.MemoryServicer.PushBatch
 
 
 def serve(servicer):
@@ -218,5 +253,35 @@ def test_params_subscriber_keeps_the_newest_and_follows_a_restarted_learner():
         new = sub.poll(seq)
         assert new is not None and new[1] == 1 and new[0] > seq
         sub.stop()
+    finally:
+        server.stop(0)
+
+
+def test_batched_pushes_lose_duplicate_and_reorder_nothing():
+    mem = FlakyMemory(break_after=[3, 7, 8, 30], refuse={12})
+    server, addr = serve(mem)
+    try:
+        s = ChunkSender(addr, window=16, batch=8)
+        for i in range(40):
+            s.push(pb.Chunk(trajectory=i))
+        assert s.close(timeout=30)
+        assert mem.stored == [i for i in range(40) if i != 12]
+        assert s.acked == 39 and s.rejected == 1 and s.reconnects == 4
+        # Several chunks went in one message (the window let them queue up while one was sent).
+        assert max(mem.batch_sizes) > 1 and max(mem.batch_sizes) <= 8
+    finally:
+        server.stop(0)
+
+
+def test_a_memory_without_push_batch_gets_one_chunk_per_message():
+    mem = OldMemory()
+    server, addr = serve(mem)
+    try:
+        s = ChunkSender(addr, window=8, batch=8)
+        for i in range(20):
+            s.push(pb.Chunk(trajectory=i))
+        assert s.close(timeout=30)
+        assert mem.stored == list(range(20))
+        assert s.batch == 1 and s.fatal is None and mem.batch_sizes == []
     finally:
         server.stop(0)

@@ -40,6 +40,11 @@ class MemoryStub:
                 request_serializer=hec__pb2.Chunk.SerializeToString,
                 response_deserializer=hec__pb2.PushAck.FromString,
                 _registered_method=True)
+        self.PushBatch = channel.stream_stream(
+                '/hec.v1.Memory/PushBatch',
+                request_serializer=hec__pb2.ChunkBatch.SerializeToString,
+                response_deserializer=hec__pb2.PushBatchAck.FromString,
+                _registered_method=True)
         self.Insert = channel.unary_unary(
                 '/hec.v1.Memory/Insert',
                 request_serializer=hec__pb2.Chunk.SerializeToString,
@@ -105,6 +110,16 @@ class MemoryServicer:
         """Streaming push of trajectory chunks, one acknowledgement per stored chunk. A chunk that
         fails validation ends the stream with INVALID_ARGUMENT (or FAILED_PRECONDITION for
         ordering problems) and nothing of it is stored.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def PushBatch(self, request_iterator, context):
+        """Push with several chunks per message: each batch's chunks are stored in order, as if
+        pushed one by one, and acknowledged together. When one fails, the acknowledgements of the
+        batch's chunks stored before it come first, then the stream ends with the failure (the
+        failed chunk and those after it are not stored).
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -190,6 +205,11 @@ def add_MemoryServicer_to_server(servicer, server):
                     request_deserializer=hec__pb2.Chunk.FromString,
                     response_serializer=hec__pb2.PushAck.SerializeToString,
             ),
+            'PushBatch': grpc.stream_stream_rpc_method_handler(
+                    servicer.PushBatch,
+                    request_deserializer=hec__pb2.ChunkBatch.FromString,
+                    response_serializer=hec__pb2.PushBatchAck.SerializeToString,
+            ),
             'Insert': grpc.unary_unary_rpc_method_handler(
                     servicer.Insert,
                     request_deserializer=hec__pb2.Chunk.FromString,
@@ -274,6 +294,33 @@ class Memory:
             '/hec.v1.Memory/Push',
             hec__pb2.Chunk.SerializeToString,
             hec__pb2.PushAck.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def PushBatch(request_iterator,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.stream_stream(
+            request_iterator,
+            target,
+            '/hec.v1.Memory/PushBatch',
+            hec__pb2.ChunkBatch.SerializeToString,
+            hec__pb2.PushBatchAck.FromString,
             options,
             channel_credentials,
             insecure,
