@@ -159,15 +159,6 @@ fn config(spec: &AtariSpec, options: usize, env_toml: &str) -> Result<Config> {
     Ok(cfg)
 }
 
-/// A number on a Prometheus text page.
-fn metric(page: &str, name: &str) -> Option<f64> {
-    page.lines().find_map(|l| {
-        l.strip_prefix(name)
-            .filter(|r| r.starts_with(' '))
-            .and_then(|v| v.trim().parse().ok())
-    })
-}
-
 /// `GET /metrics` from `addr`.
 fn scrape(addr: &str) -> Result<String> {
     use std::io::{Read, Write};
@@ -337,11 +328,12 @@ fn run_one(spec: &AtariSpec, game: &str, options: usize, dir: &Path) -> Result<T
         seconds: num(&actor, "seconds").min(wall),
         acting: num(&actor, "env_seconds") + num(&actor, "policy_seconds"),
         transport: num(&actor, "push_seconds"),
-        storing: metric(&page, "hec_memory_insert_seconds_total").unwrap_or(0.0),
-        replanning: metric(&page, "hec_memory_replan_seconds_total").unwrap_or(0.0),
+        storing: crate::metrics::value_of(&page, "hec_memory_insert_seconds_total").unwrap_or(0.0),
+        replanning: crate::metrics::value_of(&page, "hec_memory_replan_seconds_total")
+            .unwrap_or(0.0),
         updating: num(&learner, "update_seconds"),
         updates: learner["steps"].as_u64().unwrap_or(0),
-        replans: metric(&page, "hec_memory_replans_total").unwrap_or(0.0) as u64,
+        replans: crate::metrics::value_of(&page, "hec_memory_replans_total").unwrap_or(0.0) as u64,
         scores,
     })
 }

@@ -1038,10 +1038,7 @@ fn run_ant(args: ExperimentArgs) -> Result<()> {
             args.walls
         );
     }
-    let python = args
-        .python
-        .or_else(|| std::env::var_os("HEC_PYTHON").map(PathBuf::from))
-        .unwrap_or_else(|| PathBuf::from(".venv/bin/python"));
+    let python = python_of(args.python);
     let spec = hec::experiment_ant::AntSpec {
         envs: args.ant_envs.clone(),
         variants: hec::experiment_maze::variants(&algos, &args.options),
@@ -1064,6 +1061,12 @@ fn run_ant(args: ExperimentArgs) -> Result<()> {
     Ok(())
 }
 
+/// The Python interpreter with hec_gym: `--python`, else `$HEC_PYTHON`, else `.venv/bin/python`.
+fn python_of(flag: Option<PathBuf>) -> PathBuf {
+    flag.or_else(|| std::env::var_os("HEC_PYTHON").map(PathBuf::from))
+        .unwrap_or_else(|| PathBuf::from(".venv/bin/python"))
+}
+
 fn run_atari(args: ExperimentArgs) -> Result<()> {
     use hec::experiment_atari as atari;
     let games: Vec<String> = if args.games.iter().any(|g| g == "all") {
@@ -1078,10 +1081,7 @@ fn run_atari(args: ExperimentArgs) -> Result<()> {
             unknown.join(", ")
         );
     }
-    let python = args
-        .python
-        .or_else(|| std::env::var_os("HEC_PYTHON").map(PathBuf::from))
-        .unwrap_or_else(|| PathBuf::from(".venv/bin/python"));
+    let python = python_of(args.python);
     let spec = atari::AtariSpec {
         games,
         options: args.atari_options,

@@ -101,7 +101,12 @@ pub async fn scrape(addr: &str, name: &str) -> Option<f64> {
     .await
     .ok()?
     .ok()?;
-    out.lines().find_map(|l| {
+    value_of(&out, name)
+}
+
+/// The value of the sample `name` on a metrics page (None if absent).
+pub fn value_of(page: &str, name: &str) -> Option<f64> {
+    page.lines().find_map(|l| {
         l.strip_prefix(name)
             .filter(|r| r.starts_with(' '))
             .and_then(|v| v.trim().parse().ok())

@@ -31,6 +31,14 @@ pub struct MemoryGrpc {
 }
 
 impl MemoryGrpc {
+    /// Checks and stores one chunk (Insert, and each chunk of Push and PushBatch).
+    async fn store(&self, chunk: pb::Chunk) -> Result<pb::PushAck, Status> {
+        let (traj, first) = (chunk.trajectory, chunk.first_step);
+        let chunk = self.convert(chunk).await?;
+        let a = self.handle.insert(chunk).await.map_err(status_of)?;
+        Ok(ack(traj, first, a.stored, a.size))
+    }
+
     /// Serves `handle` over gRPC with no authentication and the default limits.
     pub fn new(handle: MemoryHandle) -> Self {
         Self::with_security(handle, ServerSecurity::default())
@@ -193,14 +201,7 @@ impl Memory for MemoryGrpc {
                         return;
                     }
                 };
-                let (traj, first) = (chunk.trajectory, chunk.first_step);
-                let reply = match this.convert(chunk).await {
-                    Err(s) => Err(s),
-                    Ok(chunk) => match this.handle.insert(chunk).await {
-                        Ok(a) => Ok(ack(traj, first, a.stored, a.size)),
-                        Err(e) => Err(status_of(e)),
-                    },
-                };
+                let reply = this.store(chunk).await;
                 let failed = reply.is_err();
                 if tx.send(reply).await.is_err() || failed {
                     return;
@@ -235,13 +236,8 @@ impl Memory for MemoryGrpc {
                 let mut acks = Vec::with_capacity(batch.chunks.len());
                 let mut failure = None;
                 for chunk in batch.chunks {
-                    let (traj, first) = (chunk.trajectory, chunk.first_step);
-                    let stored = match this.convert(chunk).await {
-                        Err(s) => Err(s),
-                        Ok(chunk) => this.handle.insert(chunk).await.map_err(status_of),
-                    };
-                    match stored {
-                        Ok(a) => acks.push(ack(traj, first, a.stored, a.size)),
+                    match this.store(chunk).await {
+                        Ok(a) => acks.push(a),
                         Err(s) => {
                             failure = Some(s);
                             break;
@@ -262,14 +258,10 @@ impl Memory for MemoryGrpc {
 
     async fn insert(&self, request: Request<pb::Chunk>) -> Result<Response<pb::PushAck>, Status> {
         require(&request, Role::Write)?;
-        let chunk = request.into_inner();
-        let (traj, first) = (chunk.trajectory, chunk.first_step);
-        let chunk = self.convert(chunk).await?;
         // No server deadline: a rate-limited insert is the actors' back-pressure. A caller
         // that gives up (cancels, or its own grpc-timeout passes) drops this future, and the
         // service then never stores the chunk it was waiting with.
-        let a = self.handle.insert(chunk).await.map_err(status_of)?;
-        Ok(Response::new(ack(traj, first, a.stored, a.size)))
+        Ok(Response::new(self.store(request.into_inner()).await?))
     }
 
     async fn sample(

@@ -82,7 +82,7 @@ def cmd_layout(args) -> int:
 def cmd_random(args) -> int:
     """Scores of a uniformly random policy: the baseline the Atari literature reports beside
     its agents (the game's own score, ``info["game_score"]``, or the episode's return)."""
-    from . import envs
+    from . import atari, envs
 
     if args.games < 1:
         raise SystemExit("--games must be at least 1")
@@ -98,7 +98,7 @@ def cmd_random(args) -> int:
             if terminated or truncated:
                 if "game_score" in info:
                     scores.append(float(info["game_score"]))
-                elif not atari_env(args.env):
+                elif not atari.is_atari(args.env):
                     scores.append(ret)
                 ret = 0.0
                 # No seed: a seeded reset starts a new game, an unseeded one after a lost life
@@ -108,12 +108,6 @@ def cmd_random(args) -> int:
         env.close()
     print(json.dumps({"env": args.env, "games": len(scores), "steps": steps, "scores": scores, "mean_score": sum(scores) / len(scores)}))
     return 0
-
-
-def atari_env(env_id: str) -> bool:
-    from . import atari
-
-    return atari.is_atari(env_id)
 
 
 def _load_config(path: str) -> dict:

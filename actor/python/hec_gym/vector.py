@@ -94,9 +94,8 @@ def _env_actions(space: spaces.Space, actions: np.ndarray):
 
 def _final_value(info: dict, key: str, i: int):
     """``info[key][i]`` of a vector env's batched info, or None where copy i did not set it."""
-    if key not in info or not info.get(f"_{key}", np.zeros(i + 1, bool))[i]:
-        return None
-    return info[key][i]
+    present = info.get(f"_{key}")
+    return info[key][i] if present is not None and present[i] else None
 
 
 def run_vector(vec: gym.vector.VectorEnv, policy: Policy, settings: VectorSettings, sender, params, on_episode=None) -> VectorSummary:
@@ -119,10 +118,15 @@ def run_vector(vec: gym.vector.VectorEnv, policy: Policy, settings: VectorSettin
     def warm() -> bool:
         return s.steps < settings.learning_starts or not policy.nets
 
-    def pick(obs: np.ndarray) -> np.ndarray:
+    def pick(obs: np.ndarray, values=None) -> np.ndarray:
+        """pi_Omega for each row (random while warming up); ``values``: the option values of
+        ``obs`` where already computed."""
         if warm():
             return rng.integers(k, size=len(obs))
-        return policy.choose_options(obs, rng)
+        if values is None:
+            return policy.choose_options(obs, rng)
+        m = len(obs)
+        return policy.options_from_values(values, rng.random(m), rng.integers(k, size=m))
 
     def push(chunk: ChunkBuilder):
         t = time.perf_counter()
@@ -197,13 +201,10 @@ def run_vector(vec: gym.vector.VectorEnv, policy: Policy, settings: VectorSettin
         if policy.nets:
             values, beta = policy.values_and_terminations(next_obs, options)
             switched = live & ~terminated & (rng.random(n) < beta)
-            if switched.any():
-                if warm():
-                    next_options[switched] = rng.integers(k, size=int(switched.sum()))
-                else:
-                    m = int(switched.sum())
-                    picked_values = None if values is None else values[switched]
-                    next_options[switched] = policy.options_from_values(picked_values, rng.random(m), rng.integers(k, size=m))
+            if switched.any() and values is not None:
+                next_options[switched] = pick(next_obs[switched], values[switched])
+            elif switched.any():
+                next_options[switched] = pick(next_obs[switched])
         s.policy_seconds += time.perf_counter() - t
         version = policy.version
         # The budget ends with this step: what is still running is cut here.

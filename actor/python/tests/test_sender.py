@@ -23,19 +23,24 @@ class FlakyMemory(pb_grpc.MemoryServicer):
         self.streams = 0
         self.batch_sizes = []
 
+    def _store(self, chunk):
+        """Stores one chunk: (chunks stored now, whether the stream breaks after it)."""
+        time.sleep(self.delay)
+        with self.lock:
+            self.stored.append(chunk.trajectory)
+            n = len(self.stored)
+            broken = bool(self.break_after) and n == self.break_after[0]
+            if broken:
+                self.break_after.pop(0)
+        return n, broken
+
     def Push(self, request_iterator, context):
         with self.lock:
             self.streams += 1
         for chunk in request_iterator:
             if chunk.trajectory in self.refuse:
                 context.abort(grpc.StatusCode.INVALID_ARGUMENT, "bad chunk")
-            time.sleep(self.delay)
-            with self.lock:
-                self.stored.append(chunk.trajectory)
-                n = len(self.stored)
-                broken = bool(self.break_after) and n == self.break_after[0]
-                if broken:
-                    self.break_after.pop(0)
+            n, broken = self._store(chunk)
             yield pb.PushAck(trajectory=chunk.trajectory, stored=1, size=n)
             if broken:
                 context.abort(grpc.StatusCode.UNAVAILABLE, "going away")
@@ -55,13 +60,7 @@ class FlakyMemory(pb_grpc.MemoryServicer):
                     if acks:
                         yield pb.PushBatchAck(acks=acks)
                     context.abort(grpc.StatusCode.INVALID_ARGUMENT, "bad chunk")
-                time.sleep(self.delay)
-                with self.lock:
-                    self.stored.append(chunk.trajectory)
-                    n = len(self.stored)
-                    broken = bool(self.break_after) and n == self.break_after[0]
-                    if broken:
-                        self.break_after.pop(0)
+                n, broken = self._store(chunk)
                 acks.append(pb.PushAck(trajectory=chunk.trajectory, stored=1, size=n))
                 if broken:
                     yield pb.PushBatchAck(acks=acks)
