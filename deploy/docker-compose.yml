@@ -102,7 +102,82 @@ services:
       learner:
         condition: service_healthy
 
+  # --- the gym profile: Gymnasium environments through the Python actors -------------------
+  # `docker compose --profile gym up` also starts a memory server and a learner of their own
+  # for HEC_GYM_ENV (default CartPole-v1; any Gymnasium id the image can make) and Python
+  # actors for it, beside the Four Rooms stack above. Build its image first:
+  #   deploy/make-gym-image.sh          # hec-gym:local, without any registry
+  # gym-config writes the resolved configuration (hec.toml with the environment's [env]
+  # section, from `hec-gym configure`) into the gym volume, which the other three read.
+  # Scale the Python actors with --scale actor-gym=N. The gym memory's gRPC port is published
+  # on 127.0.0.1:${HEC_GYM_MEMORY_PORT:-50061}, its metrics and dashboard on
+  # 127.0.0.1:${HEC_GYM_METRICS_PORT:-9111}.
+  gym-config:
+    image: ${HEC_GYM_IMAGE:-hec-gym:local}
+    profiles: [gym]
+    restart: "no"
+    command: ["configure", "${HEC_GYM_ENV:-CartPole-v1}", "--config", "/etc/hec/hec.toml",
+              "--out", "/gym/hec.toml"]
+    volumes:
+      - ${HEC_CONFIG:-./k8s/base/hec.toml}:/etc/hec/hec.toml:ro
+      - gym:/gym
+
+  memory-gym:
+    <<: *hec
+    profiles: [gym]
+    command: ["memory-server", "--config", "/gym/hec.toml", "--listen", "0.0.0.0:50051",
+              "--metrics", "0.0.0.0:9101"]
+    volumes:
+      - ${HEC_CONFIG:-./k8s/base/hec.toml}:/etc/hec/hec.toml:ro
+      - gym:/gym:ro
+    ports: ["127.0.0.1:${HEC_GYM_MEMORY_PORT:-50061}:50051", "127.0.0.1:${HEC_GYM_METRICS_PORT:-9111}:9101"]
+    depends_on:
+      gym-config:
+        condition: service_completed_successfully
+    healthcheck:
+      test: ["CMD", "/usr/local/bin/hec", "health", "--addr", "http://127.0.0.1:50051"]
+      interval: 2s
+      timeout: 3s
+      retries: 30
+
+  learner-gym:
+    <<: *hec
+    profiles: [gym]
+    command: ["learner", "--config", "/gym/hec.toml", "--memory", "http://memory-gym:50051",
+              "--listen", "0.0.0.0:50052", "--metrics", "0.0.0.0:9102"]
+    volumes:
+      - ${HEC_CONFIG:-./k8s/base/hec.toml}:/etc/hec/hec.toml:ro
+      - gym:/gym:ro
+    ports: ["127.0.0.1:${HEC_GYM_LEARNER_METRICS_PORT:-9112}:9102"]
+    depends_on:
+      memory-gym:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "/usr/local/bin/hec", "health", "--addr", "http://127.0.0.1:50052"]
+      interval: 2s
+      timeout: 3s
+      retries: 30
+
+  actor-gym:
+    image: ${HEC_GYM_IMAGE:-hec-gym:local}
+    profiles: [gym]
+    restart: unless-stopped
+    # The actor id comes from the memory server; episodes: until stopped (a finished actor
+    # is restarted).
+    command: ["actor", "--env", "${HEC_GYM_ENV:-CartPole-v1}", "--config", "/gym/hec.toml",
+              "--memory", "memory-gym:50051", "--params", "learner-gym:50052",
+              "--episodes", "1000000000", "--wait-params-s", "60"]
+    volumes:
+      - ${HEC_CONFIG:-./k8s/base/hec.toml}:/etc/hec/hec.toml:ro
+      - gym:/gym:ro
+    depends_on:
+      memory-gym:
+        condition: service_healthy
+      learner-gym:
+        condition: service_healthy
+
 volumes:
+  gym: {}
   iox-shm:
     driver_opts: {type: tmpfs, device: tmpfs, o: "size=1g,mode=1777"}
   iox-tmp:

@@ -5,5 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/python-env.sh --atari
 export HEC_PYTHON="$PWD/.venv/bin/python"
+# The Python tests run the hec binary that cargo test builds.
+export HEC_BIN="$PWD/target/debug/hec"
 cargo test --workspace
 .venv/bin/python -m pytest -q actor/python/tests

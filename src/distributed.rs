@@ -83,15 +83,28 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
             }
         }
         let (param_tx, param_rx) = watch::channel(Arc::new(learner.acting_params()));
+        let (progress_tx, progress_rx) = watch::channel(hec_learner::Progress {
+            steps: learner.steps(),
+            version: param_rx.borrow().version,
+            ..Default::default()
+        });
+        // The memory's stats, polled every second for the dashboard, the metrics and the
+        // TensorBoard log (the actors' lag needs the memory's newest acting version).
+        let (memory_stats_tx, memory_stats) = watch::channel(None::<hec_proto::v1::StatsReply>);
+        tokio::spawn(poll_memory_stats(memory.to_string(), client_security.clone(), memory_stats_tx));
         if let Some(addr) = metrics {
-            let rx = param_rx.clone();
-            crate::metrics::serve(addr, move || {
-                let v = rx.borrow().version as f64;
+            let (rx, progress, stats) = (param_rx.clone(), progress_rx.clone(), memory_stats.clone());
+            crate::metrics::serve_routes(addr, move |path| {
+                let v = rx.borrow().version;
+                let p = *progress.borrow();
+                let m = stats.borrow().clone();
                 async move {
-                    let mut out = String::new();
-                    crate::metrics::gauge(&mut out, "hec_learner_param_version", "Version of the newest published parameters (learner steps).", v);
-                    crate::metrics::connections(&mut out);
-                    out
+                    crate::dashboard::route(
+                        path,
+                        || async { crate::dashboard::learner_status(&p, m.as_ref()) },
+                        || async { learner_metrics(v, &p, m.as_ref()) },
+                    )
+                    .await
                 }
             })
             .await
@@ -103,7 +116,7 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
         let board = match &tensorboard {
             Some(dir) => {
                 let w = Arc::new(std::sync::Mutex::new(crate::tensorboard::EventWriter::create(dir)?));
-                tokio::spawn(log_learner(w.clone(), param_rx.clone()));
+                tokio::spawn(log_learner(w.clone(), param_rx.clone(), progress_rx.clone(), memory_stats.clone()));
                 Some(w)
             }
             None => None,
@@ -153,7 +166,7 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
                 }
             };
             backoff = Duration::from_millis(100);
-            match hec_learner::run_checkpointed(learner.as_mut(), &memory_client, &mut publisher, loop_cfg, stop_rx.clone(), checkpoint.as_ref()).await {
+            match hec_learner::run_checkpointed(learner.as_mut(), &memory_client, &mut publisher, loop_cfg, stop_rx.clone(), checkpoint.as_ref(), Some(&progress_tx)).await {
                 Ok(s) => break Some(s),
                 Err(e) => {
                     // The memory went away mid-run: reconnect and go on with the same nets.
@@ -194,38 +207,127 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
     })
 }
 
-/// Every 5 s, at the newest parameter version: `params/version` and `learner/updates_per_s`
-/// (versions advanced per second since the last entry); until the learner drops the sender.
+/// Every 5 s, at the learner's step count: `params/version`, the learner's live figures
+/// (steps, version, updates/s, each timescale's loss), the actors' lag behind it and the
+/// memory's size and re-plans (from the last stats poll); until the learner drops the sender.
 async fn log_learner(
     w: Arc<std::sync::Mutex<crate::tensorboard::EventWriter>>,
     rx: watch::Receiver<Arc<ParamSet>>,
+    progress: watch::Receiver<hec_learner::Progress>,
+    memory: watch::Receiver<Option<hec_proto::v1::StatsReply>>,
 ) {
     let mut tick = tokio::time::interval(Duration::from_secs(5));
-    let (mut last_version, mut last_at) = (rx.borrow().version, std::time::Instant::now());
     loop {
         tick.tick().await;
         if rx.has_changed().is_err() {
             return;
         }
-        let version = rx.borrow().version;
-        let rate = (version.saturating_sub(last_version)) as f64
-            / last_at.elapsed().as_secs_f64().max(1e-9);
-        (last_version, last_at) = (version, std::time::Instant::now());
+        // One snapshot of the loop: the version and the step count it was published at.
+        let p = *progress.borrow();
+        let stats = memory.borrow().clone();
+        let acting = stats.as_ref().map(|m| m.acting_version).filter(|&v| v > 0);
+        let mut values = vec![("params/version".to_string(), p.version as f64)];
+        values.extend(crate::tensorboard::learner_scalars(&p, acting));
+        if let Some(m) = &stats {
+            values.extend([
+                ("memory/size".to_string(), m.size as f64),
+                ("memory/replans".to_string(), m.replans as f64),
+                ("memory/replan_seconds".to_string(), m.replan_seconds),
+            ]);
+        }
         let mut w = w.lock().expect("event writer lock");
-        let written = w
-            .scalars(
-                version,
-                &[
-                    ("params/version", version as f64),
-                    ("learner/updates_per_s", rate),
-                ],
-            )
-            .and_then(|()| w.flush());
+        let written = w.scalars(p.steps, &values).and_then(|()| w.flush());
         if let Err(e) = written {
             tracing::warn!(error = %e, "TensorBoard events not written; stopping them");
             return;
         }
     }
+}
+
+/// Polls the memory server's stats every second into `tx` (None while it does not answer),
+/// until every receiver is gone.
+async fn poll_memory_stats(
+    addr: String,
+    security: hec_proto::security::ClientSecurity,
+    tx: watch::Sender<Option<hec_proto::v1::StatsReply>>,
+) {
+    use hec_proto::v1::memory_client::MemoryClient;
+    let mut client = None;
+    let mut tick = tokio::time::interval(Duration::from_secs(1));
+    while !tx.is_closed() {
+        tick.tick().await;
+        if client.is_none() {
+            client = security.connect(&addr).await.ok().map(MemoryClient::new);
+        }
+        let Some(c) = client.as_mut() else {
+            tx.send_replace(None);
+            continue;
+        };
+        match c.stats(hec_proto::v1::StatsRequest {}).await {
+            Ok(r) => {
+                tx.send_replace(Some(r.into_inner()));
+            }
+            Err(_) => {
+                client = None;
+                tx.send_replace(None);
+            }
+        }
+    }
+}
+
+/// The learner's metrics page.
+fn learner_metrics(
+    version: u64,
+    p: &hec_learner::Progress,
+    memory: Option<&hec_proto::v1::StatsReply>,
+) -> String {
+    use crate::metrics::{counter, gauge};
+    let mut out = String::new();
+    gauge(
+        &mut out,
+        "hec_learner_param_version",
+        "Version of the newest published parameters (learner steps).",
+        version as f64,
+    );
+    counter(
+        &mut out,
+        "hec_learner_steps_total",
+        "Learner steps taken.",
+        p.steps as f64,
+    );
+    gauge(
+        &mut out,
+        "hec_learner_updates_per_second",
+        "Learner steps per second since the loop started.",
+        p.updates_per_s,
+    );
+    for (name, help, loss) in [
+        (
+            "hec_learner_value_loss",
+            "Mean value loss over the last 100 steps (memory timescale).",
+            p.value_loss,
+        ),
+        (
+            "hec_learner_policy_loss",
+            "Mean policy loss over the last 100 policy updates.",
+            p.policy_loss,
+        ),
+        (
+            "hec_learner_termination_loss",
+            "Mean termination loss over the last 100 termination updates.",
+            p.termination_loss,
+        ),
+    ] {
+        if let Some(x) = loss {
+            gauge(&mut out, name, help, f64::from(x));
+        }
+    }
+    if let Some(lag) = memory.and_then(|m| crate::dashboard::actor_lag(p.version, m.acting_version))
+    {
+        gauge(&mut out, "hec_learner_actor_lag", "Learner steps between the newest parameters and those the newest stored transitions were acted with.", lag as f64);
+    }
+    crate::metrics::connections(&mut out);
+    out
 }
 
 /// The file `hec learner --out DIR` writes its loop's summary to when it stops.
@@ -239,6 +341,8 @@ fn write_summary(path: &std::path::Path, s: &hec_learner::LoopSummary) -> Result
         "replans": s.replans,
         "published": s.published,
         "recent_value_loss": s.recent_value_loss,
+        "recent_policy_loss": s.recent_policy_loss,
+        "recent_termination_loss": s.recent_termination_loss,
         "update_seconds": s.update_seconds,
         "fetch_seconds": s.fetch_seconds,
         "replan_seconds": s.replan_seconds,

@@ -183,12 +183,15 @@ async fn run_async(cfg: &Config, opts: &RunOptions) -> Result<RunResult> {
         out
     };
     let mut publisher = param_tx;
-    let learner_fut = hec_learner::run(
+    let (progress_tx, progress_rx) = watch::channel(hec_learner::Progress::default());
+    let learner_fut = hec_learner::run_checkpointed(
         learner.as_mut(),
         &memory,
         &mut publisher,
         loop_cfg,
         shutdown_rx,
+        None,
+        Some(&progress_tx),
     );
     let mut episodes = Vec::with_capacity(cfg.train.episodes);
     let consume = async {
@@ -205,6 +208,10 @@ async fn run_async(cfg: &Config, opts: &RunOptions) -> Result<RunResult> {
             }
             if let Some(w) = board.as_mut() {
                 let mut values = crate::tensorboard::episode_scalars(&r);
+                values.extend(crate::tensorboard::learner_scalars(
+                    &progress_rx.borrow(),
+                    Some(r.version),
+                ));
                 // The memory, every tenth episode (a request to its task).
                 if r.episode % 10 == 0 {
                     let stats = memory.stats().await?;
@@ -248,10 +255,6 @@ async fn run_async(cfg: &Config, opts: &RunOptions) -> Result<RunResult> {
             actor_summary.steps,
             &[
                 ("learner/steps", l.steps as f64),
-                (
-                    "learner/updates_per_s",
-                    l.steps as f64 / l.update_seconds.max(1e-9),
-                ),
                 ("learner/recent_value_loss", f64::from(l.recent_value_loss)),
                 ("learner/replans", l.replans as f64),
                 ("memory/size", memory_stats.size as f64),

@@ -3,7 +3,10 @@
 //! with) or from a learner's whole-state checkpoint (`learner-*.ckpt` from `--checkpoint-dir`,
 //! or that directory, whose newest readable checkpoint is taken); the episodes run in the
 //! actor's own loop with nothing pushed, so they act exactly as an actor with those parameters
-//! does.
+//! does (`--greedy`: with the greedy policy instead, [`Policy::set_greedy`]). `--render`
+//! draws the episodes as an animated GIF (Four Rooms and the point mazes).
+//!
+//! [`Policy::set_greedy`]: hec_core::agent::Policy::set_greedy
 
 use anyhow::{bail, Context, Result};
 use hec_actor::{ActorConfig, ActorError, EpisodeReport, ParamSource, TrajectorySink};
@@ -11,7 +14,7 @@ use hec_core::agent::{self, ParamSet};
 use hec_core::config::Config;
 use hec_core::env::Env;
 use hec_core::trajectory::Chunk;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 /// The file of acting parameters next to `checkpoint.json`.
@@ -23,6 +26,45 @@ pub struct Discard;
 impl TrajectorySink for Discard {
     async fn push(&mut self, _chunk: Chunk) -> Result<(), ActorError> {
         Ok(())
+    }
+}
+
+/// A sink that keeps every chunk (for drawing the episodes afterwards).
+#[derive(Default)]
+pub struct Record(pub Vec<Chunk>);
+
+impl TrajectorySink for Record {
+    async fn push(&mut self, chunk: Chunk) -> Result<(), ActorError> {
+        self.0.push(chunk);
+        Ok(())
+    }
+}
+
+impl Record {
+    /// The recorded episodes in the order they ran: each step's state and option, then the
+    /// state the episode ended in.
+    pub fn episodes(mut self) -> Vec<crate::render::ReplaySteps> {
+        self.0.sort_by_key(|c| (c.trajectory, c.first_step));
+        let mut out: Vec<crate::render::ReplaySteps> = Vec::new();
+        let mut current = None;
+        for c in &self.0 {
+            if current != Some(c.trajectory) {
+                current = Some(c.trajectory);
+                out.push(Vec::new());
+            }
+            let steps = out.last_mut().expect("an episode");
+            // The previous chunk's final state is this chunk's first one.
+            steps.pop();
+            let d = c.obs_dim;
+            for i in 0..c.len() {
+                steps.push((c.obs[i * d..(i + 1) * d].to_vec(), c.options[i]));
+            }
+            if let Some(last) = c.len().checked_sub(1) {
+                let end = c.next_obs[last * d..(last + 1) * d].to_vec();
+                steps.push((end, c.options[last]));
+            }
+        }
+        out
     }
 }
 
@@ -45,8 +87,24 @@ pub fn episodes(
     episodes: usize,
     seed: u64,
 ) -> Result<(Vec<EpisodeReport>, Vec<Vec<u64>>)> {
+    episodes_into(rt, cfg, env, params, episodes, seed, false, &mut Discard)
+}
+
+/// [`episodes`], greedy or not, every chunk into `sink`.
+#[allow(clippy::too_many_arguments)]
+pub fn episodes_into<S: TrajectorySink>(
+    rt: &tokio::runtime::Runtime,
+    cfg: &Config,
+    env: &mut dyn Env,
+    params: &Arc<ParamSet>,
+    episodes: usize,
+    seed: u64,
+    greedy: bool,
+    sink: &mut S,
+) -> Result<(Vec<EpisodeReport>, Vec<Vec<u64>>)> {
     let spec = env.spec();
     let mut policy = agent::build_policy(cfg, &spec)?;
+    policy.set_greedy(greedy);
     let actor = ActorConfig {
         actor_id: 0,
         episodes,
@@ -61,7 +119,7 @@ pub fn episodes(
         &actor,
         env,
         policy.as_mut(),
-        &mut Discard,
+        sink,
         &mut Once(Some(params.clone())),
         tx,
     ))?;
@@ -131,6 +189,8 @@ pub struct EvalSummary {
     pub episodes: usize,
     /// Parameter version of the nets.
     pub version: u64,
+    /// The greedy policy (else the acting policy of training).
+    pub greedy: bool,
     /// Mean and standard deviation of the return over episodes.
     pub return_mean: f64,
     /// See `return_mean`.
@@ -150,6 +210,16 @@ pub struct EvalSummary {
 
 /// Summarises `reports`.
 pub fn summarise(env: &str, version: u64, reports: &[EpisodeReport]) -> EvalSummary {
+    summarise_policy(env, version, false, reports)
+}
+
+/// [`summarise`], saying whether the policy was greedy.
+pub fn summarise_policy(
+    env: &str,
+    version: u64,
+    greedy: bool,
+    reports: &[EpisodeReport],
+) -> EvalSummary {
     let rets: Vec<f64> = reports.iter().map(|r| f64::from(r.ret)).collect();
     let steps: Vec<f64> = reports.iter().map(|r| r.steps as f64).collect();
     let (return_mean, return_sd) = crate::experiment::mean_sd(&rets);
@@ -160,6 +230,7 @@ pub fn summarise(env: &str, version: u64, reports: &[EpisodeReport]) -> EvalSumm
         env: env.to_string(),
         episodes: reports.len(),
         version,
+        greedy,
         return_mean,
         return_sd,
         steps_mean,
@@ -179,20 +250,103 @@ pub fn summarise(env: &str, version: u64, reports: &[EpisodeReport]) -> EvalSumm
     }
 }
 
-/// Runs `episodes` episodes of `cfg`'s environment with the parameters in `path`.
-pub fn run(cfg: &Config, path: &Path, episodes: usize, seed: u64) -> Result<EvalSummary> {
-    if episodes == 0 {
+/// What `hec eval` runs.
+#[derive(Clone, Debug, Default)]
+pub struct EvalOptions {
+    /// Episodes to run.
+    pub episodes: usize,
+    /// Seed of the environment and the acting generator.
+    pub seed: u64,
+    /// Act greedily ([`hec_core::agent::Policy::set_greedy`]).
+    pub greedy: bool,
+    /// Draw the episodes into this GIF.
+    pub render: Option<PathBuf>,
+}
+
+/// Runs `o.episodes` episodes of `cfg`'s environment with the parameters in `path`.
+pub fn run(cfg: &Config, path: &Path, o: &EvalOptions) -> Result<EvalSummary> {
+    if o.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
+    if let Some(gif) = &o.render {
+        // Refused before the episodes run: an environment without a picture, a bad path.
+        if hec_core::env::place_map(&cfg.env).is_none() {
+            bail!(
+                "--render draws Four Rooms and the point mazes, not `{}`",
+                cfg.env.name
+            );
+        }
+        if gif.extension().and_then(|e| e.to_str()) != Some("gif") {
+            bail!("--render {}: the file must end in .gif", gif.display());
+        }
+    }
     let params = Arc::new(load_params(path, cfg)?);
-    let mut env = crate::make_env(cfg, seed)?;
+    let mut env = crate::make_env(cfg, o.seed)?;
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
-    let (reports, _) =
-        self::episodes(&rt, cfg, env.as_mut(), &params, episodes, seed).map_err(|e| {
-            // A set from another algorithm or environment fails at the first load.
-            e.context(format!("acting with the parameters in {}", path.display()))
-        })?;
-    Ok(summarise(&cfg.env.name, params.version, &reports))
+    let mut record = Record::default();
+    let (reports, _) = episodes_into(
+        &rt,
+        cfg,
+        env.as_mut(),
+        &params,
+        o.episodes,
+        o.seed,
+        o.greedy,
+        &mut record,
+    )
+    .map_err(|e| {
+        // A set from another algorithm or environment fails at the first load.
+        e.context(format!("acting with the parameters in {}", path.display()))
+    })?;
+    if let Some(gif) = &o.render {
+        if let Some(dir) = gif.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        let frames = crate::render::replay_gif(gif, &cfg.env, &record.episodes())?;
+        tracing::info!(path = %gif.display(), frames, "replay written");
+    }
+    Ok(summarise_policy(
+        &cfg.env.name,
+        params.version,
+        o.greedy,
+        &reports,
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn chunk(traj: u64, first: u32, states: &[f32], option: u32) -> Chunk {
+        let mut c = Chunk::new(traj, first, 1, 1);
+        for w in states.windows(2) {
+            c.push(&[w[0]], option, &[0.0], 0.0, &[w[1]], option, 1, 0, 0);
+        }
+        c
+    }
+
+    /// Chunks of one episode join into its steps (each state once, the end state last), and
+    /// episodes come in the order they ran, whatever order the chunks came in.
+    #[test]
+    fn recorded_chunks_make_episodes_in_order() {
+        let record = Record(vec![
+            chunk(2, 0, &[10.0, 11.0], 0),
+            chunk(1, 2, &[3.0, 4.0, 5.0], 1),
+            chunk(1, 0, &[1.0, 2.0, 3.0], 0),
+        ]);
+        let episodes = record.episodes();
+        let states: Vec<Vec<(f32, u32)>> = episodes
+            .iter()
+            .map(|e| e.iter().map(|(s, o)| (s[0], *o)).collect())
+            .collect();
+        assert_eq!(
+            states,
+            vec![
+                vec![(1.0, 0), (2.0, 0), (3.0, 1), (4.0, 1), (5.0, 1)],
+                vec![(10.0, 0), (11.0, 0)],
+            ]
+        );
+    }
 }

@@ -12,6 +12,8 @@
 //! - [`experiment_atari`]: `hec experiment atari-timing`, training time per 1000 steps of GEM
 //!   and OptionEM on the 57 Atari games through vectorised Python actors.
 //! - [`metrics`]: the Prometheus text endpoint every process can serve.
+//! - [`dashboard`]: the live page (`GET /`) and its JSON (`/api/status`) on the memory
+//!   server's and the learner's metrics port.
 //! - [`plot`]: PNG plots (learning curves with a ±sd band, option maps on the grid).
 //! - [`distributed`]: `hec learner` and `hec actor`, the other two processes.
 //! - [`serve`]: `hec memory-server`, the memory as a gRPC process.
@@ -31,6 +33,7 @@ pub mod bench_learner;
 pub mod bench_load;
 pub mod bench_scaling;
 pub mod bench_transport;
+pub mod dashboard;
 pub mod distributed;
 pub mod embedded;
 pub mod eval;

@@ -70,6 +70,14 @@ enum Command {
         /// Seed of the environment and the acting generator.
         #[arg(long, default_value_t = 12_345)]
         seed: u64,
+        /// Act greedily: the best option by its value (no ε) and the most probable (or
+        /// noiseless) action; terminations still drawn from β.
+        #[arg(long)]
+        greedy: bool,
+        /// Draw the episodes into this animated GIF: the agent's path, coloured by option,
+        /// frame by frame (Four Rooms and the point mazes).
+        #[arg(long, value_name = "OUT.gif")]
+        render: Option<PathBuf>,
     },
     /// Print the whole configuration a run would use (the algorithm's defaults on the
     /// environment, overridden by --config), as TOML every process and the Python actor read.
@@ -819,10 +827,18 @@ fn main() -> Result<()> {
             algo,
             config,
             seed,
+            greedy,
+            render,
         } => {
             let cfg = load(&algo, &config, env.as_deref())?;
             cfg.validate()?;
-            let summary = hec::eval::run(&cfg, &checkpoint, episodes, seed)?;
+            let options = hec::eval::EvalOptions {
+                episodes,
+                seed,
+                greedy,
+                render,
+            };
+            let summary = hec::eval::run(&cfg, &checkpoint, &options)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
             Ok(())
         }

@@ -113,11 +113,37 @@ pub fn value_of(page: &str, name: &str) -> Option<f64> {
     })
 }
 
-/// Serves `render()` as the metrics page on `addr` until the process ends.
+/// A response of [`serve_routes`]: content type and body.
+pub type Page = (&'static str, String);
+
+/// The content type of a metrics page.
+pub const PROMETHEUS_TEXT: &str = "text/plain; version=0.0.4";
+
+/// Serves `render()` as the metrics page on `addr` (`GET /metrics`, and `GET /`) until the
+/// process ends.
 pub async fn serve<F, Fut>(addr: SocketAddr, render: F) -> std::io::Result<()>
 where
     F: Fn() -> Fut + Send + Sync + Clone + 'static,
     Fut: Future<Output = String> + Send,
+{
+    serve_routes(addr, move |path: String| {
+        let render = render.clone();
+        async move {
+            match path.as_str() {
+                "/metrics" | "/" => Some((PROMETHEUS_TEXT, render().await)),
+                _ => None,
+            }
+        }
+    })
+    .await
+}
+
+/// Serves `route(path)` for every `GET` on `addr` until the process ends (None: 404). The
+/// path comes without its query string. Minimal HTTP/1.1: one response per connection.
+pub async fn serve_routes<F, Fut>(addr: SocketAddr, route: F) -> std::io::Result<()>
+where
+    F: Fn(String) -> Fut + Send + Sync + Clone + 'static,
+    Fut: Future<Output = Option<Page>> + Send,
 {
     let listener = tokio::net::TcpListener::bind(addr).await?;
     tracing::info!(addr = %listener.local_addr()?, "metrics on /metrics");
@@ -126,7 +152,7 @@ where
             let Ok((mut sock, _)) = listener.accept().await else {
                 continue;
             };
-            let render = render.clone();
+            let route = route.clone();
             tokio::spawn(async move {
                 let mut buf = [0u8; 2048];
                 // The request line is all that matters; a client that sends nothing gets
@@ -141,14 +167,22 @@ where
                     _ => return,
                 };
                 let req = String::from_utf8_lossy(&buf[..n]);
-                let (status, body) = if req.starts_with("GET /metrics") || req.starts_with("GET / ")
-                {
-                    ("200 OK", render().await)
-                } else {
-                    ("404 Not Found", "only GET /metrics is served\n".to_string())
+                let page = match request_path(&req) {
+                    Some(path) => route(path.to_string()).await,
+                    None => None,
+                };
+                let (status, (kind, body)) = match page {
+                    Some(p) => ("200 OK", p),
+                    None => (
+                        "404 Not Found",
+                        (
+                            "text/plain",
+                            "not found: GET /metrics is served here\n".to_string(),
+                        ),
+                    ),
                 };
                 let resp = format!(
-                    "HTTP/1.1 {status}\r\nContent-Type: text/plain; version=0.0.4\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+                    "HTTP/1.1 {status}\r\nContent-Type: {kind}\r\nContent-Length: {}\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n{body}",
                     body.len()
                 );
                 let _ = sock.write_all(resp.as_bytes()).await;
@@ -157,4 +191,27 @@ where
         }
     });
     Ok(())
+}
+
+/// The path of a `GET` request line, without its query string (None: not a GET).
+fn request_path(req: &str) -> Option<&str> {
+    let target = req.strip_prefix("GET ")?.split(' ').next()?;
+    Some(target.split('?').next().unwrap_or(target))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn request_paths_drop_the_query_and_refuse_other_methods() {
+        assert_eq!(request_path("GET /metrics HTTP/1.1\r\n"), Some("/metrics"));
+        assert_eq!(
+            request_path("GET /api/status?t=3 HTTP/1.1\r\n"),
+            Some("/api/status")
+        );
+        assert_eq!(request_path("GET / HTTP/1.1"), Some("/"));
+        assert_eq!(request_path("POST / HTTP/1.1"), None);
+        assert_eq!(request_path(""), None);
+    }
 }

@@ -59,6 +59,7 @@ pub fn run(
                     "replan_seconds": s.replan_seconds, "option_usage": s.option_usage,
                     "recovery_lost_bytes": s.recovery_lost_bytes,
                     "recovery_unapplied_chunks": s.recovery_unapplied_chunks,
+                    "acting_version": s.acting_version,
                 })
             }
             Query::Trajectory(id) => {

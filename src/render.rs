@@ -3,7 +3,7 @@
 //! frame the view above the map).
 
 use crate::plot::err;
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use hec_core::env::tracking::{self, Image, Tracking, TrackingConfig};
 use hec_core::env::Env;
 use plotters::prelude::*;
@@ -108,4 +108,222 @@ pub fn tracking(
         steps: taken,
         ending: env.ending(),
     })
+}
+
+/// One episode of a replay: each step's state and the option that acted there, then the
+/// state it ended in (with the last option).
+pub type ReplaySteps = Vec<(Vec<f32>, u32)>;
+
+/// Frames at most per episode of a replay GIF: longer episodes show every n-th step.
+pub const REPLAY_FRAMES: usize = 150;
+
+/// The option colours of the replays (those of the dashboard).
+const OPTION_RGB: [[u8; 3]; 8] = [
+    [31, 119, 180],
+    [255, 127, 14],
+    [44, 160, 44],
+    [214, 39, 40],
+    [148, 103, 189],
+    [140, 86, 75],
+    [227, 119, 194],
+    [127, 127, 127],
+];
+
+fn option_rgb(o: u32) -> [u8; 3] {
+    OPTION_RGB[o as usize % OPTION_RGB.len()]
+}
+
+fn fill(img: &mut Image, x0: i64, y0: i64, w: i64, h: i64, c: [u8; 3]) {
+    for y in y0.max(0)..(y0 + h).min(img.height as i64) {
+        for x in x0.max(0)..(x0 + w).min(img.width as i64) {
+            let o = (y as usize * img.width + x as usize) * 3;
+            img.rgb[o..o + 3].copy_from_slice(&c);
+        }
+    }
+}
+
+/// Where a replay draws: the background and a state's pixel.
+enum Board {
+    /// Four Rooms: cells of `px` pixels; the observation encoding; the goal cell.
+    Grid {
+        px: i64,
+        enc: hec_core::env::ObsEncoding,
+        goal: usize,
+    },
+    /// A point maze: `px` pixels per world unit over the maze's bounds.
+    Maze {
+        map: hec_core::env::point_maze::MazeMap,
+        px: f32,
+    },
+}
+
+impl Board {
+    fn new(cfg: &hec_core::config::EnvConfig) -> Result<Self> {
+        if cfg.name == "four-rooms" {
+            return Ok(Self::Grid {
+                px: 16,
+                enc: cfg.four_rooms.obs,
+                goal: cfg.four_rooms.goal,
+            });
+        }
+        match hec_core::env::maze_layout(&cfg.name) {
+            Some(layout) => {
+                let maze = hec_core::env::PointMaze::new(layout, cfg.point_maze.clone(), 0);
+                let map = maze.map().clone();
+                let b = map.bounds();
+                // About 320 pixels across the longer side.
+                let px = 320.0 / (b[2] - b[0]).max(b[3] - b[1]);
+                Ok(Self::Maze { map, px })
+            }
+            None => bail!(
+                "--render draws Four Rooms and the point mazes, not `{}` (see `hec render` for \
+                 the tracking world)",
+                cfg.name
+            ),
+        }
+    }
+
+    fn size(&self) -> (usize, usize) {
+        match self {
+            Self::Grid { px, .. } => (13 * *px as usize, 13 * *px as usize),
+            Self::Maze { map, px } => {
+                let b = map.bounds();
+                (
+                    ((b[2] - b[0]) * px).ceil() as usize,
+                    ((b[3] - b[1]) * px).ceil() as usize,
+                )
+            }
+        }
+    }
+
+    fn background(&self) -> Image {
+        let (w, h) = self.size();
+        let mut img = Image {
+            width: w,
+            height: h,
+            rgb: vec![245; w * h * 3],
+        };
+        match self {
+            Self::Grid { px, goal, .. } => {
+                for (r, line) in hec_core::env::LAYOUT.iter().enumerate() {
+                    for (c, ch) in line.bytes().enumerate() {
+                        if ch == b'#' {
+                            fill(&mut img, c as i64 * px, r as i64 * px, *px, *px, [60; 3]);
+                        }
+                    }
+                }
+                let (r, c) = hec_core::env::FourRooms::coords(*goal);
+                fill(
+                    &mut img,
+                    c as i64 * px,
+                    r as i64 * px,
+                    *px,
+                    *px,
+                    [40, 170, 60],
+                );
+            }
+            Self::Maze { map, .. } => {
+                for y in 0..h {
+                    for x in 0..w {
+                        let (i, j) = map.cell_of(self.world(x as i64, y as i64));
+                        if map
+                            .blocks
+                            .get(i)
+                            .and_then(|r| r.get(j))
+                            .copied()
+                            .unwrap_or(true)
+                        {
+                            let o = (y * w + x) * 3;
+                            img.rgb[o..o + 3].copy_from_slice(&[60; 3]);
+                        }
+                    }
+                }
+                let (gx, gy) = self.pixel(map.goal);
+                fill(&mut img, gx - 5, gy - 5, 11, 11, [40, 170, 60]);
+            }
+        }
+        img
+    }
+
+    /// The world point at pixel (x, y) of a maze (y grows downwards on the picture).
+    fn world(&self, x: i64, y: i64) -> [f32; 2] {
+        match self {
+            Self::Maze { map, px } => {
+                let b = map.bounds();
+                [b[0] + (x as f32 + 0.5) / px, b[3] - (y as f32 + 0.5) / px]
+            }
+            Self::Grid { .. } => [0.0, 0.0],
+        }
+    }
+
+    fn pixel(&self, p: [f32; 2]) -> (i64, i64) {
+        match self {
+            Self::Maze { map, px } => {
+                let b = map.bounds();
+                (((p[0] - b[0]) * px) as i64, ((b[3] - p[1]) * px) as i64)
+            }
+            Self::Grid { .. } => (0, 0),
+        }
+    }
+
+    /// Marks the state `obs`: a cell filled, or a dot; `big` for the agent's own position.
+    fn mark(&self, img: &mut Image, obs: &[f32], c: [u8; 3], big: bool) {
+        match self {
+            Self::Grid { px, enc, .. } => {
+                let (r, col) =
+                    hec_core::env::FourRooms::coords(hec_core::env::FourRooms::cell_of(obs, *enc));
+                let (x, y) = (col as i64 * px, r as i64 * px);
+                if big {
+                    fill(img, x + 2, y + 2, px - 4, px - 4, [0; 3]);
+                    fill(img, x + 5, y + 5, px - 10, px - 10, c);
+                } else {
+                    fill(img, x + 1, y + 1, px - 2, px - 2, c);
+                }
+            }
+            Self::Maze { .. } => {
+                let (x, y) = self.pixel([obs[0], obs[1]]);
+                if big {
+                    fill(img, x - 5, y - 5, 11, 11, [0; 3]);
+                    fill(img, x - 3, y - 3, 7, 7, c);
+                } else {
+                    fill(img, x - 1, y - 1, 3, 3, c);
+                }
+            }
+        }
+    }
+}
+
+/// Writes `episodes` of `cfg`'s environment (Four Rooms or a point maze) as an animated GIF:
+/// frame by frame the agent's position, over the path it has taken in the episode so far,
+/// each step coloured by the option that acted there (the dashboard's colours; the goal green,
+/// walls dark). Episodes longer than [`REPLAY_FRAMES`] steps show every n-th step; the last
+/// frame of each episode is held. Returns the frames written.
+pub fn replay_gif(
+    path: &Path,
+    cfg: &hec_core::config::EnvConfig,
+    episodes: &[ReplaySteps],
+) -> Result<usize> {
+    let board = Board::new(cfg)?;
+    let background = board.background();
+    let mut frames = Vec::new();
+    for steps in episodes.iter().filter(|s| !s.is_empty()) {
+        let mut img = background.clone();
+        let stride = steps.len().div_ceil(REPLAY_FRAMES);
+        for (t, (obs, option)) in steps.iter().enumerate() {
+            board.mark(&mut img, obs, option_rgb(*option), false);
+            if t % stride == 0 || t + 1 == steps.len() {
+                let mut frame = img.clone();
+                board.mark(&mut frame, obs, option_rgb(*option), true);
+                frames.push(frame);
+            }
+        }
+        // Hold the end of the episode for a second.
+        let last = frames.last().cloned().expect("a frame per episode");
+        frames.extend(std::iter::repeat_n(last, 12));
+    }
+    if frames.is_empty() {
+        bail!("no steps to draw");
+    }
+    write_gif(path, &frames, 80)?;
+    Ok(frames.len())
 }

@@ -60,9 +60,18 @@ pub fn memory_server(
         if let Some(addr) = metrics {
             let h = handle.clone();
             let shm_counters = shm.as_ref().map(|f| f.counters.clone());
-            crate::metrics::serve(addr, move || {
-                let (h, c) = (h.clone(), shm_counters.clone());
-                async move { render(&h, c.as_deref()).await }
+            let map = hec_core::env::place_map(&cfg.env).map(std::sync::Arc::new);
+            // The dashboard on `/`, its JSON on `/api/status`, the metrics on `/metrics`.
+            crate::metrics::serve_routes(addr, move |path| {
+                let (h, c, map) = (h.clone(), shm_counters.clone(), map.clone());
+                async move {
+                    crate::dashboard::route(
+                        path,
+                        || crate::dashboard::memory_status(&h, map),
+                        || render(&h, c.as_deref()),
+                    )
+                    .await
+                }
             })
             .await
             .with_context(|| format!("binding metrics on {addr}"))?;

@@ -228,6 +228,34 @@ pub fn episode_scalars(r: &hec_actor::EpisodeReport) -> Vec<(String, f64)> {
     v
 }
 
+/// The learner's live figures: its steps, newest version and update rate, each timescale's
+/// loss (those that have updated), and, given the version an actor acted with, that actor's
+/// lag behind the learner (`actors/lag`, in learner steps).
+pub fn learner_scalars(p: &hec_learner::Progress, acted_with: Option<u64>) -> Vec<(String, f64)> {
+    let mut v = vec![
+        ("learner/steps".to_string(), p.steps as f64),
+        ("learner/version".to_string(), p.version as f64),
+        ("learner/replans".to_string(), p.replans as f64),
+        ("learner/updates_per_s".to_string(), p.updates_per_s),
+    ];
+    for (tag, loss) in [
+        ("loss/value", p.value_loss),
+        ("loss/policy", p.policy_loss),
+        ("loss/termination", p.termination_loss),
+    ] {
+        if let Some(x) = loss {
+            v.push((tag.to_string(), f64::from(x)));
+        }
+    }
+    if let Some(acted) = acted_with {
+        v.push((
+            "actors/lag".to_string(),
+            p.version.saturating_sub(acted) as f64,
+        ));
+    }
+    v
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -867,6 +867,40 @@ fn eval_replays_the_trained_acting_parameters_and_refuses_what_does_not_fit() {
     // The same seed gives the same episodes.
     let again = eval(&["--checkpoint", acting, "--episodes", "4"]);
     assert_eq!(o.stdout, again.stdout);
+    assert_eq!(v["greedy"], false);
+    // The greedy policy: said so, and as repeatable.
+    let greedy = eval(&["--checkpoint", acting, "--episodes", "4", "--greedy"]);
+    assert!(greedy.status.success(), "{}", stderr(&greedy));
+    let g: serde_json::Value = serde_json::from_slice(&greedy.stdout).expect("json");
+    assert_eq!(g["greedy"], true);
+    assert_eq!(
+        greedy.stdout,
+        eval(&["--checkpoint", acting, "--episodes", "4", "--greedy"]).stdout
+    );
+    // A replay: an animated GIF of the 13 × 13 grid (16 px a cell), a frame per step or more
+    // (and each episode's end held for 12 frames).
+    let gif = dir.join("replay").join("episodes.gif");
+    let o = eval(&[
+        "--checkpoint",
+        acting,
+        "--episodes",
+        "2",
+        "--render",
+        gif.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let bytes = std::fs::read(&gif).expect("the GIF");
+    assert_eq!(&bytes[..6], b"GIF89a");
+    let (w, h) = (
+        u16::from_le_bytes([bytes[6], bytes[7]]),
+        u16::from_le_bytes([bytes[8], bytes[9]]),
+    );
+    assert_eq!((w, h), (208, 208));
+    let frames = bytes
+        .windows(3)
+        .filter(|w| w == &[0x21, 0xF9, 0x04])
+        .count();
+    assert!(frames >= 2 * 13, "{frames} frames");
     // What does not fit is refused with the reason.
     let checkpoint = out.join("checkpoint.json");
     for (args, why) in [
@@ -880,9 +914,25 @@ fn eval_replays_the_trained_acting_parameters_and_refuses_what_does_not_fit() {
             vec!["--checkpoint", acting, "--episodes", "0"],
             "--episodes must be at least 1",
         ),
+        (
+            vec!["--checkpoint", acting, "--render", "replay.png"],
+            "must end in .gif",
+        ),
     ] {
         let o = eval(&args);
         assert!(!o.status.success(), "{args:?}");
         assert!(stderr(&o).contains(why), "{args:?}: {}", stderr(&o));
     }
+    let o = hec(&[
+        "eval",
+        "--checkpoint",
+        acting,
+        "--env",
+        "tracking-s1sp1",
+        "--render",
+        "r.gif",
+    ]);
+    assert!(!o.status.success());
+    let why = "draws Four Rooms and the point mazes";
+    assert!(stderr(&o).contains(why), "{}", stderr(&o));
 }

@@ -11,6 +11,11 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 fn scrape(addr: &str) -> String {
+    get(addr, "/metrics")
+}
+
+/// The whole response to `GET path` on `addr` (headers included).
+fn get(addr: &str, path: &str) -> String {
     use std::io::{Read, Write};
     let mut tries = 0;
     let mut s = loop {
@@ -30,7 +35,7 @@ fn scrape(addr: &str) -> String {
             }
         }
     };
-    s.write_all(b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n")
+    s.write_all(format!("GET {path} HTTP/1.1\r\nHost: x\r\n\r\n").as_bytes())
         .expect("request");
     let mut out = String::new();
     s.read_to_string(&mut out).expect("response");
@@ -247,6 +252,57 @@ async fn memory_learner_and_actors_train_over_shm_and_grpc() {
         }
     }
 
+    // The dashboards: the page on `/`, its JSON on `/api/status` with the figures gRPC gives.
+    for addr in [&metrics[0], &metrics[1]] {
+        let page = get(addr, "/");
+        assert!(page.starts_with("HTTP/1.1 200 OK"), "{page}");
+        assert!(page.contains("text/html") && page.contains("id=\"memory-size\""));
+    }
+    let status = |addr: &str| -> serde_json::Value {
+        let r = get(addr, "/api/status");
+        let body = r.split_once("\r\n\r\n").expect("a body").1;
+        serde_json::from_str(body).unwrap_or_else(|e| panic!("{e}: {body}"))
+    };
+    let before = stats(&mut c).await;
+    let mem_status = status(&metrics[0]);
+    let after = stats(&mut c).await;
+    let shown = mem_status["memory"]["size"].as_u64().expect("size");
+    assert!(
+        before.size <= shown && shown <= after.size,
+        "{shown} vs {before:?} / {after:?}"
+    );
+    assert_eq!(mem_status["process"], "memory-server");
+    assert!(!mem_status["top"].as_array().expect("top").is_empty());
+    assert_eq!(mem_status["option_map"]["rows"], 13, "Four Rooms has a map");
+    let visited: u64 = mem_status["option_map"]["cells"]
+        .as_array()
+        .expect("cells")
+        .iter()
+        .map(|c| {
+            c[2].as_array()
+                .unwrap()
+                .iter()
+                .map(|n| n.as_u64().unwrap())
+                .sum::<u64>()
+        })
+        .sum();
+    // Every stored transition is on the map (read just after the size).
+    assert!(
+        shown <= visited && visited <= after.size,
+        "{visited} on the map, {shown} stored"
+    );
+    loop {
+        let l = status(&metrics[1]);
+        assert_eq!(l["process"], "learner");
+        if l["learner"]["version"].as_u64() > Some(0) && l["actor_lag"].is_u64() {
+            assert!(l["learner"]["value_loss"].is_f64(), "{l}");
+            assert!(l["memory"]["size"].as_u64() > Some(0), "{l}");
+            break;
+        }
+        assert!(Instant::now() < deadline, "the learner's dashboard: {l}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+
     // Kill one shared-memory actor mid-episode: the others go on, and the memory stays
     // consistent.
     let _ = actor_a.0.kill();
@@ -316,7 +372,8 @@ async fn memory_learner_and_actors_train_over_shm_and_grpc() {
         assert!(Instant::now() < deadline, "the learner did not resume");
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
-    // The learner's TensorBoard log: its version every 5 s, rising, at steps equal to it.
+    // The learner's TensorBoard log: its version every 5 s, rising, at its step count (which
+    // publishes every step here), with the actors' lag and each timescale's loss beside it.
     let versions = scalars(&board, "params/version");
     assert!(versions.iter().any(|&(_, v)| v > 0.0), "{versions:?}");
     assert!(
@@ -324,6 +381,19 @@ async fn memory_learner_and_actors_train_over_shm_and_grpc() {
         "{versions:?}"
     );
     assert!(versions.iter().all(|&(s, v)| s as f64 == v), "{versions:?}");
+    for tag in [
+        "actors/lag",
+        "loss/value",
+        "loss/policy",
+        "loss/termination",
+        "memory/size",
+    ] {
+        let s = scalars(&board, tag);
+        assert!(
+            !s.is_empty() && s.iter().all(|p| p.1.is_finite()),
+            "{tag}: {s:?}"
+        );
+    }
     let _ = std::fs::remove_dir_all(&board);
     // The gRPC actor's: one return and length per episode, at its rising step count.
     let lengths = scalars(&actor_board.join("actor-3"), "episode/length");

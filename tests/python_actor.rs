@@ -752,14 +752,39 @@ fn tensorboard_reads_every_scalar_of_a_short_train_with_the_values_of_metrics_cs
     for tag in [
         "memory/size",
         "memory/replans",
+        "memory/replan_seconds",
         "learner/steps",
+        "learner/version",
         "learner/updates_per_s",
         "learner/recent_value_loss",
+        "loss/value",
+        "loss/policy",
+        "loss/termination",
+        "actors/lag",
     ] {
         let s = series(tag);
         assert!(!s.is_empty(), "{tag}");
         assert!(s.iter().all(|p| p.1.is_finite()), "{tag}: {s:?}");
     }
+    // The learner's figures come with every episode; the actor's lag is the learner's version
+    // then minus the version the episode was acted with.
+    let (lag, learner_version) = (series("actors/lag"), series("learner/version"));
+    assert_eq!(lag.len(), rows.len());
+    for ((l, v), r) in lag.iter().zip(&learner_version).zip(&rows) {
+        assert_eq!(l.0, v.0);
+        assert!(
+            close(l.1, v.1 - r[4]),
+            "lag {} at {}: version {} acted {}",
+            l.1,
+            l.0,
+            v.1,
+            r[4]
+        );
+    }
+    assert!(
+        learner_version.windows(2).all(|w| w[0].1 <= w[1].1),
+        "the learner's version never goes back"
+    );
     assert_eq!(
         series("learner/steps").last().unwrap().0,
         *steps.last().unwrap()

@@ -465,9 +465,35 @@ for name in ("memory", "learner"):
     cmd = svc[name]["command"]
     if "--shm" in cmd and int(flag(cmd, "--shm-clients") or 0) < shm_actor_envs:
         errors.append(f"compose {name}: --shm needs --shm-clients >= actor-shm's --envs {shm_actor_envs}")
+# The Python actors (image hec-gym) serve no metrics and take host:port addresses; they read
+# the ConfigMap's hec.toml as written (--resolve) and run the compose gym profile's command.
+GYM_ACTORS = {"hec-actor-gym"}
+for name in GYM_ACTORS:
+    c = containers.get((name, "actor"))
+    if c is None:
+        errors.append(f"no container ({name}, actor) in the base"); continue
+    a, cg = c["args"], svc["actor-gym"]["command"]
+    gym_image = svc["actor-gym"]["image"].split(":-", 1)[-1].rstrip("}")
+    if c["image"] != gym_image:
+        errors.append(f"{name}: image {c['image']}, compose actor-gym uses {gym_image}")
+    mem_port, par_port = port(flag(mem_c["args"], "--listen")) if mem_c else None, None
+    lc = containers.get(("hec-learner", "learner"))
+    par_port = port(flag(lc["args"], "--listen")) if lc else None
+    if flag(a, "--memory") != f"hec-memory:{mem_port}" or flag(a, "--params") != f"hec-learner:{par_port}":
+        errors.append(f"{name}: --memory {flag(a, '--memory')} --params {flag(a, '--params')}, "
+                      f"not hec-memory:{mem_port} hec-learner:{par_port}")
+    if "--resolve" not in a or flag(a, "--config") != "/etc/hec/hec.toml":
+        errors.append(f"{name}: reads /etc/hec/hec.toml as written only with --resolve")
+    if flag(a, "--env") != "$(HEC_GYM_ENV)" or not (flag(cg, "--env") or "").endswith("CartPole-v1}") \
+            or env_of(c).get("HEC_GYM_ENV") != "CartPole-v1":
+        errors.append(f"{name}: HEC_GYM_ENV {env_of(c).get('HEC_GYM_ENV')} / --env {flag(a, '--env')} "
+                      f"differ from compose actor-gym's {flag(cg, '--env')}")
+    for f in ("--episodes", "--wait-params-s"):
+        if flag(a, f) != flag(cg, f):
+            errors.append(f"{name}: {f} {flag(a, f)} but compose actor-gym {flag(cg, f)}")
 for (name, cname), c in containers.items():
     a = c["args"]
-    if a[0] != "actor":
+    if a[0] != "actor" or name in GYM_ACTORS:
         continue
     if flag(a, "--metrics") != "0.0.0.0:9103":
         errors.append(f"{name}/{cname}: --metrics {flag(a, '--metrics')}, not 0.0.0.0:9103")
@@ -631,7 +657,8 @@ for mode in ("enforce", "audit", "warn"):
 
 # --- labels and annotations ------------------------------------------------------------------------
 
-COMPONENT = {"hec-memory": "memory", "hec-learner": "learner", "hec-actor-grpc": "actor"}
+COMPONENT = {"hec-memory": "memory", "hec-learner": "learner", "hec-actor-grpc": "actor",
+             "hec-actor-gym": "actor"}
 for name, d in pods.items():
     t = d["spec"]["template"]["metadata"]
     lab, ann = t.get("labels", {}), t.get("annotations", {})
@@ -642,6 +669,8 @@ for name, d in pods.items():
             errors.append(f"{name}: pod label {k}={lab.get(k)}, want {v}")
     metrics_ports = {str(p["containerPort"]) for c in d["spec"]["template"]["spec"]["containers"]
                      for p in c.get("ports", []) if p.get("name") == "metrics"}
+    if name in GYM_ACTORS and not metrics_ports and not ann:
+        continue  # nothing to scrape
     if ann.get("prometheus.io/scrape") != "true" or ann.get("prometheus.io/path") != "/metrics" \
             or ann.get("prometheus.io/port") not in metrics_ports:
         errors.append(f"{name}: prometheus.io annotations {ann} do not name its metrics port {sorted(metrics_ports)}")

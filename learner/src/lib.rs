@@ -113,12 +113,110 @@ pub struct LoopSummary {
     pub published: u64,
     /// Mean value loss over the last 1000 steps.
     pub recent_value_loss: f32,
+    /// Mean policy loss over the last 1000 policy updates (None: none yet).
+    pub recent_policy_loss: Option<f32>,
+    /// Mean termination loss over the last 1000 termination updates (None: none yet).
+    pub recent_termination_loss: Option<f32>,
     /// Seconds in the learner's updates (the gradient steps on all timescales).
     pub update_seconds: f64,
     /// Seconds waiting for batches from the memory (the rate limiter's waits included).
     pub fetch_seconds: f64,
     /// Seconds waiting for the memory to re-plan with new targets.
     pub replan_seconds: f64,
+}
+
+/// The loop's figures while it runs, sent after every step (see [`run_checkpointed`]): what
+/// the learner's TensorBoard log, metrics and dashboard read.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Progress {
+    /// Learner steps.
+    pub steps: u64,
+    /// Version of the newest published parameters.
+    pub version: u64,
+    /// Parameter snapshots published.
+    pub published: u64,
+    /// Re-plans requested.
+    pub replans: u64,
+    /// Learner steps per wall-clock second since the loop started.
+    pub updates_per_s: f64,
+    /// The memory timescale: mean value loss over the last [`PROGRESS_WINDOW`] steps.
+    pub value_loss: Option<f32>,
+    /// The policy timescale: mean loss over the last [`PROGRESS_WINDOW`] policy updates.
+    pub policy_loss: Option<f32>,
+    /// The termination timescale: mean loss over the last [`PROGRESS_WINDOW`] termination
+    /// updates.
+    pub termination_loss: Option<f32>,
+    /// Seconds in updates, waiting for batches, and waiting for re-plans, so far.
+    pub update_seconds: f64,
+    /// See `update_seconds`.
+    pub fetch_seconds: f64,
+    /// See `update_seconds`.
+    pub replan_seconds: f64,
+}
+
+/// Updates each live loss of [`Progress`] averages over.
+pub const PROGRESS_WINDOW: u32 = 100;
+
+/// The mean of a loss over consecutive windows of `size` values: the last full window's, or
+/// the one filling until the first is full.
+#[derive(Clone, Copy, Debug)]
+struct Window {
+    size: u32,
+    sum: f64,
+    n: u32,
+    last: Option<f32>,
+}
+
+impl Window {
+    fn new(size: u32) -> Self {
+        Self {
+            size,
+            sum: 0.0,
+            n: 0,
+            last: None,
+        }
+    }
+
+    fn add(&mut self, x: f32) {
+        self.sum += f64::from(x);
+        self.n += 1;
+        if self.n == self.size {
+            self.last = Some((self.sum / f64::from(self.n)) as f32);
+            (self.sum, self.n) = (0.0, 0);
+        }
+    }
+
+    fn mean(&self) -> Option<f32> {
+        self.last
+            .or_else(|| (self.n > 0).then(|| (self.sum / f64::from(self.n)) as f32))
+    }
+}
+
+/// The loss windows of a running loop: live ([`PROGRESS_WINDOW`]) and for the summary (1000).
+struct Losses {
+    live: [Window; 3],
+    summary: [Window; 3],
+}
+
+impl Losses {
+    fn new() -> Self {
+        Self {
+            live: [Window::new(PROGRESS_WINDOW); 3],
+            summary: [Window::new(1000); 3],
+        }
+    }
+
+    fn add(&mut self, r: &hec_core::agent::UpdateReport) {
+        for (i, x) in [Some(r.value_loss), r.policy_loss, r.termination_loss]
+            .into_iter()
+            .enumerate()
+        {
+            if let Some(x) = x {
+                self.live[i].add(x);
+                self.summary[i].add(x);
+            }
+        }
+    }
 }
 
 /// Runs the learner until `shutdown` turns true (or the memory goes away).
@@ -129,7 +227,7 @@ pub async fn run<M: MemoryClient, P: ParamPublisher>(
     cfg: LoopConfig,
     shutdown: watch::Receiver<bool>,
 ) -> Result<LoopSummary, LearnerError> {
-    run_checkpointed(learner, memory, publisher, cfg, shutdown, None).await
+    run_checkpointed(learner, memory, publisher, cfg, shutdown, None, None).await
 }
 
 /// Writes checkpoints in the background, one at a time.
@@ -169,7 +267,8 @@ impl Saver<'_> {
 }
 
 /// [`run`], saving the learner's whole state every `checkpoint.every` (in the background,
-/// the loop does not wait) and once more when it stops.
+/// the loop does not wait) and once more when it stops, and sending its [`Progress`] to
+/// `progress` after every step.
 pub async fn run_checkpointed<M: MemoryClient, P: ParamPublisher>(
     learner: &mut dyn Learner,
     memory: &M,
@@ -177,6 +276,7 @@ pub async fn run_checkpointed<M: MemoryClient, P: ParamPublisher>(
     cfg: LoopConfig,
     mut shutdown: watch::Receiver<bool>,
     checkpoint: Option<&checkpoint::CheckpointConfig>,
+    progress: Option<&watch::Sender<Progress>>,
 ) -> Result<LoopSummary, LearnerError> {
     let mut saver = checkpoint.map(|cfg| Saver {
         cfg,
@@ -190,6 +290,7 @@ pub async fn run_checkpointed<M: MemoryClient, P: ParamPublisher>(
         cfg,
         &mut shutdown,
         saver.as_mut(),
+        progress,
     )
     .await;
     if let Some(s) = saver.as_mut() {
@@ -205,13 +306,16 @@ async fn run_loop<M: MemoryClient, P: ParamPublisher>(
     cfg: LoopConfig,
     shutdown: &mut watch::Receiver<bool>,
     mut saver: Option<&mut Saver<'_>>,
+    progress: Option<&watch::Sender<Progress>>,
 ) -> Result<LoopSummary, LearnerError> {
     let mut summary = LoopSummary::default();
-    publisher.publish(learner.acting_params());
+    let first = learner.acting_params();
+    let mut version = first.version;
+    publisher.publish(first);
     summary.published += 1;
     let mut last_publish = learner.steps();
-    let mut loss_acc = 0.0f64;
-    let mut loss_n = 0u32;
+    let mut losses = Losses::new();
+    let (started, first_step) = (std::time::Instant::now(), learner.steps());
     loop {
         if *shutdown.borrow() {
             break;
@@ -227,13 +331,7 @@ async fn run_loop<M: MemoryClient, P: ParamPublisher>(
         let updating = std::time::Instant::now();
         let report = learner.update(&data);
         summary.update_seconds += updating.elapsed().as_secs_f64();
-        loss_acc += report.value_loss as f64;
-        loss_n += 1;
-        if loss_n == 1000 {
-            summary.recent_value_loss = (loss_acc / loss_n as f64) as f32;
-            loss_acc = 0.0;
-            loss_n = 0;
-        }
+        losses.add(&report);
         if report.replan {
             if let Some(targets) = learner.target_params() {
                 let replanning = std::time::Instant::now();
@@ -243,18 +341,38 @@ async fn run_loop<M: MemoryClient, P: ParamPublisher>(
             }
         }
         if learner.steps() >= last_publish + cfg.publish_every {
-            publisher.publish(learner.acting_params());
+            let params = learner.acting_params();
+            version = params.version;
+            publisher.publish(params);
             summary.published += 1;
             last_publish = learner.steps();
+        }
+        if let Some(tx) = progress {
+            let [value_loss, policy_loss, termination_loss] = losses.live.map(|w| w.mean());
+            tx.send_replace(Progress {
+                steps: learner.steps(),
+                version,
+                published: summary.published,
+                replans: summary.replans,
+                updates_per_s: (learner.steps() - first_step) as f64
+                    / started.elapsed().as_secs_f64().max(1e-9),
+                value_loss,
+                policy_loss,
+                termination_loss,
+                update_seconds: summary.update_seconds,
+                fetch_seconds: summary.fetch_seconds,
+                replan_seconds: summary.replan_seconds,
+            });
         }
         if let Some(s) = saver.as_deref_mut().filter(|s| s.due()) {
             s.save(learner);
         }
     }
     summary.steps = learner.steps();
-    if loss_n > 0 && summary.recent_value_loss == 0.0 {
-        summary.recent_value_loss = (loss_acc / loss_n as f64) as f32;
-    }
+    let [value, policy, termination] = losses.summary.map(|w| w.mean());
+    summary.recent_value_loss = value.unwrap_or(0.0);
+    summary.recent_policy_loss = policy;
+    summary.recent_termination_loss = termination;
     Ok(summary)
 }
 
@@ -276,5 +394,47 @@ async fn fetch<M: MemoryClient>(
             Ok(data)
         }
         DataNeed::Recent => Ok(vec![memory.recent(recent_max).await?]),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A window's mean is the filling one's until the first is full, then the last full one's.
+    #[test]
+    fn loss_windows_report_the_last_full_window() {
+        let mut w = Window::new(3);
+        assert_eq!(w.mean(), None);
+        w.add(1.0);
+        w.add(2.0);
+        assert_eq!(w.mean(), Some(1.5));
+        w.add(3.0);
+        assert_eq!(w.mean(), Some(2.0));
+        w.add(100.0);
+        assert_eq!(
+            w.mean(),
+            Some(2.0),
+            "a partial window does not replace a full one"
+        );
+        w.add(100.0);
+        w.add(100.0);
+        assert_eq!(w.mean(), Some(100.0));
+    }
+
+    /// Each timescale's loss goes to its own windows, only on the steps it updated.
+    #[test]
+    fn losses_count_only_the_updates_of_each_timescale() {
+        let mut l = Losses::new();
+        for step in 0..4u32 {
+            l.add(&hec_core::agent::UpdateReport {
+                value_loss: step as f32,
+                policy_loss: (step % 2 == 1).then_some(10.0),
+                termination_loss: None,
+                ..Default::default()
+            });
+        }
+        let [v, p, t] = l.live.map(|w| w.mean());
+        assert_eq!((v, p, t), (Some(1.5), Some(10.0), None));
     }
 }

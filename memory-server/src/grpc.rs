@@ -403,6 +403,7 @@ impl Memory for MemoryGrpc {
             option_usage: s.option_usage,
             recovery_lost_bytes: s.recovery_lost_bytes,
             recovery_unapplied_chunks: s.recovery_unapplied_chunks,
+            acting_version: s.acting_version,
         }))
     }
 

@@ -81,6 +81,8 @@ pub struct MemoryStats {
     pub insert_seconds_total: f64,
     /// Stored transitions per option.
     pub option_usage: Vec<u64>,
+    /// The newest parameter version any stored transition was acted with (0: empty).
+    pub acting_version: u64,
     /// Seconds since the service started.
     pub uptime_seconds: f64,
     /// Snapshots begun since start (0 without persistence).
@@ -1023,6 +1025,7 @@ impl Service {
         s.trajectories = self.memory.num_trajectories();
         s.inserted = self.memory.inserted_total();
         s.option_usage = self.memory.option_usage();
+        s.acting_version = self.memory.newest_acting_version();
         s.uptime_seconds = self.started.elapsed().as_secs_f64();
         s.waiting_inserts = self.pending_inserts.len();
         if let Some(store) = &self.store {

@@ -722,3 +722,31 @@ fn slots_since_names_the_ring_slots_of_the_newest_transitions() {
     m.insert(&common::chunk(9, 0, 5, 0), None).unwrap();
     assert_eq!(m.slots_since(25), vec![5..10]);
 }
+
+/// The dashboard's reads: the newest acting version among stored steps (evicted ones gone),
+/// and stored steps counted per place and option, steps outside every place skipped.
+#[test]
+fn acting_version_and_option_counts_follow_what_is_stored() {
+    let mut mem = memory(6);
+    assert_eq!(mem.newest_acting_version(), 0);
+    mem.insert(&chunk(3, 0, 4, TERMINAL), None).unwrap();
+    mem.insert(&chunk(1, 0, 2, 0), None).unwrap();
+    // Versions are traj·1000 + step: trajectory 3's last step is the newest.
+    assert_eq!(mem.newest_acting_version(), 3003);
+    // Place = the step number, for steps below 3.
+    let counts = mem.option_counts_by(3, |s| (s[1] < 3.0).then_some(s[1] as usize));
+    let mut want = vec![vec![0u64; K]; 3];
+    for (traj, steps) in [(3u64, 4u32), (1, 2)] {
+        for step in (0..steps).filter(|&s| s < 3) {
+            want[step as usize][option_of(traj, step) as usize] += 1;
+        }
+    }
+    assert_eq!(counts, want);
+    // Two more steps evict trajectory 3's first two; its newest step is still stored.
+    mem.insert(&chunk(1, 2, 2, TERMINAL), None).unwrap();
+    assert_eq!(mem.newest_acting_version(), 3003);
+    mem.insert(&chunk(2, 0, 4, 0), None).unwrap();
+    assert_eq!(mem.newest_acting_version(), 2003);
+    let total: u64 = mem.option_counts_by(1, |_| Some(0)).iter().flatten().sum();
+    assert_eq!(total, mem.len() as u64);
+}

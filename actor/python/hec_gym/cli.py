@@ -5,6 +5,7 @@
                                      --num-envs N steps N copies at once)
     hec-gym random ENV               scores of a random policy
     hec-gym query stats|topk|...     memory contents, from Python
+    hec-gym configure ENV --out F    the resolved configuration for servers started elsewhere
     hec-gym train ENV                memory server, learner and actors on this machine
 """
 
@@ -120,10 +121,21 @@ def _load_config(path: str) -> dict:
         raise SystemExit(f"config {path} is not TOML: {e}")
 
 
+def load_config(path: str, resolve: bool = False, hec: str | None = None) -> dict:
+    """The configuration in ``path``: as it is (a resolved one, what `hec config` prints), or
+    with ``resolve`` as written (a ConfigMap's hec.toml), resolved by `hec config` first."""
+    if not resolve:
+        return _load_config(path)
+    r = subprocess.run([_hec_binary(hec), "config", "--config", path], capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"hec config refused {path}:\n{r.stderr}")
+    return tomllib.loads(r.stdout)
+
+
 def cmd_actor(args) -> int:
     from .actor import run_remote
 
-    cfg = _load_config(args.config)
+    cfg = load_config(args.config, args.resolve, args.hec)
     if args.id is None:
         from .client import MemoryClient
 
@@ -238,36 +250,61 @@ def _wait_health(hec: str, addr: str, proc: subprocess.Popen, seconds: float = 6
     raise SystemExit(f"nothing serving on {addr} after {seconds:.0f}s")
 
 
-def cmd_train(args) -> int:
-    """Memory server, learner and ``--actors`` actor processes on loopback, until the actors
-    have run their episodes; the learner's nets end in ``--out``/checkpoint.json."""
-    from . import envs
-
-    hec = args.hec or shutil.which("hec")
+def _hec_binary(path: str | None) -> str:
+    hec = path or shutil.which("hec")
     if not hec:
         raise SystemExit("no `hec` binary: pass --hec target/release/hec (cargo build --release)")
-    os.makedirs(args.out, exist_ok=True)
-    kwargs = _kwargs(args.env_kwargs)
-    env = envs.make(args.env, **kwargs)
+    return hec
+
+
+def resolve_config(hec: str, env_id: str, algo: str, config: str | None, kwargs: dict,
+                   max_steps: int | None, partial: str, resolved: str) -> None:
+    """Writes ``config`` (a hec TOML without an [env] section, or nothing) with the [env]
+    section of ``env_id`` appended to ``partial``, and what ``hec config`` resolves it to (the
+    file every process reads) to ``resolved``."""
+    from . import envs
+
+    env = envs.make(env_id, **kwargs)
     try:
-        spec = envs.spec_toml(args.env, envs.shape_of(env), envs.max_steps_of(env, args.max_steps))
+        spec = envs.spec_toml(env_id, envs.shape_of(env), envs.max_steps_of(env, max_steps))
     finally:
         env.close()
     user = ""
-    if args.config:
-        with open(args.config, encoding="utf-8") as f:
+    if config:
+        with open(config, encoding="utf-8") as f:
             user = f.read()
         if "env" in tomllib.loads(user):
-            raise SystemExit(f"{args.config} has an [env] section: hec-gym train writes it from the environment")
-    partial = os.path.join(args.out, "config.toml")
+            raise SystemExit(f"{config} has an [env] section: hec-gym writes it from the environment")
     with open(partial, "w", encoding="utf-8") as f:
         f.write(user + "\n" + spec)
-    resolved = os.path.join(args.out, "resolved.toml")
-    r = subprocess.run([hec, "config", "--algo", args.algo, "--config", partial], capture_output=True, text=True)
+    r = subprocess.run([hec, "config", "--algo", algo, "--config", partial], capture_output=True, text=True)
     if r.returncode != 0:
         raise SystemExit(f"hec config refused the configuration:\n{r.stderr}")
-    with open(resolved, "w", encoding="utf-8") as f:
+    # Written whole under a temporary name, then renamed: a reader never sees half a file.
+    with open(resolved + ".part", "w", encoding="utf-8") as f:
         f.write(r.stdout)
+    os.replace(resolved + ".part", resolved)
+
+
+def cmd_configure(args) -> int:
+    """The resolved configuration of hec on a Gymnasium environment, for processes started
+    elsewhere (the compose stack's gym profile starts its memory server and learner on it)."""
+    out_dir = os.path.dirname(os.path.abspath(args.out))
+    os.makedirs(out_dir, exist_ok=True)
+    resolve_config(_hec_binary(args.hec), args.env, args.algo, args.config, _kwargs(args.env_kwargs),
+                   args.max_steps, args.out + ".in.toml", args.out)
+    log.info("wrote %s for %s", args.out, args.env)
+    return 0
+
+
+def cmd_train(args) -> int:
+    """Memory server, learner and ``--actors`` actor processes on loopback, until the actors
+    have run their episodes; the learner's nets end in ``--out``/checkpoint.json."""
+    hec = _hec_binary(args.hec)
+    os.makedirs(args.out, exist_ok=True)
+    resolved = os.path.join(args.out, "resolved.toml")
+    resolve_config(hec, args.env, args.algo, args.config, _kwargs(args.env_kwargs), args.max_steps,
+                   os.path.join(args.out, "config.toml"), resolved)
     common = ["--algo", args.algo, "--config", resolved]
     with local_servers(hec, common, args.out, learner_args=["--out", args.out]) as (mem, par):
         episodes = os.path.join(args.out, "episodes.jsonl")
@@ -353,6 +390,8 @@ def parser() -> argparse.ArgumentParser:
     a = sub.add_parser("actor", help="run one actor process")
     a.add_argument("--env", required=True)
     a.add_argument("--config", required=True, help="the resolved configuration (`hec config` prints it)")
+    a.add_argument("--resolve", action="store_true", help="--config is as written: resolve it with `hec config` first")
+    a.add_argument("--hec", help="the hec binary for --resolve (default: hec on PATH)")
     a.add_argument("--memory", default="127.0.0.1:50051")
     a.add_argument("--params", default="127.0.0.1:50052")
     a.add_argument("--id", type=int, help="actor id: the top 24 bits of its trajectory ids (default: handed out by the memory server)")
@@ -385,6 +424,16 @@ def parser() -> argparse.ArgumentParser:
     q.add_argument("--min-reward", type=float)
     q.add_argument("--recent", type=int)
     q.set_defaults(func=cmd_query)
+
+    c = sub.add_parser("configure", help="write the resolved configuration of hec on an environment")
+    c.add_argument("env")
+    c.add_argument("--out", required=True, help="the resolved TOML to write")
+    c.add_argument("--algo", default="optionem")
+    c.add_argument("--config", help="TOML over the algorithm's defaults (no [env] section)")
+    c.add_argument("--hec", help="the hec binary (default: hec on PATH)")
+    c.add_argument("--env-kwargs")
+    c.add_argument("--max-steps", type=int)
+    c.set_defaults(func=cmd_configure)
 
     t = sub.add_parser("train", help="memory server, learner and actors on this machine")
     t.add_argument("env")

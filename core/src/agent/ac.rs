@@ -2,7 +2,9 @@
 //! ∇ log π(a|s)·δ with an entropy bonus, δ = r + γV(s′) − V(s).
 
 use super::net::{policy_gradient, restore_state, save_state, TrainNet};
-use super::{AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport};
+use super::{
+    AgentError, Checkpoint, DataNeed, Learner, LearnerState, LossMean, ParamSet, UpdateReport,
+};
 use crate::config::Config;
 use crate::nn::MlpSpec;
 use crate::trajectory::{Batch, TERMINAL};
@@ -17,6 +19,8 @@ pub struct ActorCritic {
     policy: TrainNet,
     steps: u64,
     probs: Vec<f32>,
+    /// The policy losses of the current update.
+    policy_losses: LossMean,
 }
 
 impl ActorCritic {
@@ -47,6 +51,7 @@ impl ActorCritic {
             ),
             steps: 0,
             probs: vec![0.0; actions],
+            policy_losses: LossMean::default(),
         }
     }
 
@@ -71,7 +76,7 @@ impl ActorCritic {
         let tn = &mut self.policy;
         tn.reset_gout(1);
         let logits = tn.net.forward(s, 1, &mut tn.ws);
-        policy_gradient(
+        let loss = policy_gradient(
             &logits[..self.actions],
             a.temperature,
             b.actions[j] as usize,
@@ -80,6 +85,7 @@ impl ActorCritic {
             &mut self.probs,
             &mut tn.gout[..self.actions],
         );
+        self.policy_losses.add(loss);
         tn.backward_and_step();
         delta * delta
     }
@@ -93,6 +99,7 @@ impl Learner for ActorCritic {
     fn update(&mut self, data: &[Batch]) -> UpdateReport {
         let mut sse = 0.0;
         let mut n = 0;
+        self.policy_losses = LossMean::default();
         for b in data {
             for j in 0..b.len() {
                 sse += self.step_one(b, j);
@@ -103,6 +110,8 @@ impl Learner for ActorCritic {
         UpdateReport {
             replan: false,
             value_loss: if n > 0 { sse / n as f32 } else { 0.0 },
+            policy_loss: self.policy_losses.mean(),
+            termination_loss: None,
             transitions: n,
         }
     }

@@ -197,21 +197,24 @@ fn policy_half(
     (pi_grad, q_grad): (&mut [f32], &mut [f32]),
     rows: PolicyHalf<'_>,
     s: &Shapes,
-) {
+) -> f32 {
     let m = rows.options.len();
     if m == 0 {
-        return;
+        return 0.0;
     }
     let pre = policy.forward(rows.obs, m, ws_pi);
     let mut act = Vec::new();
     head_actions(pre, rows.options, s, None, &mut act);
     let mut x = Vec::new();
     critic_input(rows.obs, &act, s, &mut x);
-    theta1.forward(&x, m, ws_q);
+    let q = theta1.forward(&x, m, ws_q);
     let mut gq = vec![0.0; m * s.k];
+    let mut loss = 0.0f32;
     for j in 0..m {
         let w = rows.weights.map_or(1.0, |w| w[j]);
-        gq[j * s.k + rows.options[j] as usize] = -rows.scale * w;
+        let at = j * s.k + rows.options[j] as usize;
+        gq[at] = -rows.scale * w;
+        loss += gq[at] * q[at];
     }
     let mut gin = vec![0.0; m * (s.obs + s.act)];
     theta1.backward_input(ws_q, &gq, q_grad, &mut gin);
@@ -225,6 +228,7 @@ fn policy_half(
         }
     }
     policy.backward(ws_pi, &gpi, pi_grad, None);
+    loss
 }
 
 /// The continuous learner: OptionEM, GEM, option-critic or TD3 (module docs).
@@ -462,8 +466,8 @@ impl ContinuousLearner {
     /// The termination gradient on `b`: Q_Ω(s′, o) from the M_α¹ head or from equation 1 (the
     /// deterministic policy's M_θ¹(s′, o, μ_o(s′))), V_Ω from the head's max or from equation
     /// 3 (Σ π_Ω·Q_Ω, π_Ω ε-greedy over M_α¹), on the sampled option or, with `multi`, on every
-    /// option weighted by w(o)·ρ(o).
-    fn termination_step(&mut self, b: &Batch, multi: Option<&MultiWeights>) {
+    /// option weighted by w(o)·ρ(o). Returns the loss (None: every row was terminal).
+    fn termination_step(&mut self, b: &Batch, multi: Option<&MultiWeights>) -> Option<f32> {
         let n = b.len();
         let s = self.shapes.clone();
         let k = s.k;
@@ -471,7 +475,7 @@ impl ContinuousLearner {
         let (xi, eps) = (a.deliberation_cost, a.option_epsilon);
         let (qm, policy_v) = (a.termination_q, a.termination_v == TerminationV::Policy);
         let (Some(alpha), Some(tn)) = (self.alpha.as_mut(), self.termination.as_mut()) else {
-            return;
+            return None;
         };
         let head = alpha[0]
             .net
@@ -509,32 +513,36 @@ impl ContinuousLearner {
             epsilon: eps,
             xi,
         };
-        if termination_gout(&inputs, k, logits, &mut tn.gout) > 0 {
+        let loss = termination_gout(&inputs, k, logits, &mut tn.gout);
+        if loss.is_some() {
             tn.backward_and_step();
         }
+        loss
     }
 
     /// This step's termination update (`due`) on the value batch or, with
     /// `termination_data = "recent"`, on a draw of the newest transitions (`arrivals`, taken
     /// into the window every step).
-    fn terminations(&mut self, b: &Batch, arrivals: Option<&Batch>, due: bool) {
+    fn terminations(&mut self, b: &Batch, arrivals: Option<&Batch>, due: bool) -> Option<f32> {
         let multi = self.multi(self.cfg.algo.eta_termination);
         let Some(mut recent) = self.recent.take() else {
-            if due {
-                let w = multi.then(|| self.moc_weights(b));
-                self.termination_step(b, w.as_ref());
+            if !due {
+                return None;
             }
-            return;
+            let w = multi.then(|| self.moc_weights(b));
+            return self.termination_step(b, w.as_ref());
         };
         // The newest transitions come as the last batch (none: nothing new arrived).
         if let Some(arrivals) = arrivals {
             recent.take_in(arrivals);
         }
+        let mut loss = None;
         if let Some(b) = due.then(|| recent.draw(self.cfg.algo.batch_size)).flatten() {
             let w = multi.then(|| self.moc_weights(b));
-            self.termination_step(b, w.as_ref());
+            loss = self.termination_step(b, w.as_ref());
         }
         self.recent = Some(recent);
+        loss
     }
 
     /// One-step targets of twin `i` (TD3: the twin minimum) into `self.y[i]`.
@@ -670,7 +678,8 @@ impl ContinuousLearner {
 
     /// Deterministic policy gradient: ascend M_θ¹(s, ω, π_φ(s, ω)) through M_θ¹'s input
     /// gradient; M_θ¹ itself is not changed.
-    fn policy_step(&mut self, b: &Batch) {
+    /// Returns the loss, −mean_s Σ_o w(o)·M_θ¹(s, o, μ_o(s)).
+    fn policy_step(&mut self, b: &Batch) -> f32 {
         if !self.multi(self.cfg.algo.eta_policy) {
             return self.policy_step_on(b, None);
         }
@@ -694,12 +703,12 @@ impl ContinuousLearner {
             }
         }
         rows.rewards.resize(rows.options.len(), 0.0);
-        self.policy_step_on(&rows, Some((&weights, b.len())));
+        self.policy_step_on(&rows, Some((&weights, b.len())))
     }
 
     /// The policy step on the rows of `b`, each weighted (with the original batch's size,
     /// whose mean the loss is) or not.
-    fn policy_step_on(&mut self, b: &Batch, weighted: Option<(&[f32], usize)>) {
+    fn policy_step_on(&mut self, b: &Batch, weighted: Option<(&[f32], usize)>) -> f32 {
         let n = b.len();
         let whole = weighted.map_or(n, |(_, size)| size);
         let weights = weighted.map(|(w, _)| w);
@@ -730,7 +739,7 @@ impl ContinuousLearner {
             weights: weights.map(|w| &w[lo..hi]),
             scale: 1.0 / whole as f32,
         };
-        if h == n {
+        let loss = if h == n {
             policy_half(
                 pi_net,
                 q_net,
@@ -738,16 +747,16 @@ impl ContinuousLearner {
                 (pi_grad, q_grad),
                 half(0, n),
                 &s,
-            );
+            )
         } else {
             pi_grad2.fill(0.0);
             let (pi_net, q_net, s) = (&*pi_net, &*q_net, &s);
             let (pg2, qg2) = (&mut *pi_grad2, &mut *q_grad2);
-            std::thread::scope(|scope| {
+            let loss = std::thread::scope(|scope| {
                 let other = scope.spawn(move || {
                     policy_half(pi_net, q_net, (pi_ws2, q_ws), (pg2, qg2), half(h, n), s)
                 });
-                policy_half(
+                let mine = policy_half(
                     pi_net,
                     q_net,
                     (pi_ws, q_ws2),
@@ -755,13 +764,15 @@ impl ContinuousLearner {
                     half(0, h),
                     s,
                 );
-                other.join().expect("policy half");
+                mine + other.join().expect("policy half")
             });
             for (g, g2) in pi_grad.iter_mut().zip(pi_grad2.iter()) {
                 *g += g2;
             }
-        }
+            loss
+        };
         self.policy.apply_grad();
+        loss
     }
 
     fn nets(&self) -> Vec<&TrainNet> {
@@ -810,13 +821,16 @@ impl Learner for ContinuousLearner {
             a.replan_every as u64,
             a.tau,
         );
-        if self.steps.is_multiple_of(p) {
-            self.policy_step(&data[0]);
-        }
-        if self.termination.is_some() {
+        let policy_loss = self
+            .steps
+            .is_multiple_of(p)
+            .then(|| self.policy_step(&data[0]));
+        let termination_loss = if self.termination.is_some() {
             let arrivals = data.get(twins);
-            self.terminations(&data[0], arrivals, self.steps.is_multiple_of(q));
-        }
+            self.terminations(&data[0], arrivals, self.steps.is_multiple_of(q))
+        } else {
+            None
+        };
         let moved = self.steps.is_multiple_of(u);
         if moved {
             for tn in self.nets_mut() {
@@ -826,6 +840,8 @@ impl Learner for ContinuousLearner {
         UpdateReport {
             replan: moved && self.targets == Targets::Planned,
             value_loss: if count > 0 { sse / count as f32 } else { 0.0 },
+            policy_loss,
+            termination_loss,
             transitions: data.iter().take(twins).map(Batch::len).sum(),
         }
     }
@@ -901,6 +917,7 @@ pub struct ContinuousPolicy {
     bounds: ActionBox,
     epsilon: f32,
     noise: f32,
+    greedy: bool,
     version: u64,
     option_value: Option<Mlp>,
     policy: Mlp,
@@ -921,6 +938,7 @@ impl ContinuousPolicy {
         Ok(Self {
             epsilon: cfg.algo.option_epsilon,
             noise: cfg.algo.exploration_noise,
+            greedy: false,
             version: 0,
             option_value: options.then(|| Mlp::new(shapes.v.clone(), &mut rng)),
             policy: Mlp::new(shapes.pi.clone(), &mut rng),
@@ -988,7 +1006,7 @@ impl Policy for ContinuousPolicy {
         let Some(net) = self.option_value.as_ref() else {
             return 0;
         };
-        if rng.gen::<f32>() < self.epsilon {
+        if !self.greedy && rng.gen::<f32>() < self.epsilon {
             return rng.gen_range(0..self.shapes.k as u32);
         }
         let values = net.forward(obs, 1, &mut self.ws_value);
@@ -996,6 +1014,9 @@ impl Policy for ContinuousPolicy {
     }
 
     fn act(&mut self, obs: &[f32], option: u32, rng: &mut dyn RngCore, action: &mut [f32]) {
+        if self.greedy {
+            return self.greedy(obs, option, action);
+        }
         let pre = self.policy.forward(obs, 1, &mut self.ws_policy);
         let off = option as usize * self.shapes.act;
         for d in 0..self.shapes.act {
@@ -1010,6 +1031,10 @@ impl Policy for ContinuousPolicy {
         };
         let logits = net.forward(obs, 1, &mut self.ws_term);
         rng.gen::<f32>() < sigmoid(logits[option as usize])
+    }
+
+    fn set_greedy(&mut self, greedy: bool) {
+        self.greedy = greedy;
     }
 }
 

@@ -112,6 +112,10 @@ pub trait Policy: Send {
     fn act(&mut self, obs: &[f32], option: u32, rng: &mut dyn RngCore, action: &mut [f32]);
     /// Samples β(obs, option): whether the running option ends here.
     fn terminates(&mut self, obs: &[f32], option: u32, rng: &mut dyn RngCore) -> bool;
+    /// Greedy acting (evaluation): π_Ω without ε (the best option by its value), and the most
+    /// probable (discrete) or noiseless (continuous) action of π_ω; terminations are still
+    /// drawn from β. Off (the acting policy of training) unless turned on.
+    fn set_greedy(&mut self, greedy: bool);
 }
 
 /// What a learner step consumes.
@@ -136,10 +140,36 @@ pub enum DataNeed {
 pub struct UpdateReport {
     /// Targets moved: the memory should re-plan with [`Learner::target_params`].
     pub replan: bool,
-    /// Mean squared error of the value nets on this step.
+    /// Mean squared error of the value nets on this step (the memory timescale).
     pub value_loss: f32,
+    /// The policy timescale's loss: the mean, over the rows of this step's policy update, of
+    /// the objective its gradient descends (None: no policy update on this step).
+    pub policy_loss: Option<f32>,
+    /// The termination timescale's loss: the mean over rows of Σ_o m(o)·β(s′, o)·(A_Ω + ξ),
+    /// the objective of the termination gradient (None: no termination update on this step,
+    /// or the algorithm has no terminations).
+    pub termination_loss: Option<f32>,
     /// Transitions consumed.
     pub transitions: usize,
+}
+
+/// The running mean of a loss over the updates of one step.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct LossMean {
+    sum: f64,
+    n: u32,
+}
+
+impl LossMean {
+    pub(crate) fn add(&mut self, x: f32) {
+        self.sum += f64::from(x);
+        self.n += 1;
+    }
+
+    /// The mean, or None when nothing was added.
+    pub(crate) fn mean(self) -> Option<f32> {
+        (self.n > 0).then(|| (self.sum / f64::from(self.n)) as f32)
+    }
 }
 
 /// A checkpoint of a learner's nets.

@@ -124,17 +124,19 @@ pub(crate) struct TerminationInputs<'a> {
 }
 
 /// The gradient of the termination loss Σ m(o)·β(s′, o)·(A_Ω(s′, o) + ξ) in the logits
-/// `logits` (n × K) into `gout`, averaged over the non-terminal rows; returns how many rows
-/// that was. Shared by OptionEM and the continuous learner.
+/// `logits` (n × K) into `gout`, averaged over the non-terminal rows; returns that loss's mean
+/// over those rows, or None when every row was terminal (no gradient). Shared by OptionEM and
+/// the continuous learner.
 pub(crate) fn termination_gout(
     t: &TerminationInputs<'_>,
     k: usize,
     logits: &[f32],
     gout: &mut [f32],
-) -> usize {
+) -> Option<f32> {
     let b = t.batch;
     let (mut adv, mut pi) = (vec![0.0; k], vec![0.0; k]);
     let mut used = 0usize;
+    let mut loss = 0.0f64;
     for j in 0..b.len() {
         if b.flags[j] & crate::trajectory::TERMINAL != 0 {
             continue;
@@ -162,15 +164,17 @@ pub(crate) fn termination_gout(
             if m > 0.0 {
                 let beta = crate::nn::sigmoid(logits[j * k + o]);
                 gout[j * k + o] = m * beta * (1.0 - beta) * adv[o];
+                loss += f64::from(m * beta * adv[o]);
             }
         }
         used += 1;
     }
-    if used > 0 {
-        let scale = 1.0 / used as f32;
-        gout.iter_mut().for_each(|g| *g *= scale);
+    if used == 0 {
+        return None;
     }
-    used
+    let scale = 1.0 / used as f32;
+    gout.iter_mut().for_each(|g| *g *= scale);
+    Some((loss / used as f64) as f32)
 }
 
 #[cfg(test)]

@@ -286,7 +286,8 @@ fn entropy_of(probs: &[f32]) -> f32 {
 }
 
 /// Gradient of `−log π(a) · advantage − entropy · H(π)` with respect to the logits of one
-/// softmax head (π = softmax(z / T)), written into `g`; returns log π(a).
+/// softmax head (π = softmax(z / T)), written into `g`; returns that loss's value (what the
+/// learner reports as the policy timescale's loss).
 pub(crate) fn policy_gradient(
     logits: &[f32],
     temperature: f32,
@@ -304,11 +305,12 @@ pub(crate) fn policy_gradient(
         // d(−log π(a))/dz_k = p_k − 1[k = a]; d(−H)/dz_k = p_k (log p_k + H).
         *gk = ((p - onehot) * advantage + entropy * p * (lp + h)) / temperature;
     }
-    probs[action].max(1e-30).ln()
+    -probs[action].max(1e-30).ln() * advantage - entropy * h
 }
 
 /// Gradient of `−Σ_a π(a)·Q(a) − entropy · H(π)` with respect to the logits of one softmax
 /// head: the expectation over actions of the sampled policy gradient (the baseline cancels).
+/// Returns that loss's value.
 pub(crate) fn expected_policy_gradient(
     logits: &[f32],
     temperature: f32,
@@ -316,7 +318,7 @@ pub(crate) fn expected_policy_gradient(
     entropy: f32,
     probs: &mut [f32],
     g: &mut [f32],
-) {
+) -> f32 {
     softmax_t(logits, temperature, probs);
     let mean: f32 = probs.iter().zip(q).map(|(p, q)| p * q).sum();
     let h = entropy_of(probs);
@@ -325,6 +327,7 @@ pub(crate) fn expected_policy_gradient(
         // d(Σ π Q)/dz_k = π_k (Q_k − Σ π Q); d(−H)/dz_k = π_k (log π_k + H).
         *gk = (-p * (qk - mean) + entropy * p * (lp + h)) / temperature;
     }
+    -mean - entropy * h
 }
 
 /// The weight of a regression error `d` (prediction − target): 1, or with GEM's asymmetric
@@ -382,7 +385,12 @@ mod tests {
         };
         let mut p = [0.0; 4];
         let mut g = [0.0; 4];
-        policy_gradient(&z, t, a, adv, ent, &mut p, &mut g);
+        let reported = policy_gradient(&z, t, a, adv, ent, &mut p, &mut g);
+        assert!(
+            (reported - loss(&z)).abs() < 1e-6,
+            "{reported} vs {}",
+            loss(&z)
+        );
         assert_matches_finite_differences(z, &g, loss);
     }
 
@@ -399,7 +407,12 @@ mod tests {
         };
         let mut p = [0.0; 4];
         let mut g = [0.0; 4];
-        expected_policy_gradient(&z, t, &q, ent, &mut p, &mut g);
+        let reported = expected_policy_gradient(&z, t, &q, ent, &mut p, &mut g);
+        assert!(
+            (reported - loss(&z)).abs() < 1e-6,
+            "{reported} vs {}",
+            loss(&z)
+        );
         assert_matches_finite_differences(z, &g, loss);
     }
 

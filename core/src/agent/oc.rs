@@ -14,7 +14,9 @@ use super::multi::{egreedy_probs, option_weights, termination_advantages, Previo
 use super::net::{
     expected_value, masked_max, policy_gradient, restore_state, save_state, softmax_t, TrainNet,
 };
-use super::{AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport};
+use super::{
+    AgentError, Checkpoint, DataNeed, Learner, LearnerState, LossMean, ParamSet, UpdateReport,
+};
 use crate::config::{Config, TerminationQ, TerminationV};
 use crate::env::FixedOptions;
 use crate::nn::{sigmoid, MlpSpec};
@@ -38,6 +40,8 @@ pub struct OptionCritic {
     last: Option<(Vec<f32>, u32, u8, u32)>,
     /// The settings each update reads, copied once (not per transition).
     knobs: Knobs,
+    /// The policy and termination losses of the current update.
+    losses: [LossMean; 2],
 }
 
 /// The scalar settings of an update.
@@ -107,6 +111,7 @@ impl OptionCritic {
             fixed,
             steps: 0,
             probs: vec![0.0; actions],
+            losses: [LossMean::default(); 2],
             last: None,
             knobs: Knobs::new(&cfg.algo),
         }
@@ -317,6 +322,7 @@ impl OptionCritic {
             let tn = &mut self.policy;
             tn.reset_gout(1);
             let logits = tn.net.forward(s, 1, &mut tn.ws).to_vec();
+            let mut policy_loss = 0.0;
             for c in 0..k {
                 let m = if a.eta_policy {
                     w[c] * rho[c]
@@ -327,7 +333,7 @@ impl OptionCritic {
                     continue;
                 }
                 let off = c * na;
-                policy_gradient(
+                let loss = policy_gradient(
                     &logits[off..off + na],
                     a.temperature,
                     act,
@@ -337,7 +343,9 @@ impl OptionCritic {
                     &mut tn.gout[off..off + na],
                 );
                 tn.gout[off..off + na].iter_mut().for_each(|g| *g *= m);
+                policy_loss += m * loss;
             }
+            self.losses[0].add(policy_loss);
             tn.backward_and_step();
 
             if !terminal {
@@ -345,6 +353,7 @@ impl OptionCritic {
                 let tn = &mut self.termination;
                 tn.reset_gout(1);
                 let logits = tn.net.forward(s2, 1, &mut tn.ws).to_vec();
+                let mut termination_loss = 0.0;
                 for c in 0..k {
                     let m = if a.eta_termination {
                         w[c] * rho[c]
@@ -354,8 +363,10 @@ impl OptionCritic {
                     if m > 0.0 {
                         let beta = sigmoid(logits[c]);
                         tn.gout[c] = m * beta * (1.0 - beta) * adv[c];
+                        termination_loss += m * beta * adv[c];
                     }
                 }
+                self.losses[1].add(termination_loss);
                 tn.backward_and_step();
             }
         }
@@ -427,7 +438,7 @@ impl OptionCritic {
             tn.reset_gout(1);
             let logits = tn.net.forward(s, 1, &mut tn.ws);
             let off = o * na;
-            policy_gradient(
+            let loss = policy_gradient(
                 &logits[off..off + na],
                 a.temperature,
                 act,
@@ -436,6 +447,7 @@ impl OptionCritic {
                 &mut self.probs,
                 &mut tn.gout[off..off + na],
             );
+            self.losses[0].add(loss);
             tn.backward_and_step();
 
             if !terminal {
@@ -451,6 +463,7 @@ impl OptionCritic {
                 tn.reset_gout(1);
                 let beta = sigmoid(tn.net.forward(s2, 1, &mut tn.ws)[o]);
                 tn.gout[o] = beta * (1.0 - beta) * adv;
+                self.losses[1].add(beta * adv);
                 tn.backward_and_step();
             }
         }
@@ -466,6 +479,7 @@ impl Learner for OptionCritic {
     fn update(&mut self, data: &[Batch]) -> UpdateReport {
         let mut sse = 0.0;
         let mut n = 0;
+        self.losses = [LossMean::default(); 2];
         for b in data {
             for j in 0..b.len() {
                 sse += self.step_one(b, j);
@@ -476,6 +490,8 @@ impl Learner for OptionCritic {
         UpdateReport {
             replan: false,
             value_loss: if n > 0 { sse / n as f32 } else { 0.0 },
+            policy_loss: self.losses[0].mean(),
+            termination_loss: self.losses[1].mean(),
             transitions: n,
         }
     }

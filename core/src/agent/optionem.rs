@@ -358,7 +358,7 @@ impl OptionEm {
     /// (`sampled`), or its expectation over every action under π (`expected`). With η on the
     /// policy, every option o takes the same gradient on its own head, weighted by w(o) (and
     /// ρ(o) for the sampled-action estimate).
-    fn policy_step(&mut self, b: &Batch) {
+    fn policy_step(&mut self, b: &Batch) -> f32 {
         let n = b.len();
         let (k, na) = (self.k, self.actions);
         let (t, ent) = (self.cfg.algo.temperature, self.cfg.algo.entropy);
@@ -368,6 +368,7 @@ impl OptionEm {
         tn.reset_gout(n);
         let logits = tn.net.forward(&b.obs, n, &mut tn.ws);
         let scale = 1.0 / n as f32;
+        let mut loss = 0.0f64;
         for j in 0..n {
             let sampled = b.options[j] as usize;
             for o in 0..k {
@@ -387,7 +388,7 @@ impl OptionEm {
                     continue;
                 }
                 let off = j * k * na + o * na;
-                if expected {
+                let head_loss = if expected {
                     let q = if multi {
                         &self.q_all[off..off + na]
                     } else {
@@ -400,7 +401,7 @@ impl OptionEm {
                         ent,
                         &mut self.probs,
                         &mut tn.gout[off..off + na],
-                    );
+                    )
                 } else {
                     let adv = if multi {
                         self.q_all[off + b.actions[j] as usize] - self.v_all[j * k + o]
@@ -415,46 +416,47 @@ impl OptionEm {
                         ent,
                         &mut self.probs,
                         &mut tn.gout[off..off + na],
-                    );
-                }
+                    )
+                };
                 if multi {
                     tn.gout[off..off + na].iter_mut().for_each(|g| *g *= m);
                 }
                 tn.gout[off..off + na].iter_mut().for_each(|g| *g *= scale);
+                loss += f64::from(if multi { m * head_loss } else { head_loss });
             }
         }
         tn.backward_and_step();
+        (loss / n as f64) as f32
     }
 
     /// The termination update of this step (`due`) on the value batch or, with
     /// `termination_data = "recent"`, on a draw of the newest transitions (`data[2]` are this
     /// step's arrivals, taken into the window every step). The multi-option weights of a
     /// recent draw come from the nets as they are after this step's value and policy updates.
-    fn terminations(&mut self, data: &[Batch], due: bool) {
+    fn terminations(&mut self, data: &[Batch], due: bool) -> Option<f32> {
         let Some(mut recent) = self.recent.take() else {
-            if due {
-                self.termination_step(&data[0]);
-            }
-            return;
+            return due.then(|| self.termination_step(&data[0])).flatten();
         };
         // The newest transitions come as a third batch (none: nothing new arrived).
         if let Some(arrivals) = data.get(2) {
             recent.take_in(arrivals);
         }
+        let mut loss = None;
         if let Some(b) = due.then(|| recent.draw(self.cfg.algo.batch_size)).flatten() {
             if self.multi() && self.cfg.algo.eta_termination {
                 self.moc_weights(0, b);
             }
-            self.termination_step(b);
+            loss = self.termination_step(b);
         }
         self.recent = Some(recent);
+        loss
     }
 
     /// The termination gradient, descending β(s′, ω)·(A_Ω(s′, ω) + ξ): Q_Ω from the head or
     /// from equation 1 (Σ_a π(a|s′,o)·M_θ¹(s′,o,a)), V_Ω from the head's max or from equation
     /// 3 (Σ π_Ω·Q_Ω), on the sampled option or, with η on the terminations, on every option
-    /// weighted by w(o)·ρ(o).
-    fn termination_step(&mut self, b: &Batch) {
+    /// weighted by w(o)·ρ(o). Returns the loss (None: every row was terminal, no update).
+    fn termination_step(&mut self, b: &Batch) -> Option<f32> {
         let multi = self.multi() && self.cfg.algo.eta_termination;
         let n = b.len();
         let (k, na) = (self.k, self.actions);
@@ -502,9 +504,11 @@ impl OptionEm {
             epsilon: eps,
             xi,
         };
-        if termination_gout(&inputs, k, logits, &mut tn.gout) > 0 {
+        let loss = termination_gout(&inputs, k, logits, &mut tn.gout);
+        if loss.is_some() {
             tn.backward_and_step();
         }
+        loss
     }
 
     fn all_nets(&self) -> [&TrainNet; 6] {
@@ -560,12 +564,13 @@ impl Learner for OptionEm {
             )
         };
         let learn_options = self.fixed.is_none();
-        if learn_options && self.steps.is_multiple_of(p) {
-            self.policy_step(&data[0]);
-        }
-        if learn_options {
-            self.terminations(data, self.steps.is_multiple_of(q));
-        }
+        let policy_loss =
+            (learn_options && self.steps.is_multiple_of(p)).then(|| self.policy_step(&data[0]));
+        let termination_loss = if learn_options {
+            self.terminations(data, self.steps.is_multiple_of(q))
+        } else {
+            None
+        };
         let replan = self.steps.is_multiple_of(u);
         if replan {
             for tn in self
@@ -580,6 +585,8 @@ impl Learner for OptionEm {
         UpdateReport {
             replan,
             value_loss: if count > 0 { sse / count as f32 } else { 0.0 },
+            policy_loss,
+            termination_loss,
             transitions: data.iter().take(2).map(Batch::len).sum(),
         }
     }

@@ -214,7 +214,7 @@ fn multi_option_policy_gradients_match_finite_differences() {
         let mut l = prepared(&cfg, &b);
         l.value_step(0, &b[0]);
         let before = l.policy.net.params().to_vec();
-        l.policy_step(&b[0]);
+        let reported = l.policy_step(&b[0]);
         let g = step_grad(&before, l.policy.net.params());
         l.policy.net.params_mut().copy_from_slice(&before);
         let (t, ent) = (cfg.algo.temperature, cfg.algo.entropy as f64);
@@ -250,6 +250,12 @@ fn multi_option_policy_gradients_match_finite_differences() {
             }
             total / n as f64
         };
+        // The loss the learner reports is the one it descends, before the step.
+        let exact = loss(&mut l);
+        assert!(
+            (f64::from(reported) - exact).abs() < 1e-4 * (1.0 + exact.abs()),
+            "reported policy loss {reported} vs {exact}"
+        );
         check_fd(&mut l, policy, &loss, &g, "π");
     }
 }
@@ -269,7 +275,7 @@ fn termination_gradients_match_finite_differences() {
         let b = [batch(12, 5), batch(12, 6)];
         let mut l = prepared(&cfg, &b);
         let before = l.termination.net.params().to_vec();
-        l.termination_step(&b[0]);
+        let reported = l.termination_step(&b[0]).expect("non-terminal rows");
         let g = step_grad(&before, l.termination.net.params());
         l.termination.net.params_mut().copy_from_slice(&before);
         let a = cfg.algo.clone();
@@ -332,6 +338,11 @@ fn termination_gradients_match_finite_differences() {
             }
             total / used as f64
         };
+        let exact = loss(&mut l);
+        assert!(
+            (f64::from(reported) - exact).abs() < 1e-4 * (1.0 + exact.abs()),
+            "reported termination loss {reported} vs {exact}"
+        );
         check_fd(
             &mut l,
             termination,
@@ -510,4 +521,29 @@ fn recent_terminations_learn_only_from_what_has_arrived() {
         &mid[..],
         "the window keeps what arrived"
     );
+}
+
+/// Each timescale reports its loss on exactly the steps it updates: the value loss every step,
+/// the policy loss every p-th, the termination loss every q-th.
+#[test]
+fn the_update_reports_each_timescale_on_its_own_steps() {
+    let mut cfg = config(0.0);
+    (cfg.algo.policy_every, cfg.algo.termination_every) = (2, 3);
+    let b = [batch(12, 7), batch(12, 8)];
+    let mut l = prepared(&cfg, &b);
+    for step in 1..=6u64 {
+        let r = l.update(&b);
+        assert!(r.value_loss.is_finite() && r.value_loss > 0.0, "{r:?}");
+        assert_eq!(r.policy_loss.is_some(), step % 2 == 0, "step {step}: {r:?}");
+        assert_eq!(
+            r.termination_loss.is_some(),
+            step % 3 == 0,
+            "step {step}: {r:?}"
+        );
+        assert!(r
+            .policy_loss
+            .into_iter()
+            .chain(r.termination_loss)
+            .all(f32::is_finite));
+    }
 }

@@ -19,6 +19,7 @@ pub struct DiscretePolicy {
     actions: usize,
     epsilon: f32,
     temperature: f32,
+    greedy: bool,
     version: u64,
     option_value: Option<Mlp>,
     policy: Mlp,
@@ -52,6 +53,7 @@ impl DiscretePolicy {
             actions,
             epsilon: a.option_epsilon,
             temperature: a.temperature,
+            greedy: false,
             version: 0,
             option_value,
             policy: Mlp::new(policy_spec.clone(), &mut rng),
@@ -152,7 +154,7 @@ impl Policy for DiscretePolicy {
         let Some(net) = self.option_value.as_ref() else {
             return 0;
         };
-        if rng.gen::<f32>() < self.epsilon {
+        if !self.greedy && rng.gen::<f32>() < self.epsilon {
             // Uniform over the available options.
             let n = mask.count_ones();
             let mut pick = rng.gen_range(0..n);
@@ -176,6 +178,13 @@ impl Policy for DiscretePolicy {
         }
         let logits = self.policy.forward(obs, 1, &mut self.ws_policy);
         let o = option as usize;
+        if self.greedy {
+            let head = &logits[o * self.actions..(o + 1) * self.actions];
+            // The most probable action of softmax(z / T): the largest logit (ties: lowest).
+            let best = (0..head.len()).fold(0, |b, i| if head[i] > head[b] { i } else { b });
+            action[0] = best as f32;
+            return;
+        }
         softmax_t(
             &logits[o * self.actions..(o + 1) * self.actions],
             self.temperature,
@@ -203,5 +212,9 @@ impl Policy for DiscretePolicy {
         };
         let logits = net.forward(obs, 1, &mut self.ws_term);
         rng.gen::<f32>() < sigmoid(logits[option as usize])
+    }
+
+    fn set_greedy(&mut self, greedy: bool) {
+        self.greedy = greedy;
     }
 }

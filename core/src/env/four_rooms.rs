@@ -212,6 +212,11 @@ impl FourRooms {
         self.cell
     }
 
+    /// (row, column) of every cell, by cell number, on the 13 × 13 map (walls included).
+    pub fn cell_positions() -> Vec<(usize, usize)> {
+        Grid::new().cells
+    }
+
     /// Decodes an observation (either encoding) back to its cell number.
     pub fn cell_of(obs: &[f32], enc: ObsEncoding) -> usize {
         match enc {

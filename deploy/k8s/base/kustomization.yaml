@@ -13,6 +13,7 @@ resources:
   - memory.yaml
   - learner.yaml
   - actor-grpc.yaml
+  - actor-gym.yaml
   - network-policy.yaml
 configMapGenerator:
   - name: hec-config
@@ -21,4 +22,7 @@ configMapGenerator:
 images:
   - name: hec
     newName: hec
+    newTag: local
+  - name: hec-gym
+    newName: hec-gym
     newTag: local

@@ -133,3 +133,33 @@ impl EpisodicMemory {
         usage
     }
 }
+
+impl EpisodicMemory {
+    /// The newest parameter version any stored transition was acted with (0: empty memory):
+    /// a learner's version minus this is how far the actors lag behind it.
+    pub fn newest_acting_version(&self) -> u64 {
+        self.slots.versions[..self.len]
+            .iter()
+            .copied()
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// Stored transitions per place and option: `counts[place][option]` for every stored s
+    /// that `place` maps into `0..places` (others are skipped). The dashboard's option map.
+    pub fn option_counts_by(
+        &self,
+        places: usize,
+        place: impl Fn(&[f32]) -> Option<usize>,
+    ) -> Vec<Vec<u64>> {
+        let k = self.cfg.num_options.max(1);
+        let mut counts = vec![vec![0u64; k]; places];
+        for slot in 0..self.len {
+            let o = (self.slots.options[slot] as usize).min(k - 1);
+            if let Some(row) = place(self.obs_of(slot)).and_then(|p| counts.get_mut(p)) {
+                row[o] += 1;
+            }
+        }
+        counts
+    }
+}

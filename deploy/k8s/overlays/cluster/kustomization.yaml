@@ -16,6 +16,9 @@ images:
   - name: hec
     newName: registry.example.com/hec
     newTag: "0.1.0"
+  - name: hec-gym
+    newName: registry.example.com/hec-gym
+    newTag: "0.1.0"
 replicas:
   - name: hec-actor-grpc
     count: 8
