@@ -224,12 +224,18 @@ def run_remote(
     tls=None,
     num_envs: int = 1,
     steps: int | None = None,
+    transport: str = "grpc",
+    shm_namespace: str = "default",
 ):
     """One actor process's work: builds the environment and policy from the resolved hec
     configuration ``cfg``, subscribes to parameters, pushes to the memory, and waits for every
     chunk's acknowledgement at the end. With ``num_envs`` > 1 or a ``steps`` budget it steps
     ``num_envs`` copies at once (:func:`hec_gym.vector.run_vector`, a
-    :class:`~hec_gym.vector.VectorSummary`); else one (:func:`run`, an :class:`ActorSummary`)."""
+    :class:`~hec_gym.vector.VectorSummary`); else one (:func:`run`, an :class:`ActorSummary`).
+    With ``transport="shm"`` the chunks go over iceoryx2 shared memory in ``shm_namespace``
+    (:mod:`hec_gym.shm`), and with ``params_addr="shm"`` the parameters come that way."""
+    if transport not in ("grpc", "shm"):
+        raise ValueError(f"transport {transport!r}: expected grpc or shm")
     vectorised = num_envs > 1 or steps is not None
     if vectorised and (trace_dims or trace_last):
         raise ValueError("traces are recorded by the single-environment actor only (--num-envs 1, no --steps)")
@@ -285,8 +291,18 @@ def run_remote(
         trace_dims=tuple(trace_dims),
         trace_last=trace_last,
     )
-    sender = ChunkSender(memory, token=token, tls=tls, window=2 * num_envs, batch=num_envs if vectorised else 1)
-    sub = ParamsSubscriber(params_addr, token=token, tls=tls)
+    if transport == "shm":
+        from .shm import ShmChunkSender
+
+        sender = ShmChunkSender(shm_namespace, window=2 * num_envs)
+    else:
+        sender = ChunkSender(memory, token=token, tls=tls, window=2 * num_envs, batch=num_envs if vectorised else 1)
+    if params_addr == "shm":
+        from .shm import ShmParamsSubscriber
+
+        sub = ShmParamsSubscriber(shm_namespace)
+    else:
+        sub = ParamsSubscriber(params_addr, token=token, tls=tls)
     if wait_params_s > 0 and not sub.wait(wait_params_s):
         log.warning("no parameters from %s after %.0fs; acting with random actions", params_addr, wait_params_s)
     out = open(episodes_jsonl, "a", encoding="utf-8") if episodes_jsonl else None

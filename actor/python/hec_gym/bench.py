@@ -131,13 +131,105 @@ def full_actor(hec, env_id, kwargs, config, episodes, tmp, python, num_envs=1, s
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _chunks(actor: int, n: int, steps: int = 16, obs_dim: int = 4, seed: int = 0) -> list:
+    """``n`` one-chunk trajectories of ``steps`` steps of actor ``actor``, CartPole-shaped."""
+    from .actor import OPTION_START, TERMINAL
+    from .client import f32
+    from .proto import hec_pb2 as pb
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        obs = rng.normal(size=(steps + 1, obs_dim)).astype(np.float32)
+        flags = bytearray(steps)
+        flags[0], flags[-1] = OPTION_START, TERMINAL
+        out.append(pb.Chunk(
+            trajectory=(actor << 40) | i, first_step=0, obs_dim=obs_dim, action_dim=1,
+            obs=f32(obs[:-1]), actions=f32(rng.integers(0, 2, steps)), rewards=f32(np.ones(steps)),
+            next_obs=f32(obs[1:]), options=[0] * steps, next_options=[0] * steps, next_masks=[15] * steps,
+            flags=bytes(flags), versions=[0] * steps,
+        ))
+    return out
+
+
+def push_rate(sender, chunks) -> float:
+    """Chunks per second through ``sender``, every one acknowledged."""
+    t = time.perf_counter()
+    for c in chunks:
+        sender.push(c)
+    if not sender.close(timeout=120.0):
+        raise RuntimeError("chunks left unacknowledged")
+    seconds = time.perf_counter() - t
+    if sender.acked != len(chunks):
+        raise RuntimeError(f"{sender.acked} of {len(chunks)} chunks acknowledged")
+    return len(chunks) / seconds
+
+
+#: The senders compared by --transports: (label, make(memory address, namespace)).
+def _senders():
+    from .client import ChunkSender
+    from .shm import ShmChunkSender
+
+    return [
+        ("shm, window 2 (the actor's)", lambda mem, ns: ShmChunkSender(ns, window=2)),
+        ("shm, window 16", lambda mem, ns: ShmChunkSender(ns, window=16)),
+        ("grpc, window 2 (the actor's)", lambda mem, ns: ChunkSender(mem, window=2)),
+        ("grpc, window 64, PushBatch of 16", lambda mem, ns: ChunkSender(mem, window=64, buffer=256, batch=16)),
+    ]
+
+
+def transports(hec: str, out: str, chunks: int, rounds: int) -> int:
+    """The Python actor's two ways of pushing, side by side against one memory server (``--shm``,
+    rate limiter open): the same 16-step CartPole-shaped chunks through each sender in turn,
+    ``rounds`` times; each sender's median chunks/s and its ratio to the actor's gRPC path."""
+    ns = f"bench-{os.getpid()}"
+    senders = _senders()
+    rates = {label: [] for label, _ in senders}
+    with tempfile.TemporaryDirectory() as tmp:
+        env = envs.make("CartPole-v1")
+        spec = envs.spec_toml("CartPole-v1", envs.shape_of(env), envs.max_steps_of(env))
+        env.close()
+        config = _resolved(hec, "optionem", "", spec, tmp, chunks * 16 * len(senders) * rounds)
+        with local_servers(hec, ["--config", config, "--shm", "--shm-namespace", ns], tmp) as (mem, _):
+            actor = 1
+            for _ in range(rounds):
+                for label, make in senders:
+                    # Fresh trajectory ids every run: resent ids would be acknowledged unstored.
+                    batch = _chunks(actor, chunks, seed=actor)
+                    actor += 1
+                    rates[label].append(push_rate(make(mem, ns), batch))
+    base = float(np.median(rates["grpc, window 2 (the actor's)"]))
+    rows = []
+    for label, r in rates.items():
+        m = float(np.median(r))
+        rows.append({"sender": label, "chunks_per_s": m, "transitions_per_s": 16 * m, "rounds": r,
+                     "ratio_to_actor_grpc": m / base})
+        print(json.dumps(rows[-1]), flush=True)
+    doc = {
+        "what": "chunks per second one Python process pushes to hec memory-server (rate limiter open), 16-step CartPole-shaped chunks, each acknowledged: iceoryx2 shared memory (hec_gym.shm, request-response of encoded chunks) against gRPC (hec_gym.client.ChunkSender), in the actor's configuration (window 2) and in each transport's fastest; senders alternate within each round, medians over rounds; ratio_to_actor_grpc = this sender's rate / the actor's gRPC rate",
+        "command": f"python -m hec_gym.bench --hec target/release/hec --transports --chunks {chunks} --rounds {rounds}",
+        "python": platform.python_version(),
+        "cases": rows,
+    }
+    with open(out, "w") as f:
+        json.dump(doc, f, indent=1)
+        f.write("\n")
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m hec_gym.bench", description=__doc__)
     p.add_argument("--hec", required=True, help="the hec binary")
-    p.add_argument("--out", default="docs/bench/python-actor.json")
+    p.add_argument("--out", help="default docs/bench/python-actor.json (--transports: docs/bench/python-shm.json)")
     p.add_argument("--algo", default="optionem")
     p.add_argument("--scale", type=float, default=1.0, help="multiply every case's steps")
+    p.add_argument("--transports", action="store_true", help="compare the shared-memory and gRPC senders instead")
+    p.add_argument("--chunks", type=int, default=3000, help="--transports: chunks per sender and round")
+    p.add_argument("--rounds", type=int, default=3, help="--transports: rounds")
     args = p.parse_args(argv)
+    if args.transports:
+        return transports(args.hec, args.out or "docs/bench/python-shm.json", args.chunks, args.rounds)
+    args.out = args.out or "docs/bench/python-actor.json"
     results = []
     for label, env_id, kwargs, user, steps, num_envs in CASES:
         steps = max(100, int(steps * args.scale))

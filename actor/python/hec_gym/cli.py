@@ -171,10 +171,13 @@ def cmd_actor(args) -> int:
         tls=Tls.from_files(args.tls_ca, args.tls_domain),
         num_envs=args.num_envs,
         steps=args.steps,
+        transport=args.transport,
+        shm_namespace=args.shm_namespace,
     )
     result = {
         "actor": args.id,
         "env": args.env,
+        "transport": args.transport,
         "steps": summary.steps,
         "episodes": summary.episodes,
         "seconds": summary.seconds,
@@ -393,7 +396,10 @@ def parser() -> argparse.ArgumentParser:
     a.add_argument("--resolve", action="store_true", help="--config is as written: resolve it with `hec config` first")
     a.add_argument("--hec", help="the hec binary for --resolve (default: hec on PATH)")
     a.add_argument("--memory", default="127.0.0.1:50051")
-    a.add_argument("--params", default="127.0.0.1:50052")
+    a.add_argument("--params", default="127.0.0.1:50052", help="the learner's address, or shm: over shared memory")
+    a.add_argument("--transport", choices=["grpc", "shm"], default="grpc",
+                   help="chunks over gRPC to --memory, or over iceoryx2 shared memory on this host (extra shm)")
+    a.add_argument("--shm-namespace", default="default", help="the servers' --shm-namespace")
     a.add_argument("--id", type=int, help="actor id: the top 24 bits of its trajectory ids (default: handed out by the memory server)")
     a.add_argument("--episodes", type=int, help="episodes to run (default 100 unless --steps is given)")
     a.add_argument("--steps", type=int, help="stop after this many environment steps, all copies together (running episodes are cut)")

@@ -2,7 +2,6 @@
 and the Kubernetes gym actors read, made with the hec binary (HEC_BIN, else the workspace's
 debug or release build)."""
 
-import os
 import pathlib
 
 
@@ -10,21 +9,11 @@ import pytest
 
 from hec_gym import cli
 
+from conftest import hec_binary
+
 tomllib = cli.tomllib
 
 ROOT = pathlib.Path(__file__).resolve().parents[3]
-
-
-def hec_binary():
-    given = os.environ.get("HEC_BIN")
-    if given:
-        assert pathlib.Path(given).is_file(), f"HEC_BIN={given} is no file"
-        return given
-    for profile in ("debug", "release"):
-        p = ROOT / "target" / profile / "hec"
-        if p.is_file():
-            return str(p)
-    pytest.skip("no hec binary: cargo build (scripts/test.sh sets HEC_BIN)")
 
 
 def test_configure_writes_the_resolved_configuration_of_the_environment(tmp_path):
