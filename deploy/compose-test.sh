@@ -113,9 +113,12 @@ compose --profile gym up -d --scale actor-gym=2 memory-gym learner-gym actor-gym
 GYM=http://127.0.0.1:$HEC_GYM_MEMORY_PORT
 wait_until "the gym memory fills" 240 above "$HEC_GYM_METRICS_PORT" hec_memory_size 500
 wait_until "the gym learner publishes" 240 above "$HEC_GYM_LEARNER_METRICS_PORT" hec_learner_param_version 0
-# The ids the two Python actors were handed, from their logs; trajectories of both in the memory.
-ids=$(compose --profile gym logs actor-gym | grep -o 'actor id [0-9]*' | awk '{print $3}' | sort -u)
-[ "$(wc -w <<<"$ids")" -ge 2 ] || { echo "gym actors' ids: '$ids'" >&2; exit 1; }
+# The ids the two Python actors were handed, from their logs (each logs its own once the
+# memory has answered); then trajectories of both in the memory.
+gym_ids() { compose --profile gym logs actor-gym 2>/dev/null | grep -o 'actor id [0-9]*' | awk '{print $3}' | sort -u; }
+two_ids() { [ "$(gym_ids | wc -l)" -ge 2 ]; }
+wait_until "both gym actors log their ids" 120 two_ids
+ids=$(gym_ids)
 gym_has_all() {
   local listed
   listed=$($HEC query --addr "$GYM" list --page-size 10000) || return 1
