@@ -17,7 +17,7 @@
 use crate::metrics::Page;
 use hec_core::env::PlaceMap;
 use hec_learner::Progress;
-use hec_memory::{MemoryHandle, MemoryStats, TrajectorySummary};
+use hec_memory::{MemoryHandle, TrajectorySummary};
 use hec_proto::v1 as pb;
 use serde_json::{json, Value};
 use std::sync::Arc;
@@ -45,25 +45,9 @@ where
     }
 }
 
-/// The memory's counters, from inside the memory server.
-pub fn memory_figures(s: &MemoryStats) -> Value {
-    json!({
-        "size": s.size,
-        "capacity": s.capacity,
-        "trajectories": s.trajectories,
-        "inserted": s.inserted,
-        "samples": s.samples,
-        "replans": s.replans,
-        "replan_version": s.replan_version,
-        "replan_seconds": s.replan_seconds,
-        "option_usage": s.option_usage,
-        "acting_version": s.acting_version,
-        "uptime_seconds": s.uptime_seconds,
-    })
-}
-
-/// The memory's counters, from its gRPC stats (what the learner sees).
-pub fn memory_figures_grpc(s: &pb::StatsReply) -> Value {
+/// The memory's counters as its gRPC stats give them (the memory server makes them with
+/// [`hec_memory::grpc::stats_reply`]; the learner polls them).
+pub fn memory_figures(s: &pb::StatsReply) -> Value {
     json!({
         "size": s.size,
         "capacity": s.capacity,
@@ -157,10 +141,12 @@ pub async fn memory_status(h: &MemoryHandle, map: Option<Arc<PlaceMap>>) -> Valu
         ),
         Err(_) => (Value::Array(vec![]), Value::Null),
     };
+    let mut memory = memory_figures(&hec_memory::grpc::stats_reply(&stats));
+    memory["uptime_seconds"] = json!(stats.uptime_seconds);
     json!({
         "process": "memory-server",
         "at": now(),
-        "memory": memory_figures(&stats),
+        "memory": memory,
         "top": top,
         "option_map": map,
     })
@@ -172,7 +158,7 @@ pub fn learner_status(p: &Progress, memory: Option<&pb::StatsReply>) -> Value {
         "process": "learner",
         "at": now(),
         "learner": learner_figures(p),
-        "memory": memory.map_or(Value::Null, memory_figures_grpc),
+        "memory": memory.map_or(Value::Null, memory_figures),
         "actor_lag": memory.and_then(|m| actor_lag(p.version, m.acting_version)),
     })
 }

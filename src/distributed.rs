@@ -89,9 +89,12 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
             ..Default::default()
         });
         // The memory's stats, polled every second for the dashboard, the metrics and the
-        // TensorBoard log (the actors' lag needs the memory's newest acting version).
+        // TensorBoard log (the actors' lag needs the memory's newest acting version); not
+        // polled when none of them is on.
         let (memory_stats_tx, memory_stats) = watch::channel(None::<hec_proto::v1::StatsReply>);
-        tokio::spawn(poll_memory_stats(memory.to_string(), client_security.clone(), memory_stats_tx));
+        if metrics.is_some() || tensorboard.is_some() {
+            tokio::spawn(poll_memory_stats(memory.to_string(), client_security.clone(), memory_stats_tx));
+        }
         if let Some(addr) = metrics {
             let (rx, progress, stats) = (param_rx.clone(), progress_rx.clone(), memory_stats.clone());
             crate::metrics::serve_routes(addr, move |path| {

@@ -3,7 +3,7 @@
 //! RPC goes through the same [`MemoryHandle`] as the embedded mode: one ingest path, one
 //! validation, one rate limiter.
 
-use crate::service::{MemoryHandle, RequestError};
+use crate::service::{MemoryHandle, MemoryStats, RequestError};
 use crate::MemoryError;
 use hec_core::agent::ParamSet;
 use hec_core::trajectory::Chunk;
@@ -20,6 +20,27 @@ use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
 pub use hec_proto::MAX_MESSAGE_BYTES;
+
+/// The `Stats` reply for the memory's counters `s` (rates averaged since the start).
+pub fn stats_reply(s: &MemoryStats) -> pb::StatsReply {
+    let up = s.uptime_seconds.max(1e-9);
+    pb::StatsReply {
+        size: s.size as u64,
+        capacity: s.capacity as u64,
+        trajectories: s.trajectories as u64,
+        inserted: s.inserted,
+        samples: s.samples,
+        inserts_per_s: s.inserted as f64 / up,
+        samples_per_s: s.samples as f64 / up,
+        replans: s.replans,
+        replan_version: s.replan_version,
+        replan_seconds: s.replan_seconds,
+        option_usage: s.option_usage.clone(),
+        recovery_lost_bytes: s.recovery_lost_bytes,
+        recovery_unapplied_chunks: s.recovery_unapplied_chunks,
+        acting_version: s.acting_version,
+    }
+}
 
 /// The gRPC front end of a memory service.
 #[derive(Clone, Debug)]
@@ -388,23 +409,7 @@ impl Memory for MemoryGrpc {
     ) -> Result<Response<pb::StatsReply>, Status> {
         require(&request, Role::Read)?;
         let s = self.handle.stats().await.map_err(unavailable)?;
-        let up = s.uptime_seconds.max(1e-9);
-        Ok(Response::new(pb::StatsReply {
-            size: s.size as u64,
-            capacity: s.capacity as u64,
-            trajectories: s.trajectories as u64,
-            inserted: s.inserted,
-            samples: s.samples,
-            inserts_per_s: s.inserted as f64 / up,
-            samples_per_s: s.samples as f64 / up,
-            replans: s.replans,
-            replan_version: s.replan_version,
-            replan_seconds: s.replan_seconds,
-            option_usage: s.option_usage,
-            recovery_lost_bytes: s.recovery_lost_bytes,
-            recovery_unapplied_chunks: s.recovery_unapplied_chunks,
-            acting_version: s.acting_version,
-        }))
+        Ok(Response::new(stats_reply(&s)))
     }
 
     async fn get_trajectory(

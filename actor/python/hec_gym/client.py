@@ -377,14 +377,11 @@ class ChunkSender:
                 ch.close()
 
 
-class ParamsSubscriber:
-    """Subscribes to ``hec.v1.Params`` in a background thread and keeps the newest snapshot;
-    reconnects with backoff, asking only for versions newer than the one it has."""
+class Snapshots:
+    """The newest parameter snapshot a background thread (``_run`` of a subclass) receives,
+    for the actor loop to poll: what every parameter subscriber shares."""
 
-    def __init__(self, addr: str, token: str | None = None, tls: Tls | None = None):
-        self.addr = addr
-        self.tls = tls
-        self.metadata = _metadata(token)
+    def __init__(self, thread_name: str):
         self.lock = threading.Lock()
         self.latest = None  # (version, nets)
         self.seq = 0
@@ -392,8 +389,11 @@ class ParamsSubscriber:
         self.errors = 0
         self.fatal: str | None = None
         self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, name="hec-params", daemon=True)
+        self.thread = threading.Thread(target=self._run, name=thread_name, daemon=True)
         self.thread.start()
+
+    def _run(self) -> None:
+        raise NotImplementedError
 
     def poll(self, seen: int):
         """``(seq, version, nets)`` of the newest snapshot if its sequence number is above
@@ -415,6 +415,17 @@ class ParamsSubscriber:
 
     def stop(self) -> None:
         self._stop.set()
+
+
+class ParamsSubscriber(Snapshots):
+    """Subscribes to ``hec.v1.Params`` in a background thread and keeps the newest snapshot;
+    reconnects with backoff, asking only for versions newer than the one it has."""
+
+    def __init__(self, addr: str, token: str | None = None, tls: Tls | None = None):
+        self.addr = addr
+        self.tls = tls
+        self.metadata = _metadata(token)
+        super().__init__("hec-params")
 
     def _run(self) -> None:
         backoff = 0.05

@@ -23,10 +23,9 @@ from __future__ import annotations
 import collections
 import ctypes
 import logging
-import threading
 import time
 
-from .client import params_of
+from .client import Snapshots, params_of
 from .proto import hec_pb2 as pb
 
 log = logging.getLogger("hec_gym")
@@ -114,11 +113,16 @@ class ShmChunkSender:
     def _send(self, data: bytes) -> None:
         while len(self._inflight) >= self.window:
             self._collect(block=True)
+        self._inflight.append((self._request(data), data))
+
+    def _request(self, data: bytes):
+        """Sends ``data`` as a request and wakes the memory server; returns the pending
+        response."""
         request = self._client.loan_slice_uninit(len(data))
         ctypes.memmove(request.payload_ptr, data, len(data))
         pending = request.assume_init().send()
         self._notifier.notify()
-        self._inflight.append((pending, data))
+        return pending
 
     def _collect(self, block: bool, timeout: float = 60.0) -> None:
         """Takes the replies that have come (with ``block``, at least the oldest one)."""
@@ -146,7 +150,8 @@ class ShmChunkSender:
             elif reply.code == RESOURCE_EXHAUSTED:
                 self.busy_retries += 1
                 time.sleep(0.05)
-                self._send_front(data)
+                # Again, ahead of anything not yet sent.
+                self._inflight.appendleft((self._request(data), data))
             elif reply.code in (INVALID_ARGUMENT, OUT_OF_RANGE):
                 self.rejected += 1
                 log.warning("memory refused a chunk: %s", reply.message)
@@ -155,14 +160,6 @@ class ShmChunkSender:
                 log.warning("memory refused a chunk out of order: %s", reply.message)
             else:
                 raise RuntimeError(f"shared memory: the memory server answered code {reply.code}: {reply.message}")
-
-    def _send_front(self, data: bytes) -> None:
-        """Sends ``data`` again ahead of anything not yet sent."""
-        request = self._client.loan_slice_uninit(len(data))
-        ctypes.memmove(request.payload_ptr, data, len(data))
-        pending = request.assume_init().send()
-        self._notifier.notify()
-        self._inflight.appendleft((pending, data))
 
     def close(self, timeout: float = 30.0) -> bool:
         """Waits until every chunk is answered (True) or ``timeout`` passes."""
@@ -175,42 +172,18 @@ class ShmChunkSender:
         return not self._inflight
 
 
-class ShmParamsSubscriber:
+class ShmParamsSubscriber(Snapshots):
     """Subscribes to the learner's parameters over shared memory in a background thread and
-    keeps the newest snapshot (the interface of the gRPC ParamsSubscriber)."""
+    keeps the newest snapshot (as the gRPC ParamsSubscriber does)."""
 
     def __init__(self, namespace: str = "default", patience_s: float = 30.0):
-        iox2 = _iox()
+        self._iox = _iox()
         self.namespace = namespace
-        self.lock = threading.Lock()
-        self.latest = None  # (version, nets)
-        self.seq = 0
-        self.received = 0
-        self.errors = 0
-        self.fatal: str | None = None
-        self._stop = threading.Event()
         self._patience = patience_s
-        self._iox = iox2
-        self._ready = threading.Event()
-        self.thread = threading.Thread(target=self._run, name="hec-params-shm", daemon=True)
-        self.thread.start()
-
-    def poll(self, seen: int):
-        with self.lock:
-            if self.latest is not None and self.seq > seen:
-                return (self.seq, *self.latest)
-        return None
-
-    def wait(self, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.poll(0) is not None:
-                return True
-            time.sleep(0.05)
-        return False
+        super().__init__("hec-params-shm")
 
     def stop(self) -> None:
-        self._stop.set()
+        super().stop()
         self.thread.join(timeout=5)
 
     def _run(self) -> None:
