@@ -469,49 +469,56 @@ impl hec_actor::TrajectorySink for Sink {
     }
 }
 
-/// Actor settings from the command line.
-#[derive(Clone, Debug)]
+/// Actor settings: `hec actor`'s flags.
+#[derive(Clone, Debug, clap::Args)]
 pub struct ActorArgs {
-    /// `grpc` or `shm` (iceoryx2 shared memory, same host as the memory server).
-    pub transport: String,
+    /// Transport to the memory: grpc, or shm (iceoryx2 shared memory on this host).
+    #[arg(long, default_value = "grpc")]
+    pub transport: hec_actor::Transport,
     /// The memory server (gRPC transport).
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
     pub memory: String,
-    /// The learner's parameter service: a gRPC URL, or `shm` to take the snapshots the
-    /// learner publishes over shared memory.
+    /// The learner's parameter service, or `shm` for its shared-memory snapshots.
+    #[arg(long, default_value = "http://127.0.0.1:50052")]
     pub params: String,
     /// The iceoryx2 namespace shared with the memory server and the learner.
+    #[arg(long, default_value = "default")]
     pub shm_namespace: String,
-    /// Environments in this process.
-    pub envs: usize,
-    /// The first actor id of this process (environment loop `i` takes `actor_id + i`; the
-    /// high bits of its trajectory ids); `None`: ask the memory server at `memory` for them.
-    pub actor_id: Option<u32>,
-    /// Episodes per environment (None: until stopped).
-    pub episodes: Option<usize>,
-    /// Environment steps per environment: each loop stops after the episode in which it
-    /// reaches them (None: no step budget).
-    pub steps: Option<usize>,
-    /// Serve Prometheus metrics here.
-    pub metrics: Option<SocketAddr>,
-    /// Write every finished episode here (the embedded mode's metrics CSV, one file per
-    /// environment loop: `<stem>-<env index>.csv` when `envs` > 1).
+    /// Write every finished episode to this CSV (the columns of `hec train`'s metrics.csv;
+    /// one file per environment loop, `<stem>-<env index>.csv`, when --envs > 1).
+    #[arg(long)]
     pub episodes_csv: Option<PathBuf>,
-    /// Write TensorBoard event files of every finished episode under this directory, one
-    /// subdirectory per environment loop (`actor-<id>`), at the loop's step count.
+    /// Environments in this process.
+    #[arg(long, default_value_t = 1)]
+    pub envs: usize,
+    /// First actor id (environment loop i takes id + i; trajectory ids carry it in their top
+    /// 24 bits). Default: handed out by the memory server at --memory, so that replicas
+    /// started alike (`docker compose --scale`, a Kubernetes Deployment) never share one.
+    #[arg(long = "id")]
+    pub actor_id: Option<u32>,
+    /// Episodes per environment (default: until stopped).
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// Environment steps per environment: each stops after the episode in which it reaches
+    /// them (default: no step budget; with --episodes, whichever comes first).
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Write TensorBoard event files of every episode here (one subdirectory per
+    /// environment loop, `actor-<id>`, at the loop's step count).
+    #[arg(long, env = "HEC_TENSORBOARD_DIR")]
     pub tensorboard: Option<PathBuf>,
+    /// Serve Prometheus metrics on this address (GET /metrics).
+    #[arg(long)]
+    pub metrics: Option<SocketAddr>,
     /// Token and TLS towards the memory server and the learner.
-    pub security: hec_proto::security::ClientSecurity,
+    #[command(flatten)]
+    pub security: crate::security::SecurityArgs,
 }
 
 /// Runs `args.envs` environment loops until they finish their episodes or a signal arrives.
 pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
     cfg.validate()?;
-    if !matches!(args.transport.as_str(), "grpc" | "shm") {
-        bail!(
-            "unknown transport `{}` (expected grpc or shm)",
-            args.transport
-        );
-    }
+    let security = args.security.client()?;
     if args.envs == 0 || args.envs > 256 {
         bail!("--envs must be 1 to 256");
     }
@@ -533,13 +540,13 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
         let chunk_len = cfg.train.chunk_len.max(16);
         let mut sinks = Vec::new();
         for _ in 0..args.envs {
-            sinks.push(if args.transport == "shm" {
+            sinks.push(if args.transport == hec_actor::Transport::Shm {
                 let max_bytes =
                     hec_proto::shm::chunk_bytes_bound(chunk_len, spec.obs_dim, spec.actions.dim());
                 Sink::Shm(ShmSink::new(&args.shm_namespace, max_bytes, 256)?)
             } else {
                 Sink::Grpc(Box::new(
-                    GrpcSink::new(args.memory.clone(), 256).with_security(args.security.clone()),
+                    GrpcSink::new(args.memory.clone(), 256).with_security(security.clone()),
                 ))
             });
         }
@@ -552,7 +559,7 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
                     .unwrap_or_default();
                 let id = hec_actor::grpc::register(
                     &args.memory,
-                    &args.security,
+                    &security,
                     args.envs as u32,
                     &name,
                     std::time::Duration::from_secs(600),
@@ -629,6 +636,7 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
         for (i, mut sink) in sinks.into_iter().enumerate() {
             let cfg = cfg.clone();
             let args = args.clone();
+            let security = security.clone();
             let (steps, version) = (steps.clone(), version.clone());
             tasks.spawn(async move {
                 let id = first_id + i as u32;
@@ -639,7 +647,7 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
                 let mut params = if args.params == "shm" {
                     hec_actor::shm::subscribe(&args.shm_namespace)?
                 } else {
-                    GrpcParams::spawn_with(args.params.clone(), args.security.clone())
+                    GrpcParams::spawn_with(args.params.clone(), security.clone())
                 };
                 let actor_cfg = ActorConfig {
                     actor_id: id,

@@ -222,8 +222,8 @@ pub fn summarise_policy(
 ) -> EvalSummary {
     let rets: Vec<f64> = reports.iter().map(|r| f64::from(r.ret)).collect();
     let steps: Vec<f64> = reports.iter().map(|r| r.steps as f64).collect();
-    let (return_mean, return_sd) = crate::experiment::mean_sd(&rets);
-    let (steps_mean, steps_sd) = crate::experiment::mean_sd(&steps);
+    let (return_mean, return_sd) = crate::experiments::four_rooms::mean_sd(&rets);
+    let (steps_mean, steps_sd) = crate::experiments::four_rooms::mean_sd(&steps);
     let total: f64 = steps.iter().sum::<f64>().max(1.0);
     let k = reports.first().map_or(0, |r| r.option_steps.len());
     EvalSummary {

@@ -1,8 +1,10 @@
 //! The `hec` command line: argument parsing and dispatch only.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use hec::{bench, embedded, experiment};
+use hec::experiments::ExperimentArgs;
+use hec::read_config;
+use hec::{bench, embedded};
 use hec_core::config::{AlgoName, Config};
 use std::path::PathBuf;
 
@@ -265,40 +267,8 @@ struct LearnerArgs {
 
 #[derive(clap::Args, Debug)]
 struct ActorCliArgs {
-    /// Transport to the memory: grpc, or shm (iceoryx2 shared memory on this host).
-    #[arg(long, default_value = "grpc")]
-    transport: String,
-    /// The memory server (gRPC transport).
-    #[arg(long, default_value = "http://127.0.0.1:50051")]
-    memory: String,
-    /// The learner's parameter service, or `shm` for its shared-memory snapshots.
-    #[arg(long, default_value = "http://127.0.0.1:50052")]
-    params: String,
-    /// The iceoryx2 namespace shared with the memory server and the learner.
-    #[arg(long, default_value = "default")]
-    shm_namespace: String,
-    /// Write every finished episode to this CSV (the columns of `hec train`'s metrics.csv).
-    #[arg(long)]
-    episodes_csv: Option<PathBuf>,
-    /// Environments in this process.
-    #[arg(long, default_value_t = 1)]
-    envs: usize,
-    /// First actor id (environment loop i takes id + i; trajectory ids carry it in their top
-    /// 24 bits). Default: handed out by the memory server at --memory, so that replicas
-    /// started alike (`docker compose --scale`, a Kubernetes Deployment) never share one.
-    #[arg(long)]
-    id: Option<u32>,
-    /// Episodes per environment (default: until stopped).
-    #[arg(long)]
-    episodes: Option<usize>,
-    /// Environment steps per environment: each stops after the episode in which it reaches
-    /// them (default: no step budget; with --episodes, whichever comes first).
-    #[arg(long)]
-    steps: Option<usize>,
-    /// Write TensorBoard event files of every episode here (one subdirectory per
-    /// environment loop, `actor-<id>`).
-    #[arg(long, env = "HEC_TENSORBOARD_DIR")]
-    tensorboard: Option<PathBuf>,
+    #[command(flatten)]
+    run: hec::distributed::ActorArgs,
     /// Environment: four-rooms, point-umaze or point-wall (default: the config's env.name,
     /// else four-rooms).
     #[arg(long)]
@@ -309,11 +279,6 @@ struct ActorCliArgs {
     /// A TOML file overriding the algorithm's defaults.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Serve Prometheus metrics on this address (GET /metrics).
-    #[arg(long)]
-    metrics: Option<std::net::SocketAddr>,
-    #[command(flatten)]
-    security: hec::security::SecurityArgs,
 }
 
 #[derive(clap::Args, Debug)]
@@ -369,116 +334,6 @@ enum QueryCommand {
         #[arg(long, default_value_t = 5)]
         k: u32,
     },
-}
-
-#[derive(clap::Args, Debug)]
-struct ExperimentArgs {
-    /// Which experiment: four-rooms, point-umaze, point-wall, ant-maze, atari-timing or tracking.
-    name: String,
-    /// Algorithms, comma separated (default: optionem,moc,oc,ac on four-rooms;
-    /// optionem,oc,moc,gem,td3 on the point mazes).
-    #[arg(long, value_delimiter = ',')]
-    algos: Option<Vec<String>>,
-    /// Mazes: draw the learning curves again from the runs' CSVs under --out, without training;
-    /// atari-timing: rewrite the Markdown table from the results JSON.
-    #[arg(long)]
-    replot: bool,
-    /// Mazes: the numbers of options of OptionEM and option-critic.
-    #[arg(long, value_delimiter = ',', default_value = "2,4,8")]
-    options: Vec<usize>,
-    /// Runs (seeds) per algorithm (default: 10 on four-rooms, 5 on the mazes).
-    #[arg(long)]
-    runs: Option<usize>,
-    /// Episodes per run (default: 500 on four-rooms, 100 on the mazes).
-    #[arg(long)]
-    episodes: Option<usize>,
-    /// Fixed hallway options (only the option values are learned).
-    #[arg(long)]
-    fixed_options: bool,
-    /// four-rooms: the non-stationary protocol (at half the episodes the goal moves to one of
-    /// cells 74, 75, 84, 85 and the slip rises to 0.45).
-    #[arg(long)]
-    nonstationary: bool,
-    /// four-rooms: run the tuning search instead (the same budget for every algorithm,
-    /// successive halving on seeds 100-115; writes docs/results/four-rooms-tuning.json unless
-    /// --json says otherwise).
-    #[arg(long)]
-    tune: bool,
-    /// --tune: points per algorithm (the paper's Table 1 point included).
-    #[arg(long, default_value_t = 12)]
-    tune_points: usize,
-    /// --tune: points of an algorithm with options that switch on more than this share of
-    /// their steps rank after those that do not (1: no constraint).
-    #[arg(long, default_value_t = 0.5)]
-    tune_max_switch_rate: f64,
-    /// Base seed (run r uses seed + r).
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// A TOML file applied over every algorithm's defaults.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Directory for per-run CSVs and plots.
-    #[arg(long)]
-    out: Option<PathBuf>,
-    /// The results JSON (other settings in it are kept; default
-    /// docs/results/four-rooms.json, or docs/results/point-maze.json for the mazes).
-    #[arg(long)]
-    json: Option<PathBuf>,
-    /// Parallel runs (default: the number of cores).
-    #[arg(long)]
-    jobs: Option<usize>,
-    /// ant-maze: the Ant tasks, comma separated.
-    #[arg(
-        long,
-        value_delimiter = ',',
-        default_value = "ant-umaze,ant-smaze,ant-wall"
-    )]
-    ant_envs: Vec<String>,
-    /// ant-maze: the step cap of an episode.
-    #[arg(long, default_value_t = 1000)]
-    max_steps: usize,
-    /// ant-maze: walls of Ant-Wall.
-    #[arg(long, default_value_t = 2)]
-    walls: usize,
-    /// ant-maze, atari-timing: the Python with hec_gym[mujoco] or hec_gym[atari] (default:
-    /// $HEC_PYTHON, else .venv/bin/python).
-    #[arg(long)]
-    python: Option<PathBuf>,
-    /// atari-timing: the games, comma separated, or `all` (the 57 of the Atari-57 benchmark).
-    #[arg(long, value_delimiter = ',', default_value = "all")]
-    games: Vec<String>,
-    /// atari-timing: environment steps per run (all copies together).
-    #[arg(long, default_value_t = 10_000)]
-    steps: usize,
-    /// atari-timing: copies of the game the actor process steps at once.
-    #[arg(long, default_value_t = 4)]
-    num_envs: usize,
-    /// atari-timing: a game is cut after this many agent steps.
-    #[arg(long, default_value_t = 1250)]
-    max_game_steps: usize,
-    /// atari-timing: OptionEM's number of options (GEM runs one).
-    #[arg(long, default_value_t = 4)]
-    atari_options: usize,
-    /// atari-timing: games of the random policy per game.
-    #[arg(long, default_value_t = 3)]
-    random_games: usize,
-    /// tracking: actor processes per run.
-    #[arg(long, default_value_t = 6)]
-    actors: usize,
-    /// tracking: training steps per actor, the run's budget (each actor stops after the
-    /// episode in which it reaches them; --episodes still caps the episodes).
-    #[arg(long)]
-    actor_steps: Option<usize>,
-    /// tracking: validation episodes per parameter snapshot validated.
-    #[arg(long, default_value_t = 10)]
-    validation_episodes: usize,
-    /// tracking: environment steps (all actors together) between the parameter snapshots
-    /// that are validated (the same points of training for every algorithm).
-    #[arg(long, default_value_t = 3000)]
-    validate_every_steps: usize,
-    /// tracking: test episodes per variant.
-    #[arg(long, default_value_t = 20)]
-    test_episodes: usize,
 }
 
 #[derive(Subcommand, Debug)]
@@ -697,14 +552,6 @@ enum BenchCommand {
     },
 }
 
-fn read_config(path: &Option<PathBuf>) -> Result<Option<String>> {
-    path.as_ref()
-        .map(|p| {
-            std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))
-        })
-        .transpose()
-}
-
 fn load(algo: &str, config: &Option<PathBuf>, env: Option<&str>) -> Result<Config> {
     let algo = AlgoName::parse(algo)?;
     let text = read_config(config)?;
@@ -722,7 +569,7 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Train(args) => train(args),
-        Command::Experiment(args) => run_experiment(args),
+        Command::Experiment(args) => hec::experiments::run(args),
         Command::MemoryServer(args) => {
             let algo = AlgoName::parse(&args.algo)?;
             let text = read_config(&args.config)?;
@@ -768,23 +615,7 @@ fn main() -> Result<()> {
         }
         Command::Actor(args) => {
             let cfg = load(&args.algo, &args.config, args.env.as_deref())?;
-            hec::distributed::actor(
-                &cfg,
-                &hec::distributed::ActorArgs {
-                    transport: args.transport,
-                    memory: args.memory,
-                    params: args.params,
-                    shm_namespace: args.shm_namespace,
-                    episodes_csv: args.episodes_csv,
-                    tensorboard: args.tensorboard,
-                    envs: args.envs,
-                    actor_id: args.id,
-                    episodes: args.episodes,
-                    steps: args.steps,
-                    metrics: args.metrics,
-                    security: args.security.client()?,
-                },
-            )
+            hec::distributed::actor(&cfg, &args.run)
         }
         Command::Config {
             env,
@@ -940,7 +771,7 @@ fn main() -> Result<()> {
                 reverb_script,
                 out,
             } => {
-                let v = hec::bench_transport::transport(&hec::bench_transport::TransportArgs {
+                let v = hec::bench::transport::transport(&hec::bench::transport::TransportArgs {
                     seconds,
                     repeats,
                     writers,
@@ -963,7 +794,7 @@ fn main() -> Result<()> {
                 durability,
                 out,
             } => {
-                let v = hec::bench_load::load(&hec::bench_load::LoadArgs {
+                let v = hec::bench::load::load(&hec::bench::load::LoadArgs {
                     streams,
                     seconds,
                     capacity,
@@ -979,7 +810,7 @@ fn main() -> Result<()> {
                 attack: Some(addr),
                 ..
             } => {
-                let v = hec::bench_abuse::attack_only(&addr, seconds)?;
+                let v = hec::bench::abuse::attack_only(&addr, seconds)?;
                 println!("{v}");
                 Ok(())
             }
@@ -989,7 +820,7 @@ fn main() -> Result<()> {
                 durability,
                 attack: None,
             } => {
-                let v = hec::bench_abuse::abuse(&hec::bench_abuse::AbuseArgs {
+                let v = hec::bench::abuse::abuse(&hec::bench::abuse::AbuseArgs {
                     seconds,
                     durability,
                     out: Some(out),
@@ -1007,7 +838,7 @@ fn main() -> Result<()> {
                 torch_script,
                 out,
             } => {
-                let v = hec::bench_learner::learner(&hec::bench_learner::LearnerBenchArgs {
+                let v = hec::bench::learner::learner(&hec::bench::learner::LearnerBenchArgs {
                     seconds,
                     batches,
                     options,
@@ -1070,7 +901,7 @@ fn main() -> Result<()> {
                 sample_batch,
                 out,
             } => {
-                let v = hec::bench_scaling::scaling(&hec::bench_scaling::ScalingArgs {
+                let v = hec::bench::scaling::scaling(&hec::bench::scaling::ScalingArgs {
                     sizes,
                     obs_dim,
                     hidden,
@@ -1150,298 +981,5 @@ fn train(args: TrainArgs) -> Result<()> {
         res.memory.replans,
         args.out.display()
     );
-    Ok(())
-}
-
-fn run_ant(args: ExperimentArgs) -> Result<()> {
-    let algos = args
-        .algos
-        .clone()
-        .unwrap_or_else(|| ["optionem", "oc", "gem", "td3"].map(String::from).to_vec())
-        .iter()
-        .map(|a| AlgoName::parse(a.trim()))
-        .collect::<Result<Vec<_>, _>>()?;
-    let (runs, episodes) = (args.runs.unwrap_or(2), args.episodes.unwrap_or(40));
-    if runs == 0 || episodes == 0 || args.max_steps == 0 {
-        bail!("--runs, --episodes and --max-steps must be at least 1");
-    }
-    if args.options.iter().any(|&k| k == 0 || k > 64) {
-        bail!("--options must lie in 1..=64");
-    }
-    for env in &args.ant_envs {
-        if !hec::experiment_ant::ANT_ENVS.iter().any(|(n, _)| n == env) {
-            let names: Vec<&str> = hec::experiment_ant::ANT_ENVS
-                .iter()
-                .map(|(n, _)| *n)
-                .collect();
-            bail!("unknown Ant task `{env}` (expected {})", names.join(", "));
-        }
-    }
-    if args.walls > hec::experiment_ant::MAX_WALLS {
-        bail!(
-            "--walls: Ant-Wall takes at most {} walls, got {}",
-            hec::experiment_ant::MAX_WALLS,
-            args.walls
-        );
-    }
-    let python = python_of(args.python);
-    let spec = hec::experiment_ant::AntSpec {
-        envs: args.ant_envs.clone(),
-        variants: hec::experiment_maze::variants(&algos, &args.options),
-        runs,
-        episodes,
-        max_steps: args.max_steps,
-        walls: args.walls,
-        seed: args.seed,
-        config_toml: read_config(&args.config)?,
-        out_dir: args.out.unwrap_or_else(|| PathBuf::from("runs/ant-maze")),
-        json_path: args
-            .json
-            .unwrap_or_else(|| PathBuf::from("docs/results/ant-maze.json")),
-        python,
-        hec: std::env::current_exe().context("locating the hec binary")?,
-    };
-    for (env, rows) in hec::experiment_ant::run(&spec)? {
-        println!("## {env}\n\n{}", hec::experiment_maze::table(&rows));
-    }
-    Ok(())
-}
-
-fn run_tracking(args: ExperimentArgs) -> Result<()> {
-    use hec::experiment_maze::Variant;
-    // The paper's Table 4: A3C (our many-actor `ac`), bootstrappedEM (GEM: OptionEM with one
-    // option, as everywhere on discrete actions), OptionEM(4), OptionEM(8).
-    let default = "ac,optionem-1,optionem-4,optionem-8";
-    let names = args
-        .algos
-        .clone()
-        .unwrap_or_else(|| default.split(',').map(String::from).collect());
-    let variants = names
-        .iter()
-        .map(|n| {
-            let (algo, k) = match n.trim().split_once('-') {
-                Some((a, k)) => (
-                    a,
-                    k.parse::<usize>()
-                        .with_context(|| format!("`{n}`: options after `-`"))?,
-                ),
-                None => (n.trim(), 1),
-            };
-            let algo = AlgoName::parse(algo)?;
-            if !matches!(
-                algo,
-                AlgoName::Optionem | AlgoName::Oc | AlgoName::Moc | AlgoName::Ac
-            ) {
-                bail!("`{n}`: tracking has discrete actions (ac, oc, moc or optionem)");
-            }
-            if k == 0 || k > 64 {
-                bail!("`{n}`: options must lie in 1..=64");
-            }
-            Ok(Variant { algo, options: k })
-        })
-        .collect::<Result<Vec<_>>>()?;
-    // With a step budget the episodes are uncapped unless --episodes says otherwise.
-    let episodes = args.episodes.unwrap_or(if args.actor_steps.is_some() {
-        usize::MAX
-    } else {
-        200
-    });
-    let runs = args.runs.unwrap_or(2);
-    if args.actor_steps == Some(0) {
-        bail!("--actor-steps must be at least 1");
-    }
-    if runs == 0
-        || episodes == 0
-        || args.actors == 0
-        || args.validation_episodes == 0
-        || args.test_episodes == 0
-    {
-        bail!("--runs, --episodes, --actors, --validation-episodes and --test-episodes must be at least 1");
-    }
-    if args.validate_every_steps == 0 {
-        bail!("--validate-every-steps must be at least 1");
-    }
-    let spec = hec::experiment_tracking::TrackingSpec {
-        variants,
-        runs,
-        actors: args.actors,
-        episodes,
-        actor_steps: args.actor_steps,
-        validation_episodes: args.validation_episodes,
-        validate_every_steps: args.validate_every_steps,
-        test_episodes: args.test_episodes,
-        seed: args.seed,
-        config_toml: read_config(&args.config)?,
-        out_dir: args.out.unwrap_or_else(|| PathBuf::from("runs/tracking")),
-        json_path: args
-            .json
-            .unwrap_or_else(|| PathBuf::from("docs/results/tracking.json")),
-        hec: std::env::current_exe().context("locating the hec binary")?,
-    };
-    let doc = hec::experiment_tracking::run(&spec)?;
-    print!("{}", hec::experiment_tracking::markdown(&doc));
-    Ok(())
-}
-
-/// The Python interpreter with hec_gym: `--python`, else `$HEC_PYTHON`, else `.venv/bin/python`.
-fn python_of(flag: Option<PathBuf>) -> PathBuf {
-    flag.or_else(|| std::env::var_os("HEC_PYTHON").map(PathBuf::from))
-        .unwrap_or_else(|| PathBuf::from(".venv/bin/python"))
-}
-
-fn run_atari(args: ExperimentArgs) -> Result<()> {
-    use hec::experiment_atari as atari;
-    let games: Vec<String> = if args.games.iter().any(|g| g == "all") {
-        atari::GAMES_57.iter().map(|g| g.to_string()).collect()
-    } else {
-        args.games.iter().map(|g| g.trim().to_string()).collect()
-    };
-    let unknown = atari::unknown_games(&games);
-    if !unknown.is_empty() {
-        bail!(
-            "--games: not Atari-57 games: {} (expected `all` or names such as Pong, MsPacman)",
-            unknown.join(", ")
-        );
-    }
-    let python = python_of(args.python);
-    let spec = atari::AtariSpec {
-        games,
-        options: args.atari_options,
-        steps: args.steps,
-        num_envs: args.num_envs,
-        max_game_steps: args.max_game_steps,
-        learning_starts: 1000,
-        random_games: args.random_games.max(1),
-        seed: args.seed,
-        config_toml: read_config(&args.config)?,
-        out_dir: args
-            .out
-            .unwrap_or_else(|| PathBuf::from("runs/atari-timing")),
-        json_path: args
-            .json
-            .unwrap_or_else(|| PathBuf::from("docs/results/atari-timing.json")),
-        python,
-        hec: std::env::current_exe().context("locating the hec binary")?,
-    };
-    if args.replot {
-        return atari::rewrite_markdown(&spec.json_path);
-    }
-    let doc = atari::run(&spec)?;
-    println!(
-        "{} games: OptionEM's time over GEM's, mean {:.3}, median {:.3}",
-        doc["games_run"], doc["mean_time_ratio"], doc["median_time_ratio"]
-    );
-    Ok(())
-}
-
-fn run_experiment(args: ExperimentArgs) -> Result<()> {
-    if args.name == "ant-maze" {
-        return run_ant(args);
-    }
-    if args.name == "atari-timing" {
-        return run_atari(args);
-    }
-    if args.name == "tracking" {
-        return run_tracking(args);
-    }
-    let maze = match args.name.as_str() {
-        "four-rooms" => false,
-        "point-umaze" | "point-wall" => true,
-        other => {
-            bail!("unknown experiment `{other}` (expected four-rooms, point-umaze, point-wall, ant-maze, atari-timing or tracking)")
-        }
-    };
-    let default_algos = if maze {
-        "optionem,oc,moc,gem,td3"
-    } else {
-        "optionem,moc,oc,ac"
-    };
-    let algos = args
-        .algos
-        .clone()
-        .unwrap_or_else(|| default_algos.split(',').map(String::from).collect())
-        .iter()
-        .map(|a| AlgoName::parse(a.trim()))
-        .collect::<Result<Vec<_>, _>>()?;
-    let runs = args.runs.unwrap_or(if maze { 5 } else { 10 });
-    let episodes = args.episodes.unwrap_or(if maze { 100 } else { 500 });
-    if runs == 0 || episodes == 0 {
-        bail!("--runs and --episodes must be at least 1");
-    }
-    let jobs = args
-        .jobs
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    if maze {
-        if args.options.iter().any(|&k| k == 0 || k > 64) {
-            bail!("--options must lie in 1..=64");
-        }
-        let spec = hec::experiment_maze::MazeSpec {
-            env: args.name.clone(),
-            variants: hec::experiment_maze::variants(&algos, &args.options),
-            runs,
-            episodes,
-            seed: args.seed,
-            config_toml: read_config(&args.config)?,
-            out_dir: args
-                .out
-                .unwrap_or_else(|| PathBuf::from("runs").join(&args.name)),
-            json_path: args
-                .json
-                .unwrap_or_else(|| PathBuf::from("docs/results/point-maze.json")),
-            jobs,
-        };
-        if args.replot {
-            return hec::experiment_maze::replot(&spec);
-        }
-        let rows = hec::experiment_maze::run(&spec)?;
-        println!("{}", hec::experiment_maze::table(&rows));
-        return Ok(());
-    }
-    if args.tune {
-        if args.tune_points == 0 {
-            bail!("--tune-points must be at least 1");
-        }
-        if args.tune_max_switch_rate.is_nan() || args.tune_max_switch_rate < 0.0 {
-            bail!("--tune-max-switch-rate must be a number at least 0");
-        }
-        let spec = hec::tune::TuneSpec {
-            algos,
-            episodes,
-            fixed_options: args.fixed_options,
-            points: args.tune_points,
-            round_seeds: hec::tune::default_rounds(),
-            max_switch_rate: args.tune_max_switch_rate,
-            config_toml: read_config(&args.config)?,
-            out_dir: args
-                .out
-                .unwrap_or_else(|| PathBuf::from("runs/four-rooms-tuning")),
-            json_path: args
-                .json
-                .unwrap_or_else(|| PathBuf::from("docs/results/four-rooms-tuning.json")),
-            jobs,
-        };
-        for (algo, p) in hec::tune::run(&spec)? {
-            println!("{algo}: {}\n{}", p.name, p.toml);
-        }
-        return Ok(());
-    }
-    let spec = experiment::ExperimentSpec {
-        algos,
-        runs,
-        episodes,
-        fixed_options: args.fixed_options,
-        nonstationary: args.nonstationary,
-        seed: args.seed,
-        config_toml: read_config(&args.config)?,
-        out_dir: args
-            .out
-            .unwrap_or_else(|| experiment::default_out(args.fixed_options)),
-        json_path: args
-            .json
-            .unwrap_or_else(|| PathBuf::from("docs/results/four-rooms.json")),
-        jobs,
-    };
-    let rows = experiment::run(&spec)?;
-    println!("{}", experiment::table(&rows));
     Ok(())
 }

@@ -2,7 +2,7 @@
 //! world from above and the camera's view as PNGs, and an episode as an animated GIF (each
 //! frame the view above the map).
 
-use crate::plot::err;
+use crate::experiments::plot::err;
 use anyhow::{bail, Context, Result};
 use hec_core::env::tracking::{self, Image, Tracking, TrackingConfig};
 use hec_core::env::Env;
@@ -159,7 +159,7 @@ enum Board {
 
 impl Board {
     fn new(cfg: &hec_core::config::EnvConfig) -> Result<Self> {
-        if cfg.name == "four-rooms" {
+        if cfg.builtin() == Some(hec_core::env::EnvName::FourRooms) {
             return Ok(Self::Grid {
                 px: 16,
                 enc: cfg.four_rooms.obs,

@@ -13,6 +13,7 @@
 //!   [`LatestParams`], which a gRPC ([`grpc::GrpcParams`]) or shared-memory
 //!   ([`shm::subscribe`]) subscription keeps current.
 //! - [`run`]: the episode loop, with per-episode [`EpisodeReport`]s.
+//! - [`Transport`]: which of the two sinks an actor process uses.
 
 pub mod grpc;
 pub mod shm;
@@ -38,6 +39,49 @@ pub enum ActorError {
     /// The memory server could not be reached or refused a request other than a push.
     #[error("{0}")]
     Transport(String),
+}
+
+/// How an actor process reaches the memory server.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Transport {
+    /// gRPC (tonic), local or remote: [`grpc::GrpcSink`].
+    #[default]
+    Grpc,
+    /// iceoryx2 shared memory on the memory server's host: [`shm::ShmSink`].
+    Shm,
+}
+
+impl Transport {
+    /// The name as command lines spell it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Grpc => "grpc",
+            Self::Shm => "shm",
+        }
+    }
+}
+
+impl std::fmt::Display for Transport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A transport name that is neither `grpc` nor `shm`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown transport `{0}` (expected grpc or shm)")]
+pub struct UnknownTransport(pub String);
+
+impl std::str::FromStr for Transport {
+    type Err = UnknownTransport;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "grpc" => Ok(Self::Grpc),
+            "shm" => Ok(Self::Shm),
+            other => Err(UnknownTransport(other.to_string())),
+        }
+    }
 }
 
 /// Where trajectory chunks go.

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The learner update of `hec bench learner`, written in PyTorch (CPU), for a side-by-side rate.
 
-Two updates, each the same arithmetic as hec's (core/src/agent/continuous.rs):
+Two updates, each the same arithmetic as hec's (core/src/agent/continuous/):
 
 - optionem: continuous OptionEM with K options. Twin M_theta^i(s, a) -> K heads and twin
   M_alpha^i(s) -> K regressed to the planned returns R^i (each twin on its own batch; M_alpha on

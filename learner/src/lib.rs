@@ -6,12 +6,15 @@
 //! nets to the memory for re-planning whenever the agent's targets move, and publishes acting
 //! parameters every `publish_every` steps.
 //!
-//! ## Layout
+//! ## Where things live
 //!
-//! - [`MemoryClient`]: what the learner needs of a memory; implemented for the embedded
-//!   [`hec_memory::MemoryHandle`] (and, later, for the gRPC client).
-//! - [`ParamPublisher`]: where parameters go; implemented for a tokio `watch` channel.
-//! - [`run`]: the loop.
+//! - this file: [`MemoryClient`], what the learner needs of a memory, implemented for the
+//!   embedded [`hec_memory::MemoryHandle`]; [`ParamPublisher`], where parameters go
+//!   (a tokio `watch` channel); [`run`] and [`run_checkpointed`], the loop, and its
+//!   [`Progress`].
+//! - [`grpc`]: the same [`MemoryClient`] over gRPC (`GrpcMemory`), and the parameter
+//!   service that streams snapshots to actors.
+//! - [`checkpoint`]: the learner's checkpoint files (write, list, restore the newest).
 
 pub mod checkpoint;
 pub mod grpc;

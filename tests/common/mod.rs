@@ -33,7 +33,7 @@ impl Proc {
             std::path::Path::new(&status).exists(),
             "the process is alive"
         );
-        hec::bench_load::rss_mib(self.0.id())
+        hec::bench::load::rss_mib(self.0.id())
     }
 }
 

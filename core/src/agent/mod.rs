@@ -10,6 +10,18 @@
 //! Algorithms: [`optionem`] (OptionEM, discrete actions, K options), [`oc`] (option-critic) and
 //! [`ac`] (actor-critic), and for continuous actions [`continuous`] (OptionEM, GEM, option-critic
 //! and TD3), all on the same [`crate::nn`] building blocks.
+//!
+//! ## Where things live
+//!
+//! - this file: the interfaces, checkpoints and learner states, and the constructors
+//!   ([`build_learner`], [`build_policy`], [`build_bootstrap`]) that pick the algorithm;
+//! - `optionem.rs`, `oc.rs`, `ac.rs`, `continuous/`: one learner each (continuous actions
+//!   with its own acting policy and bootstrap);
+//! - `net.rs`: a net with its optimiser and target copy (`TrainNet`), and the
+//!   regression, policy-gradient and loading steps every learner shares;
+//! - `multi.rs`: the option weights of the multi-option update and the termination gradient;
+//! - `window.rs`: the window of recent transitions the terminations train on;
+//! - `policy.rs`: acting with discrete actions ([`DiscretePolicy`]).
 
 pub mod ac;
 pub mod continuous;

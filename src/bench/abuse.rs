@@ -18,7 +18,7 @@
 //! actor saw acknowledged that the memory did not store.
 
 use crate::abuse::{half_message, status_of, RawClient};
-use crate::bench_load::{answering, Killed};
+use crate::bench::load::{answering, Killed};
 use anyhow::{bail, Context, Result};
 use hec_proto::v1::memory_client::MemoryClient;
 use hec_proto::v1::{self as pb};
@@ -140,7 +140,7 @@ async fn phase(
     let (mut replans, mut first_replans, mut longest_replan_s) = (0, None, 0.0f64);
     while started.elapsed().as_secs_f64() < seconds {
         if last_rss.elapsed() >= Duration::from_millis(100) {
-            peak = peak.max(crate::bench_load::rss_mib(pid).0);
+            peak = peak.max(crate::bench::load::rss_mib(pid).0);
             last_rss = Instant::now();
         }
         let t = Instant::now();
@@ -167,7 +167,7 @@ async fn phase(
         cpu: std::array::from_fn(|i| cpu_after[i] - cpu_before[i]),
         seconds,
         acked: after - before,
-        peak_rss: peak.max(crate::bench_load::rss_mib(pid).0),
+        peak_rss: peak.max(crate::bench::load::rss_mib(pid).0),
         stats_ms,
         stats_failed,
         replans: replans - first_replans.unwrap_or(replans),

@@ -1,7 +1,14 @@
 //! `hec bench`: measurements that run the peer and us side by side in one process and report
 //! the ratio, written as JSON under `docs/bench/`.
 
+pub mod abuse;
+pub mod learner;
+pub mod load;
+pub mod scaling;
+pub mod transport;
+
 use anyhow::{Context, Result};
+use hec_core::env::EnvName;
 use std::path::Path;
 
 /// The planner on a memory of `transitions` in `traj_len`-step trajectories: the O(T) twin
@@ -477,13 +484,13 @@ pub fn train_time(
 
 /// Environments measured by `hec bench env`: the tracking variants (training settings, walls
 /// and light drawn anew each episode) and, for scale, the other built-in environments.
-pub const ENV_BENCH: [&str; 6] = [
-    "tracking-s1sp1",
-    "tracking-s1mp1",
-    "tracking-s1sp2",
-    "tracking-s2mp2",
-    "four-rooms",
-    "point-umaze",
+pub const ENV_BENCH: [EnvName; 6] = [
+    EnvName::TrackingS1sp1,
+    EnvName::TrackingS1mp1,
+    EnvName::TrackingS1sp2,
+    EnvName::TrackingS2mp2,
+    EnvName::FourRooms,
+    EnvName::PointUmaze,
 ];
 
 /// What the tracking simulator must reach on one core (steps/s), so that an experiment's time
@@ -531,14 +538,14 @@ pub fn env(seconds: f64, out: &Path) -> Result<serde_json::Value> {
         let secs = started.elapsed().as_secs_f64();
         let rate = steps as f64 / secs;
         let mut row = serde_json::json!({
-            "env": name,
+            "env": name.as_str(),
             "obs_dim": spec.obs_dim,
             "steps": steps,
             "episodes": episodes,
             "seconds": secs,
             "steps_per_s": rate,
         });
-        if name.starts_with("tracking-") {
+        if name.tracking_variant().is_some() {
             row["target_steps_per_s"] = TRACKING_TARGET_STEPS_PER_S.into();
             row["meets_target"] = (rate >= TRACKING_TARGET_STEPS_PER_S).into();
         }

@@ -9,14 +9,14 @@
 //! reward, the success rate and the episode length; learning curves; and, for the algorithms
 //! with options, which option runs at which distance, bearing and orientation of the target.
 
-use crate::experiment::mean_sd;
-use crate::experiment_ant::{spawn, Servers};
-use crate::experiment_maze::Variant;
-use crate::plot;
+use crate::experiments::ant::{spawn, Servers};
+use crate::experiments::four_rooms::mean_sd;
+use crate::experiments::maze::Variant;
+use crate::experiments::plot;
 use anyhow::{bail, Context, Result};
 use hec_actor::{EpisodeReport, ParamSource};
 use hec_core::agent::ParamSet;
-use hec_core::config::Config;
+use hec_core::config::{AlgoName, Config};
 use hec_core::env::tracking::{self, StateBin, Tracking, TrackingConfig, UNSEEN_STATE};
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
@@ -614,6 +614,82 @@ pub fn markdown(doc: &Value) -> String {
               which no learning tracker sees.\n";
     }
     s
+}
+
+/// `hec experiment tracking`.
+pub fn drive(args: super::ExperimentArgs) -> Result<()> {
+    // The paper's Table 4: A3C (our many-actor `ac`), bootstrappedEM (GEM: OptionEM with one
+    // option, as everywhere on discrete actions), OptionEM(4), OptionEM(8).
+    let default = "ac,optionem-1,optionem-4,optionem-8";
+    let names = args
+        .algos
+        .clone()
+        .unwrap_or_else(|| default.split(',').map(String::from).collect());
+    let variants = names
+        .iter()
+        .map(|n| {
+            let (algo, k) = match n.trim().split_once('-') {
+                Some((a, k)) => (
+                    a,
+                    k.parse::<usize>()
+                        .with_context(|| format!("`{n}`: options after `-`"))?,
+                ),
+                None => (n.trim(), 1),
+            };
+            let algo = AlgoName::parse(algo)?;
+            if !matches!(
+                algo,
+                AlgoName::Optionem | AlgoName::Oc | AlgoName::Moc | AlgoName::Ac
+            ) {
+                bail!("`{n}`: tracking has discrete actions (ac, oc, moc or optionem)");
+            }
+            if k == 0 || k > 64 {
+                bail!("`{n}`: options must lie in 1..=64");
+            }
+            Ok(Variant { algo, options: k })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    // With a step budget the episodes are uncapped unless --episodes says otherwise.
+    let episodes = args.episodes.unwrap_or(if args.actor_steps.is_some() {
+        usize::MAX
+    } else {
+        200
+    });
+    let runs = args.runs.unwrap_or(2);
+    if args.actor_steps == Some(0) {
+        bail!("--actor-steps must be at least 1");
+    }
+    if runs == 0
+        || episodes == 0
+        || args.actors == 0
+        || args.validation_episodes == 0
+        || args.test_episodes == 0
+    {
+        bail!("--runs, --episodes, --actors, --validation-episodes and --test-episodes must be at least 1");
+    }
+    if args.validate_every_steps == 0 {
+        bail!("--validate-every-steps must be at least 1");
+    }
+    let spec = TrackingSpec {
+        variants,
+        runs,
+        actors: args.actors,
+        episodes,
+        actor_steps: args.actor_steps,
+        validation_episodes: args.validation_episodes,
+        validate_every_steps: args.validate_every_steps,
+        test_episodes: args.test_episodes,
+        seed: args.seed,
+        config_toml: crate::read_config(&args.config)?,
+        out_dir: args.out.unwrap_or_else(|| PathBuf::from("runs/tracking")),
+        json_path: args
+            .json
+            .unwrap_or_else(|| PathBuf::from("docs/results/tracking.json")),
+        hec: std::env::current_exe().context("locating the hec binary")?,
+    };
+    let doc = run(&spec)?;
+    print!("{}", markdown(&doc));
+    Ok(())
 }
 
 #[cfg(test)]

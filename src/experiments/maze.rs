@@ -5,8 +5,8 @@
 //! and the map of where each option is active for OptionEM.
 
 use crate::embedded::RunResult;
-use crate::experiment::{entropy, mean_sd, merge_json, run_parallel, smooth};
-use crate::plot::{self, Curve};
+use crate::experiments::four_rooms::{entropy, mean_sd, merge_json, run_parallel, smooth};
+use crate::experiments::plot::{self, Curve};
 use anyhow::{bail, Context, Result};
 use hec_actor::EpisodeReport;
 use hec_core::config::{AlgoName, Config};
@@ -416,6 +416,35 @@ pub fn table(rows: &[MazeSummary]) -> String {
         ));
     }
     t
+}
+
+/// `hec experiment point-umaze` and `point-wall`.
+pub fn drive(args: super::ExperimentArgs) -> anyhow::Result<()> {
+    let grid = super::GridRuns::of(&args, true)?;
+    if args.options.iter().any(|&k| k == 0 || k > 64) {
+        bail!("--options must lie in 1..=64");
+    }
+    let spec = MazeSpec {
+        env: args.name.as_str().to_string(),
+        variants: variants(&grid.algos, &args.options),
+        runs: grid.runs,
+        episodes: grid.episodes,
+        seed: args.seed,
+        config_toml: crate::read_config(&args.config)?,
+        out_dir: args
+            .out
+            .unwrap_or_else(|| PathBuf::from("runs").join(args.name.as_str())),
+        json_path: args
+            .json
+            .unwrap_or_else(|| PathBuf::from("docs/results/point-maze.json")),
+        jobs: grid.jobs,
+    };
+    if args.replot {
+        return replot(&spec);
+    }
+    let rows = run(&spec)?;
+    println!("{}", table(&rows));
+    Ok(())
 }
 
 #[cfg(test)]

@@ -12,7 +12,7 @@
 //! are never used here.
 
 use crate::embedded::RunResult;
-use crate::experiment::{mean_sd, merge_json, run_parallel};
+use crate::experiments::four_rooms::{mean_sd, merge_json, run_parallel};
 use anyhow::Result;
 use hec_core::config::{AlgoName, Config};
 use rand::seq::SliceRandom;

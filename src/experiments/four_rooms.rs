@@ -4,8 +4,8 @@
 //! performance, speed to option-critic's level, and option balance.
 
 use crate::embedded::{self, RunOptions, RunResult};
-use crate::plot::{self, Curve};
-use anyhow::{Context, Result};
+use crate::experiments::plot::{self, Curve};
+use anyhow::{bail, Context, Result};
 use hec_core::config::{AlgoName, Config};
 use hec_core::env::ObsEncoding;
 use serde_json::{json, Map, Value};
@@ -520,6 +520,55 @@ pub fn default_out(setting_fixed: bool) -> PathBuf {
     })
 }
 
+/// `hec experiment four-rooms` (and its tuning search with `--tune`).
+pub fn drive(args: super::ExperimentArgs) -> anyhow::Result<()> {
+    let grid = super::GridRuns::of(&args, false)?;
+    if args.tune {
+        if args.tune_points == 0 {
+            bail!("--tune-points must be at least 1");
+        }
+        if args.tune_max_switch_rate.is_nan() || args.tune_max_switch_rate < 0.0 {
+            bail!("--tune-max-switch-rate must be a number at least 0");
+        }
+        let spec = super::tune::TuneSpec {
+            algos: grid.algos,
+            episodes: grid.episodes,
+            fixed_options: args.fixed_options,
+            points: args.tune_points,
+            round_seeds: super::tune::default_rounds(),
+            max_switch_rate: args.tune_max_switch_rate,
+            config_toml: crate::read_config(&args.config)?,
+            out_dir: args
+                .out
+                .unwrap_or_else(|| PathBuf::from("runs/four-rooms-tuning")),
+            json_path: args
+                .json
+                .unwrap_or_else(|| PathBuf::from("docs/results/four-rooms-tuning.json")),
+            jobs: grid.jobs,
+        };
+        for (algo, p) in super::tune::run(&spec)? {
+            println!("{algo}: {}\n{}", p.name, p.toml);
+        }
+        return Ok(());
+    }
+    let spec = ExperimentSpec {
+        algos: grid.algos,
+        runs: grid.runs,
+        episodes: grid.episodes,
+        fixed_options: args.fixed_options,
+        nonstationary: args.nonstationary,
+        seed: args.seed,
+        config_toml: crate::read_config(&args.config)?,
+        out_dir: args.out.unwrap_or_else(|| default_out(args.fixed_options)),
+        json_path: args
+            .json
+            .unwrap_or_else(|| PathBuf::from("docs/results/four-rooms.json")),
+        jobs: grid.jobs,
+    };
+    let rows = run(&spec)?;
+    println!("{}", table(&rows));
+    Ok(())
+}
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -22,81 +22,36 @@
 //! steps (DDPG / TD3); the terminations follow the termination gradient every q steps; the
 //! targets move by τ every u steps (TD3: every p steps), after which the planning algorithms
 //! ask the memory to re-plan.
+//!
+//! ## Where things live
+//!
+//! - this file: the learner ([`ContinuousLearner`]) and the net shapes the three parts share;
+//! - `policy.rs`: acting ([`ContinuousPolicy`]);
+//! - `bootstrap.rs`: the memory's bootstrap with the target nets ([`ContinuousBootstrap`]);
+//! - `action_box.rs`: the action box ([`ActionBox`]) and the Gaussian draws;
+//! - `option_tests.rs`: the tests of the learners with options (the rest are below).
 
 use super::multi::{egreedy_probs, option_weights, termination_gout, Previous, TerminationInputs};
-use super::net::{
-    load_into, loss_weight, masked_argmax, masked_max, restore_state, save_state, TrainNet,
-};
+use super::net::{loss_weight, masked_max, restore_state, save_state, TrainNet};
 use super::window::RecentTerminations;
-use super::{
-    AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, Policy, UpdateReport,
-};
+use super::{AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport};
 use crate::config::{AlgoName, Config, TerminationData, TerminationQ, TerminationV, TrainOn};
 use crate::env::ActionSpace;
 use crate::nn::{sigmoid, Mlp, MlpSpec, Workspace};
-use crate::trajectory::{all_options, Batch, Bootstrap, BootstrapOut, SWITCHED, TERMINAL};
-use rand::{Rng, RngCore, SeedableRng};
+use crate::trajectory::{all_options, Batch, SWITCHED, TERMINAL};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::optionem::trains;
 
-/// A standard normal draw (Box–Muller; rand 0.8 without rand_distr).
-pub(crate) fn gaussian(rng: &mut (impl Rng + ?Sized)) -> f32 {
-    let u1: f32 = rng.gen_range(f32::EPSILON..1.0);
-    let u2: f32 = rng.gen();
-    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f32::consts::PI * u2).cos()
-}
+mod action_box;
+mod bootstrap;
+mod policy;
 
-/// The action box, to map between the environment's units and `[−1, 1]`.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ActionBox {
-    mid: Vec<f32>,
-    half: Vec<f32>,
-}
-
-impl ActionBox {
-    /// The box of a continuous action space.
-    pub fn new(space: &ActionSpace) -> Result<Self, AgentError> {
-        match space {
-            ActionSpace::Continuous { low, high }
-                if !low.is_empty()
-                    && low.len() == high.len()
-                    && low
-                        .iter()
-                        .zip(high)
-                        .all(|(l, h)| l.is_finite() && h.is_finite() && h > l) =>
-            {
-                Ok(Self {
-                    mid: low.iter().zip(high).map(|(l, h)| (l + h) / 2.0).collect(),
-                    half: low.iter().zip(high).map(|(l, h)| (h - l) / 2.0).collect(),
-                })
-            }
-            other => Err(AgentError::Unsupported {
-                algo: "continuous control",
-                space: format!("{other:?}"),
-            }),
-        }
-    }
-
-    /// Dimensions.
-    pub fn dim(&self) -> usize {
-        self.mid.len()
-    }
-
-    /// Environment units → `[−1, 1]` (clamped).
-    pub fn to_unit(&self, a: &[f32], out: &mut [f32]) {
-        for d in 0..self.dim() {
-            out[d] = ((a[d] - self.mid[d]) / self.half[d]).clamp(-1.0, 1.0);
-        }
-    }
-
-    /// `[−1, 1]` → environment units.
-    pub fn from_unit(&self, u: &[f32], out: &mut [f32]) {
-        for d in 0..self.dim() {
-            out[d] = self.mid[d] + self.half[d] * u[d].clamp(-1.0, 1.0);
-        }
-    }
-}
+pub(crate) use action_box::gaussian;
+pub use action_box::ActionBox;
+pub use bootstrap::ContinuousBootstrap;
+pub use policy::ContinuousPolicy;
 
 /// How the continuous value nets get their regression targets.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -910,320 +865,13 @@ impl Learner for ContinuousLearner {
     }
 }
 
-/// Acting with continuous actions: ε-greedy π_Ω over `option_value`, the tanh head of the
-/// running option plus Gaussian exploration noise, sigmoid terminations.
-pub struct ContinuousPolicy {
-    shapes: Shapes,
-    bounds: ActionBox,
-    epsilon: f32,
-    noise: f32,
-    greedy: bool,
-    version: u64,
-    option_value: Option<Mlp>,
-    policy: Mlp,
-    termination: Option<Mlp>,
-    ws_value: Workspace,
-    ws_policy: Workspace,
-    ws_term: Workspace,
-    unit: Vec<f32>,
-}
-
-impl ContinuousPolicy {
-    /// A policy with freshly initialised nets (replaced by [`Policy::load`]).
-    pub fn new(cfg: &Config, obs_dim: usize, actions: &ActionSpace) -> Result<Self, AgentError> {
-        let bounds = ActionBox::new(actions)?;
-        let shapes = Shapes::new(cfg, obs_dim, bounds.dim());
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        let options = cfg.algo.name.has_options();
-        Ok(Self {
-            epsilon: cfg.algo.option_epsilon,
-            noise: cfg.algo.exploration_noise,
-            greedy: false,
-            version: 0,
-            option_value: options.then(|| Mlp::new(shapes.v.clone(), &mut rng)),
-            policy: Mlp::new(shapes.pi.clone(), &mut rng),
-            termination: options.then(|| Mlp::new(shapes.v.clone(), &mut rng)),
-            ws_value: Workspace::new(&shapes.v),
-            ws_policy: Workspace::new(&shapes.pi),
-            ws_term: Workspace::new(&shapes.v),
-            unit: vec![0.0; bounds.dim()],
-            shapes,
-            bounds,
-        })
-    }
-
-    /// The noiseless action of `option` at `obs`, in environment units.
-    pub fn greedy(&mut self, obs: &[f32], option: u32, action: &mut [f32]) {
-        let pre = self.policy.forward(obs, 1, &mut self.ws_policy);
-        let off = option as usize * self.shapes.act;
-        for d in 0..self.shapes.act {
-            self.unit[d] = pre[off + d].tanh();
-        }
-        self.bounds.from_unit(&self.unit, action);
-    }
-
-    /// M_α(s, ·) of every option, None without options.
-    pub fn option_values(&mut self, obs: &[f32]) -> Option<Vec<f32>> {
-        let net = self.option_value.as_ref()?;
-        Some(net.forward(obs, 1, &mut self.ws_value).to_vec())
-    }
-
-    /// β(s, ω), None without a termination net.
-    pub fn termination_prob(&mut self, obs: &[f32], option: u32) -> Option<f32> {
-        let net = self.termination.as_ref()?;
-        Some(sigmoid(
-            net.forward(obs, 1, &mut self.ws_term)[option as usize],
-        ))
-    }
-}
-
-impl Policy for ContinuousPolicy {
-    fn load(&mut self, params: &ParamSet) -> Result<(), AgentError> {
-        load_into(&mut self.policy, "policy", params.get("policy")?)?;
-        if let Some(v) = self.option_value.as_mut() {
-            load_into(v, "option_value", params.get("option_value")?)?;
-        }
-        if let Some(t) = self.termination.as_mut() {
-            load_into(t, "termination", params.get("termination")?)?;
-        }
-        self.version = params.version;
-        Ok(())
-    }
-
-    fn version(&self) -> u64 {
-        self.version
-    }
-
-    fn num_options(&self) -> usize {
-        self.shapes.k
-    }
-
-    fn option_mask(&self, _obs: &[f32]) -> u64 {
-        all_options(self.shapes.k)
-    }
-
-    fn choose_option(&mut self, obs: &[f32], rng: &mut dyn RngCore) -> u32 {
-        let Some(net) = self.option_value.as_ref() else {
-            return 0;
-        };
-        if !self.greedy && rng.gen::<f32>() < self.epsilon {
-            return rng.gen_range(0..self.shapes.k as u32);
-        }
-        let values = net.forward(obs, 1, &mut self.ws_value);
-        masked_argmax(values, all_options(self.shapes.k)) as u32
-    }
-
-    fn act(&mut self, obs: &[f32], option: u32, rng: &mut dyn RngCore, action: &mut [f32]) {
-        if self.greedy {
-            return self.greedy(obs, option, action);
-        }
-        let pre = self.policy.forward(obs, 1, &mut self.ws_policy);
-        let off = option as usize * self.shapes.act;
-        for d in 0..self.shapes.act {
-            self.unit[d] = (pre[off + d].tanh() + self.noise * gaussian(rng)).clamp(-1.0, 1.0);
-        }
-        self.bounds.from_unit(&self.unit, action);
-    }
-
-    fn terminates(&mut self, obs: &[f32], option: u32, rng: &mut dyn RngCore) -> bool {
-        let Some(net) = self.termination.as_ref() else {
-            return false;
-        };
-        let logits = net.forward(obs, 1, &mut self.ws_term);
-        rng.gen::<f32>() < sigmoid(logits[option as usize])
-    }
-
-    fn set_greedy(&mut self, greedy: bool) {
-        self.greedy = greedy;
-    }
-}
-
-/// Per-thread scratch of [`ContinuousBootstrap`].
-struct Scratch {
-    ws_q: Workspace,
-    ws_v: Workspace,
-    ws_pi: Workspace,
-    act: Vec<f32>,
-    x: Vec<f32>,
-    rng: ChaCha8Rng,
-}
-
-/// The target nets as the memory sees them, continuous case: the continuation value
-/// M_θ′^i(s′, ω, ã) with ã = π_φ′(s′, ω) plus clipped smoothing noise, and the switch value
-/// max_ω′ M_α′^i(s′, ω′) (GEM, without options, switches never: its switch value is the
-/// continuation value).
-pub struct ContinuousBootstrap {
-    shapes: Shapes,
-    sigma: f32,
-    clip: f32,
-    version: u64,
-    theta: [Mlp; 2],
-    alpha: Option<[Mlp; 2]>,
-    policy: Mlp,
-    scratch: Vec<Scratch>,
-}
-
-impl ContinuousBootstrap {
-    /// Builds the evaluator from a target set of [`ContinuousLearner::target_params`].
-    pub fn new(
-        cfg: &Config,
-        obs_dim: usize,
-        actions: &ActionSpace,
-        targets: &ParamSet,
-    ) -> Result<Self, AgentError> {
-        let bounds = ActionBox::new(actions)?;
-        let shapes = Shapes::new(cfg, obs_dim, bounds.dim());
-        let mut rng = ChaCha8Rng::seed_from_u64(0);
-        let mut load = |name: &str, spec: &MlpSpec| -> Result<Mlp, AgentError> {
-            let mut m = Mlp::new(spec.clone(), &mut rng);
-            load_into(&mut m, name, targets.get(name)?)?;
-            Ok(m)
-        };
-        let theta = [load("theta1", &shapes.q)?, load("theta2", &shapes.q)?];
-        let alpha = if cfg.algo.name.has_options() {
-            Some([load("alpha1", &shapes.v)?, load("alpha2", &shapes.v)?])
-        } else {
-            None
-        };
-        let policy = load("policy", &shapes.pi)?;
-        let threads = std::thread::available_parallelism()
-            .map_or(1, |n| n.get())
-            .clamp(1, 8);
-        let scratch = (0..threads)
-            .map(|t| Scratch {
-                ws_q: Workspace::new(&shapes.q),
-                ws_v: Workspace::new(&shapes.v),
-                ws_pi: Workspace::new(&shapes.pi),
-                act: Vec::new(),
-                x: Vec::new(),
-                rng: ChaCha8Rng::seed_from_u64(targets.version ^ (t as u64) << 32),
-            })
-            .collect();
-        Ok(Self {
-            sigma: cfg.algo.target_noise,
-            clip: cfg.algo.target_noise_clip,
-            version: targets.version,
-            shapes,
-            theta,
-            alpha,
-            policy,
-            scratch,
-        })
-    }
-}
-
-/// Read-only nets of one evaluation slice.
-struct Nets<'a> {
-    shapes: &'a Shapes,
-    sigma: f32,
-    clip: f32,
-    theta: &'a [Mlp; 2],
-    alpha: Option<&'a [Mlp; 2]>,
-    policy: &'a Mlp,
-}
-
-impl Nets<'_> {
-    fn eval(
-        &self,
-        obs: &[f32],
-        options: &[u32],
-        masks: &[u64],
-        sc: &mut Scratch,
-        cont: [&mut [f32]; 2],
-        switch: [&mut [f32]; 2],
-    ) {
-        let n = options.len();
-        if n == 0 {
-            return;
-        }
-        let s = self.shapes;
-        let pre = self.policy.forward(obs, n, &mut sc.ws_pi);
-        head_actions(
-            pre,
-            options,
-            s,
-            Some((self.sigma, self.clip, &mut sc.rng)),
-            &mut sc.act,
-        );
-        critic_input(obs, &sc.act, s, &mut sc.x);
-        for (i, (c, w)) in cont.into_iter().zip(switch).enumerate() {
-            let q = self.theta[i].forward(&sc.x, n, &mut sc.ws_q);
-            for j in 0..n {
-                c[j] = q[j * s.k + options[j] as usize];
-            }
-            match self.alpha {
-                Some(alpha) => {
-                    let v = alpha[i].forward(obs, n, &mut sc.ws_v);
-                    for j in 0..n {
-                        w[j] = masked_max(&v[j * s.k..(j + 1) * s.k], masks[j]);
-                    }
-                }
-                None => w.copy_from_slice(c),
-            }
-        }
-    }
-}
-
-impl Bootstrap for ContinuousBootstrap {
-    fn bootstrap(
-        &mut self,
-        next_obs: &[f32],
-        options: &[u32],
-        masks: &[u64],
-        out: &mut BootstrapOut,
-    ) {
-        let n = options.len();
-        let nets = Nets {
-            shapes: &self.shapes,
-            sigma: self.sigma,
-            clip: self.clip,
-            theta: &self.theta,
-            alpha: self.alpha.as_ref(),
-            policy: &self.policy,
-        };
-        let d = self.shapes.obs;
-        let [c1, c2] = &mut out.cont;
-        let [s1, s2] = &mut out.switch;
-        let threads = if n >= 2048 { self.scratch.len() } else { 1 };
-        if threads == 1 {
-            nets.eval(
-                next_obs,
-                options,
-                masks,
-                &mut self.scratch[0],
-                [&mut c1[..n], &mut c2[..n]],
-                [&mut s1[..n], &mut s2[..n]],
-            );
-            return;
-        }
-        let per = n.div_ceil(threads);
-        std::thread::scope(|scope| {
-            let parts = c1
-                .chunks_mut(per)
-                .zip(c2.chunks_mut(per))
-                .zip(s1.chunks_mut(per).zip(s2.chunks_mut(per)))
-                .zip(self.scratch.iter_mut())
-                .enumerate();
-            for (t, (((a1, a2), (b1, b2)), sc)) in parts {
-                let lo = t * per;
-                let hi = (lo + per).min(n);
-                let nets = &nets;
-                let obs = &next_obs[lo * d..hi * d];
-                let (opts, ms) = (&options[lo..hi], &masks[lo..hi]);
-                scope.spawn(move || nets.eval(obs, opts, ms, sc, [a1, a2], [b1, b2]));
-            }
-        });
-    }
-
-    fn version(&self) -> u64 {
-        self.version
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::agent::Policy;
     use crate::trajectory::OPTION_START;
+    use crate::trajectory::{Bootstrap, BootstrapOut};
+    use rand::Rng;
 
     fn cfg(algo: AlgoName, k: usize) -> Config {
         let mut c = Config::defaults_for_env(algo, "point-umaze");
@@ -1535,5 +1183,4 @@ mod tests {
 }
 
 #[cfg(test)]
-#[path = "continuous_tests.rs"]
 mod option_tests;

@@ -6,10 +6,11 @@
 
 use super::*;
 use crate::agent::multi::termination_advantages;
+use crate::agent::net::masked_argmax;
 use crate::config::{Optimizer, TerminationData};
 use crate::nn::Mlp;
 use crate::trajectory::OPTION_START;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 
 const OBS: usize = 5;
 const K: usize = 3;

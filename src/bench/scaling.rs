@@ -36,7 +36,7 @@ pub struct ScalingArgs {
 
 /// This process's resident memory (`VmRSS`), in bytes.
 fn rss_bytes() -> Option<u64> {
-    let (rss_mib, _) = crate::bench_load::rss_mib(std::process::id());
+    let (rss_mib, _) = crate::bench::load::rss_mib(std::process::id());
     (rss_mib > 0.0).then(|| (rss_mib * 1024.0) as u64 * 1024)
 }
 
@@ -175,7 +175,7 @@ pub fn scaling(a: &ScalingArgs) -> Result<serde_json::Value> {
     write_json(&a.out, &value)?;
     let named: Vec<(&str, &[(f64, f64)])> =
         curves.iter().map(|(n, p)| (*n, p.as_slice())).collect();
-    crate::plot::log_log(
+    crate::experiments::plot::log_log(
         &a.plot,
         "memory costs against stored transitions",
         "stored transitions",

@@ -16,8 +16,8 @@
 //! Per game also the game score of the final games of each run beside a random policy's with
 //! the same step cap.
 
-use crate::experiment::mean_sd;
-use crate::experiment_ant::{free_port, hec_gym_with, Servers};
+use crate::experiments::ant::{free_port, hec_gym_with, Servers};
+use crate::experiments::four_rooms::mean_sd;
 use anyhow::{bail, Context, Result};
 use hec_core::config::{AlgoName, Config};
 use serde_json::{json, Map, Value};
@@ -545,6 +545,51 @@ pub fn run(spec: &AtariSpec) -> Result<Value> {
         std::fs::write(&md_path, md)?;
     }
     Ok(doc)
+}
+
+/// `hec experiment atari-timing`.
+pub fn drive(args: super::ExperimentArgs) -> Result<()> {
+    let games: Vec<String> = if args.games.iter().any(|g| g == "all") {
+        GAMES_57.iter().map(|g| g.to_string()).collect()
+    } else {
+        args.games.iter().map(|g| g.trim().to_string()).collect()
+    };
+    let unknown = unknown_games(&games);
+    if !unknown.is_empty() {
+        bail!(
+            "--games: not Atari-57 games: {} (expected `all` or names such as Pong, MsPacman)",
+            unknown.join(", ")
+        );
+    }
+    let python = super::python_of(args.python);
+    let spec = AtariSpec {
+        games,
+        options: args.atari_options,
+        steps: args.steps,
+        num_envs: args.num_envs,
+        max_game_steps: args.max_game_steps,
+        learning_starts: 1000,
+        random_games: args.random_games.max(1),
+        seed: args.seed,
+        config_toml: crate::read_config(&args.config)?,
+        out_dir: args
+            .out
+            .unwrap_or_else(|| PathBuf::from("runs/atari-timing")),
+        json_path: args
+            .json
+            .unwrap_or_else(|| PathBuf::from("docs/results/atari-timing.json")),
+        python,
+        hec: std::env::current_exe().context("locating the hec binary")?,
+    };
+    if args.replot {
+        return rewrite_markdown(&spec.json_path);
+    }
+    let doc = run(&spec)?;
+    println!(
+        "{} games: OptionEM's time over GEM's, mean {:.3}, median {:.3}",
+        doc["games_run"], doc["mean_time_ratio"], doc["median_time_ratio"]
+    );
+    Ok(())
 }
 
 #[cfg(test)]

@@ -5,9 +5,9 @@
 //! per environment and variant the mean (sd) over runs of the final return and success rate,
 //! learning curves, and OptionEM's option map from run 0's final episodes.
 
-use crate::experiment::{mean_sd, merge_json};
-use crate::experiment_maze::{return_curves, summarise, MazeSummary, Variant};
-use crate::plot;
+use crate::experiments::four_rooms::{mean_sd, merge_json};
+use crate::experiments::maze::{return_curves, summarise, MazeSummary, Variant};
+use crate::experiments::plot;
 use anyhow::{bail, Context, Result};
 use hec_actor::EpisodeReport;
 use hec_core::config::{AlgoName, Config};
@@ -501,4 +501,56 @@ pub fn run(spec: &AntSpec) -> Result<Vec<(String, Vec<MazeSummary>)>> {
         all.push((env.clone(), summaries));
     }
     Ok(all)
+}
+
+/// `hec experiment ant-maze`.
+pub fn drive(args: super::ExperimentArgs) -> Result<()> {
+    let algos = args
+        .algos
+        .clone()
+        .unwrap_or_else(|| ["optionem", "oc", "gem", "td3"].map(String::from).to_vec())
+        .iter()
+        .map(|a| AlgoName::parse(a.trim()))
+        .collect::<Result<Vec<_>, _>>()?;
+    let (runs, episodes) = (args.runs.unwrap_or(2), args.episodes.unwrap_or(40));
+    if runs == 0 || episodes == 0 || args.max_steps == 0 {
+        bail!("--runs, --episodes and --max-steps must be at least 1");
+    }
+    if args.options.iter().any(|&k| k == 0 || k > 64) {
+        bail!("--options must lie in 1..=64");
+    }
+    for env in &args.ant_envs {
+        if !ANT_ENVS.iter().any(|(n, _)| n == env) {
+            let names: Vec<&str> = ANT_ENVS.iter().map(|(n, _)| *n).collect();
+            bail!("unknown Ant task `{env}` (expected {})", names.join(", "));
+        }
+    }
+    if args.walls > MAX_WALLS {
+        bail!(
+            "--walls: Ant-Wall takes at most {} walls, got {}",
+            MAX_WALLS,
+            args.walls
+        );
+    }
+    let python = super::python_of(args.python);
+    let spec = AntSpec {
+        envs: args.ant_envs.clone(),
+        variants: super::maze::variants(&algos, &args.options),
+        runs,
+        episodes,
+        max_steps: args.max_steps,
+        walls: args.walls,
+        seed: args.seed,
+        config_toml: crate::read_config(&args.config)?,
+        out_dir: args.out.unwrap_or_else(|| PathBuf::from("runs/ant-maze")),
+        json_path: args
+            .json
+            .unwrap_or_else(|| PathBuf::from("docs/results/ant-maze.json")),
+        python,
+        hec: std::env::current_exe().context("locating the hec binary")?,
+    };
+    for (env, rows) in run(&spec)? {
+        println!("## {env}\n\n{}", super::maze::table(&rows));
+    }
+    Ok(())
 }
