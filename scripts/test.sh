@@ -7,5 +7,6 @@ scripts/python-env.sh --atari
 export HEC_PYTHON="$PWD/.venv/bin/python"
 # The Python tests run the hec binary that cargo test builds.
 export HEC_BIN="$PWD/target/debug/hec"
+scripts/check-layers.sh
 cargo test --workspace
 .venv/bin/python -m pytest -q actor/python/tests

@@ -16,6 +16,7 @@
 //! - [`Transport`]: which of the two sinks an actor process uses.
 
 pub mod grpc;
+#[cfg(feature = "shm")]
 pub mod shm;
 
 use hec_core::agent::{ParamSet, Policy};

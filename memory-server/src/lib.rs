@@ -34,10 +34,12 @@ pub mod actor_ids;
 pub mod bench;
 pub mod config;
 pub mod error;
+#[cfg(feature = "server")]
 pub mod grpc;
 pub mod limiter;
 pub mod persist;
 pub mod service;
+#[cfg(feature = "shm")]
 pub mod shm;
 pub mod table;
 mod validate;

@@ -17,6 +17,7 @@ pub mod accept;
 pub mod codec;
 pub mod receive;
 pub mod security;
+#[cfg(feature = "shm")]
 pub mod shm;
 pub mod wire;
 

@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# The crate layering, checked on the dependency graph (cargo tree, offline from Cargo.lock):
+# each component links what it uses and no more. Exits non-zero naming the first breach.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+# The packages in the normal (non-dev, non-build) dependency graph of `cargo build $*`.
+deps() {
+  cargo tree "$@" -e normal --prefix none --offline 2>/dev/null | awk '{print $1}' | sort -u
+}
+
+fail=0
+# must_not "<what>" "<cargo tree arguments>" <package>...
+must_not() {
+  local what=$1 args=$2
+  shift 2
+  local graph
+  graph=$(deps $args)
+  for p in "$@"; do
+    if grep -qx "$p" <<<"$graph"; then
+      echo "layering: $what links $p (cargo tree $args)"
+      fail=1
+    fi
+  done
+}
+
+# The algorithm library does no I/O: no async runtime, no RPC, no shared memory, no service.
+must_not "hec-core" "-p hec-core" tokio tonic iceoryx2 hec-proto hec-memory hec-learner hec-actor
+# The wire schema links iceoryx2 only with its `shm` feature.
+must_not "hec-proto (default features)" "-p hec-proto" iceoryx2
+# The learner uses the memory's table, service handle and file formats, not its front ends;
+# it never needs the actor, and it does not speak shared memory.
+must_not "hec-learner" "-p hec-learner" iceoryx2 tonic-health tonic-reflection hec-actor
+# The actor without shared memory: no iceoryx2, no memory server front end, no learner.
+must_not "hec-actor --no-default-features" "-p hec-actor --no-default-features" \
+  iceoryx2 tonic-health tonic-reflection hec-learner
+must_not "hec-actor" "-p hec-actor" tonic-health tonic-reflection hec-learner
+
+if [ "$fail" -ne 0 ]; then
+  exit 1
+fi
+echo "layering: ok (hec-core has no I/O; iceoryx2 only behind the shm features; the actor and the learner link neither each other nor the memory server's front ends)"
