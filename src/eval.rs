@@ -160,7 +160,7 @@ pub fn load_params(path: &Path, cfg: &Config) -> Result<ParamSet> {
         hec_learner::checkpoint::decode(&bytes)
             .with_context(|| format!("reading the learner checkpoint {}", path.display()))?
     };
-    if state.algo != cfg.algo.name.as_str() {
+    if state.algo != cfg.algo.name {
         bail!(
             "{} is a checkpoint of {}, not of {} (pass --algo {})",
             path.display(),

@@ -127,7 +127,7 @@ mod tests {
 
     fn state(steps: u64) -> LearnerState {
         LearnerState {
-            algo: "optionem".into(),
+            algo: hec_core::config::AlgoName::Optionem,
             steps,
             nets: vec![NetState {
                 name: "theta1".into(),

@@ -3,9 +3,10 @@
 
 use super::net::{policy_gradient, restore_state, save_state, TrainNet};
 use super::{
-    AgentError, Checkpoint, DataNeed, Learner, LearnerState, LossMean, ParamSet, UpdateReport,
+    net_names, online_pass, AgentError, Checkpoint, DataNeed, Learner, LearnerState, LossMean,
+    ParamSet, UpdateReport,
 };
-use crate::config::Config;
+use crate::config::{AlgoName, Config};
 use crate::nn::MlpSpec;
 use crate::trajectory::{Batch, TERMINAL};
 use rand::SeedableRng;
@@ -36,14 +37,14 @@ impl ActorCritic {
             cfg: cfg.clone(),
             actions,
             value: TrainNet::new(
-                "value",
+                net_names::VALUE,
                 v_spec,
                 (a.optimizer, a.lr_value),
                 a.grad_clip,
                 &mut rng,
             ),
             policy: TrainNet::new(
-                "policy",
+                net_names::POLICY,
                 p_spec,
                 (a.optimizer, a.lr_policy),
                 a.grad_clip,
@@ -97,19 +98,15 @@ impl Learner for ActorCritic {
     }
 
     fn update(&mut self, data: &[Batch]) -> UpdateReport {
-        let mut sse = 0.0;
-        let mut n = 0;
         self.policy_losses = LossMean::default();
-        for b in data {
-            for j in 0..b.len() {
-                sse += self.step_one(b, j);
-                self.steps += 1;
-                n += 1;
-            }
-        }
+        let (value_loss, n) = online_pass(data, |b, j| {
+            let loss = self.step_one(b, j);
+            self.steps += 1;
+            loss
+        });
         UpdateReport {
             replan: false,
-            value_loss: if n > 0 { sse / n as f32 } else { 0.0 },
+            value_loss,
             policy_loss: self.policy_losses.mean(),
             termination_loss: None,
             transitions: n,
@@ -133,7 +130,7 @@ impl Learner for ActorCritic {
 
     fn checkpoint(&self) -> Checkpoint {
         Checkpoint {
-            algo: "ac".into(),
+            algo: AlgoName::Ac,
             steps: self.steps,
             online: ParamSet {
                 version: self.steps,
@@ -144,11 +141,16 @@ impl Learner for ActorCritic {
     }
 
     fn state(&self) -> LearnerState {
-        save_state("ac", self.steps, &[&self.value, &self.policy], None)
+        save_state(AlgoName::Ac, self.steps, &[&self.value, &self.policy], None)
     }
 
     fn restore(&mut self, state: &LearnerState) -> Result<(), AgentError> {
-        self.steps = restore_state(state, "ac", &mut [&mut self.value, &mut self.policy], None)?;
+        self.steps = restore_state(
+            state,
+            AlgoName::Ac,
+            &mut [&mut self.value, &mut self.policy],
+            None,
+        )?;
         Ok(())
     }
 }

@@ -35,6 +35,28 @@ mod state_tests;
 mod window;
 
 pub use net::masked_argmax;
+
+/// The names nets travel under in a [`ParamSet`] and in checkpoints. An actor loads the three
+/// acting nets by these names, in Rust ([`build_policy`]) and in Python (`hec_gym.policy`,
+/// whose parity test runs against these); the value nets are the learners' own.
+pub mod net_names {
+    /// The intra-option policies π_φ (every algorithm).
+    pub const POLICY: &str = "policy";
+    /// The option values π_Ω acts on (algorithms with options).
+    pub const OPTION_VALUE: &str = "option_value";
+    /// The terminations β_η (algorithms with options).
+    pub const TERMINATION: &str = "termination";
+    /// OptionEM's, GEM's, TD3's and continuous option-critic's twin action values M_θ^i.
+    pub const THETA: [&str; 2] = ["theta1", "theta2"];
+    /// The twin option values M_α^i.
+    pub const ALPHA: [&str; 2] = ["alpha1", "alpha2"];
+    /// Actor-critic's state value.
+    pub const VALUE: &str = "value";
+    /// Option-critic's intra-option action value Q_U (discrete actions).
+    pub const Q_U: &str = "q_u";
+    /// Option-critic's option value Q_Ω (discrete actions).
+    pub const Q_OMEGA: &str = "q_omega";
+}
 pub use policy::DiscretePolicy;
 
 use crate::config::{AlgoName, Config};
@@ -184,11 +206,29 @@ impl LossMean {
     }
 }
 
+/// The online learners' pass (actor-critic, option-critic on discrete actions): `step` on every
+/// transition of `data` once, in order; returns the mean of the losses it returned and the
+/// number of transitions.
+pub(crate) fn online_pass(
+    data: &[Batch],
+    mut step: impl FnMut(&Batch, usize) -> f32,
+) -> (f32, usize) {
+    let mut sse = 0.0;
+    let mut n = 0;
+    for b in data {
+        for j in 0..b.len() {
+            sse += step(b, j);
+            n += 1;
+        }
+    }
+    (if n > 0 { sse / n as f32 } else { 0.0 }, n)
+}
+
 /// A checkpoint of a learner's nets.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Checkpoint {
     /// Algorithm.
-    pub algo: String,
+    pub algo: AlgoName,
     /// Learner steps.
     pub steps: u64,
     /// Online nets.
@@ -216,8 +256,8 @@ pub struct NetState {
 /// version, all derive from it) and the generator of the update's noise, if it has one.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct LearnerState {
-    /// Algorithm (`optionem`, `oc`, `ac`, `gem`, `td3`).
-    pub algo: String,
+    /// Algorithm (saved as its name: `optionem`, `oc`, `moc`, `ac`, `gem`, `td3`).
+    pub algo: AlgoName,
     /// Learner steps taken.
     pub steps: u64,
     /// Every net, in the learner's order.

@@ -1,9 +1,10 @@
 //! A trained net: the online MLP, its target copy, Adam, and preallocated buffers, plus the
-//! loss gradients the agents share (selected-entry regression, softmax policy gradient,
-//! sigmoid termination gradient).
+//! loss gradients the agents share (the averaged regression step, the softmax policy
+//! gradients), state save and restore, and parameter loading. The termination gradient is in
+//! `multi.rs`.
 
 use super::{AgentError, NamedParams};
-use crate::config::Optimizer;
+use crate::config::{AlgoName, Optimizer};
 use crate::nn::{clip_grad_norm, sgd_step, soft_update, Adam, AdamConfig, Mlp, MlpSpec, Workspace};
 use rand::Rng;
 
@@ -76,7 +77,7 @@ impl TrainNet {
         let a = &cfg.algo;
         let opt = a.termination_optimizer.unwrap_or(a.optimizer);
         let mut t = Self::new(
-            "termination",
+            super::net_names::TERMINATION,
             spec,
             (opt, a.lr_termination),
             a.grad_clip,
@@ -106,6 +107,17 @@ impl TrainNet {
         self.net
             .backward(&mut self.ws, &self.gout, &mut self.grad, None);
         self.apply_grad();
+    }
+
+    /// The regression step of every value net: `gout` holds the loss gradient summed over the
+    /// `used` rows that train; it is averaged over them, then backward and one step (nothing
+    /// when no row trains).
+    pub(crate) fn step_on_mean(&mut self, used: usize) {
+        if used > 0 {
+            let scale = 1.0 / used as f32;
+            self.gout.iter_mut().for_each(|g| *g *= scale);
+            self.backward_and_step();
+        }
     }
 
     /// One clipped optimizer step with the gradient in `grad`.
@@ -177,13 +189,13 @@ impl TrainNet {
 
 /// The state of a learner made of `nets` (and `rng`).
 pub(crate) fn save_state(
-    algo: &str,
+    algo: AlgoName,
     steps: u64,
     nets: &[&TrainNet],
     rng: Option<&rand_chacha::ChaCha8Rng>,
 ) -> super::LearnerState {
     super::LearnerState {
-        algo: algo.to_string(),
+        algo,
         steps,
         nets: nets.iter().map(|n| n.state()).collect(),
         rng: rng.cloned(),
@@ -194,7 +206,7 @@ pub(crate) fn save_state(
 /// saved step count.
 pub(crate) fn restore_state(
     state: &super::LearnerState,
-    algo: &str,
+    algo: AlgoName,
     nets: &mut [&mut TrainNet],
     rng: Option<&mut rand_chacha::ChaCha8Rng>,
 ) -> Result<u64, AgentError> {

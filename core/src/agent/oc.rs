@@ -15,7 +15,8 @@ use super::net::{
     expected_value, masked_max, policy_gradient, restore_state, save_state, softmax_t, TrainNet,
 };
 use super::{
-    AgentError, Checkpoint, DataNeed, Learner, LearnerState, LossMean, ParamSet, UpdateReport,
+    net_names, online_pass, AgentError, Checkpoint, DataNeed, Learner, LearnerState, LossMean,
+    ParamSet, UpdateReport,
 };
 use crate::config::{Config, TerminationQ, TerminationV};
 use crate::env::FixedOptions;
@@ -93,20 +94,26 @@ impl OptionCritic {
             cfg: cfg.clone(),
             actions,
             q_u: TrainNet::new(
-                "q_u",
+                net_names::Q_U,
                 q_spec.clone(),
                 (a.optimizer, a.lr_value),
                 clip,
                 &mut rng,
             ),
             q_omega: TrainNet::new(
-                "q_omega",
+                net_names::Q_OMEGA,
                 v_spec.clone(),
                 (a.optimizer, a.lr_value),
                 clip,
                 &mut rng,
             ),
-            policy: TrainNet::new("policy", q_spec, (a.optimizer, a.lr_policy), clip, &mut rng),
+            policy: TrainNet::new(
+                net_names::POLICY,
+                q_spec,
+                (a.optimizer, a.lr_policy),
+                clip,
+                &mut rng,
+            ),
             termination: TrainNet::termination(cfg, v_spec, &mut rng),
             fixed,
             steps: 0,
@@ -477,19 +484,15 @@ impl Learner for OptionCritic {
     }
 
     fn update(&mut self, data: &[Batch]) -> UpdateReport {
-        let mut sse = 0.0;
-        let mut n = 0;
         self.losses = [LossMean::default(); 2];
-        for b in data {
-            for j in 0..b.len() {
-                sse += self.step_one(b, j);
-                self.steps += 1;
-                n += 1;
-            }
-        }
+        let (value_loss, n) = online_pass(data, |b, j| {
+            let loss = self.step_one(b, j);
+            self.steps += 1;
+            loss
+        });
         UpdateReport {
             replan: false,
-            value_loss: if n > 0 { sse / n as f32 } else { 0.0 },
+            value_loss,
             policy_loss: self.losses[0].mean(),
             termination_loss: self.losses[1].mean(),
             transitions: n,
@@ -502,7 +505,7 @@ impl Learner for OptionCritic {
 
     fn acting_params(&self) -> ParamSet {
         let mut value = self.q_omega.online_params();
-        value.name = "option_value".into();
+        value.name = net_names::OPTION_VALUE.into();
         ParamSet {
             version: self.steps,
             nets: vec![
@@ -519,7 +522,7 @@ impl Learner for OptionCritic {
 
     fn checkpoint(&self) -> Checkpoint {
         Checkpoint {
-            algo: self.cfg.algo.name.as_str().into(),
+            algo: self.cfg.algo.name,
             steps: self.steps,
             online: ParamSet {
                 version: self.steps,
@@ -534,7 +537,7 @@ impl Learner for OptionCritic {
 
     fn state(&self) -> LearnerState {
         save_state(
-            self.cfg.algo.name.as_str(),
+            self.cfg.algo.name,
             self.steps,
             &[&self.q_u, &self.q_omega, &self.policy, &self.termination],
             None,
@@ -544,7 +547,7 @@ impl Learner for OptionCritic {
     fn restore(&mut self, state: &LearnerState) -> Result<(), AgentError> {
         self.steps = restore_state(
             state,
-            self.cfg.algo.name.as_str(),
+            self.cfg.algo.name,
             &mut [
                 &mut self.q_u,
                 &mut self.q_omega,

@@ -11,8 +11,12 @@ use super::net::{
 };
 use super::net::{restore_state, save_state};
 use super::window::RecentTerminations;
-use super::{AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport};
-use crate::config::{Config, PolicyGradient, TerminationData, TerminationQ, TerminationV, TrainOn};
+use super::{
+    net_names, AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport,
+};
+use crate::config::{
+    AlgoName, Config, PolicyGradient, TerminationData, TerminationQ, TerminationV, TrainOn,
+};
 use crate::env::FixedOptions;
 use crate::nn::{sigmoid, Mlp, MlpSpec, Workspace};
 use crate::trajectory::{all_options, Batch, Bootstrap, BootstrapOut, OPTION_START, TERMINAL};
@@ -85,14 +89,14 @@ impl OptionEm {
         let clip = a.grad_clip;
         let theta = [
             TrainNet::new(
-                "theta1",
+                net_names::THETA[0],
                 q_spec.clone(),
                 (a.optimizer, a.lr_value),
                 clip,
                 &mut rng,
             ),
             TrainNet::new(
-                "theta2",
+                net_names::THETA[1],
                 q_spec.clone(),
                 (a.optimizer, a.lr_value),
                 clip,
@@ -101,21 +105,27 @@ impl OptionEm {
         ];
         let alpha = [
             TrainNet::new(
-                "alpha1",
+                net_names::ALPHA[0],
                 v_spec.clone(),
                 (a.optimizer, a.lr_value),
                 clip,
                 &mut rng,
             ),
             TrainNet::new(
-                "alpha2",
+                net_names::ALPHA[1],
                 v_spec.clone(),
                 (a.optimizer, a.lr_value),
                 clip,
                 &mut rng,
             ),
         ];
-        let policy = TrainNet::new("policy", q_spec, (a.optimizer, a.lr_policy), clip, &mut rng);
+        let policy = TrainNet::new(
+            net_names::POLICY,
+            q_spec,
+            (a.optimizer, a.lr_policy),
+            clip,
+            &mut rng,
+        );
         let termination = TrainNet::termination(cfg, v_spec, &mut rng);
         Self {
             cfg: cfg.clone(),
@@ -306,11 +316,7 @@ impl OptionEm {
                 }
             }
         }
-        if used > 0 {
-            let scale = 1.0 / used as f32;
-            tn.gout.iter_mut().for_each(|g| *g *= scale);
-            tn.backward_and_step();
-        }
+        tn.step_on_mean(used);
 
         // M_α^i(s, ω) → R^i.
         let tn = &mut self.alpha[i];
@@ -346,11 +352,7 @@ impl OptionEm {
                 }
             }
         }
-        if used > 0 {
-            let scale = 1.0 / used as f32;
-            tn.gout.iter_mut().for_each(|g| *g *= scale);
-            tn.backward_and_step();
-        }
+        tn.step_on_mean(used);
         (sse, count)
     }
 
@@ -597,7 +599,7 @@ impl Learner for OptionEm {
 
     fn acting_params(&self) -> ParamSet {
         let mut value = self.alpha[0].online_params();
-        value.name = "option_value".into();
+        value.name = net_names::OPTION_VALUE.into();
         ParamSet {
             version: self.steps,
             nets: vec![
@@ -617,7 +619,7 @@ impl Learner for OptionEm {
 
     fn checkpoint(&self) -> Checkpoint {
         Checkpoint {
-            algo: "optionem".into(),
+            algo: AlgoName::Optionem,
             steps: self.steps,
             online: ParamSet {
                 version: self.steps,
@@ -628,7 +630,7 @@ impl Learner for OptionEm {
     }
 
     fn state(&self) -> LearnerState {
-        save_state("optionem", self.steps, &self.all_nets(), None)
+        save_state(AlgoName::Optionem, self.steps, &self.all_nets(), None)
     }
 
     fn restore(&mut self, state: &LearnerState) -> Result<(), AgentError> {
@@ -636,7 +638,7 @@ impl Learner for OptionEm {
         let [a0, a1] = &mut self.alpha;
         self.steps = restore_state(
             state,
-            "optionem",
+            AlgoName::Optionem,
             &mut [t0, t1, a0, a1, &mut self.policy, &mut self.termination],
             None,
         )?;
@@ -687,10 +689,16 @@ impl DiscreteBootstrap {
             load_into(&mut m, name, targets.get(name)?)?;
             Ok(m)
         };
-        let theta = [load("theta1", &q_spec)?, load("theta2", &q_spec)?];
-        let alpha = [load("alpha1", &v_spec)?, load("alpha2", &v_spec)?];
-        let policy = load("policy", &q_spec)?;
-        let termination = load("termination", &v_spec)?;
+        let theta = [
+            load(net_names::THETA[0], &q_spec)?,
+            load(net_names::THETA[1], &q_spec)?,
+        ];
+        let alpha = [
+            load(net_names::ALPHA[0], &v_spec)?,
+            load(net_names::ALPHA[1], &v_spec)?,
+        ];
+        let policy = load(net_names::POLICY, &q_spec)?;
+        let termination = load(net_names::TERMINATION, &v_spec)?;
         let threads = std::thread::available_parallelism()
             .map_or(1, |n| n.get())
             .clamp(1, 8);

@@ -3,6 +3,7 @@
 //! options in their place.
 
 use super::net::{load_into, masked_argmax, softmax_t};
+use super::net_names::{OPTION_VALUE, POLICY, TERMINATION};
 use super::{AgentError, ParamSet, Policy};
 use crate::config::{AlgoName, Config};
 use crate::env::FixedOptions;
@@ -114,22 +115,46 @@ impl DiscretePolicy {
 
     /// β(s, ω), None without a termination net.
     pub fn termination_prob(&mut self, obs: &[f32], option: u32) -> Option<f32> {
-        let net = self.termination.as_ref()?;
-        Some(sigmoid(
-            net.forward(obs, 1, &mut self.ws_term)[option as usize],
-        ))
+        termination_prob(self.termination.as_ref(), &mut self.ws_term, obs, option)
     }
+}
+
+/// Loads the acting nets every policy has: the intra-option policies, and where the policy has
+/// them π_Ω's option values and the terminations.
+pub(crate) fn load_acting(
+    policy: &mut Mlp,
+    option_value: Option<&mut Mlp>,
+    termination: Option<&mut Mlp>,
+    params: &ParamSet,
+) -> Result<(), AgentError> {
+    load_into(policy, POLICY, params.get(POLICY)?)?;
+    if let Some(v) = option_value {
+        load_into(v, OPTION_VALUE, params.get(OPTION_VALUE)?)?;
+    }
+    if let Some(t) = termination {
+        load_into(t, TERMINATION, params.get(TERMINATION)?)?;
+    }
+    Ok(())
+}
+
+/// β(s, ω) of a termination net (None without one).
+pub(crate) fn termination_prob(
+    net: Option<&Mlp>,
+    ws: &mut Workspace,
+    obs: &[f32],
+    option: u32,
+) -> Option<f32> {
+    Some(sigmoid(net?.forward(obs, 1, ws)[option as usize]))
 }
 
 impl Policy for DiscretePolicy {
     fn load(&mut self, params: &ParamSet) -> Result<(), AgentError> {
-        load_into(&mut self.policy, "policy", params.get("policy")?)?;
-        if let Some(v) = self.option_value.as_mut() {
-            load_into(v, "option_value", params.get("option_value")?)?;
-        }
-        if let Some(t) = self.termination.as_mut() {
-            load_into(t, "termination", params.get("termination")?)?;
-        }
+        load_acting(
+            &mut self.policy,
+            self.option_value.as_mut(),
+            self.termination.as_mut(),
+            params,
+        )?;
         self.version = params.version;
         Ok(())
     }
@@ -207,11 +232,8 @@ impl Policy for DiscretePolicy {
         if let Some(f) = &self.fixed {
             return rng.gen::<f32>() < f.termination(option as usize, obs);
         }
-        let Some(net) = self.termination.as_ref() else {
-            return false;
-        };
-        let logits = net.forward(obs, 1, &mut self.ws_term);
-        rng.gen::<f32>() < sigmoid(logits[option as usize])
+        termination_prob(self.termination.as_ref(), &mut self.ws_term, obs, option)
+            .is_some_and(|beta| rng.gen::<f32>() < beta)
     }
 
     fn set_greedy(&mut self, greedy: bool) {

@@ -105,6 +105,12 @@ impl AlgoName {
     }
 }
 
+impl PartialEq<&str> for AlgoName {
+    fn eq(&self, other: &&str) -> bool {
+        self.as_str() == *other
+    }
+}
+
 impl fmt::Display for AlgoName {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.as_str())

@@ -3,6 +3,7 @@
 
 use super::{critic_input, head_actions, ActionBox, Shapes};
 use crate::agent::net::{load_into, masked_max};
+use crate::agent::net_names::{ALPHA, POLICY, THETA};
 use crate::agent::{AgentError, ParamSet};
 use crate::config::Config;
 use crate::env::ActionSpace;
@@ -52,13 +53,13 @@ impl ContinuousBootstrap {
             load_into(&mut m, name, targets.get(name)?)?;
             Ok(m)
         };
-        let theta = [load("theta1", &shapes.q)?, load("theta2", &shapes.q)?];
+        let theta = [load(THETA[0], &shapes.q)?, load(THETA[1], &shapes.q)?];
         let alpha = if cfg.algo.name.has_options() {
-            Some([load("alpha1", &shapes.v)?, load("alpha2", &shapes.v)?])
+            Some([load(ALPHA[0], &shapes.v)?, load(ALPHA[1], &shapes.v)?])
         } else {
             None
         };
-        let policy = load("policy", &shapes.pi)?;
+        let policy = load(POLICY, &shapes.pi)?;
         let threads = std::thread::available_parallelism()
             .map_or(1, |n| n.get())
             .clamp(1, 8);

@@ -34,7 +34,9 @@
 use super::multi::{egreedy_probs, option_weights, termination_gout, Previous, TerminationInputs};
 use super::net::{loss_weight, masked_max, restore_state, save_state, TrainNet};
 use super::window::RecentTerminations;
-use super::{AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport};
+use super::{
+    net_names, AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport,
+};
 use crate::config::{AlgoName, Config, TerminationData, TerminationQ, TerminationV, TrainOn};
 use crate::env::ActionSpace;
 use crate::nn::{sigmoid, Mlp, MlpSpec, Workspace};
@@ -287,11 +289,7 @@ impl Regression<'_> {
             used += 1;
             tn.gout[idx] = 2.0 * w * d;
         }
-        if used > 0 {
-            let scale = 1.0 / used as f32;
-            tn.gout.iter_mut().for_each(|g| *g *= scale);
-            tn.backward_and_step();
-        }
+        tn.step_on_mean(used);
         (sse, count)
     }
 }
@@ -323,18 +321,18 @@ impl ContinuousLearner {
         let clip = a.grad_clip;
         let value = (a.optimizer, a.lr_value);
         let theta = [
-            TrainNet::new("theta1", shapes.q.clone(), value, clip, &mut rng),
-            TrainNet::new("theta2", shapes.q.clone(), value, clip, &mut rng),
+            TrainNet::new(net_names::THETA[0], shapes.q.clone(), value, clip, &mut rng),
+            TrainNet::new(net_names::THETA[1], shapes.q.clone(), value, clip, &mut rng),
         ];
         let options = algo.has_options();
         let alpha = options.then(|| {
             [
-                TrainNet::new("alpha1", shapes.v.clone(), value, clip, &mut rng),
-                TrainNet::new("alpha2", shapes.v.clone(), value, clip, &mut rng),
+                TrainNet::new(net_names::ALPHA[0], shapes.v.clone(), value, clip, &mut rng),
+                TrainNet::new(net_names::ALPHA[1], shapes.v.clone(), value, clip, &mut rng),
             ]
         });
         let policy = TrainNet::new(
-            "policy",
+            net_names::POLICY,
             shapes.pi.clone(),
             (a.optimizer, a.lr_policy),
             clip,
@@ -809,7 +807,7 @@ impl Learner for ContinuousLearner {
         let mut nets = vec![self.policy.online_params()];
         if let Some(alpha) = &self.alpha {
             let mut value = alpha[0].online_params();
-            value.name = "option_value".into();
+            value.name = net_names::OPTION_VALUE.into();
             nets.push(value);
         }
         if let Some(t) = &self.termination {
@@ -830,7 +828,7 @@ impl Learner for ContinuousLearner {
 
     fn checkpoint(&self) -> Checkpoint {
         Checkpoint {
-            algo: self.algo.as_str().into(),
+            algo: self.algo,
             steps: self.steps,
             online: ParamSet {
                 version: self.steps,
@@ -844,16 +842,11 @@ impl Learner for ContinuousLearner {
     }
 
     fn state(&self) -> LearnerState {
-        save_state(
-            self.algo.as_str(),
-            self.steps,
-            &self.nets(),
-            Some(&self.rng),
-        )
+        save_state(self.algo, self.steps, &self.nets(), Some(&self.rng))
     }
 
     fn restore(&mut self, state: &LearnerState) -> Result<(), AgentError> {
-        let algo = self.algo.as_str();
+        let algo = self.algo;
         let mut rng = self.rng.clone();
         let steps = {
             let mut nets = self.nets_mut();

@@ -1,11 +1,12 @@
 //! Acting with continuous actions.
 
 use super::{gaussian, ActionBox, Shapes};
-use crate::agent::net::{load_into, masked_argmax};
+use crate::agent::net::masked_argmax;
+use crate::agent::policy::{load_acting, termination_prob};
 use crate::agent::{AgentError, ParamSet, Policy};
 use crate::config::Config;
 use crate::env::ActionSpace;
-use crate::nn::{sigmoid, Mlp, Workspace};
+use crate::nn::{Mlp, Workspace};
 use crate::trajectory::all_options;
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -70,22 +71,18 @@ impl ContinuousPolicy {
 
     /// β(s, ω), None without a termination net.
     pub fn termination_prob(&mut self, obs: &[f32], option: u32) -> Option<f32> {
-        let net = self.termination.as_ref()?;
-        Some(sigmoid(
-            net.forward(obs, 1, &mut self.ws_term)[option as usize],
-        ))
+        termination_prob(self.termination.as_ref(), &mut self.ws_term, obs, option)
     }
 }
 
 impl Policy for ContinuousPolicy {
     fn load(&mut self, params: &ParamSet) -> Result<(), AgentError> {
-        load_into(&mut self.policy, "policy", params.get("policy")?)?;
-        if let Some(v) = self.option_value.as_mut() {
-            load_into(v, "option_value", params.get("option_value")?)?;
-        }
-        if let Some(t) = self.termination.as_mut() {
-            load_into(t, "termination", params.get("termination")?)?;
-        }
+        load_acting(
+            &mut self.policy,
+            self.option_value.as_mut(),
+            self.termination.as_mut(),
+            params,
+        )?;
         self.version = params.version;
         Ok(())
     }
@@ -126,11 +123,8 @@ impl Policy for ContinuousPolicy {
     }
 
     fn terminates(&mut self, obs: &[f32], option: u32, rng: &mut dyn RngCore) -> bool {
-        let Some(net) = self.termination.as_ref() else {
-            return false;
-        };
-        let logits = net.forward(obs, 1, &mut self.ws_term);
-        rng.gen::<f32>() < sigmoid(logits[option as usize])
+        termination_prob(self.termination.as_ref(), &mut self.ws_term, obs, option)
+            .is_some_and(|beta| rng.gen::<f32>() < beta)
     }
 
     fn set_greedy(&mut self, greedy: bool) {
