@@ -45,6 +45,37 @@ pub mod security;
 pub mod serve;
 pub mod tensorboard;
 
+/// The configuration flags every command that runs an agent shares: an algorithm's defaults
+/// on an environment, overridden key by key by a TOML file.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ConfigArgs {
+    /// Environment: four-rooms, point-umaze, point-wall, tracking-s1sp1, tracking-s1mp1,
+    /// tracking-s1sp2, tracking-s2mp2, or gym:<id> with its [env.gym] spec in --config
+    /// (default: the config's env.name, else four-rooms).
+    #[arg(long)]
+    pub env: Option<String>,
+    /// Algorithm: optionem, oc, moc or ac (discrete); optionem, oc, moc, gem or td3
+    /// (continuous). Every process of one run takes the same.
+    #[arg(long, default_value = "optionem")]
+    pub algo: String,
+    /// A TOML file overriding the algorithm's defaults, key by key.
+    #[arg(long)]
+    pub config: Option<std::path::PathBuf>,
+}
+
+impl ConfigArgs {
+    /// The configuration these flags name, validated.
+    pub fn load(&self) -> anyhow::Result<hec_core::config::Config> {
+        let algo = hec_core::config::AlgoName::parse(&self.algo)?;
+        let text = read_config(&self.config)?;
+        Ok(hec_core::config::Config::load_for(
+            Some(algo),
+            self.env.as_deref(),
+            text.as_deref(),
+        )?)
+    }
+}
+
 /// The text of the TOML file at `path`, if one is given.
 pub fn read_config(path: &Option<std::path::PathBuf>) -> anyhow::Result<Option<String>> {
     use anyhow::Context;

@@ -3,9 +3,7 @@
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use hec::experiments::ExperimentArgs;
-use hec::read_config;
 use hec::{bench, embedded};
-use hec_core::config::{AlgoName, Config};
 use std::path::PathBuf;
 
 /// Hierarchical Episodic Control (OptionEM): train, serve and measure.
@@ -60,15 +58,8 @@ enum Command {
         /// Episodes to run.
         #[arg(long, default_value_t = 20)]
         episodes: usize,
-        /// Environment (default: the config's env.name, else four-rooms).
-        #[arg(long)]
-        env: Option<String>,
-        /// Algorithm the parameters were trained with.
-        #[arg(long, default_value = "optionem")]
-        algo: String,
-        /// A TOML file overriding the algorithm's defaults (as in training).
-        #[arg(long)]
-        config: Option<PathBuf>,
+        #[command(flatten)]
+        run_config: hec::ConfigArgs,
         /// Seed of the environment and the acting generator.
         #[arg(long, default_value_t = 12_345)]
         seed: u64,
@@ -84,15 +75,8 @@ enum Command {
     /// Print the whole configuration a run would use (the algorithm's defaults on the
     /// environment, overridden by --config), as TOML every process and the Python actor read.
     Config {
-        /// Environment (default: the config's env.name, else four-rooms).
-        #[arg(long)]
-        env: Option<String>,
-        /// Algorithm.
-        #[arg(long, default_value = "optionem")]
-        algo: String,
-        /// A TOML file overriding the algorithm's defaults.
-        #[arg(long)]
-        config: Option<PathBuf>,
+        #[command(flatten)]
+        run_config: hec::ConfigArgs,
         /// Print instead, as JSON, what a memory server of this configuration needs: bytes
         /// per transition, table, snapshot image, peak and recommended container memory,
         /// and bounds of its recovery and final-snapshot times (for the manifests).
@@ -136,16 +120,8 @@ enum Command {
 
 #[derive(clap::Args, Debug)]
 struct TrainArgs {
-    /// Environment: four-rooms, point-umaze or point-wall (default: the config's env.name,
-    /// else four-rooms).
-    #[arg(long)]
-    env: Option<String>,
-    /// Algorithm: optionem, oc, moc or ac (discrete); optionem, oc, moc, gem or td3 (continuous).
-    #[arg(long, default_value = "optionem")]
-    algo: String,
-    /// A TOML file overriding the algorithm's defaults, key by key.
-    #[arg(long)]
-    config: Option<PathBuf>,
+    #[command(flatten)]
+    run_config: hec::ConfigArgs,
     /// Master seed.
     #[arg(long)]
     seed: Option<u64>,
@@ -175,15 +151,8 @@ struct MemoryServerArgs {
     /// Address to listen on.
     #[arg(long, default_value = "127.0.0.1:50051")]
     listen: std::net::SocketAddr,
-    /// Environment whose transitions the memory stores.
-    #[arg(long)]
-    env: Option<String>,
-    /// Algorithm whose target nets re-plan the memory.
-    #[arg(long, default_value = "optionem")]
-    algo: String,
-    /// A TOML file overriding the algorithm's defaults (memory capacity, γ, …).
-    #[arg(long)]
-    config: Option<PathBuf>,
+    #[command(flatten)]
+    run_config: hec::ConfigArgs,
     /// Serve Prometheus metrics on this address (GET /metrics).
     #[arg(long)]
     metrics: Option<std::net::SocketAddr>,
@@ -228,16 +197,8 @@ struct LearnerArgs {
     /// Address to serve hec.v1.Params on.
     #[arg(long, default_value = "127.0.0.1:50052")]
     listen: std::net::SocketAddr,
-    /// Environment: four-rooms, point-umaze or point-wall (default: the config's env.name,
-    /// else four-rooms).
-    #[arg(long)]
-    env: Option<String>,
-    /// Algorithm.
-    #[arg(long, default_value = "optionem")]
-    algo: String,
-    /// A TOML file overriding the algorithm's defaults.
-    #[arg(long)]
-    config: Option<PathBuf>,
+    #[command(flatten)]
+    run_config: hec::ConfigArgs,
     /// Where the checkpoint goes when the learner stops.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -269,16 +230,8 @@ struct LearnerArgs {
 struct ActorCliArgs {
     #[command(flatten)]
     run: hec::distributed::ActorArgs,
-    /// Environment: four-rooms, point-umaze or point-wall (default: the config's env.name,
-    /// else four-rooms).
-    #[arg(long)]
-    env: Option<String>,
-    /// Algorithm (must match the learner's).
-    #[arg(long, default_value = "optionem")]
-    algo: String,
-    /// A TOML file overriding the algorithm's defaults.
-    #[arg(long)]
-    config: Option<PathBuf>,
+    #[command(flatten)]
+    run_config: hec::ConfigArgs,
 }
 
 #[derive(clap::Args, Debug)]
@@ -552,12 +505,6 @@ enum BenchCommand {
     },
 }
 
-fn load(algo: &str, config: &Option<PathBuf>, env: Option<&str>) -> Result<Config> {
-    let algo = AlgoName::parse(algo)?;
-    let text = read_config(config)?;
-    Ok(Config::load_for(Some(algo), env, text.as_deref())?)
-}
-
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -571,9 +518,7 @@ fn main() -> Result<()> {
         Command::Train(args) => train(args),
         Command::Experiment(args) => hec::experiments::run(args),
         Command::MemoryServer(args) => {
-            let algo = AlgoName::parse(&args.algo)?;
-            let text = read_config(&args.config)?;
-            let cfg = Config::load_for(Some(algo), args.env.as_deref(), text.as_deref())?;
+            let cfg = args.run_config.load()?;
             hec::serve::memory_server(
                 &cfg,
                 args.listen,
@@ -584,7 +529,7 @@ fn main() -> Result<()> {
             )
         }
         Command::Learner(args) => {
-            let cfg = load(&args.algo, &args.config, args.env.as_deref())?;
+            let cfg = args.run_config.load()?;
             let checkpoint = match args.checkpoint_dir {
                 None => None,
                 Some(dir) => {
@@ -614,17 +559,15 @@ fn main() -> Result<()> {
             )
         }
         Command::Actor(args) => {
-            let cfg = load(&args.algo, &args.config, args.env.as_deref())?;
+            let cfg = args.run_config.load()?;
             hec::distributed::actor(&cfg, &args.run)
         }
         Command::Config {
-            env,
-            algo,
-            config,
+            run_config,
             resources: true,
             snapshot_every,
         } => {
-            let cfg = load(&algo, &config, env.as_deref())?;
+            let cfg = run_config.load()?;
             let spec = hec::env_spec(&cfg)?;
             let memory = hec::embedded::memory_service_config(&cfg, &spec).memory;
             let out = serde_json::json!({
@@ -641,10 +584,8 @@ fn main() -> Result<()> {
             println!("{}", to.display());
             Ok(())
         }
-        Command::Config {
-            env, algo, config, ..
-        } => {
-            let cfg = load(&algo, &config, env.as_deref())?;
+        Command::Config { run_config, .. } => {
+            let cfg = run_config.load()?;
             print!(
                 "{}",
                 toml::to_string(&cfg).context("writing the configuration as TOML")?
@@ -654,14 +595,12 @@ fn main() -> Result<()> {
         Command::Eval {
             checkpoint,
             episodes,
-            env,
-            algo,
-            config,
+            run_config,
             seed,
             greedy,
             render,
         } => {
-            let cfg = load(&algo, &config, env.as_deref())?;
+            let cfg = run_config.load()?;
             cfg.validate()?;
             let options = hec::eval::EvalOptions {
                 episodes,
@@ -934,9 +873,7 @@ fn main() -> Result<()> {
 }
 
 fn train(args: TrainArgs) -> Result<()> {
-    let algo = AlgoName::parse(&args.algo)?;
-    let text = read_config(&args.config)?;
-    let mut cfg = Config::load_for(Some(algo), args.env.as_deref(), text.as_deref())?;
+    let mut cfg = args.run_config.load()?;
     if let Some(s) = args.seed {
         cfg.seed = s;
     }
