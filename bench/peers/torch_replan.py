@@ -2,7 +2,7 @@
 """The network pass of `hec bench replan`, written in PyTorch (CPU), for a side-by-side time.
 
 A full re-plan of OptionEM's memory evaluates, for every stored next state s' with its option
-w and its mask of allowed options, the same target nets hec does (core/src/agent/optionem/,
+w and its mask of allowed options, the same target nets hec does (core/src/agent/optionem/bootstrap.rs,
 the discrete bootstrap):
 
 - the intra-option policy net s' -> K x A logits, softmax (temperature 1) of option w's row;
