@@ -25,30 +25,37 @@
 //!
 //! ## Where things live
 //!
-//! - this file: the learner ([`ContinuousLearner`]) and the net shapes the three parts share;
+//! - this file: the learner ([`ContinuousLearner`]): its nets, MOC's weights and the update
+//!   that runs the three timescales; the net shapes every part shares;
+//! - `values.rs`: each algorithm's value targets and the twin regressions;
+//! - `policy_step.rs`: the deterministic policy gradient;
+//! - `terminations.rs`: the termination gradient;
 //! - `policy.rs`: acting ([`ContinuousPolicy`]);
 //! - `bootstrap.rs`: the memory's bootstrap with the target nets ([`ContinuousBootstrap`]);
 //! - `action_box.rs`: the action box ([`ActionBox`]) and the Gaussian draws;
 //! - `option_tests.rs`: the tests of the learners with options (the rest are below).
 
-use super::multi::{egreedy_probs, option_weights, termination_gout, Previous, TerminationInputs};
-use super::net::{loss_weight, masked_max, restore_state, save_state, TrainNet};
+use super::multi::{egreedy_probs, option_weights, Previous};
+use super::net::{restore_state, save_state, TrainNet};
 use super::window::RecentTerminations;
 use super::{
     net_names, AgentError, Checkpoint, DataNeed, Learner, LearnerState, ParamSet, UpdateReport,
 };
-use crate::config::{AlgoName, Config, TerminationData, TerminationQ, TerminationV, TrainOn};
+use crate::config::{AlgoName, Config, TerminationData};
 use crate::env::ActionSpace;
-use crate::nn::{sigmoid, Mlp, MlpSpec, Workspace};
-use crate::trajectory::{all_options, Batch, SWITCHED, TERMINAL};
+use crate::nn::{sigmoid, MlpSpec};
+use crate::trajectory::{all_options, Batch};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-
-use super::optionem::trains;
 
 mod action_box;
 mod bootstrap;
 mod policy;
+mod policy_step;
+mod terminations;
+mod values;
+
+use values::TwinScratch;
 
 pub(crate) use action_box::gaussian;
 pub use action_box::ActionBox;
@@ -135,59 +142,6 @@ fn parallel() -> bool {
     *TWO.get_or_init(|| std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2))
 }
 
-/// Rows of a batch for one half of the policy step.
-struct PolicyHalf<'a> {
-    obs: &'a [f32],
-    options: &'a [u32],
-    /// Each row's weight (the multi-option update); None: 1.
-    weights: Option<&'a [f32]>,
-    /// 1 / (the whole batch's size): the loss is the mean over the whole batch.
-    scale: f32,
-}
-
-/// The deterministic policy gradient of `rows`, ADDED into `grads.0` (the policy's); `grads.1`
-/// is M_θ¹'s scratch (the critic does not move: only its input gradient is computed).
-fn policy_half(
-    policy: &Mlp,
-    theta1: &Mlp,
-    (ws_pi, ws_q): (&mut Workspace, &mut Workspace),
-    (pi_grad, q_grad): (&mut [f32], &mut [f32]),
-    rows: PolicyHalf<'_>,
-    s: &Shapes,
-) -> f32 {
-    let m = rows.options.len();
-    if m == 0 {
-        return 0.0;
-    }
-    let pre = policy.forward(rows.obs, m, ws_pi);
-    let mut act = Vec::new();
-    head_actions(pre, rows.options, s, None, &mut act);
-    let mut x = Vec::new();
-    critic_input(rows.obs, &act, s, &mut x);
-    let q = theta1.forward(&x, m, ws_q);
-    let mut gq = vec![0.0; m * s.k];
-    let mut loss = 0.0f32;
-    for j in 0..m {
-        let w = rows.weights.map_or(1.0, |w| w[j]);
-        let at = j * s.k + rows.options[j] as usize;
-        gq[at] = -rows.scale * w;
-        loss += gq[at] * q[at];
-    }
-    let mut gin = vec![0.0; m * (s.obs + s.act)];
-    theta1.backward_input(ws_q, &gq, q_grad, &mut gin);
-    let mut gpi = vec![0.0; m * s.k * s.act];
-    for j in 0..m {
-        let off = j * s.k * s.act + rows.options[j] as usize * s.act;
-        for d in 0..s.act {
-            let a = act[j * s.act + d];
-            let da = gin[j * (s.obs + s.act) + s.obs + d];
-            gpi[off + d] = da * (1.0 - a * a);
-        }
-    }
-    policy.backward(ws_pi, &gpi, pi_grad, None);
-    loss
-}
-
 /// The continuous learner: OptionEM, GEM, option-critic or TD3 (module docs).
 pub struct ContinuousLearner {
     cfg: Config,
@@ -215,83 +169,6 @@ pub struct ContinuousLearner {
 struct MultiWeights {
     weights: Vec<f32>,
     weighted_ratios: Vec<f32>,
-}
-
-/// Scratch of one twin's value step.
-#[derive(Default)]
-struct TwinScratch {
-    unit: Vec<f32>,
-    x: Vec<f32>,
-}
-
-/// What a value step needs besides its nets.
-struct Regression<'a> {
-    shapes: &'a Shapes,
-    bounds: &'a ActionBox,
-    theta_on: TrainOn,
-    alpha_on: TrainOn,
-    asymmetric: bool,
-}
-
-impl Regression<'_> {
-    /// Regresses one twin's M_θ (and M_α) toward `y` on `b`; returns the summed squared error
-    /// and the count.
-    fn run(
-        &self,
-        theta: &mut TrainNet,
-        alpha: Option<&mut TrainNet>,
-        b: &Batch,
-        y: &[f32],
-        sc: &mut TwinScratch,
-    ) -> (f32, usize) {
-        let n = b.len();
-        let s = self.shapes;
-        sc.unit.resize(n * s.act, 0.0);
-        for j in 0..n {
-            self.bounds
-                .to_unit(b.action_of(j), &mut sc.unit[j * s.act..(j + 1) * s.act]);
-        }
-        critic_input(&b.obs, &sc.unit, s, &mut sc.x);
-        let mut total = (0.0, 0);
-        let q = theta.net.forward(&sc.x, n, &mut theta.ws).to_vec();
-        total = self.fit(theta, &q, b, y, self.theta_on, total);
-        if let Some(alpha) = alpha {
-            let v = alpha.net.forward(&b.obs, n, &mut alpha.ws).to_vec();
-            total = self.fit(alpha, &v, b, y, self.alpha_on, total);
-        }
-        total
-    }
-
-    /// The squared-error gradient of the selected heads of `out` (the last forward of `tn`),
-    /// then one optimizer step.
-    fn fit(
-        &self,
-        tn: &mut TrainNet,
-        out: &[f32],
-        b: &Batch,
-        y: &[f32],
-        on: TrainOn,
-        (mut sse, mut count): (f32, usize),
-    ) -> (f32, usize) {
-        let n = b.len();
-        let k = self.shapes.k;
-        tn.reset_gout(n);
-        let mut used = 0;
-        for j in 0..n {
-            if !trains(on, b.flags[j]) {
-                continue;
-            }
-            let idx = j * k + b.options[j] as usize;
-            let d = out[idx] - y[j];
-            let w = loss_weight(self.asymmetric, d);
-            sse += d * d;
-            count += 1;
-            used += 1;
-            tn.gout[idx] = 2.0 * w * d;
-        }
-        tn.step_on_mean(used);
-        (sse, count)
-    }
 }
 
 impl ContinuousLearner {
@@ -414,318 +291,6 @@ impl ContinuousLearner {
             }
         }
         m
-    }
-
-    /// The termination gradient on `b`: Q_Ω(s′, o) from the M_α¹ head or from equation 1 (the
-    /// deterministic policy's M_θ¹(s′, o, μ_o(s′))), V_Ω from the head's max or from equation
-    /// 3 (Σ π_Ω·Q_Ω, π_Ω ε-greedy over M_α¹), on the sampled option or, with `multi`, on every
-    /// option weighted by w(o)·ρ(o). Returns the loss (None: every row was terminal).
-    fn termination_step(&mut self, b: &Batch, multi: Option<&MultiWeights>) -> Option<f32> {
-        let n = b.len();
-        let s = self.shapes.clone();
-        let k = s.k;
-        let a = &self.cfg.algo;
-        let (xi, eps) = (a.deliberation_cost, a.option_epsilon);
-        let (qm, policy_v) = (a.termination_q, a.termination_v == TerminationV::Policy);
-        let (Some(alpha), Some(tn)) = (self.alpha.as_mut(), self.termination.as_mut()) else {
-            return None;
-        };
-        let head = alpha[0]
-            .net
-            .forward(&b.next_obs, n, &mut alpha[0].ws2)
-            .to_vec();
-        let q_exp = (qm == TerminationQ::Expected).then(|| {
-            // Row j·K + o: [s′_j, tanh μ_o(s′_j)].
-            let pre = self
-                .policy
-                .net
-                .forward(&b.next_obs, n, &mut self.policy.ws2)
-                .to_vec();
-            let mut act = Vec::with_capacity(n * k * s.act);
-            let mut obs = Vec::with_capacity(n * k * s.obs);
-            for j in 0..n {
-                for o in 0..k {
-                    obs.extend_from_slice(b.next_obs_of(j));
-                    let off = j * k * s.act + o * s.act;
-                    act.extend(pre[off..off + s.act].iter().map(|z| z.tanh()));
-                }
-            }
-            critic_input(&obs, &act, &s, &mut self.x);
-            let th = &mut self.theta[0];
-            let q = th.net.forward(&self.x, n * k, &mut th.ws2);
-            (0..n * k).map(|r| q[r * k + r % k]).collect::<Vec<f32>>()
-        });
-        tn.reset_gout(n);
-        let logits = tn.net.forward(&b.next_obs, n, &mut tn.ws);
-        let inputs = TerminationInputs {
-            batch: b,
-            head: &head,
-            expected: q_exp.as_deref(),
-            weights: multi.map(|m| &m.weighted_ratios[..]),
-            policy_v,
-            epsilon: eps,
-            xi,
-        };
-        let loss = termination_gout(&inputs, k, logits, &mut tn.gout);
-        if loss.is_some() {
-            tn.backward_and_step();
-        }
-        loss
-    }
-
-    /// This step's termination update (`due`) on the value batch or, with
-    /// `termination_data = "recent"`, on a draw of the newest transitions (`arrivals`, taken
-    /// into the window every step).
-    fn terminations(&mut self, b: &Batch, arrivals: Option<&Batch>, due: bool) -> Option<f32> {
-        let multi = self.multi(self.cfg.algo.eta_termination);
-        let Some(mut recent) = self.recent.take() else {
-            if !due {
-                return None;
-            }
-            let w = multi.then(|| self.moc_weights(b));
-            return self.termination_step(b, w.as_ref());
-        };
-        // The newest transitions come as the last batch (none: nothing new arrived).
-        if let Some(arrivals) = arrivals {
-            recent.take_in(arrivals);
-        }
-        let mut loss = None;
-        if let Some(b) = due.then(|| recent.draw(self.cfg.algo.batch_size)).flatten() {
-            let w = multi.then(|| self.moc_weights(b));
-            loss = self.termination_step(b, w.as_ref());
-        }
-        self.recent = Some(recent);
-        loss
-    }
-
-    /// One-step targets of twin `i` (TD3: the twin minimum) into `self.y[i]`.
-    fn one_step_targets(&mut self, i: usize, b: &Batch) {
-        let n = b.len();
-        let s = self.shapes.clone();
-        let gamma = self.cfg.algo.gamma;
-        let (sigma, clip) = (self.cfg.algo.target_noise, self.cfg.algo.target_noise_clip);
-        let pre = self
-            .policy
-            .target
-            .forward(&b.next_obs, n, &mut self.policy.ws2);
-        let mut act = Vec::new();
-        head_actions(
-            pre,
-            &b.options,
-            &s,
-            Some((sigma, clip, &mut self.rng)),
-            &mut act,
-        );
-        critic_input(&b.next_obs, &act, &s, &mut self.x);
-        let mut cont = vec![0.0; n];
-        // TD3 takes the minimum over both twins; option-critic's twin i its own.
-        let twins: &[usize] = if self.targets == Targets::Td3 {
-            &[0, 1]
-        } else {
-            std::slice::from_ref(&i)
-        };
-        if twins.len() == 2 && parallel() {
-            // Both target critics at once, on two threads.
-            let [t0, t1] = &mut self.theta;
-            let x = &self.x;
-            let (q0, q1) = std::thread::scope(|scope| {
-                let other = scope.spawn(|| t1.target.forward(x, n, &mut t1.ws2).to_vec());
-                let mine = t0.target.forward(x, n, &mut t0.ws2).to_vec();
-                (mine, other.join().expect("target critic"))
-            });
-            for j in 0..n {
-                let idx = j * s.k + b.options[j] as usize;
-                cont[j] = q0[idx].min(q1[idx]);
-            }
-        } else {
-            for (t, &twin) in twins.iter().enumerate() {
-                let tn = &mut self.theta[twin];
-                let q = tn.target.forward(&self.x, n, &mut tn.ws2);
-                for j in 0..n {
-                    let v = q[j * s.k + b.options[j] as usize];
-                    cont[j] = if t == 0 { v } else { cont[j].min(v) };
-                }
-            }
-        }
-        let mut switch = cont.clone();
-        if let (Targets::OneStep, Some(alpha)) = (self.targets, self.alpha.as_mut()) {
-            let tn = &mut alpha[i];
-            let v = tn.target.forward(&b.next_obs, n, &mut tn.ws2);
-            for j in 0..n {
-                switch[j] = masked_max(&v[j * s.k..(j + 1) * s.k], b.next_masks[j]);
-            }
-        }
-        let y = &mut self.y[i];
-        y.clear();
-        y.extend((0..n).map(|j| {
-            let f = b.flags[j];
-            let boot = if f & TERMINAL != 0 {
-                0.0
-            } else if f & SWITCHED != 0 {
-                switch[j]
-            } else {
-                cont[j]
-            };
-            b.rewards[j] + gamma * boot
-        }));
-    }
-
-    /// The regression targets of both twins into `self.y`: the planned returns, TD3's shared
-    /// twin-minimum target, or each twin's one-step target.
-    fn targets_for(&mut self, b0: &Batch, b1: &Batch) {
-        match self.targets {
-            Targets::Planned => {
-                self.y[0].clear();
-                self.y[0].extend_from_slice(&b0.r1);
-                self.y[1].clear();
-                self.y[1].extend_from_slice(&b1.r2);
-            }
-            // TD3's twins share one target on one batch.
-            Targets::Td3 => {
-                self.one_step_targets(0, b0);
-                let [y0, y1] = &mut self.y;
-                y1.clone_from(y0);
-            }
-            Targets::OneStep => {
-                self.one_step_targets(0, b0);
-                self.one_step_targets(1, b1);
-            }
-        }
-    }
-    /// Both twins' value regressions, on two threads where the machine has two cores: the
-    /// twins are independent (their own nets, batches and targets).
-    fn value_steps(&mut self, data: &[Batch]) -> (f32, usize) {
-        let two = [&data[0], &data[data.len() - 1]];
-        self.targets_for(two[0], two[1]);
-        let a = &self.cfg.algo;
-        let planned = self.targets == Targets::Planned;
-        let reg = Regression {
-            shapes: &self.shapes,
-            bounds: &self.bounds,
-            theta_on: if planned { a.theta_on } else { TrainOn::All },
-            alpha_on: if planned { a.alpha_on } else { TrainOn::All },
-            asymmetric: a.asymmetric_loss,
-        };
-        let [t0, t1] = &mut self.theta;
-        let (a0, a1) = match self.alpha.as_mut() {
-            Some([a0, a1]) => (Some(a0), Some(a1)),
-            None => (None, None),
-        };
-        let [s0, s1] = &mut self.twin_scratch;
-        let [y0, y1] = &self.y;
-        let (r0, r1) = if parallel() {
-            std::thread::scope(|scope| {
-                let reg = &reg;
-                let other = scope.spawn(move || reg.run(t1, a1, two[1], y1, s1));
-                let mine = reg.run(t0, a0, two[0], y0, s0);
-                (mine, other.join().expect("value step thread"))
-            })
-        } else {
-            (
-                reg.run(t0, a0, two[0], y0, s0),
-                reg.run(t1, a1, two[1], y1, s1),
-            )
-        };
-        (r0.0 + r1.0, r0.1 + r1.1)
-    }
-
-    /// Deterministic policy gradient: ascend M_θ¹(s, ω, π_φ(s, ω)) through M_θ¹'s input
-    /// gradient; M_θ¹ itself is not changed.
-    /// Returns the loss, −mean_s Σ_o w(o)·M_θ¹(s, o, μ_o(s)).
-    fn policy_step(&mut self, b: &Batch) -> f32 {
-        if !self.multi(self.cfg.algo.eta_policy) {
-            return self.policy_step_on(b, None);
-        }
-        // Every option with a weight at s gets its own row: ascend Σ_o w(o)·M_θ¹(s, o, μ_o(s)).
-        let m = self.moc_weights(b);
-        let k = self.shapes.k;
-        let mut rows = Batch {
-            obs_dim: b.obs_dim,
-            action_dim: b.action_dim,
-            ..Batch::default()
-        };
-        let mut weights = Vec::new();
-        for j in 0..b.len() {
-            for o in 0..k {
-                let w = m.weights[j * k + o];
-                if w > 0.0 {
-                    rows.obs.extend_from_slice(b.obs_of(j));
-                    rows.options.push(o as u32);
-                    weights.push(w);
-                }
-            }
-        }
-        rows.rewards.resize(rows.options.len(), 0.0);
-        self.policy_step_on(&rows, Some((&weights, b.len())))
-    }
-
-    /// The policy step on the rows of `b`, each weighted (with the original batch's size,
-    /// whose mean the loss is) or not.
-    fn policy_step_on(&mut self, b: &Batch, weighted: Option<(&[f32], usize)>) -> f32 {
-        let n = b.len();
-        let whole = weighted.map_or(n, |(_, size)| size);
-        let weights = weighted.map(|(w, _)| w);
-        let s = self.shapes.clone();
-        let TrainNet {
-            net: pi_net,
-            ws: pi_ws,
-            ws2: pi_ws2,
-            grad: pi_grad,
-            grad2: pi_grad2,
-            ..
-        } = &mut self.policy;
-        let TrainNet {
-            net: q_net,
-            ws: q_ws,
-            ws2: q_ws2,
-            grad: q_grad,
-            grad2: q_grad2,
-            ..
-        } = &mut self.theta[0];
-        pi_grad.fill(0.0);
-        // Two halves of the batch on two threads (their gradients add), one where the batch or
-        // the machine is small.
-        let h = if n >= 32 && parallel() { n / 2 } else { n };
-        let half = |lo: usize, hi: usize| PolicyHalf {
-            obs: &b.obs[lo * s.obs..hi * s.obs],
-            options: &b.options[lo..hi],
-            weights: weights.map(|w| &w[lo..hi]),
-            scale: 1.0 / whole as f32,
-        };
-        let loss = if h == n {
-            policy_half(
-                pi_net,
-                q_net,
-                (pi_ws, q_ws2),
-                (pi_grad, q_grad),
-                half(0, n),
-                &s,
-            )
-        } else {
-            pi_grad2.fill(0.0);
-            let (pi_net, q_net, s) = (&*pi_net, &*q_net, &s);
-            let (pg2, qg2) = (&mut *pi_grad2, &mut *q_grad2);
-            let loss = std::thread::scope(|scope| {
-                let other = scope.spawn(move || {
-                    policy_half(pi_net, q_net, (pi_ws2, q_ws), (pg2, qg2), half(h, n), s)
-                });
-                let mine = policy_half(
-                    pi_net,
-                    q_net,
-                    (pi_ws, q_ws2),
-                    (pi_grad, q_grad),
-                    half(0, h),
-                    s,
-                );
-                mine + other.join().expect("policy half")
-            });
-            for (g, g2) in pi_grad.iter_mut().zip(pi_grad2.iter()) {
-                *g += g2;
-            }
-            loss
-        };
-        self.policy.apply_grad();
-        loss
     }
 
     fn nets(&self) -> Vec<&TrainNet> {
@@ -862,8 +427,10 @@ impl Learner for ContinuousLearner {
 mod tests {
     use super::*;
     use crate::agent::Policy;
+    use crate::nn::Workspace;
     use crate::trajectory::OPTION_START;
     use crate::trajectory::{Bootstrap, BootstrapOut};
+    use crate::trajectory::{SWITCHED, TERMINAL};
     use rand::Rng;
 
     fn cfg(algo: AlgoName, k: usize) -> Config {

@@ -6,10 +6,10 @@
 
 use super::*;
 use crate::agent::multi::termination_advantages;
-use crate::agent::net::masked_argmax;
-use crate::config::{Optimizer, TerminationData};
-use crate::nn::Mlp;
-use crate::trajectory::OPTION_START;
+use crate::agent::net::{masked_argmax, masked_max};
+use crate::config::{Optimizer, TerminationData, TerminationQ, TerminationV};
+use crate::nn::{Mlp, Workspace};
+use crate::trajectory::{OPTION_START, TERMINAL};
 use rand::{Rng, SeedableRng};
 
 const OBS: usize = 5;
