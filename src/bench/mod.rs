@@ -9,7 +9,7 @@ pub mod transport;
 
 use anyhow::{Context, Result};
 use hec_core::env::EnvName;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// The planner on a memory of `transitions` in `traj_len`-step trajectories: the O(T) twin
 /// recursion against GEM's O(T²) horizon matrix, same data, same process.
@@ -560,6 +560,421 @@ pub fn env(seconds: f64, out: &Path) -> Result<serde_json::Value> {
     });
     write_json(out, &value)?;
     Ok(value)
+}
+
+/// `hec bench`'s measurements and their flags.
+#[derive(clap::Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Steps per second of each built-in environment (the tracking simulator's ≥ 20,000).
+    Env {
+        /// Seconds per environment.
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/env.json")]
+        out: PathBuf,
+    },
+    /// The O(T) planner against GEM's O(T²) form on a full memory.
+    Planning {
+        /// Transitions in the memory.
+        #[arg(long, default_value_t = 1_000_000)]
+        transitions: usize,
+        /// Steps per trajectory.
+        #[arg(long, default_value_t = 1000)]
+        traj_len: usize,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/planning.json")]
+        out: PathBuf,
+    },
+    /// Tensors on the wire: packed repeated float against little-endian f32 bytes.
+    Encoding {
+        /// Floats per message (a 1000-step chunk of obs f32[30] and next obs: 60,000).
+        #[arg(long, default_value_t = 60_000)]
+        floats: usize,
+        /// Encode/decode rounds of each form.
+        #[arg(long, default_value_t = 2000)]
+        rounds: usize,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/encoding.json")]
+        out: PathBuf,
+    },
+    /// Insert and sample rates over gRPC and shared memory, beside DeepMind Reverb's.
+    Transport {
+        /// Seconds per measurement.
+        #[arg(long, default_value_t = 8.0)]
+        seconds: f64,
+        /// Insert measurements per transport, gRPC and shared memory alternating (the rates
+        /// reported are their medians).
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// Concurrent writers.
+        #[arg(long, default_value_t = 1)]
+        writers: usize,
+        /// Steps per inserted item.
+        #[arg(long, default_value_t = 100)]
+        item_steps: usize,
+        /// Transitions per sample request.
+        #[arg(long, default_value_t = 256)]
+        batch: usize,
+        /// Observation width.
+        #[arg(long, default_value_t = 30)]
+        obs: usize,
+        /// Action width.
+        #[arg(long, default_value_t = 8)]
+        act: usize,
+        /// A Python with `dm-reverb` installed, to run Reverb's anchor first.
+        #[arg(long)]
+        reverb_python: Option<PathBuf>,
+        /// The Reverb anchor script.
+        #[arg(long, default_value = "bench/peers/reverb_bench.py")]
+        reverb_script: PathBuf,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/transport.json")]
+        out: PathBuf,
+    },
+    /// Learner updates per second (continuous OptionEM and TD3) beside the same update in
+    /// PyTorch.
+    Learner {
+        /// Seconds per measurement, each side.
+        #[arg(long, default_value_t = 6.0)]
+        seconds: f64,
+        /// Batch sizes.
+        #[arg(long, value_delimiter = ',', default_value = "128,256")]
+        batches: Vec<usize>,
+        /// OptionEM's options.
+        #[arg(long, default_value_t = 4)]
+        options: usize,
+        /// Hidden layer widths.
+        #[arg(long, value_delimiter = ',', default_value = "400,300")]
+        hidden: Vec<usize>,
+        /// Threads for PyTorch (torch.set_num_threads).
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// A Python with torch installed, to run the PyTorch peer.
+        #[arg(long)]
+        torch_python: Option<PathBuf>,
+        /// The PyTorch peer script.
+        #[arg(long, default_value = "bench/peers/torch_learner.py")]
+        torch_script: PathBuf,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/learner.json")]
+        out: PathBuf,
+    },
+    /// A memory server process under many concurrent actor Push streams on loopback:
+    /// acknowledged and lost chunks, acknowledgement latency, resident memory.
+    Load {
+        /// Concurrent Push streams (one connection each).
+        #[arg(long, default_value_t = 64)]
+        streams: usize,
+        /// Seconds of load.
+        #[arg(long, default_value_t = 180.0)]
+        seconds: f64,
+        /// Memory capacity in transitions.
+        #[arg(long, default_value_t = 200_000)]
+        capacity: usize,
+        /// Chunks each stream keeps in flight.
+        #[arg(long, default_value_t = 4)]
+        in_flight: usize,
+        /// Acknowledge after fsync (`sync`) or after the OS has the write (`buffered`).
+        #[arg(long, default_value = "sync")]
+        durability: String,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/load.json")]
+        out: PathBuf,
+    },
+    /// A training run (memory server, learner, actor as processes) undisturbed and then
+    /// under attackers on loopback (half-sent messages, silent sockets, bad and abandoned
+    /// inserts, huge samples): the actor's rate, the server's memory and Stats latency.
+    Abuse {
+        /// Seconds of each phase.
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+        /// The memory server's durability: `sync` (acknowledge after fsync) or `buffered`.
+        #[arg(long, default_value = "sync")]
+        durability: String,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/abuse.json")]
+        out: PathBuf,
+        /// Run only the attackers, against the memory server at this address (the bench
+        /// starts them so, as a process of their own).
+        #[arg(long, hide = true)]
+        attack: Option<String>,
+    },
+    /// The paper's training-time claim: wall-clock per 1000 environment steps with learning
+    /// for OptionEM (K = 4), option-critic and (continuous actions only) GEM on Four Rooms and
+    /// the point U-maze, split into acting, storing, re-planning and updating.
+    TrainTime {
+        /// Episodes per Four Rooms run.
+        #[arg(long, default_value_t = 300)]
+        four_rooms_episodes: usize,
+        /// Episodes per point U-maze run.
+        #[arg(long, default_value_t = 8)]
+        maze_episodes: usize,
+        /// Seeds (each case runs once per seed).
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        seeds: Vec<u64>,
+        /// OptionEM also with a rolling re-plan of this many transitions per target set
+        /// (0: not).
+        #[arg(long, default_value_t = 2048)]
+        rolling_slice: usize,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/train-time.json")]
+        out: PathBuf,
+    },
+    /// How the memory's costs grow with its size: inserts, resident memory, full and rolling
+    /// re-plans, sampling latency; log-log slopes and a plot.
+    Scaling {
+        /// Memory sizes in transitions.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "10000,100000,1000000,10000000"
+        )]
+        sizes: Vec<usize>,
+        /// Observation width.
+        #[arg(long, default_value_t = 30)]
+        obs_dim: usize,
+        /// Hidden layer widths of the target nets.
+        #[arg(long, value_delimiter = ',', default_value = "256,256")]
+        hidden: Vec<usize>,
+        /// Steps per trajectory.
+        #[arg(long, default_value_t = 1000)]
+        traj_len: usize,
+        /// Transitions per rolling re-plan.
+        #[arg(long, default_value_t = 16_384)]
+        slice: usize,
+        /// Batches drawn for the sampling latency.
+        #[arg(long, default_value_t = 2000)]
+        samples: usize,
+        /// Transitions per drawn batch.
+        #[arg(long, default_value_t = 256)]
+        sample_batch: usize,
+        /// Output JSON (the plot goes beside it, as .png).
+        #[arg(long, default_value = "docs/bench/scaling.json")]
+        out: PathBuf,
+    },
+    /// A full re-plan of the memory with OptionEM's target nets, network pass included.
+    Replan {
+        /// Transitions in the memory.
+        #[arg(long, default_value_t = 1_000_000)]
+        transitions: usize,
+        /// Steps per trajectory.
+        #[arg(long, default_value_t = 1000)]
+        traj_len: usize,
+        /// Observation width (Reverb's anchor transition: 30).
+        #[arg(long, default_value_t = 30)]
+        obs_dim: usize,
+        /// Hidden layer widths.
+        #[arg(long, value_delimiter = ',', default_value = "256,256")]
+        hidden: Vec<usize>,
+        /// A Python with torch: the same network pass in PyTorch runs first, in this command.
+        #[arg(long)]
+        torch_python: Option<PathBuf>,
+        /// The PyTorch peer's script.
+        #[arg(long, default_value = "bench/peers/torch_replan.py")]
+        torch_script: PathBuf,
+        /// Output JSON.
+        #[arg(long, default_value = "docs/bench/replan.json")]
+        out: PathBuf,
+    },
+}
+
+/// Runs the measurement `what` names (`hec bench`).
+pub fn run(what: BenchCommand) -> Result<()> {
+    match what {
+        BenchCommand::Env { seconds, out } => {
+            crate::bench::env(seconds, &out)?;
+            Ok(())
+        }
+        BenchCommand::Planning {
+            transitions,
+            traj_len,
+            out,
+        } => {
+            let v = crate::bench::planning(transitions, traj_len, 7, &out)?;
+            println!("{}", serde_json::to_string_pretty(&v)?);
+            Ok(())
+        }
+        BenchCommand::Encoding {
+            floats,
+            rounds,
+            out,
+        } => {
+            let v = crate::bench::encoding(floats, rounds, &out)?;
+            println!("{}", serde_json::to_string_pretty(&v)?);
+            Ok(())
+        }
+        BenchCommand::Transport {
+            seconds,
+            repeats,
+            writers,
+            item_steps,
+            batch,
+            obs,
+            act,
+            reverb_python,
+            reverb_script,
+            out,
+        } => {
+            let v = crate::bench::transport::transport(&crate::bench::transport::TransportArgs {
+                seconds,
+                repeats,
+                writers,
+                item_steps,
+                batch,
+                obs,
+                act,
+                reverb_python,
+                reverb_script,
+                out,
+            })?;
+            println!("{}", serde_json::to_string_pretty(&v)?);
+            Ok(())
+        }
+        BenchCommand::Load {
+            streams,
+            seconds,
+            capacity,
+            in_flight,
+            durability,
+            out,
+        } => {
+            let v = crate::bench::load::load(&crate::bench::load::LoadArgs {
+                streams,
+                seconds,
+                capacity,
+                in_flight,
+                durability,
+                out: Some(out),
+            })?;
+            println!("{}", serde_json::to_string_pretty(&v)?);
+            Ok(())
+        }
+        BenchCommand::Abuse {
+            seconds,
+            attack: Some(addr),
+            ..
+        } => {
+            let v = crate::bench::abuse::attack_only(&addr, seconds)?;
+            println!("{v}");
+            Ok(())
+        }
+        BenchCommand::Abuse {
+            seconds,
+            out,
+            durability,
+            attack: None,
+        } => {
+            let v = crate::bench::abuse::abuse(&crate::bench::abuse::AbuseArgs {
+                seconds,
+                durability,
+                out: Some(out),
+            })?;
+            println!("{}", serde_json::to_string_pretty(&v)?);
+            Ok(())
+        }
+        BenchCommand::Learner {
+            seconds,
+            batches,
+            options,
+            hidden,
+            threads,
+            torch_python,
+            torch_script,
+            out,
+        } => {
+            let v = crate::bench::learner::learner(&crate::bench::learner::LearnerBenchArgs {
+                seconds,
+                batches,
+                options,
+                hidden,
+                threads,
+                torch_python,
+                torch_script,
+                out,
+            })?;
+            println!("{}", serde_json::to_string_pretty(&v)?);
+            Ok(())
+        }
+        BenchCommand::TrainTime {
+            four_rooms_episodes,
+            maze_episodes,
+            seeds,
+            rolling_slice,
+            out,
+        } => {
+            use hec_core::config::AlgoName;
+            let case = |algo, env, options| crate::bench::TrainTimeCase {
+                algo,
+                env,
+                options,
+                rolling: None,
+            };
+            let mut cases = vec![
+                case(AlgoName::Optionem, "four-rooms", Some(4)),
+                case(AlgoName::Oc, "four-rooms", Some(4)),
+                case(AlgoName::Gem, "point-umaze", None),
+                case(AlgoName::Optionem, "point-umaze", Some(4)),
+                case(AlgoName::Oc, "point-umaze", Some(4)),
+            ];
+            if rolling_slice > 0 {
+                for env in ["four-rooms", "point-umaze"] {
+                    cases.push(crate::bench::TrainTimeCase {
+                        rolling: Some(rolling_slice),
+                        ..case(AlgoName::Optionem, env, Some(4))
+                    });
+                }
+            }
+            let episodes = |env: &str| {
+                if env == "four-rooms" {
+                    four_rooms_episodes
+                } else {
+                    maze_episodes
+                }
+            };
+            let v = crate::bench::train_time(&cases, episodes, &seeds, &out)?;
+            println!("{}", serde_json::to_string_pretty(&v)?);
+            Ok(())
+        }
+        BenchCommand::Scaling {
+            sizes,
+            obs_dim,
+            hidden,
+            traj_len,
+            slice,
+            samples,
+            sample_batch,
+            out,
+        } => {
+            let v = crate::bench::scaling::scaling(&crate::bench::scaling::ScalingArgs {
+                sizes,
+                obs_dim,
+                hidden,
+                traj_len,
+                slice,
+                samples,
+                sample_batch,
+                plot: out.with_extension("png"),
+                out,
+            })?;
+            println!("{}", serde_json::to_string_pretty(&v)?);
+            Ok(())
+        }
+        BenchCommand::Replan {
+            transitions,
+            traj_len,
+            obs_dim,
+            hidden,
+            torch_python,
+            torch_script,
+            out,
+        } => {
+            let torch = torch_python.as_deref().map(|p| (p, torch_script.as_path()));
+            let v = crate::bench::replan(transitions, traj_len, obs_dim, &hidden, torch, &out)?;
+            println!("{}", serde_json::to_string_pretty(&v)?);
+            Ok(())
+        }
+    }
 }
 
 #[cfg(test)]
