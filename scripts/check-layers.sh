@@ -36,7 +36,31 @@ must_not "hec-actor --no-default-features" "-p hec-actor --no-default-features" 
   iceoryx2 tonic-health tonic-reflection hec-learner
 must_not "hec-actor" "-p hec-actor" tonic-health tonic-reflection hec-learner
 
+# The users' Dockerfile (deploy/Dockerfile) builds the dependencies in a layer of their own,
+# from the manifests, the lock file and the proto crate's build inputs alone, with empty crates
+# in place of the sources: every manifest must load and build like that (a target it names
+# that the layer lacks, such as a [[test]] entry, breaks the image build).
+sim=$(mktemp -d)
+trap 'rm -rf "$sim"' EXIT
+for f in Cargo.toml Cargo.lock core/Cargo.toml proto/Cargo.toml proto/build.rs proto/hec.proto \
+  memory-server/Cargo.toml learner/Cargo.toml actor/Cargo.toml; do
+  mkdir -p "$sim/$(dirname "$f")"
+  cp "$f" "$sim/$f"
+done
+for crate in . core proto memory-server learner actor; do
+  mkdir -p "$sim/$crate/src"
+  : >"$sim/$crate/src/lib.rs"
+done
+echo 'fn main() {}' >"$sim/src/main.rs"
+# The registry crates' artifacts of this checkout's target directory are reused.
+if ! (cd "$sim" && CARGO_TARGET_DIR="$OLDPWD/target" cargo check --locked --quiet --bin hec) \
+  >"$sim/check.log" 2>&1; then
+  grep -E '^(error|Caused by|  )' "$sim/check.log" | head -20
+  echo "layering: the Dockerfile's dependency layer (manifests and empty crates) does not build"
+  fail=1
+fi
+
 if [ "$fail" -ne 0 ]; then
   exit 1
 fi
-echo "layering: ok (hec-core has no I/O; iceoryx2 only behind the shm features; the actor and the learner link neither each other nor the memory server's front ends)"
+echo "layering: ok (hec-core has no I/O; iceoryx2 only behind the shm features; the actor and the learner link neither each other nor the memory server's front ends; the manifests build alone, as the Dockerfile's dependency layer does)"

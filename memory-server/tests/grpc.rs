@@ -1,5 +1,6 @@
 //! The memory over real gRPC on loopback: health, reflection, push and read back, validation
 //! statuses that leave the memory unchanged, queries, sampling, messages above 4 MiB.
+#![cfg(feature = "server")]
 
 use hec_core::trajectory::{Chunk, OPTION_START, TERMINAL};
 use hec_memory::grpc;

@@ -1,5 +1,6 @@
 //! Authentication, TLS, limits and malformed requests over real gRPC on loopback. Every
 //! refused request is checked for its status and for leaving `Stats` exactly as it was.
+#![cfg(feature = "server")]
 
 mod common;
 

@@ -1,5 +1,6 @@
 //! The memory over iceoryx2 shared memory: chunks pushed by a real client are stored and read
 //! back, and refusals carry the gRPC status the same chunk gets over gRPC and store nothing.
+#![cfg(feature = "shm")]
 
 use hec_core::trajectory::{Chunk, OPTION_START, TERMINAL};
 use hec_proto::shm::{ChunkClient, Names, Outcome};
