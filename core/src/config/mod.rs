@@ -332,7 +332,7 @@ impl Config {
     /// Whether the built-in environment `env` has continuous actions (an external one's
     /// spec says: [`Config::continuous`]).
     pub fn is_continuous_env(env: &str) -> bool {
-        crate::env::maze_layout(env).is_some()
+        crate::env::EnvName::parse(env).is_some_and(crate::env::EnvName::is_continuous)
     }
 
     /// K as the agent sees it (1 for actor-critic, GEM and TD3).
