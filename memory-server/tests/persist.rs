@@ -422,6 +422,45 @@ async fn a_torn_tail_is_cut_off_so_that_later_restarts_read_the_log_whole() {
     assert_eq!(contents(&h).await, once);
 }
 
+/// Bytes of a log file's header (magic, generation) before its first record.
+const WAL_HEADER: usize = 16;
+
+/// The generation in a `snapshot-G.snap` / `wal-G.log` file name.
+fn generation(path: &Path) -> u64 {
+    let name = path.file_stem().unwrap().to_string_lossy();
+    name.rsplit('-').next().unwrap().parse().unwrap()
+}
+
+/// Files of one kind, each with its generation, oldest first.
+type Numbered = Vec<(u64, std::path::PathBuf)>;
+
+/// The snapshot and log files of `dir`, by generation, oldest first, after its service has
+/// stopped.
+///
+/// `task.abort()` drops the service task while the thread writing its last snapshot may still
+/// be writing `snapshot-N` (N: the newest log, opened before that thread starts) and retiring
+/// the snapshots and logs it makes obsolete. The dropped store waits for that thread before it
+/// releases the directory, so by now the writer is done: `snapshot-N` is in place, only `keep`
+/// snapshots are left and no log is older than the oldest of them.
+fn settled(dir: &Path, keep: usize) -> (Numbered, Numbered) {
+    let by_gen = |suffix: &str| -> Numbered {
+        files(dir, suffix)
+            .into_iter()
+            .map(|p| (generation(&p), p))
+            .collect()
+    };
+    let (snaps, logs) = (by_gen(".snap"), by_gen(".log"));
+    let done = files(dir, ".tmp").is_empty()
+        && snaps.len() == keep
+        && snaps.last().map(|s| s.0) == logs.last().map(|l| l.0)
+        && logs.first().map(|l| l.0) >= snaps.first().map(|s| s.0);
+    assert!(
+        done,
+        "the stopped store's snapshot writer was still at work: {snaps:?} {logs:?}"
+    );
+    (snaps, logs)
+}
+
 #[tokio::test]
 async fn a_missing_or_damaged_older_log_refuses_to_start() {
     let dir = tempdir("gap");
@@ -431,18 +470,32 @@ async fn a_missing_or_damaged_older_log_refuses_to_start() {
             .await
             .unwrap();
     }
+    let before = contents(&h).await;
     task.abort();
     let _ = task.await;
-    // Fall back to the older snapshot, whose logs must all be there.
-    let newest = files(&dir, ".snap").pop().unwrap();
+    let (mut snaps, logs) = settled(&dir, PersistConfig::new(&dir).keep);
+    // Fall back to the older snapshot, whose logs must all be there: the log of its own
+    // generation (followed by a newer one, so not a log whose torn tail is tolerated) and
+    // every one after it.
+    let (_, newest) = snaps.pop().unwrap();
     std::fs::remove_file(&newest).unwrap();
-    let logs = files(&dir, ".log");
-    assert!(logs.len() >= 2, "{logs:?}");
-    let saved = std::fs::read(&logs[0]).unwrap();
+    let (base, fallback) = snaps.pop().unwrap();
+    let needed: Vec<u64> = logs.iter().map(|l| l.0).filter(|&g| g >= base).collect();
+    assert!(
+        needed.len() >= 2 && needed.iter().zip(base..).all(|(&g, want)| g == want),
+        "snapshot {base} needs consecutive logs from {base} on, more than one: {logs:?}"
+    );
+    let log = logs.iter().find(|l| l.0 == base).unwrap().1.clone();
+    let saved = std::fs::read(&log).unwrap();
+    let n = saved.len();
+    assert!(
+        n >= WAL_HEADER + 10,
+        "{}: the damage must land in a record, not in the header",
+        log.display()
+    );
     let mut damaged = saved.clone();
-    let n = damaged.len();
     damaged[n - 10] ^= 0x55;
-    std::fs::write(&logs[0], &damaged).unwrap();
+    std::fs::write(&log, &damaged).unwrap();
     let err = spawn_persistent(service_config(), factory(), PersistConfig::new(&dir)).unwrap_err();
     assert!(
         matches!(
@@ -451,14 +504,17 @@ async fn a_missing_or_damaged_older_log_refuses_to_start() {
         ),
         "{err}"
     );
-    std::fs::remove_file(&logs[0]).unwrap();
+    assert!(err.to_string().contains(&*log.to_string_lossy()), "{err}");
+    std::fs::remove_file(&log).unwrap();
     let err = spawn_persistent(service_config(), factory(), PersistConfig::new(&dir)).unwrap_err();
     assert!(err.to_string().contains("not consecutive"), "{err}");
-    // Put back, it recovers.
-    std::fs::write(&logs[0], &saved).unwrap();
-    let (_h, _t, report) =
+    // Put back, it recovers, from the older snapshot, with every acknowledged chunk.
+    std::fs::write(&log, &saved).unwrap();
+    let (h, _t, report) =
         spawn_persistent(service_config(), factory(), PersistConfig::new(&dir)).unwrap();
     assert!(report.corrupt.is_empty(), "{report:?}");
+    assert_eq!(report.snapshot, Some(fallback), "{report:?}");
+    assert_eq!(contents(&h).await, before);
 }
 
 #[test]

@@ -372,6 +372,16 @@ pub struct Store {
     _lock: File,
 }
 
+impl Drop for Store {
+    /// A store dropped without [`close`](Store::close) (its task aborted, or a panic) still
+    /// waits for the snapshot being written before its lock is released, so that no other
+    /// store can open the directory while that thread writes and retires files in it. The
+    /// wait is one snapshot write at most.
+    fn drop(&mut self) {
+        self.join_writer();
+    }
+}
+
 /// Archives the data directory `dir` for a fresh start (a new table shape): renames it to
 /// `<dir>.archived-<unix seconds>` (with `-2`, `-3`, … if taken) under its lock, so that no
 /// server holds it meanwhile, and returns the new path. Nothing is deleted.
