@@ -1,5 +1,7 @@
-//! Multi-option updates (Klissarov and Precup 2021, "Flexible Option Learning") and the
-//! termination advantage, shared by OptionEM and option-critic / MOC on discrete actions.
+//! Multi-option updates (Klissarov and Precup 2021, "Flexible Option Learning"), the
+//! termination advantage and the termination gradient (on a batch, and at one next state for
+//! the online option-critic), shared by OptionEM, the continuous learners and option-critic /
+//! MOC.
 //!
 //! A transition (s, ω, a, r, s′) was produced by the sampled option ω, but every option o that
 //! could have been executing at s and could have chosen a is consistent with it. MOC updates
@@ -175,6 +177,28 @@ pub(crate) fn termination_gout(
     let scale = 1.0 / used as f32;
     gout.iter_mut().for_each(|g| *g *= scale);
     Some((loss / used as f64) as f32)
+}
+
+/// One termination step at a single next state s′ (the online option-critic's): descends
+/// Σ m(o)·β(s′, o)·adv(o) over the `(o, m(o), adv(o))` given, adv(o) = A_Ω(s′, o) + ξ, options
+/// with m(o) = 0 untouched; returns that loss.
+pub(crate) fn termination_step_at(
+    tn: &mut super::net::TrainNet,
+    s2: &[f32],
+    terms: impl IntoIterator<Item = (usize, f32, f32)>,
+) -> f32 {
+    tn.reset_gout(1);
+    let logits = tn.net.forward(s2, 1, &mut tn.ws).to_vec();
+    let mut loss = 0.0;
+    for (o, m, adv) in terms {
+        if m > 0.0 {
+            let beta = crate::nn::sigmoid(logits[o]);
+            tn.gout[o] = m * beta * (1.0 - beta) * adv;
+            loss += m * beta * adv;
+        }
+    }
+    tn.backward_and_step();
+    loss
 }
 
 #[cfg(test)]

@@ -10,7 +10,9 @@
 //! from the transition before (the learner sees transitions in order; a transition that does
 //! not continue the one before is treated as a fresh pick).
 
-use super::multi::{egreedy_probs, option_weights, termination_advantages, Previous};
+use super::multi::{
+    egreedy_probs, option_weights, termination_advantages, termination_step_at, Previous,
+};
 use super::net::{
     expected_value, masked_max, policy_gradient, restore_state, save_state, softmax_t, TrainNet,
 };
@@ -357,24 +359,16 @@ impl OptionCritic {
 
             if !terminal {
                 let adv = self.advantages(s2, mask2);
-                let tn = &mut self.termination;
-                tn.reset_gout(1);
-                let logits = tn.net.forward(s2, 1, &mut tn.ws).to_vec();
-                let mut termination_loss = 0.0;
-                for c in 0..k {
+                let terms = (0..k).map(|c| {
                     let m = if a.eta_termination {
                         w[c] * rho[c]
                     } else {
                         one_hot(c)
                     };
-                    if m > 0.0 {
-                        let beta = sigmoid(logits[c]);
-                        tn.gout[c] = m * beta * (1.0 - beta) * adv[c];
-                        termination_loss += m * beta * adv[c];
-                    }
-                }
-                self.losses[1].add(termination_loss);
-                tn.backward_and_step();
+                    (c, m, adv[c])
+                });
+                let loss = termination_step_at(&mut self.termination, s2, terms);
+                self.losses[1].add(loss);
             }
         }
         td * td
@@ -466,12 +460,8 @@ impl OptionCritic {
                 } else {
                     self.advantages(s2, mask2)[o]
                 };
-                let tn = &mut self.termination;
-                tn.reset_gout(1);
-                let beta = sigmoid(tn.net.forward(s2, 1, &mut tn.ws)[o]);
-                tn.gout[o] = beta * (1.0 - beta) * adv;
-                self.losses[1].add(beta * adv);
-                tn.backward_and_step();
+                let loss = termination_step_at(&mut self.termination, s2, [(o, 1.0, adv)]);
+                self.losses[1].add(loss);
             }
         }
         td * td

@@ -10,24 +10,29 @@
 //!   scaled to the action box.
 //! - `termination`: β_η(s) → K logits (algorithms with options only).
 //!
-//! What the value nets regress to is the algorithm:
-//! - OptionEM and GEM: the planned returns R^i of the memory (twin cross-estimates, planned
-//!   with the target nets by [`ContinuousBootstrap`]); GEM is K = 1 with no termination.
-//! - TD3: `r + γ·min_i M_θ′^i(s′, ã)`, ã the target action with clipped smoothing noise.
-//! - Option-critic: twin i toward `r + γ·U^i(s′, ω)` with the recorded termination:
-//!   `M_θ′^i(s′, ω, ã)` if ω goes on, `max_ω′ M_α′^i(s′, ω′)` if it ended (intra-option
-//!   Q-learning with the arrival value of the step that happened), from replay.
+//! What the value nets regress to is the algorithm, and each algorithm's step reads top to
+//! bottom in its own file:
+//! - OptionEM and GEM (`planned.rs`): the planned returns R^i of the memory (twin
+//!   cross-estimates, planned with the target nets by [`ContinuousBootstrap`]); GEM is K = 1
+//!   with no termination.
+//! - TD3 (`td3.rs`): `r + γ·min_i M_θ′^i(s′, ã)`, ã the target action with clipped smoothing
+//!   noise.
+//! - Option-critic and MOC (`option_critic.rs`): twin i toward `r + γ·U^i(s′, ω)` with the
+//!   recorded termination: `M_θ′^i(s′, ω, ã)` if ω goes on, `max_ω′ M_α′^i(s′, ω′)` if it ended
+//!   (intra-option Q-learning with the arrival value of the step that happened), from replay.
 //!
 //! The policy follows ∇_φ M_θ¹(s, ω, π_φ(s, ω)) through the input gradient of M_θ¹ every p
 //! steps (DDPG / TD3); the terminations follow the termination gradient every q steps; the
-//! targets move by τ every u steps (TD3: every p steps), after which the planning algorithms
-//! ask the memory to re-plan.
+//! targets move by τ every u steps (TD3's defaults: u = p), after which the planning
+//! algorithms ask the memory to re-plan.
 //!
 //! ## Where things live
 //!
-//! - this file: the learner ([`ContinuousLearner`]): its nets, MOC's weights and the update
-//!   that runs the three timescales; the net shapes every part shares;
-//! - `values.rs`: each algorithm's value targets and the twin regressions;
+//! - this file: the learner ([`ContinuousLearner`]): its nets, MOC's weights, the dispatch of
+//!   a step to its algorithm and the soft target update; the net shapes every part shares;
+//! - `planned.rs`, `td3.rs`, `option_critic.rs`: each algorithm's targets and step;
+//! - `values.rs`: the pieces of the value step they share (the twin regressions, the smoothed
+//!   target action, the one-step target);
 //! - `policy_step.rs`: the deterministic policy gradient;
 //! - `terminations.rs`: the termination gradient;
 //! - `policy.rs`: acting ([`ContinuousPolicy`]);
@@ -50,8 +55,11 @@ use rand_chacha::ChaCha8Rng;
 
 mod action_box;
 mod bootstrap;
+mod option_critic;
+mod planned;
 mod policy;
 mod policy_step;
+mod td3;
 mod terminations;
 mod values;
 
@@ -293,6 +301,20 @@ impl ContinuousLearner {
         m
     }
 
+    /// Every u steps, every target net moves by τ toward its online net; returns whether they
+    /// moved.
+    fn move_targets(&mut self) -> bool {
+        let a = &self.cfg.algo;
+        let (u, tau) = (a.replan_every as u64, a.tau);
+        let moved = self.steps.is_multiple_of(u);
+        if moved {
+            for tn in self.nets_mut() {
+                tn.soft_update(tau);
+            }
+        }
+        moved
+    }
+
     fn nets(&self) -> Vec<&TrainNet> {
         let mut v: Vec<&TrainNet> = self.theta.iter().collect();
         if let Some(a) = &self.alpha {
@@ -328,39 +350,10 @@ impl Learner for ContinuousLearner {
     }
 
     fn update(&mut self, data: &[Batch]) -> UpdateReport {
-        let twins = if self.targets == Targets::Td3 { 1 } else { 2 };
-        assert!(data.len() >= twins, "expected {twins} batches");
-        self.steps += 1;
-        let (sse, count) = self.value_steps(&data[..twins]);
-        let a = &self.cfg.algo;
-        let (p, q, u, tau) = (
-            a.policy_every as u64,
-            a.termination_every as u64,
-            a.replan_every as u64,
-            a.tau,
-        );
-        let policy_loss = self
-            .steps
-            .is_multiple_of(p)
-            .then(|| self.policy_step(&data[0]));
-        let termination_loss = if self.termination.is_some() {
-            let arrivals = data.get(twins);
-            self.terminations(&data[0], arrivals, self.steps.is_multiple_of(q))
-        } else {
-            None
-        };
-        let moved = self.steps.is_multiple_of(u);
-        if moved {
-            for tn in self.nets_mut() {
-                tn.soft_update(tau);
-            }
-        }
-        UpdateReport {
-            replan: moved && self.targets == Targets::Planned,
-            value_loss: if count > 0 { sse / count as f32 } else { 0.0 },
-            policy_loss,
-            termination_loss,
-            transitions: data.iter().take(twins).map(Batch::len).sum(),
+        match self.targets {
+            Targets::Planned => self.planned_update(data),
+            Targets::Td3 => self.td3_update(data.first().expect("expected 1 batch")),
+            Targets::OneStep => self.option_critic_update(data),
         }
     }
 
@@ -562,7 +555,7 @@ mod tests {
         let mut b = batch(8, 5, 1, 6);
         b.flags[0] = TERMINAL;
         l.cfg.algo.target_noise = 0.0;
-        l.one_step_targets(0, &b);
+        l.td3_targets(&b);
         let y = l.y[0].clone();
         assert_eq!(y[0], b.rewards[0], "no bootstrap past a terminal");
         // Recompute by hand: min over the target twins at the target action.
@@ -600,7 +593,7 @@ mod tests {
         b.flags = vec![0, SWITCHED, TERMINAL, 0, SWITCHED, 0, 0, SWITCHED, TERMINAL];
         let s = l.shapes.clone();
         for twin in 0..2 {
-            l.one_step_targets(twin, &b);
+            l.option_critic_targets(twin, &b);
             let mut ws = Workspace::new(&s.pi);
             let pre = l.policy.target.forward(&b.next_obs, 9, &mut ws).to_vec();
             let mut act = Vec::new();

@@ -6,15 +6,14 @@ use crate::config::{TerminationQ, TerminationV};
 use crate::trajectory::Batch;
 
 impl ContinuousLearner {
-    /// This step's termination update (`due`) on the value batch or, with
-    /// `termination_data = "recent"`, on a draw of the newest transitions (`arrivals`, taken
-    /// into the window every step).
-    pub(super) fn terminations(
-        &mut self,
-        b: &Batch,
-        arrivals: Option<&Batch>,
-        due: bool,
-    ) -> Option<f32> {
+    /// This step's termination update (every q steps; none without terminations) on the value
+    /// batch or, with `termination_data = "recent"`, on a draw of the newest transitions
+    /// (`arrivals`, taken into the window every step).
+    pub(super) fn terminations(&mut self, b: &Batch, arrivals: Option<&Batch>) -> Option<f32> {
+        self.termination.as_ref()?;
+        let due = self
+            .steps
+            .is_multiple_of(self.cfg.algo.termination_every as u64);
         let multi = self.multi(self.cfg.algo.eta_termination);
         let Some(mut recent) = self.recent.take() else {
             if !due {

@@ -1,9 +1,10 @@
-//! The value nets' regressions: each algorithm's targets (the memory's planned returns for
-//! OptionEM and GEM, TD3's clipped twin minimum, option-critic's one-step targets per twin)
-//! and the twin regressions toward them.
+//! The pieces of the value step that every continuous algorithm shares: the twin regressions
+//! toward targets in `y`, the target policy's smoothed action at s′ as the target critics'
+//! input, and the one-step Bellman target. Each algorithm's own targets are in its module
+//! (`planned.rs`, `td3.rs`, `option_critic.rs`).
 
-use super::{critic_input, head_actions, parallel, ActionBox, ContinuousLearner, Shapes, Targets};
-use crate::agent::net::{loss_weight, masked_max, TrainNet};
+use super::{critic_input, head_actions, parallel, ActionBox, ContinuousLearner, Shapes};
+use crate::agent::net::{loss_weight, TrainNet};
 use crate::agent::optionem::trains;
 use crate::config::TrainOn;
 use crate::trajectory::{Batch, SWITCHED, TERMINAL};
@@ -86,34 +87,50 @@ impl Regression<'_> {
 }
 
 impl ContinuousLearner {
-    /// The regression targets of both twins into `self.y`: the planned returns, TD3's shared
-    /// twin-minimum target, or each twin's one-step target.
-    pub(super) fn targets_for(&mut self, b0: &Batch, b1: &Batch) {
-        match self.targets {
-            Targets::Planned => {
-                self.y[0].clear();
-                self.y[0].extend_from_slice(&b0.r1);
-                self.y[1].clear();
-                self.y[1].extend_from_slice(&b1.r2);
-            }
-            // TD3's twins share one target on one batch.
-            Targets::Td3 => {
-                self.one_step_targets(0, b0);
-                let [y0, y1] = &mut self.y;
-                y1.clone_from(y0);
-            }
-            Targets::OneStep => {
-                self.one_step_targets(0, b0);
-                self.one_step_targets(1, b1);
-            }
-        }
+    /// Both twins' regressions of M_θ^i (and M_α^i) toward `self.y[i]` on `batches[i]`, each
+    /// net on the transitions its `TrainOn` selects; on two threads where the machine has two
+    /// cores (the twins are independent: their own nets, batches and targets). Returns the
+    /// summed squared error and the count.
+    pub(super) fn regress_twins(
+        &mut self,
+        batches: [&Batch; 2],
+        (theta_on, alpha_on): (TrainOn, TrainOn),
+    ) -> (f32, usize) {
+        let reg = Regression {
+            shapes: &self.shapes,
+            bounds: &self.bounds,
+            theta_on,
+            alpha_on,
+            asymmetric: self.cfg.algo.asymmetric_loss,
+        };
+        let [t0, t1] = &mut self.theta;
+        let (a0, a1) = match self.alpha.as_mut() {
+            Some([a0, a1]) => (Some(a0), Some(a1)),
+            None => (None, None),
+        };
+        let [s0, s1] = &mut self.twin_scratch;
+        let [y0, y1] = &self.y;
+        let (r0, r1) = if parallel() {
+            std::thread::scope(|scope| {
+                let reg = &reg;
+                let other = scope.spawn(move || reg.run(t1, a1, batches[1], y1, s1));
+                let mine = reg.run(t0, a0, batches[0], y0, s0);
+                (mine, other.join().expect("value step thread"))
+            })
+        } else {
+            (
+                reg.run(t0, a0, batches[0], y0, s0),
+                reg.run(t1, a1, batches[1], y1, s1),
+            )
+        };
+        (r0.0 + r1.0, r0.1 + r1.1)
     }
 
-    /// One-step targets of twin `i` (TD3: the twin minimum) into `self.y[i]`.
-    pub(super) fn one_step_targets(&mut self, i: usize, b: &Batch) {
+    /// The target critics' input at s′ into `self.x`: `[s′, ã]` with ã = tanh(π_φ′(s′, ω)) plus
+    /// clipped Gaussian smoothing noise, clipped to `[−1, 1]` (TD3's target policy smoothing).
+    pub(super) fn smoothed_target_input(&mut self, b: &Batch) {
         let n = b.len();
         let s = self.shapes.clone();
-        let gamma = self.cfg.algo.gamma;
         let (sigma, clip) = (self.cfg.algo.target_noise, self.cfg.algo.target_noise_clip);
         let pre = self
             .policy
@@ -128,47 +145,15 @@ impl ContinuousLearner {
             &mut act,
         );
         critic_input(&b.next_obs, &act, &s, &mut self.x);
-        let mut cont = vec![0.0; n];
-        // TD3 takes the minimum over both twins; option-critic's twin i its own.
-        let twins: &[usize] = if self.targets == Targets::Td3 {
-            &[0, 1]
-        } else {
-            std::slice::from_ref(&i)
-        };
-        if twins.len() == 2 && parallel() {
-            // Both target critics at once, on two threads.
-            let [t0, t1] = &mut self.theta;
-            let x = &self.x;
-            let (q0, q1) = std::thread::scope(|scope| {
-                let other = scope.spawn(|| t1.target.forward(x, n, &mut t1.ws2).to_vec());
-                let mine = t0.target.forward(x, n, &mut t0.ws2).to_vec();
-                (mine, other.join().expect("target critic"))
-            });
-            for j in 0..n {
-                let idx = j * s.k + b.options[j] as usize;
-                cont[j] = q0[idx].min(q1[idx]);
-            }
-        } else {
-            for (t, &twin) in twins.iter().enumerate() {
-                let tn = &mut self.theta[twin];
-                let q = tn.target.forward(&self.x, n, &mut tn.ws2);
-                for j in 0..n {
-                    let v = q[j * s.k + b.options[j] as usize];
-                    cont[j] = if t == 0 { v } else { cont[j].min(v) };
-                }
-            }
-        }
-        let mut switch = cont.clone();
-        if let (Targets::OneStep, Some(alpha)) = (self.targets, self.alpha.as_mut()) {
-            let tn = &mut alpha[i];
-            let v = tn.target.forward(&b.next_obs, n, &mut tn.ws2);
-            for j in 0..n {
-                switch[j] = masked_max(&v[j * s.k..(j + 1) * s.k], b.next_masks[j]);
-            }
-        }
+    }
+
+    /// `self.y[i] = r + γ·boot` per row: boot is 0 past a terminal, `switch` where the option
+    /// ended at s′ (SWITCHED), `cont` where it goes on.
+    pub(super) fn one_step_y(&mut self, i: usize, b: &Batch, cont: &[f32], switch: &[f32]) {
+        let gamma = self.cfg.algo.gamma;
         let y = &mut self.y[i];
         y.clear();
-        y.extend((0..n).map(|j| {
+        y.extend((0..b.len()).map(|j| {
             let f = b.flags[j];
             let boot = if f & TERMINAL != 0 {
                 0.0
@@ -180,41 +165,13 @@ impl ContinuousLearner {
             b.rewards[j] + gamma * boot
         }));
     }
+}
 
-    /// Both twins' value regressions, on two threads where the machine has two cores: the
-    /// twins are independent (their own nets, batches and targets).
-    pub(super) fn value_steps(&mut self, data: &[Batch]) -> (f32, usize) {
-        let two = [&data[0], &data[data.len() - 1]];
-        self.targets_for(two[0], two[1]);
-        let a = &self.cfg.algo;
-        let planned = self.targets == Targets::Planned;
-        let reg = Regression {
-            shapes: &self.shapes,
-            bounds: &self.bounds,
-            theta_on: if planned { a.theta_on } else { TrainOn::All },
-            alpha_on: if planned { a.alpha_on } else { TrainOn::All },
-            asymmetric: a.asymmetric_loss,
-        };
-        let [t0, t1] = &mut self.theta;
-        let (a0, a1) = match self.alpha.as_mut() {
-            Some([a0, a1]) => (Some(a0), Some(a1)),
-            None => (None, None),
-        };
-        let [s0, s1] = &mut self.twin_scratch;
-        let [y0, y1] = &self.y;
-        let (r0, r1) = if parallel() {
-            std::thread::scope(|scope| {
-                let reg = &reg;
-                let other = scope.spawn(move || reg.run(t1, a1, two[1], y1, s1));
-                let mine = reg.run(t0, a0, two[0], y0, s0);
-                (mine, other.join().expect("value step thread"))
-            })
-        } else {
-            (
-                reg.run(t0, a0, two[0], y0, s0),
-                reg.run(t1, a1, two[1], y1, s1),
-            )
-        };
-        (r0.0 + r1.0, r0.1 + r1.1)
+/// The mean squared error of a value step (0 when no row trained).
+pub(super) fn mean_loss(sse: f32, count: usize) -> f32 {
+    if count > 0 {
+        sse / count as f32
+    } else {
+        0.0
     }
 }
