@@ -4,12 +4,13 @@ memory's own count and its trajectory list agree with the episodes run), paramet
 the learner's shared-memory publisher, and a memory server without --shm is a clear error."""
 
 import os
+import time
 
 import pytest
 
 from hec_gym import cli
 from hec_gym.actor import run_remote
-from hec_gym.client import MemoryClient
+from hec_gym.client import MemoryClient, ParamsSubscriber
 
 from conftest import hec_binary
 
@@ -30,10 +31,28 @@ def test_a_python_actor_pushes_and_takes_parameters_over_shared_memory(tmp_path)
     cfg = cli.load_config(resolved)
     common = ["--algo", "optionem", "--config", resolved, "--shm", "--shm-namespace", ns]
     episodes_jsonl = tmp_path / "episodes.jsonl"
-    with cli.local_servers(hec, common, str(tmp_path)) as (mem, _):
+    with cli.local_servers(hec, common, str(tmp_path)) as (mem, par):
         summary = run_remote(
             "CartPole-v1", cfg, mem, "shm", actor_id=9, episodes=12, seed=1, wait_params_s=30.0,
             transport="shm", shm_namespace=ns, episodes_jsonl=str(episodes_jsonl),
+        )
+        # The learner trains on what arrived, on its own clock: wait (over gRPC) until it has
+        # published a trained snapshot, then act with it over shared memory.
+        trained = ParamsSubscriber(par)
+        try:
+            deadline = time.monotonic() + 60.0
+            while time.monotonic() < deadline:
+                newest = trained.poll(0)
+                if newest is not None and newest[1] > 0:
+                    break
+                time.sleep(0.05)
+            else:
+                pytest.fail("the learner published no trained snapshot within 60 s")
+        finally:
+            trained.stop()
+        later = run_remote(
+            "CartPole-v1", cfg, mem, "shm", actor_id=10, episodes=2, seed=2, wait_params_s=30.0,
+            transport="shm", shm_namespace=ns,
         )
         c = MemoryClient(mem)
         try:
@@ -41,16 +60,17 @@ def test_a_python_actor_pushes_and_takes_parameters_over_shared_memory(tmp_path)
             listed = c.list(page_size=1000)
         finally:
             c.close()
-    steps = summary.steps
+    steps = summary.steps + later.steps
     assert summary.episodes == 12 and summary.rejected_chunks == 0 and summary.out_of_order_chunks == 0
-    assert summary.acked_chunks > 0
-    # Every step of every episode is in the memory, from this actor only.
+    assert summary.acked_chunks > 0 and later.rejected_chunks == 0
+    # Every step of every episode is in the memory, from these two actors only.
     assert stats.inserted == steps, (stats.inserted, steps)
-    assert {t.id >> 40 for t in listed} == {9}
-    assert len(listed) == 12
-    # The learner's snapshots arrived over shared memory and were acted with.
+    assert {t.id >> 40 for t in listed} == {9, 10}
+    assert len(listed) == 14
+    # The learner's snapshots arrived over shared memory and were acted with: the first
+    # actor's from the start, the second's a trained one.
     assert summary.params_received > 0
-    assert summary.final_version > 0
+    assert later.params_received > 0 and later.final_version > 0
 
 
 def test_without_a_shared_memory_server_the_sender_says_so():
