@@ -19,6 +19,7 @@ try:
 except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib
 
+from .net_names import OPTION_VALUE, TERMINATION
 from .policy import ActingConfig, EnvShape, Policy
 
 
@@ -31,7 +32,7 @@ def evaluate(case: dict) -> dict:
     out = {"name": case["name"], "option_values": [], "greedy_option": [], "per_option": [], "termination": []}
     for obs in case["obs"]:
         obs = np.asarray(obs, dtype=np.float32)
-        has_values = "option_value" in policy.specs
+        has_values = OPTION_VALUE in policy.specs
         out["option_values"].append(policy.option_values(obs).tolist() if has_values else None)
         out["greedy_option"].append(policy.greedy_option(obs))
         per = []
@@ -42,7 +43,7 @@ def evaluate(case: dict) -> dict:
                 per.append(policy.action_probs(obs, o).tolist())
         out["per_option"].append(per)
         out["termination"].append(
-            [policy.termination_prob(obs, o) for o in range(policy.k)] if "termination" in policy.specs else None
+            [policy.termination_prob(obs, o) for o in range(policy.k)] if TERMINATION in policy.specs else None
         )
     return out
 

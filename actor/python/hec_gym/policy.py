@@ -1,7 +1,8 @@
 """Acting with the learner's nets, as hec's Rust actors do (core/src/agent/policy.rs and
-continuous.rs): epsilon-greedy pi_Omega over ``option_value``, the running option's head of
-``policy`` (a softmax with temperature over discrete actions, or tanh plus Gaussian noise in the
-action box), sigmoid terminations of ``termination``.
+core/src/agent/continuous/policy.rs): epsilon-greedy pi_Omega over ``option_value``, the
+running option's head of ``policy`` (a softmax with temperature over discrete actions, or tanh
+plus Gaussian noise in the action box), sigmoid terminations of ``termination``. The net names
+come from ``net_names``, generated from the Rust learners' constants.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .net_names import ACTING, OPTION_VALUE, POLICY, TERMINATION
 from .nets import Mlp, MlpSpec, StackedMlp
 
 OPTION_ALGOS = ("optionem", "oc", "moc")
@@ -102,11 +104,11 @@ class Policy:
         self.k = cfg.k
         o, h, ln = shape.obs_dim, cfg.hidden, cfg.layer_norm
         head = shape.action_dim if shape.continuous else shape.actions
-        self.specs = {"policy": MlpSpec.multi_head(o, h, self.k, head, ln)}
+        self.specs = {POLICY: MlpSpec.multi_head(o, h, self.k, head, ln)}
         if cfg.algo in OPTION_ALGOS:
             value = MlpSpec.multi_head(o, h, self.k, 1, ln)
-            self.specs["option_value"] = value
-            self.specs["termination"] = value
+            self.specs[OPTION_VALUE] = value
+            self.specs[TERMINATION] = value
         if shape.continuous:
             low = np.asarray(shape.low, dtype=np.float32)
             high = np.asarray(shape.high, dtype=np.float32)
@@ -134,7 +136,7 @@ class Policy:
         self.version = int(version)
         # Every acting net shares its input and hidden widths: the vectorised actor evaluates
         # them all in one stacked pass (the policy first).
-        names = ["policy", *(n for n in ("option_value", "termination") if n in nets)]
+        names = [n for n in ACTING if n in nets]
         self._fused = StackedMlp([nets[n] for n in names])
         self._fused_index = {n: i for i, n in enumerate(names)}
 
@@ -146,16 +148,16 @@ class Policy:
 
     # Deterministic parts (what the parity test compares with Rust).
     def option_values(self, obs) -> np.ndarray:
-        return self._net("option_value").forward(obs)
+        return self._net(OPTION_VALUE).forward(obs)
 
     def greedy_option(self, obs) -> int:
-        if "option_value" not in self.specs:
+        if OPTION_VALUE not in self.specs:
             return 0
         return int(np.argmax(self.option_values(obs)))
 
     def action_probs(self, obs, option: int) -> np.ndarray:
         """Discrete: pi(.|s, option), a softmax with temperature (max subtracted)."""
-        logits = self._net("policy").forward(obs)
+        logits = self._net(POLICY).forward(obs)
         n = self.shape.actions
         z = logits[option * n : (option + 1) * n] / np.float32(self.cfg.temperature)
         e = np.exp(z - z.max())
@@ -165,19 +167,19 @@ class Policy:
         """Continuous: the noiseless tanh action in environment units; discrete: the most likely."""
         if not self.shape.continuous:
             return np.array([float(np.argmax(self.action_probs(obs, option)))], dtype=np.float32)
-        pre = self._net("policy").forward(obs)
+        pre = self._net(POLICY).forward(obs)
         d = self.shape.action_dim
         u = np.tanh(pre[option * d : (option + 1) * d])
         return self.mid + self.half * np.clip(u, -1.0, 1.0)
 
     def termination_prob(self, obs, option: int) -> float:
-        if "termination" not in self.specs:
+        if TERMINATION not in self.specs:
             return 0.0
-        return _sigmoid(self._net("termination").forward(obs)[option])
+        return _sigmoid(self._net(TERMINATION).forward(obs)[option])
 
     # Sampling, with the caller's numpy Generator.
     def choose_option(self, obs, rng: np.random.Generator) -> int:
-        if "option_value" not in self.specs:
+        if OPTION_VALUE not in self.specs:
             return 0
         if rng.random() < self.cfg.option_epsilon:
             return int(rng.integers(self.k))
@@ -189,14 +191,14 @@ class Policy:
             u = rng.random()
             chosen = int(np.searchsorted(np.cumsum(probs), u, side="right"))
             return np.array([float(min(chosen, len(probs) - 1))], dtype=np.float32)
-        pre = self._net("policy").forward(obs)
+        pre = self._net(POLICY).forward(obs)
         d = self.shape.action_dim
         u = np.tanh(pre[option * d : (option + 1) * d])
         u = u + np.float32(self.cfg.exploration_noise) * rng.standard_normal(d).astype(np.float32)
         return (self.mid + self.half * np.clip(u, -1.0, 1.0)).astype(np.float32)
 
     def terminates(self, obs, option: int, rng: np.random.Generator) -> bool:
-        if "termination" not in self.specs:
+        if TERMINATION not in self.specs:
             return False
         return bool(rng.random() < self.termination_prob(obs, option))
 
@@ -213,17 +215,17 @@ class Policy:
         z = self._fused.forward(obs)
         n, k, head = len(obs), self.k, self._head
         pol = z[0, :, : k * head].reshape(n, k, head)
-        values = z[self._fused_index["option_value"], :, :k] if "option_value" in self._fused_index else None
-        terms = z[self._fused_index["termination"], :, :k] if "termination" in self._fused_index else None
+        values = z[self._fused_index[OPTION_VALUE], :, :k] if OPTION_VALUE in self._fused_index else None
+        terms = z[self._fused_index[TERMINATION], :, :k] if TERMINATION in self._fused_index else None
         return Outputs(pol, values, terms)
 
     def _policy_outputs(self, obs: np.ndarray) -> "Outputs":
-        return Outputs(self._net("policy").forward(obs).reshape(len(obs), self.k, self._head), None, None)
+        return Outputs(self._net(POLICY).forward(obs).reshape(len(obs), self.k, self._head), None, None)
 
     def options_from(self, obs: np.ndarray, explore_u: np.ndarray, random_options: np.ndarray) -> np.ndarray:
         """pi_Omega: a random option (``random_options``) where ``explore_u`` < epsilon, else the
         greedy one."""
-        values = self._net("option_value").forward(obs) if "option_value" in self.specs else None
+        values = self._net(OPTION_VALUE).forward(obs) if OPTION_VALUE in self.specs else None
         return self.options_from_values(values, explore_u, random_options)
 
     def choose_options(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -284,7 +286,7 @@ class Policy:
 
     def termination_probs(self, obs: np.ndarray, options: np.ndarray) -> np.ndarray:
         """:meth:`termination_probs_of` evaluating the termination net on ``obs``."""
-        terms = self._net("termination").forward(obs) if "termination" in self.specs else None
+        terms = self._net(TERMINATION).forward(obs) if TERMINATION in self.specs else None
         return self.termination_probs_of(Outputs(None, None, terms), options)
 
     def terminations_from(self, obs: np.ndarray, options: np.ndarray, draws: np.ndarray) -> np.ndarray:

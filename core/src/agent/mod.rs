@@ -36,27 +36,7 @@ mod window;
 
 pub use net::masked_argmax;
 
-/// The names nets travel under in a [`ParamSet`] and in checkpoints. An actor loads the three
-/// acting nets by these names, in Rust ([`build_policy`]) and in Python (`hec_gym.policy`,
-/// whose parity test runs against these); the value nets are the learners' own.
-pub mod net_names {
-    /// The intra-option policies π_φ (every algorithm).
-    pub const POLICY: &str = "policy";
-    /// The option values π_Ω acts on (algorithms with options).
-    pub const OPTION_VALUE: &str = "option_value";
-    /// The terminations β_η (algorithms with options).
-    pub const TERMINATION: &str = "termination";
-    /// OptionEM's, GEM's, TD3's and continuous option-critic's twin action values M_θ^i.
-    pub const THETA: [&str; 2] = ["theta1", "theta2"];
-    /// The twin option values M_α^i.
-    pub const ALPHA: [&str; 2] = ["alpha1", "alpha2"];
-    /// Actor-critic's state value.
-    pub const VALUE: &str = "value";
-    /// Option-critic's intra-option action value Q_U (discrete actions).
-    pub const Q_U: &str = "q_u";
-    /// Option-critic's option value Q_Ω (discrete actions).
-    pub const Q_OMEGA: &str = "q_omega";
-}
+pub mod net_names;
 pub use policy::DiscretePolicy;
 
 use crate::config::{AlgoName, Config};
