@@ -6,13 +6,14 @@
 //! learning curves, and OptionEM's option map from run 0's final episodes.
 
 use crate::experiments::four_rooms::{mean_sd, merge_json};
-use crate::experiments::maze::{return_curves, summarise, MazeSummary, Variant};
-use crate::experiments::plot;
+use crate::experiments::maze::{
+    check_options, option_map, settings_json, summarise_env, MazeSummary, Variant, VariantRuns,
+};
 use anyhow::{bail, Context, Result};
 use hec_actor::EpisodeReport;
 use hec_core::config::{AlgoName, Config};
 use hec_core::env::point_maze::MazeMap;
-use serde_json::{json, Map, Value};
+use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -407,31 +408,14 @@ pub fn run(spec: &AntSpec) -> Result<Vec<(String, Vec<MazeSummary>)>> {
             }
             per_variant.push((v, runs));
         }
-        let summaries: Vec<MazeSummary> = per_variant
+        let reports: Vec<VariantRuns<'_>> = per_variant
             .iter()
             .map(|(v, runs)| {
-                let reports: Vec<(&[EpisodeReport], f64)> =
-                    runs.iter().map(|r| (&r.episodes[..], r.seconds)).collect();
-                summarise(*v, &reports)
+                let r = runs.iter().map(|r| (&r.episodes[..], r.seconds)).collect();
+                (*v, r)
             })
             .collect();
-        std::fs::create_dir_all(&spec.out_dir)?;
-        let labels: Vec<String> = spec.variants.iter().map(Variant::label).collect();
-        let returns: Vec<Vec<Vec<f64>>> = per_variant
-            .iter()
-            .map(|(_, runs)| {
-                runs.iter()
-                    .map(|r| r.episodes.iter().map(|e| e.ret as f64).collect())
-                    .collect()
-            })
-            .collect();
-        return_curves(
-            &spec.out_dir.join(format!("{env}-returns.png")),
-            env,
-            spec.runs,
-            &labels,
-            &returns,
-        )?;
+        let (summaries, mut variants) = summarise_env(&spec.out_dir, env, spec.runs, &reports)?;
         let (map, to_world) = maze_of(spec, env)?;
         for (v, runs) in &per_variant {
             if v.algo != AlgoName::Optionem {
@@ -445,20 +429,10 @@ pub fn run(spec: &AntSpec) -> Result<Vec<(String, Vec<MazeSummary>)>> {
                     counts[map.bin_of(to_world(x, y))][o] += 1;
                 }
             }
-            plot::maze_option_map(
-                &spec
-                    .out_dir
-                    .join(format!("{env}-options-{}.png", v.label())),
-                &format!(
-                    "{env}, {}: where each option is active (run 0, last {} episodes)",
-                    v.label(),
-                    (spec.episodes / 5).max(1)
-                ),
-                &counts,
-                &map,
-            )?;
+            let last = (spec.episodes / 5).max(1);
+            option_map(&spec.out_dir, env, *v, last, &counts, &map)?;
         }
-        let mut variants = Map::new();
+        // The Python actor's speed and each run's final return beside the summary.
         for (s, (_, runs)) in summaries.iter().zip(&per_variant) {
             let sps: Vec<f64> = runs.iter().map(|r| r.steps_per_s).collect();
             let n = s.final_episodes;
@@ -469,10 +443,11 @@ pub fn run(spec: &AntSpec) -> Result<Vec<(String, Vec<MazeSummary>)>> {
                     tail.iter().map(|e| e.ret as f64).sum::<f64>() / tail.len().max(1) as f64
                 })
                 .collect();
-            let mut v = s.json();
+            let v = variants
+                .get_mut(&s.variant.label())
+                .expect("every variant has an entry");
             v["actor_steps_per_s"] = json!(mean_sd(&sps).0);
             v["final_returns"] = json!(final_returns);
-            variants.insert(s.variant.label(), v);
         }
         // Every run of a task shares the settings reported here; the first run's config.
         let sample = &per_variant
@@ -480,24 +455,14 @@ pub fn run(spec: &AntSpec) -> Result<Vec<(String, Vec<MazeSummary>)>> {
             .and_then(|(_, runs)| runs.first())
             .context("no runs")?
             .config;
-        merge_json(
-            &spec.json_path,
-            env,
-            json!({
-                "gym_id": gym_id(env)?,
-                "runs": spec.runs,
-                "episodes": spec.episodes,
-                "max_steps": spec.max_steps,
-                "walls": (env == "ant-wall").then_some(spec.walls),
-                "final_episodes": summaries.first().map(|s| s.final_episodes),
-                "seed": spec.seed,
-                "hidden": sample.algo.hidden,
-                "batch_size": sample.algo.batch_size,
-                "learning_starts": sample.train.learning_starts,
-                "reward": "-distance to goal / 4 per step; the episode ends within 0.45 of the goal",
-                "variants": variants,
-            }),
-        )?;
+        let grid = (spec.runs, spec.episodes, spec.seed);
+        let mut results = settings_json(sample, grid, &summaries, variants);
+        results["gym_id"] = json!(gym_id(env)?);
+        results["max_steps"] = json!(spec.max_steps);
+        results["walls"] = json!((env == "ant-wall").then_some(spec.walls));
+        results["reward"] =
+            json!("-distance to goal / 4 per step; the episode ends within 0.45 of the goal");
+        merge_json(&spec.json_path, env, results)?;
         all.push((env.clone(), summaries));
     }
     Ok(all)
@@ -505,20 +470,11 @@ pub fn run(spec: &AntSpec) -> Result<Vec<(String, Vec<MazeSummary>)>> {
 
 /// `hec experiment ant-maze`.
 pub fn drive(args: super::ExperimentArgs) -> Result<()> {
-    let algos = args
-        .algos
-        .clone()
-        .unwrap_or_else(|| ["optionem", "oc", "gem", "td3"].map(String::from).to_vec())
-        .iter()
-        .map(|a| AlgoName::parse(a.trim()))
-        .collect::<Result<Vec<_>, _>>()?;
-    let (runs, episodes) = (args.runs.unwrap_or(2), args.episodes.unwrap_or(40));
-    if runs == 0 || episodes == 0 || args.max_steps == 0 {
-        bail!("--runs, --episodes and --max-steps must be at least 1");
+    let grid = super::GridRuns::of(&args, super::GridDefaults::ANT)?;
+    if args.max_steps == 0 {
+        bail!("--max-steps must be at least 1");
     }
-    if args.options.iter().any(|&k| k == 0 || k > 64) {
-        bail!("--options must lie in 1..=64");
-    }
+    check_options(&args.options)?;
     for env in &args.ant_envs {
         if !ANT_ENVS.iter().any(|(n, _)| n == env) {
             let names: Vec<&str> = ANT_ENVS.iter().map(|(n, _)| *n).collect();
@@ -535,9 +491,9 @@ pub fn drive(args: super::ExperimentArgs) -> Result<()> {
     let python = super::python_of(args.python);
     let spec = AntSpec {
         envs: args.ant_envs.clone(),
-        variants: super::maze::variants(&algos, &args.options),
-        runs,
-        episodes,
+        variants: super::maze::variants(&grid.algos, &args.options),
+        runs: grid.runs,
+        episodes: grid.episodes,
         max_steps: args.max_steps,
         walls: args.walls,
         seed: args.seed,

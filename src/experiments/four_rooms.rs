@@ -522,7 +522,7 @@ pub fn default_out(setting_fixed: bool) -> PathBuf {
 
 /// `hec experiment four-rooms` (and its tuning search with `--tune`).
 pub fn drive(args: super::ExperimentArgs) -> anyhow::Result<()> {
-    let grid = super::GridRuns::of(&args, false)?;
+    let grid = super::GridRuns::of(&args, super::GridDefaults::FOUR_ROOMS)?;
     if args.tune {
         if args.tune_points == 0 {
             bail!("--tune-points must be at least 1");

@@ -12,8 +12,8 @@ use hec_actor::EpisodeReport;
 use hec_core::config::{AlgoName, Config};
 use hec_core::env::point_maze::MazeMap;
 use hec_core::env::{self, MazeLayout};
-use serde_json::{json, Map};
-use std::path::PathBuf;
+use serde_json::{json, Map, Value};
+use std::path::{Path, PathBuf};
 
 /// One algorithm with one number of options.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -216,17 +216,6 @@ fn csv_returns(dir: &std::path::Path) -> Result<Vec<f64>> {
         .collect()
 }
 
-/// The learning-curve plot of the return, mean ± sd over runs smoothed over 10 episodes.
-fn plot_returns(spec: &MazeSpec, labels: &[String], per_variant: &[Vec<Vec<f64>>]) -> Result<()> {
-    return_curves(
-        &spec.out_dir.join(format!("{}-returns.png", spec.env)),
-        &spec.env,
-        spec.runs,
-        labels,
-        per_variant,
-    )
-}
-
 /// Return curves of `per_variant[variant][run][episode]` into `path`: mean ± sd over runs,
 /// smoothed over 10 episodes, over the episodes every run has.
 pub(crate) fn return_curves(
@@ -267,6 +256,97 @@ pub(crate) fn return_curves(
     )
 }
 
+/// The runs of one variant: each run's episode reports and wall-clock seconds.
+pub(crate) type VariantRuns<'a> = (Variant, Vec<(&'a [EpisodeReport], f64)>);
+
+/// What both maze drivers (the point mazes here, Ant in [`super::ant`]) make of one
+/// environment's runs: each variant's summary, the return curves (`{env}-returns.png` under
+/// `out_dir`) and each variant's entry of the results JSON.
+pub(crate) fn summarise_env(
+    out_dir: &Path,
+    env: &str,
+    runs: usize,
+    per_variant: &[VariantRuns<'_>],
+) -> Result<(Vec<MazeSummary>, Map<String, Value>)> {
+    let summaries: Vec<MazeSummary> = per_variant
+        .iter()
+        .map(|(v, reports)| summarise(*v, reports))
+        .collect();
+    std::fs::create_dir_all(out_dir)?;
+    let labels: Vec<String> = summaries.iter().map(|s| s.variant.label()).collect();
+    let returns: Vec<Vec<Vec<f64>>> = per_variant
+        .iter()
+        .map(|(_, reports)| {
+            reports
+                .iter()
+                .map(|(episodes, _)| episodes.iter().map(|e| e.ret as f64).collect())
+                .collect()
+        })
+        .collect();
+    return_curves(
+        &out_dir.join(format!("{env}-returns.png")),
+        env,
+        runs,
+        &labels,
+        &returns,
+    )?;
+    let variants = summaries
+        .iter()
+        .map(|s| (s.variant.label(), s.json()))
+        .collect();
+    Ok((summaries, variants))
+}
+
+/// The map of where each option of OptionEM variant `v` is active over run 0's final `last`
+/// episodes (`counts`: per bin of `maze`, the steps in each option), as
+/// `{env}-options-{label}.png` under `out_dir`.
+pub(crate) fn option_map(
+    out_dir: &Path,
+    env: &str,
+    v: Variant,
+    last: usize,
+    counts: &[Vec<u64>],
+    maze: &MazeMap,
+) -> Result<()> {
+    plot::maze_option_map(
+        &out_dir.join(format!("{env}-options-{}.png", v.label())),
+        &format!(
+            "{env}, {}: where each option is active (run 0, last {last} episodes)",
+            v.label()
+        ),
+        counts,
+        maze,
+    )
+}
+
+/// What every maze result records beside its variants: the grid and the learner settings of
+/// `sample`, a run's configuration.
+pub(crate) fn settings_json(
+    sample: &Config,
+    (runs, episodes, seed): (usize, usize, u64),
+    summaries: &[MazeSummary],
+    variants: Map<String, Value>,
+) -> Value {
+    json!({
+        "runs": runs,
+        "episodes": episodes,
+        "final_episodes": summaries.first().map(|s| s.final_episodes),
+        "seed": seed,
+        "hidden": sample.algo.hidden,
+        "batch_size": sample.algo.batch_size,
+        "learning_starts": sample.train.learning_starts,
+        "variants": variants,
+    })
+}
+
+/// `--options` of both maze drivers: every K in 1..=64.
+pub(crate) fn check_options(options: &[usize]) -> Result<()> {
+    if options.iter().any(|&k| k == 0 || k > 64) {
+        bail!("--options must lie in 1..=64");
+    }
+    Ok(())
+}
+
 /// Draws the learning curves again from the runs' CSVs under `spec.out_dir`, without
 /// training (for a plot changed after the runs).
 pub fn replot(spec: &MazeSpec) -> Result<()> {
@@ -279,7 +359,13 @@ pub fn replot(spec: &MazeSpec) -> Result<()> {
                 .collect::<Result<Vec<_>>>()
         })
         .collect::<Result<Vec<_>>>()?;
-    plot_returns(spec, &labels, &per_variant)
+    return_curves(
+        &spec.out_dir.join(format!("{}-returns.png", spec.env)),
+        &spec.env,
+        spec.runs,
+        &labels,
+        &per_variant,
+    )
 }
 
 /// Runs the experiment, writes the plots and the JSON; returns the summaries.
@@ -309,83 +395,58 @@ pub fn run(spec: &MazeSpec) -> Result<Vec<MazeSummary>> {
         .collect();
     let results = run_parallel(&configs, &dirs, &labels, spec.jobs)?;
 
-    let summaries: Vec<(MazeSummary, Vec<&RunResult>)> = spec
+    let per_variant: Vec<(Variant, Vec<&RunResult>)> = spec
         .variants
         .iter()
         .map(|&v| {
-            let runs: Vec<&RunResult> = jobs
+            let runs = jobs
                 .iter()
                 .zip(&results)
                 .filter(|((w, _), _)| *w == v)
                 .map(|(_, r)| r)
                 .collect();
-            let reports: Vec<(&[EpisodeReport], f64)> =
-                runs.iter().map(|r| (&r.episodes[..], r.seconds)).collect();
-            (summarise(v, &reports), runs)
+            (v, runs)
         })
         .collect();
-
-    std::fs::create_dir_all(&spec.out_dir)?;
-    let labels: Vec<String> = summaries.iter().map(|(s, _)| s.variant.label()).collect();
-    let per_variant: Vec<Vec<Vec<f64>>> = summaries
+    let reports: Vec<VariantRuns<'_>> = per_variant
         .iter()
-        .map(|(_, runs)| {
-            runs.iter()
-                .map(|r| r.episodes.iter().map(|e| e.ret as f64).collect())
-                .collect()
+        .map(|(v, runs)| {
+            let r = runs.iter().map(|r| (&r.episodes[..], r.seconds)).collect();
+            (*v, r)
         })
         .collect();
-    plot_returns(spec, &labels, &per_variant)?;
+    let (summaries, variants) = summarise_env(&spec.out_dir, &spec.env, spec.runs, &reports)?;
     // The option map of run 0 (option identities differ between runs) of every OptionEM
     // variant, on run 0's maze.
-    for (s, runs) in &summaries {
-        if s.variant.algo != AlgoName::Optionem {
+    for (v, runs) in &per_variant {
+        if v.algo != AlgoName::Optionem {
             continue;
         }
         let Some(run0) = runs.first() else { continue };
         let maze = match layout {
             MazeLayout::UMaze => MazeMap::u_maze(),
             MazeLayout::Wall => {
-                let c = config(spec, s.variant, 0)?;
+                let c = config(spec, *v, 0)?;
                 MazeMap::wall_maze(c.env.point_maze.walls, c.env.point_maze.wall_seed)
             }
         };
-        plot::maze_option_map(
-            &spec
-                .out_dir
-                .join(format!("{}-options-{}.png", spec.env, s.variant.label())),
-            &format!(
-                "{}, {}: where each option is active (run 0, last 100 episodes)",
-                spec.env,
-                s.variant.label()
-            ),
+        option_map(
+            &spec.out_dir,
+            &spec.env,
+            *v,
+            100,
             &run0.actor.option_map,
             &maze,
         )?;
     }
 
-    let mut variants = Map::new();
-    for (s, _) in &summaries {
-        variants.insert(s.variant.label(), s.json());
-    }
     let sample = configs.first().context("no runs")?;
-    merge_json(
-        &spec.json_path,
-        &spec.env,
-        json!({
-            "runs": spec.runs,
-            "episodes": spec.episodes,
-            "final_episodes": summaries.first().map(|(s, _)| s.final_episodes),
-            "seed": spec.seed,
-            "max_steps": sample.env.point_maze.max_steps,
-            "reward": sample.env.point_maze.reward,
-            "hidden": sample.algo.hidden,
-            "batch_size": sample.algo.batch_size,
-            "learning_starts": sample.train.learning_starts,
-            "variants": variants,
-        }),
-    )?;
-    Ok(summaries.into_iter().map(|(s, _)| s).collect())
+    let grid = (spec.runs, spec.episodes, spec.seed);
+    let mut results = settings_json(sample, grid, &summaries, variants);
+    results["max_steps"] = json!(sample.env.point_maze.max_steps);
+    results["reward"] = json!(sample.env.point_maze.reward);
+    merge_json(&spec.json_path, &spec.env, results)?;
+    Ok(summaries)
 }
 
 /// The Markdown table (the paper's Table 3 form: mean (sd) over runs).
@@ -420,10 +481,8 @@ pub fn table(rows: &[MazeSummary]) -> String {
 
 /// `hec experiment point-umaze` and `point-wall`.
 pub fn drive(args: super::ExperimentArgs) -> anyhow::Result<()> {
-    let grid = super::GridRuns::of(&args, true)?;
-    if args.options.iter().any(|&k| k == 0 || k > 64) {
-        bail!("--options must lie in 1..=64");
-    }
+    let grid = super::GridRuns::of(&args, super::GridDefaults::MAZE)?;
+    check_options(&args.options)?;
     let spec = MazeSpec {
         env: args.name.as_str().to_string(),
         variants: variants(&grid.algos, &args.options),

@@ -187,8 +187,40 @@ pub(crate) fn python_of(flag: Option<PathBuf>) -> PathBuf {
         .unwrap_or_else(|| PathBuf::from(".venv/bin/python"))
 }
 
-/// What the grid experiments (Four Rooms and the point mazes) share: the algorithms (`--algos`,
-/// else `default_algos`), the runs, the episodes per run and the parallel jobs.
+/// The defaults of [`GridRuns`] per experiment.
+pub(crate) struct GridDefaults {
+    /// Comma-separated algorithms.
+    pub(crate) algos: &'static str,
+    /// Runs per variant.
+    pub(crate) runs: usize,
+    /// Episodes per run.
+    pub(crate) episodes: usize,
+}
+
+impl GridDefaults {
+    /// Four Rooms.
+    pub(crate) const FOUR_ROOMS: Self = Self {
+        algos: "optionem,moc,oc,ac",
+        runs: 10,
+        episodes: 500,
+    };
+    /// The point mazes.
+    pub(crate) const MAZE: Self = Self {
+        algos: "optionem,oc,moc,gem,td3",
+        runs: 5,
+        episodes: 100,
+    };
+    /// The Ant mazes (each run a memory server, a learner and a MuJoCo actor).
+    pub(crate) const ANT: Self = Self {
+        algos: "optionem,oc,gem,td3",
+        runs: 2,
+        episodes: 40,
+    };
+}
+
+/// What the grid experiments (Four Rooms, the point and the Ant mazes) share: the algorithms
+/// (`--algos`, else the experiment's defaults), the runs, the episodes per run and the
+/// parallel jobs.
 pub(crate) struct GridRuns {
     pub(crate) algos: Vec<AlgoName>,
     pub(crate) runs: usize,
@@ -197,22 +229,17 @@ pub(crate) struct GridRuns {
 }
 
 impl GridRuns {
-    /// Reads them from `args`, with the maze defaults when `maze`.
-    pub(crate) fn of(args: &ExperimentArgs, maze: bool) -> Result<Self> {
-        let default_algos = if maze {
-            "optionem,oc,moc,gem,td3"
-        } else {
-            "optionem,moc,oc,ac"
-        };
+    /// Reads them from `args`, with `defaults` for what they leave out.
+    pub(crate) fn of(args: &ExperimentArgs, defaults: GridDefaults) -> Result<Self> {
         let algos = args
             .algos
             .clone()
-            .unwrap_or_else(|| default_algos.split(',').map(String::from).collect())
+            .unwrap_or_else(|| defaults.algos.split(',').map(String::from).collect())
             .iter()
             .map(|a| AlgoName::parse(a.trim()))
             .collect::<Result<Vec<_>, _>>()?;
-        let runs = args.runs.unwrap_or(if maze { 5 } else { 10 });
-        let episodes = args.episodes.unwrap_or(if maze { 100 } else { 500 });
+        let runs = args.runs.unwrap_or(defaults.runs);
+        let episodes = args.episodes.unwrap_or(defaults.episodes);
         if runs == 0 || episodes == 0 {
             bail!("--runs and --episodes must be at least 1");
         }
