@@ -25,27 +25,91 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
         .context("building the runtime")
 }
 
-/// Learner settings from the command line.
-#[derive(Clone, Debug)]
+/// The shared-memory switch of the memory server and the learner.
+#[derive(clap::Args, Clone, Debug)]
+pub struct ShmArgs {
+    /// Also serve over iceoryx2 shared memory: the memory server takes chunks
+    /// (`hec actor --transport shm`), the learner publishes parameters (`--params shm`).
+    #[arg(long)]
+    pub shm: bool,
+    /// The iceoryx2 namespace the memory server, the learner and the actors share.
+    #[arg(long, default_value = "default")]
+    pub shm_namespace: String,
+    /// Shared-memory clients to size the services for: one per environment loop of every shm
+    /// actor (`--envs`); the one past it is refused with an error.
+    #[arg(long, default_value_t = hec_proto::shm::MAX_CLIENTS)]
+    pub shm_clients: usize,
+}
+
+impl ShmArgs {
+    /// The namespace and the number of clients, when shared memory is on.
+    pub fn namespace(&self) -> Option<(&str, usize)> {
+        self.shm
+            .then_some((self.shm_namespace.as_str(), self.shm_clients))
+    }
+}
+
+/// The learner's periodic whole-state checkpoints.
+#[derive(clap::Args, Clone, Debug)]
+pub struct CheckpointArgs {
+    /// Save the whole training state (nets, targets, Adam, step counter, generator) here
+    /// every --checkpoint-every-s and at the end, and resume from the newest on start.
+    #[arg(long, env = "HEC_CHECKPOINT_DIR")]
+    pub checkpoint_dir: Option<PathBuf>,
+    /// Seconds between checkpoints.
+    #[arg(long, default_value_t = 30.0)]
+    pub checkpoint_every_s: f64,
+    /// Checkpoints kept.
+    #[arg(long, default_value_t = 2)]
+    pub keep_checkpoints: usize,
+}
+
+impl CheckpointArgs {
+    /// The checkpoint settings (none without a directory); a period that is not a positive
+    /// number of seconds is refused.
+    pub fn config(&self) -> Result<Option<hec_learner::checkpoint::CheckpointConfig>> {
+        let Some(dir) = &self.checkpoint_dir else {
+            return Ok(None);
+        };
+        if self.checkpoint_every_s.is_nan() || self.checkpoint_every_s <= 0.0 {
+            bail!("--checkpoint-every-s must be positive");
+        }
+        Ok(Some(hec_learner::checkpoint::CheckpointConfig {
+            dir: dir.clone(),
+            every: Duration::from_secs_f64(self.checkpoint_every_s),
+            keep: self.keep_checkpoints.max(1),
+        }))
+    }
+}
+
+/// `hec learner`'s settings (besides the run's configuration), parsed by clap.
+#[derive(clap::Args, Clone, Debug)]
 pub struct LearnerOptions {
     /// The memory server.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
     pub memory: String,
-    /// Where `hec.v1.Params` is served.
+    /// Address to serve hec.v1.Params on.
+    #[arg(long, default_value = "127.0.0.1:50052")]
     pub listen: SocketAddr,
-    /// Where the final nets-only checkpoint.json goes.
+    /// Where the checkpoint goes when the learner stops.
+    #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Write TensorBoard event files here.
+    /// Write TensorBoard event files here: every 5 s the parameter version and the updates
+    /// per second, and the loop's summary (steps, re-plans, value loss, seconds) at the end.
+    #[arg(long, env = "HEC_TENSORBOARD_DIR")]
     pub tensorboard: Option<PathBuf>,
-    /// Serve Prometheus metrics here.
-    pub metrics: Option<SocketAddr>,
-    /// Also publish parameters over shared memory in this iceoryx2 namespace.
-    pub shm_namespace: Option<String>,
-    /// Shared-memory parameter subscribers (actor environment loops) to size for.
-    pub shm_clients: usize,
-    /// Tokens, TLS and limits.
-    pub security: crate::security::SecurityArgs,
     /// Periodic whole-state checkpoints, resumed from on start.
-    pub checkpoint: Option<hec_learner::checkpoint::CheckpointConfig>,
+    #[command(flatten)]
+    pub checkpoint: CheckpointArgs,
+    /// Serve Prometheus metrics on this address (GET /metrics).
+    #[arg(long)]
+    pub metrics: Option<SocketAddr>,
+    /// Also publish parameters over iceoryx2 shared memory (actors with `--params shm`).
+    #[command(flatten)]
+    pub shm: ShmArgs,
+    /// Tokens, TLS and limits.
+    #[command(flatten)]
+    pub security: crate::security::SecurityArgs,
 }
 
 /// Runs the learner against the memory server at `o.memory` and serves parameters on
@@ -56,13 +120,13 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
         listen,
         out,
         tensorboard,
-        metrics,
-        shm_namespace,
-        shm_clients,
-        security,
         checkpoint,
+        metrics,
+        shm,
+        security,
     } = o.clone();
-    let shm_namespace = shm_namespace.as_deref();
+    let checkpoint = checkpoint.config()?;
+    let shm = shm.namespace();
     let memory = memory.as_str();
     cfg.validate()?;
     let server_security = security.server()?;
@@ -113,8 +177,8 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
             .await
             .with_context(|| format!("binding metrics on {addr}"))?;
         }
-        if let Some(ns) = shm_namespace {
-            publish_shm(ns, shm_clients, param_rx.clone())?;
+        if let Some((ns, clients)) = shm {
+            publish_shm(ns, clients, param_rx.clone())?;
         }
         let board = match &tensorboard {
             Some(dir) => {

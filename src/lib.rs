@@ -108,3 +108,55 @@ pub fn make_env(
     hec_core::env::make(&cfg.env, seed)
         .ok_or_else(|| anyhow::anyhow!("unknown environment `{}`", cfg.env.name))
 }
+
+/// How the CLI prints an error: its message, then each cause the message before it does not
+/// already name. The project's errors name their cause in their message and also keep it as
+/// their typed `source()` (for programs that inspect the chain); printing both would repeat
+/// the cause, so a cause whose text the message above it contains is shown once, there.
+pub fn error_report(e: &anyhow::Error) -> String {
+    let mut out = e.to_string();
+    let mut above = out.clone();
+    let mut causes = Vec::new();
+    for cause in e.chain().skip(1) {
+        let text = cause.to_string();
+        if !above.contains(&text) {
+            causes.push(text.clone());
+        }
+        above = text;
+    }
+    match causes.as_slice() {
+        [] => {}
+        [one] => out.push_str(&format!("\n\nCaused by:\n    {one}")),
+        many => {
+            out.push_str("\n\nCaused by:");
+            for (i, c) in many.iter().enumerate() {
+                out.push_str(&format!("\n    {i}: {c}"));
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_report;
+    use anyhow::Context;
+
+    #[test]
+    fn a_cause_the_message_names_is_printed_once_and_a_context_keeps_its_cause() {
+        let bad = hec_core::config::Config::from_toml("[algo]\nnope = 1").unwrap_err();
+        let text = bad.to_string();
+        assert!(std::error::Error::source(&bad).is_some(), "a typed source");
+        // The message names its cause: the report shows it once.
+        let report = error_report(&anyhow::Error::new(bad.clone()));
+        assert_eq!(report, text);
+        // A context above it names nothing below: the chain follows, the toml cause once.
+        let report = error_report(&Err::<(), _>(bad).context("loading run.toml").unwrap_err());
+        assert!(
+            report.starts_with("loading run.toml\n\nCaused by:\n    "),
+            "{report}"
+        );
+        assert_eq!(report.matches("unknown field").count(), 1, "{report}");
+        assert!(report.contains(&text), "{report}");
+    }
+}

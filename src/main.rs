@@ -158,72 +158,19 @@ struct MemoryServerArgs {
     metrics: Option<std::net::SocketAddr>,
     /// Also take chunks over iceoryx2 shared memory (actors on this host, `--transport shm`).
     #[command(flatten)]
-    shm: ShmArgs,
+    shm: hec::distributed::ShmArgs,
     #[command(flatten)]
     security: hec::security::SecurityArgs,
     #[command(flatten)]
     persist: hec::security::PersistArgs,
 }
 
-/// The shared-memory switch of the memory server and the learner.
-#[derive(clap::Args, Debug)]
-struct ShmArgs {
-    /// Also serve over iceoryx2 shared memory: the memory server takes chunks
-    /// (`hec actor --transport shm`), the learner publishes parameters (`--params shm`).
-    #[arg(long)]
-    shm: bool,
-    /// The iceoryx2 namespace the memory server, the learner and the actors share.
-    #[arg(long, default_value = "default")]
-    shm_namespace: String,
-    /// Shared-memory clients to size the services for: one per environment loop of every shm
-    /// actor (`--envs`); the one past it is refused with an error.
-    #[arg(long, default_value_t = hec_proto::shm::MAX_CLIENTS)]
-    shm_clients: usize,
-}
-
-impl ShmArgs {
-    /// The namespace and the number of clients, when shared memory is on.
-    fn namespace(&self) -> Option<(&str, usize)> {
-        self.shm
-            .then_some((self.shm_namespace.as_str(), self.shm_clients))
-    }
-}
-
 #[derive(clap::Args, Debug)]
 struct LearnerArgs {
-    /// The memory server.
-    #[arg(long, default_value = "http://127.0.0.1:50051")]
-    memory: String,
-    /// Address to serve hec.v1.Params on.
-    #[arg(long, default_value = "127.0.0.1:50052")]
-    listen: std::net::SocketAddr,
+    #[command(flatten)]
+    run: hec::distributed::LearnerOptions,
     #[command(flatten)]
     run_config: hec::ConfigArgs,
-    /// Where the checkpoint goes when the learner stops.
-    #[arg(long)]
-    out: Option<PathBuf>,
-    /// Write TensorBoard event files here: every 5 s the parameter version and the updates
-    /// per second, and the loop's summary (steps, re-plans, value loss, seconds) at the end.
-    #[arg(long, env = "HEC_TENSORBOARD_DIR")]
-    tensorboard: Option<PathBuf>,
-    /// Save the whole training state (nets, targets, Adam, step counter, generator) here
-    /// every --checkpoint-every-s and at the end, and resume from the newest on start.
-    #[arg(long, env = "HEC_CHECKPOINT_DIR")]
-    checkpoint_dir: Option<PathBuf>,
-    /// Seconds between checkpoints.
-    #[arg(long, default_value_t = 30.0)]
-    checkpoint_every_s: f64,
-    /// Checkpoints kept.
-    #[arg(long, default_value_t = 2)]
-    keep_checkpoints: usize,
-    /// Serve Prometheus metrics on this address (GET /metrics).
-    #[arg(long)]
-    metrics: Option<std::net::SocketAddr>,
-    /// Also publish parameters over iceoryx2 shared memory (actors with `--params shm`).
-    #[command(flatten)]
-    shm: ShmArgs,
-    #[command(flatten)]
-    security: hec::security::SecurityArgs,
 }
 
 #[derive(clap::Args, Debug)]
@@ -289,7 +236,22 @@ enum QueryCommand {
     },
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("Error: {}", hec::error_report(&e));
+            // With RUST_BACKTRACE=1, where the error arose (as anyhow's own report shows it).
+            let trace = e.backtrace();
+            if trace.status() == std::backtrace::BacktraceStatus::Captured {
+                eprintln!("\nStack backtrace:\n{trace}");
+            }
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -314,33 +276,7 @@ fn main() -> Result<()> {
         }
         Command::Learner(args) => {
             let cfg = args.run_config.load()?;
-            let checkpoint = match args.checkpoint_dir {
-                None => None,
-                Some(dir) => {
-                    if args.checkpoint_every_s.is_nan() || args.checkpoint_every_s <= 0.0 {
-                        anyhow::bail!("--checkpoint-every-s must be positive");
-                    }
-                    Some(hec_learner::checkpoint::CheckpointConfig {
-                        dir,
-                        every: std::time::Duration::from_secs_f64(args.checkpoint_every_s),
-                        keep: args.keep_checkpoints.max(1),
-                    })
-                }
-            };
-            hec::distributed::learner(
-                &cfg,
-                &hec::distributed::LearnerOptions {
-                    memory: args.memory,
-                    listen: args.listen,
-                    out: args.out,
-                    tensorboard: args.tensorboard,
-                    metrics: args.metrics,
-                    shm_namespace: args.shm.namespace().map(|(ns, _)| ns.to_string()),
-                    shm_clients: args.shm.shm_clients,
-                    security: args.security,
-                    checkpoint,
-                },
-            )
+            hec::distributed::learner(&cfg, &args.run)
         }
         Command::Actor(args) => {
             let cfg = args.run_config.load()?;

@@ -105,15 +105,18 @@ impl GrpcSink {
                 }
                 Err(s) if matches!(s.code(), Code::Unauthenticated | Code::PermissionDenied) => {
                     // Retrying with the same token cannot help: stop and say so.
-                    return Err(ActorError::Push(format!(
-                        "the memory server refused this actor's token: {}",
-                        s.message()
-                    )));
+                    return Err(ActorError::Push(
+                        format!(
+                            "the memory server refused this actor's token: {}",
+                            s.message()
+                        )
+                        .into(),
+                    ));
                 }
                 Err(s) if s.code() == Code::InvalidArgument => {
                     // A chunk this actor built wrongly: a bug, not a transient fault.
                     self.buffer.pop_front();
-                    return Err(ActorError::Push(s.message().to_string()));
+                    return Err(ActorError::Push(s.message().into()));
                 }
                 Err(s) if s.code() == Code::FailedPrecondition => {
                     // Out of order for the server: after a server restart, the rest of an

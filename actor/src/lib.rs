@@ -28,15 +28,18 @@ use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
 use tokio::sync::{mpsc, watch};
 
+/// The cause an error carries: any error, or a message where there is no typed one.
+pub type Cause = Box<dyn std::error::Error + Send + Sync>;
+
 /// Errors of the actor loop.
 #[derive(Debug, thiserror::Error)]
 pub enum ActorError {
     /// The sink refused a chunk or went away.
     #[error("push failed: {0}")]
-    Push(String),
-    /// A parameter snapshot did not fit the policy.
+    Push(#[source] Cause),
+    /// A parameter snapshot did not fit the policy, or its channel could not be opened.
     #[error("bad parameters: {0}")]
-    Params(String),
+    Params(#[source] Cause),
     /// The memory server could not be reached or refused a request other than a push.
     #[error("{0}")]
     Transport(String),
@@ -96,7 +99,7 @@ impl TrajectorySink for MemoryHandle {
         self.insert(chunk)
             .await
             .map(|_| ())
-            .map_err(|e| ActorError::Push(e.to_string()))
+            .map_err(|e| ActorError::Push(e.into()))
     }
 }
 
@@ -234,9 +237,7 @@ pub async fn run<S: TrajectorySink, P: ParamSource>(
 
     for episode in 0..cfg.episodes {
         if let Some(p) = params.poll() {
-            policy
-                .load(&p)
-                .map_err(|e| ActorError::Params(e.to_string()))?;
+            policy.load(&p).map_err(|e| ActorError::Params(e.into()))?;
         }
         env.reset(None, &mut obs);
         let traj_id = ((cfg.actor_id as u64) << 40) | episode as u64;
@@ -260,9 +261,7 @@ pub async fn run<S: TrajectorySink, P: ParamSource>(
         };
         loop {
             if let Some(p) = params.poll() {
-                policy
-                    .load(&p)
-                    .map_err(|e| ActorError::Params(e.to_string()))?;
+                policy.load(&p).map_err(|e| ActorError::Params(e.into()))?;
             }
             let random = warm(total_steps);
             match (&spec.actions, random) {

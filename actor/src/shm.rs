@@ -58,7 +58,7 @@ impl ShmSink {
         max_chunk_bytes: usize,
         max_buffered: usize,
     ) -> Result<Self, ActorError> {
-        let names = Names::new(namespace).map_err(|e| ActorError::Push(e.to_string()))?;
+        let names = Names::new(namespace).map_err(|e| ActorError::Push(e.into()))?;
         let shared = Arc::new(Shared {
             state: Mutex::new(State::default()),
             wake: Condvar::new(),
@@ -81,7 +81,7 @@ impl ShmSink {
             std::thread::Builder::new()
                 .name("hec-shm-sender".into())
                 .spawn(move || sender.run())
-                .map_err(|e| ActorError::Push(format!("spawning the shm sender: {e}")))?
+                .map_err(|e| ActorError::Push(format!("spawning the shm sender: {e}").into()))?
         };
         Ok(Self {
             shared,
@@ -102,7 +102,7 @@ impl ShmSink {
             .lock()
             .map_err(|_| ActorError::Push("the shm sender panicked".into()))?;
         match s.error.take() {
-            Some(e) => Err(ActorError::Push(e)),
+            Some(e) => Err(ActorError::Push(e.into())),
             None => Ok(s),
         }
     }
@@ -302,7 +302,7 @@ impl Sender {
 /// Subscribes to the learner's parameter snapshots over shared memory in `namespace`, on a
 /// thread of its own that reconnects while no learner publishes.
 pub fn subscribe(namespace: &str) -> Result<LatestParams, ActorError> {
-    let names = Names::new(namespace).map_err(|e| ActorError::Params(e.to_string()))?;
+    let names = Names::new(namespace).map_err(|e| ActorError::Params(e.into()))?;
     let (tx, rx) = watch::channel(Arc::new(ParamSet::default()));
     std::thread::Builder::new()
         .name("hec-shm-params".into())
@@ -345,6 +345,6 @@ pub fn subscribe(namespace: &str) -> Result<LatestParams, ActorError> {
                 std::thread::sleep(Duration::from_millis(10));
             }
         })
-        .map_err(|e| ActorError::Params(format!("spawning the shm subscriber: {e}")))?;
+        .map_err(|e| ActorError::Params(format!("spawning the shm subscriber: {e}").into()))?;
     Ok(LatestParams::new(rx))
 }

@@ -37,9 +37,12 @@ pub enum CheckpointError {
         /// Why.
         source: std::io::Error,
     },
-    /// The bytes are not a whole checkpoint.
+    /// The bytes are not a whole checkpoint (bad magic, length or checksum).
     #[error("corrupt checkpoint: {0}")]
     Corrupt(String),
+    /// The checksum held but the payload is not a learner state.
+    #[error("corrupt checkpoint: {0}")]
+    Decode(#[source] serde_json::Error),
 }
 
 impl From<FileError> for CheckpointError {
@@ -64,7 +67,7 @@ pub fn encode(state: &LearnerState) -> Vec<u8> {
 pub fn decode(bytes: &[u8]) -> Result<LearnerState, CheckpointError> {
     let payload =
         file::unseal(MAGIC, bytes, "learner checkpoint").map_err(CheckpointError::Corrupt)?;
-    serde_json::from_slice(payload).map_err(|e| CheckpointError::Corrupt(e.to_string()))
+    serde_json::from_slice(payload).map_err(CheckpointError::Decode)
 }
 
 fn list(dir: &Path) -> Result<Vec<(u64, PathBuf)>, CheckpointError> {

@@ -18,8 +18,8 @@ use tonic::{Request, Response, Status};
 
 pub use hec_proto::MAX_MESSAGE_BYTES;
 
-fn memory_err<E: std::fmt::Display>(e: E) -> LearnerError {
-    LearnerError::Memory(e.to_string())
+fn memory_err<E: std::error::Error + Send + Sync + 'static>(e: E) -> LearnerError {
+    LearnerError::Memory(Box::new(e))
 }
 
 /// A prefetching stream of sampled batches of one shape.
@@ -47,7 +47,7 @@ impl GrpcMemory {
             .await
             .map_err(memory_err)?
             .into_inner();
-        Batch::try_from(b).map_err(|e| LearnerError::Memory(format!("malformed batch: {e}")))
+        Batch::try_from(b).map_err(|e| LearnerError::Memory(format!("malformed batch: {e}").into()))
     }
 
     /// Connects to the memory server at `addr` (e.g. `http://127.0.0.1:50051`), keeping up

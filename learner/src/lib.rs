@@ -25,12 +25,16 @@ use hec_memory::MemoryHandle;
 use std::sync::Arc;
 use tokio::sync::watch;
 
+/// The cause an error carries: any error, or a message where there is no typed one.
+pub type Cause = Box<dyn std::error::Error + Send + Sync>;
+
 /// Errors of the learner loop.
 #[derive(Debug, thiserror::Error)]
 pub enum LearnerError {
-    /// The memory went away.
+    /// The memory went away or refused a request; the cause is the memory's error (the
+    /// embedded service's, or the gRPC status).
     #[error("memory unavailable: {0}")]
-    Memory(String),
+    Memory(#[source] Cause),
 }
 
 /// What the learner needs of a memory.
@@ -60,26 +64,26 @@ impl MemoryClient for MemoryHandle {
     async fn sample(&self, n: usize, batches: usize) -> Result<Vec<Batch>, LearnerError> {
         MemoryHandle::sample(self, n, batches)
             .await
-            .map_err(|e| LearnerError::Memory(e.to_string()))
+            .map_err(|e| LearnerError::Memory(e.into()))
     }
 
     async fn recent(&self, max: usize) -> Result<Batch, LearnerError> {
         MemoryHandle::recent(self, max)
             .await
-            .map_err(|e| LearnerError::Memory(e.to_string()))
+            .map_err(|e| LearnerError::Memory(e.into()))
     }
 
     async fn peek_recent(&self, max: usize) -> Result<Batch, LearnerError> {
         MemoryHandle::peek_recent(self, max)
             .await
-            .map_err(|e| LearnerError::Memory(e.to_string()))
+            .map_err(|e| LearnerError::Memory(e.into()))
     }
 
     async fn set_targets(&self, params: ParamSet) -> Result<(), LearnerError> {
         MemoryHandle::set_targets(self, params)
             .await
             .map(|_| ())
-            .map_err(|e| LearnerError::Memory(e.to_string()))
+            .map_err(|e| LearnerError::Memory(e.into()))
     }
 }
 

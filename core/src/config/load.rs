@@ -19,7 +19,7 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 impl Config {
     /// Parses TOML (unknown keys are errors) and validates.
     pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        let cfg: Config = toml::from_str(text).map_err(ConfigError::Parse)?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -39,9 +39,7 @@ impl Config {
         toml_text: Option<&str>,
     ) -> Result<Self, ConfigError> {
         let user: toml::Table = match toml_text {
-            Some(t) => t
-                .parse()
-                .map_err(|e: toml::de::Error| ConfigError::Parse(e.to_string()))?,
+            Some(t) => t.parse().map_err(ConfigError::Parse)?,
             None => toml::Table::new(),
         };
         let from_file = user
@@ -75,12 +73,11 @@ impl Config {
         if let Some(e) = env_name {
             base.env.name = e;
         }
-        let mut merged =
-            toml::Table::try_from(&base).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        let mut merged = toml::Table::try_from(&base).map_err(ConfigError::Layer)?;
         merge(&mut merged, user);
         let mut cfg: Config = toml::Value::Table(merged)
             .try_into()
-            .map_err(|e: toml::de::Error| ConfigError::Parse(e.to_string()))?;
+            .map_err(ConfigError::Parse)?;
         cfg.algo.name = name;
         if let Some(e) = env {
             cfg.env.name = e.to_string();

@@ -24,7 +24,10 @@ use std::fmt;
 pub enum ConfigError {
     /// The TOML did not parse or named an unknown key.
     #[error("config: {0}")]
-    Parse(String),
+    Parse(#[source] toml::de::Error),
+    /// The defaults could not be written as the TOML table the file is layered over.
+    #[error("config: {0}")]
+    Layer(#[source] toml::ser::Error),
     /// A field holds a value outside its range.
     #[error("config field `{field}`: {problem}")]
     Invalid {
