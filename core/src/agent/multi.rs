@@ -188,7 +188,7 @@ pub(crate) fn termination_step_at(
     terms: impl IntoIterator<Item = (usize, f32, f32)>,
 ) -> f32 {
     tn.reset_gout(1);
-    let logits = tn.net.forward(s2, 1, &mut tn.ws).to_vec();
+    let logits = tn.net.forward(s2, 1, &mut tn.ws);
     let mut loss = 0.0;
     for (o, m, adv) in terms {
         if m > 0.0 {
