@@ -12,24 +12,32 @@ use rand::{Rng, SeedableRng};
 use std::path::PathBuf;
 use std::time::Instant;
 
-/// What to measure.
-#[derive(Clone, Debug)]
+/// What to measure (`hec bench learner`'s flags).
+#[derive(clap::Args, Clone, Debug)]
 pub struct LearnerBenchArgs {
     /// Seconds per measurement, each side.
+    #[arg(long, default_value_t = 6.0)]
     pub seconds: f64,
     /// Batch sizes.
+    #[arg(long, value_delimiter = ',', default_value = "128,256")]
     pub batches: Vec<usize>,
-    /// Options of OptionEM.
+    /// OptionEM's options.
+    #[arg(long, default_value_t = 4)]
     pub options: usize,
-    /// Hidden widths.
+    /// Hidden layer widths.
+    #[arg(long, value_delimiter = ',', default_value = "400,300")]
     pub hidden: Vec<usize>,
-    /// Threads each side may use.
+    /// Threads for PyTorch (torch.set_num_threads).
+    #[arg(long, default_value_t = 2)]
     pub threads: usize,
-    /// A Python with torch (None: measure hec only).
+    /// A Python with torch installed, to run the PyTorch peer.
+    #[arg(long)]
     pub torch_python: Option<PathBuf>,
     /// The PyTorch peer script.
+    #[arg(long, default_value = "bench/peers/torch_learner.py")]
     pub torch_script: PathBuf,
     /// Output JSON.
+    #[arg(long, default_value = "docs/bench/learner.json")]
     pub out: PathBuf,
 }
 

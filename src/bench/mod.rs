@@ -599,67 +599,10 @@ pub enum BenchCommand {
         out: PathBuf,
     },
     /// Insert and sample rates over gRPC and shared memory, beside DeepMind Reverb's.
-    Transport {
-        /// Seconds per measurement.
-        #[arg(long, default_value_t = 8.0)]
-        seconds: f64,
-        /// Insert measurements per transport, gRPC and shared memory alternating (the rates
-        /// reported are their medians).
-        #[arg(long, default_value_t = 3)]
-        repeats: usize,
-        /// Concurrent writers.
-        #[arg(long, default_value_t = 1)]
-        writers: usize,
-        /// Steps per inserted item.
-        #[arg(long, default_value_t = 100)]
-        item_steps: usize,
-        /// Transitions per sample request.
-        #[arg(long, default_value_t = 256)]
-        batch: usize,
-        /// Observation width.
-        #[arg(long, default_value_t = 30)]
-        obs: usize,
-        /// Action width.
-        #[arg(long, default_value_t = 8)]
-        act: usize,
-        /// A Python with `dm-reverb` installed, to run Reverb's anchor first.
-        #[arg(long)]
-        reverb_python: Option<PathBuf>,
-        /// The Reverb anchor script.
-        #[arg(long, default_value = "bench/peers/reverb_bench.py")]
-        reverb_script: PathBuf,
-        /// Output JSON.
-        #[arg(long, default_value = "docs/bench/transport.json")]
-        out: PathBuf,
-    },
+    Transport(transport::TransportArgs),
     /// Learner updates per second (continuous OptionEM and TD3) beside the same update in
     /// PyTorch.
-    Learner {
-        /// Seconds per measurement, each side.
-        #[arg(long, default_value_t = 6.0)]
-        seconds: f64,
-        /// Batch sizes.
-        #[arg(long, value_delimiter = ',', default_value = "128,256")]
-        batches: Vec<usize>,
-        /// OptionEM's options.
-        #[arg(long, default_value_t = 4)]
-        options: usize,
-        /// Hidden layer widths.
-        #[arg(long, value_delimiter = ',', default_value = "400,300")]
-        hidden: Vec<usize>,
-        /// Threads for PyTorch (torch.set_num_threads).
-        #[arg(long, default_value_t = 2)]
-        threads: usize,
-        /// A Python with torch installed, to run the PyTorch peer.
-        #[arg(long)]
-        torch_python: Option<PathBuf>,
-        /// The PyTorch peer script.
-        #[arg(long, default_value = "bench/peers/torch_learner.py")]
-        torch_script: PathBuf,
-        /// Output JSON.
-        #[arg(long, default_value = "docs/bench/learner.json")]
-        out: PathBuf,
-    },
+    Learner(learner::LearnerBenchArgs),
     /// A memory server process under many concurrent actor Push streams on loopback:
     /// acknowledged and lost chunks, acknowledgement latency, resident memory.
     Load {
@@ -781,56 +724,20 @@ pub enum BenchCommand {
 
 /// Runs the measurement `what` names (`hec bench`).
 pub fn run(what: BenchCommand) -> Result<()> {
-    match what {
-        BenchCommand::Env { seconds, out } => {
-            crate::bench::env(seconds, &out)?;
-            Ok(())
-        }
+    let v = match what {
+        // Its table goes to the terminal as it measures.
+        BenchCommand::Env { seconds, out } => return crate::bench::env(seconds, &out).map(drop),
         BenchCommand::Planning {
             transitions,
             traj_len,
             out,
-        } => {
-            let v = crate::bench::planning(transitions, traj_len, 7, &out)?;
-            println!("{}", serde_json::to_string_pretty(&v)?);
-            Ok(())
-        }
+        } => crate::bench::planning(transitions, traj_len, 7, &out)?,
         BenchCommand::Encoding {
             floats,
             rounds,
             out,
-        } => {
-            let v = crate::bench::encoding(floats, rounds, &out)?;
-            println!("{}", serde_json::to_string_pretty(&v)?);
-            Ok(())
-        }
-        BenchCommand::Transport {
-            seconds,
-            repeats,
-            writers,
-            item_steps,
-            batch,
-            obs,
-            act,
-            reverb_python,
-            reverb_script,
-            out,
-        } => {
-            let v = crate::bench::transport::transport(&crate::bench::transport::TransportArgs {
-                seconds,
-                repeats,
-                writers,
-                item_steps,
-                batch,
-                obs,
-                act,
-                reverb_python,
-                reverb_script,
-                out,
-            })?;
-            println!("{}", serde_json::to_string_pretty(&v)?);
-            Ok(())
-        }
+        } => crate::bench::encoding(floats, rounds, &out)?,
+        BenchCommand::Transport(args) => crate::bench::transport::transport(&args)?,
         BenchCommand::Load {
             streams,
             seconds,
@@ -838,64 +745,34 @@ pub fn run(what: BenchCommand) -> Result<()> {
             in_flight,
             durability,
             out,
-        } => {
-            let v = crate::bench::load::load(&crate::bench::load::LoadArgs {
-                streams,
-                seconds,
-                capacity,
-                in_flight,
-                durability,
-                out: Some(out),
-            })?;
-            println!("{}", serde_json::to_string_pretty(&v)?);
-            Ok(())
-        }
+        } => crate::bench::load::load(&crate::bench::load::LoadArgs {
+            streams,
+            seconds,
+            capacity,
+            in_flight,
+            durability,
+            out: Some(out),
+        })?,
         BenchCommand::Abuse {
             seconds,
             attack: Some(addr),
             ..
         } => {
-            let v = crate::bench::abuse::attack_only(&addr, seconds)?;
-            println!("{v}");
-            Ok(())
+            // One line for the harness that started this attacker.
+            println!("{}", crate::bench::abuse::attack_only(&addr, seconds)?);
+            return Ok(());
         }
         BenchCommand::Abuse {
             seconds,
             out,
             durability,
             attack: None,
-        } => {
-            let v = crate::bench::abuse::abuse(&crate::bench::abuse::AbuseArgs {
-                seconds,
-                durability,
-                out: Some(out),
-            })?;
-            println!("{}", serde_json::to_string_pretty(&v)?);
-            Ok(())
-        }
-        BenchCommand::Learner {
+        } => crate::bench::abuse::abuse(&crate::bench::abuse::AbuseArgs {
             seconds,
-            batches,
-            options,
-            hidden,
-            threads,
-            torch_python,
-            torch_script,
-            out,
-        } => {
-            let v = crate::bench::learner::learner(&crate::bench::learner::LearnerBenchArgs {
-                seconds,
-                batches,
-                options,
-                hidden,
-                threads,
-                torch_python,
-                torch_script,
-                out,
-            })?;
-            println!("{}", serde_json::to_string_pretty(&v)?);
-            Ok(())
-        }
+            durability,
+            out: Some(out),
+        })?,
+        BenchCommand::Learner(args) => crate::bench::learner::learner(&args)?,
         BenchCommand::TrainTime {
             four_rooms_episodes,
             maze_episodes,
@@ -932,9 +809,7 @@ pub fn run(what: BenchCommand) -> Result<()> {
                     maze_episodes
                 }
             };
-            let v = crate::bench::train_time(&cases, episodes, &seeds, &out)?;
-            println!("{}", serde_json::to_string_pretty(&v)?);
-            Ok(())
+            crate::bench::train_time(&cases, episodes, &seeds, &out)?
         }
         BenchCommand::Scaling {
             sizes,
@@ -945,21 +820,17 @@ pub fn run(what: BenchCommand) -> Result<()> {
             samples,
             sample_batch,
             out,
-        } => {
-            let v = crate::bench::scaling::scaling(&crate::bench::scaling::ScalingArgs {
-                sizes,
-                obs_dim,
-                hidden,
-                traj_len,
-                slice,
-                samples,
-                sample_batch,
-                plot: out.with_extension("png"),
-                out,
-            })?;
-            println!("{}", serde_json::to_string_pretty(&v)?);
-            Ok(())
-        }
+        } => crate::bench::scaling::scaling(&crate::bench::scaling::ScalingArgs {
+            sizes,
+            obs_dim,
+            hidden,
+            traj_len,
+            slice,
+            samples,
+            sample_batch,
+            plot: out.with_extension("png"),
+            out,
+        })?,
         BenchCommand::Replan {
             transitions,
             traj_len,
@@ -970,11 +841,11 @@ pub fn run(what: BenchCommand) -> Result<()> {
             out,
         } => {
             let torch = torch_python.as_deref().map(|p| (p, torch_script.as_path()));
-            let v = crate::bench::replan(transitions, traj_len, obs_dim, &hidden, torch, &out)?;
-            println!("{}", serde_json::to_string_pretty(&v)?);
-            Ok(())
+            crate::bench::replan(transitions, traj_len, obs_dim, &hidden, torch, &out)?
         }
-    }
+    };
+    println!("{}", serde_json::to_string_pretty(&v)?);
+    Ok(())
 }
 
 #[cfg(test)]

@@ -31,29 +31,39 @@ use hec_proto::v1::{self as pb};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-/// Settings of the transport benchmark.
-#[derive(Clone, Debug)]
+/// Settings of the transport benchmark (`hec bench transport`'s flags).
+#[derive(clap::Args, Clone, Debug)]
 pub struct TransportArgs {
     /// Seconds per measurement.
+    #[arg(long, default_value_t = 8.0)]
     pub seconds: f64,
-    /// Insert measurements per transport, alternating gRPC and shared memory; the rates
-    /// reported are the medians, each measurement is listed.
+    /// Insert measurements per transport, gRPC and shared memory alternating (the rates
+    /// reported are their medians).
+    #[arg(long, default_value_t = 3)]
     pub repeats: usize,
     /// Concurrent writers.
+    #[arg(long, default_value_t = 1)]
     pub writers: usize,
-    /// Steps per inserted item (chunk).
+    /// Steps per inserted item.
+    #[arg(long, default_value_t = 100)]
     pub item_steps: usize,
     /// Transitions per sample request.
+    #[arg(long, default_value_t = 256)]
     pub batch: usize,
     /// Observation width.
+    #[arg(long, default_value_t = 30)]
     pub obs: usize,
     /// Action width.
+    #[arg(long, default_value_t = 8)]
     pub act: usize,
-    /// Python with `dm-reverb` installed (None: measure us only).
+    /// A Python with `dm-reverb` installed, to run Reverb's anchor first.
+    #[arg(long)]
     pub reverb_python: Option<PathBuf>,
     /// The Reverb anchor script.
+    #[arg(long, default_value = "bench/peers/reverb_bench.py")]
     pub reverb_script: PathBuf,
-    /// Where the JSON goes.
+    /// Output JSON.
+    #[arg(long, default_value = "docs/bench/transport.json")]
     pub out: PathBuf,
 }
 

@@ -179,6 +179,24 @@ pub(crate) fn termination_gout(
     Some((loss / used as f64) as f32)
 }
 
+/// One termination step on a batch: the gradient of [`termination_gout`] through `tn`'s
+/// logits at the batch's next states, then one optimizer step; returns the loss (None, and no
+/// step, when every row was terminal).
+pub(crate) fn termination_batch_step(
+    tn: &mut super::net::TrainNet,
+    t: &TerminationInputs<'_>,
+    k: usize,
+) -> Option<f32> {
+    let n = t.batch.len();
+    tn.reset_gout(n);
+    let logits = tn.net.forward(&t.batch.next_obs, n, &mut tn.ws);
+    let loss = termination_gout(t, k, logits, &mut tn.gout);
+    if loss.is_some() {
+        tn.backward_and_step();
+    }
+    loss
+}
+
 /// One termination step at a single next state s′ (the online option-critic's): descends
 /// Σ m(o)·β(s′, o)·adv(o) over the `(o, m(o), adv(o))` given, adv(o) = A_Ω(s′, o) + ξ, options
 /// with m(o) = 0 untouched; returns that loss.

@@ -1,7 +1,7 @@
 //! The termination gradient of the continuous learners with options.
 
 use super::{critic_input, ContinuousLearner, MultiWeights};
-use crate::agent::multi::{termination_gout, TerminationInputs};
+use crate::agent::multi::{termination_batch_step, TerminationInputs};
 use crate::config::{TerminationQ, TerminationV};
 use crate::trajectory::Batch;
 
@@ -78,8 +78,6 @@ impl ContinuousLearner {
             let q = th.net.forward(&self.x, n * k, &mut th.ws2);
             (0..n * k).map(|r| q[r * k + r % k]).collect::<Vec<f32>>()
         });
-        tn.reset_gout(n);
-        let logits = tn.net.forward(&b.next_obs, n, &mut tn.ws);
         let inputs = TerminationInputs {
             batch: b,
             head: &head,
@@ -89,10 +87,6 @@ impl ContinuousLearner {
             epsilon: eps,
             xi,
         };
-        let loss = termination_gout(&inputs, k, logits, &mut tn.gout);
-        if loss.is_some() {
-            tn.backward_and_step();
-        }
-        loss
+        termination_batch_step(tn, &inputs, k)
     }
 }

@@ -10,7 +10,9 @@
 //! - `bootstrap.rs`: the memory's bootstrap with the target nets ([`DiscreteBootstrap`]);
 //! - `tests.rs`: its tests.
 
-use super::multi::{egreedy_probs, option_weights, termination_gout, Previous, TerminationInputs};
+use super::multi::{
+    egreedy_probs, option_weights, termination_batch_step, Previous, TerminationInputs,
+};
 use super::net::{
     expected_policy_gradient, expected_value, loss_weight, masked_max, policy_gradient, softmax_t,
     TrainNet,
@@ -504,9 +506,6 @@ impl OptionEm {
                 .map(|(w, r)| w * r)
                 .collect()
         });
-        let tn = &mut self.termination;
-        tn.reset_gout(n);
-        let logits = tn.net.forward(&b.next_obs, n, &mut tn.ws);
         let inputs = TerminationInputs {
             batch: b,
             head: &head,
@@ -516,11 +515,7 @@ impl OptionEm {
             epsilon: eps,
             xi,
         };
-        let loss = termination_gout(&inputs, k, logits, &mut tn.gout);
-        if loss.is_some() {
-            tn.backward_and_step();
-        }
-        loss
+        termination_batch_step(&mut self.termination, &inputs, k)
     }
 
     fn all_nets(&self) -> [&TrainNet; 6] {
