@@ -535,6 +535,19 @@ fn a_held_data_directory_is_refused_naming_the_holder_and_free_once_it_stops() {
             "{err}"
         );
         assert!(err.to_string().contains("in use by another memory server"));
+        // Deleting the LOCK file (its pid invites an operator to) does not free the directory:
+        // the lock is on the directory, and the refusal says so.
+        std::fs::remove_file(dir.join("LOCK")).unwrap();
+        let err = spawn_persistent(service_config(), factory(), PersistConfig::new(&dir))
+            .unwrap_err();
+        assert!(
+            matches!(
+                &err,
+                hec_memory::SpawnError::Persist(PersistError::Locked { .. })
+            ),
+            "{err}"
+        );
+        assert!(err.to_string().contains("deleting its LOCK file does not release it"), "{err}");
         // The refused open touched nothing: the holder's chunk and files are intact.
         assert_eq!(h.stats().await.unwrap().size, 3);
         h.shutdown().await.unwrap();
@@ -554,8 +567,9 @@ async fn the_log_is_snapshotted_away_once_it_outgrows_the_table_so_the_directory
     let mut cfg = service_config();
     cfg.memory.capacity = 500;
     let (h, _task, _) = spawn_persistent(cfg, factory(), p).unwrap();
-    // 60 000 transitions through a 500-transition table: several MiB of log.
-    for traj in 0..1500u64 {
+    // 160 000 transitions through a 500-transition table: several times the log's cap of
+    // LOG_CAP_SNAPSHOTS MiB (the snapshot is under the 1 MiB floor).
+    for traj in 0..4000u64 {
         h.insert(chunk(traj, 0, 40, TERMINAL)).await.unwrap();
     }
     let st = h.stats().await.unwrap();
@@ -566,9 +580,64 @@ async fn the_log_is_snapshotted_away_once_it_outgrows_the_table_so_the_directory
         .flatten()
         .map(|e| e.metadata().unwrap().len())
         .sum();
-    let logged: u64 = 1500 * 40 * 40;
+    let logged: u64 = 4000 * 40 * 40;
     assert!(
         total < 4 << 20 && total < logged,
         "the directory holds {total} bytes after about {logged} bytes of records"
     );
+}
+
+#[test]
+fn between_snapshots_the_log_grows_to_a_multiple_of_the_last_snapshots_size_not_one_mib() {
+    let dir = tempdir("cadence");
+    let mut p = PersistConfig::new(&dir);
+    // Only the log's size schedules snapshots here.
+    p.snapshot_every = u64::MAX;
+    p.snapshot_seconds = 1e9;
+    p.durability = hec_memory::Durability::Buffered;
+    let cfg = config(60_000);
+    let make = |p: &ParamSet| -> Result<Box<dyn hec_core::trajectory::Bootstrap>, String> {
+        Ok(Box::new(FakeTargets::new(p.version)))
+    };
+    let hec_memory::persist::Recovered {
+        mut store,
+        mut memory,
+        ..
+    } = hec_memory::persist::Store::open(p, &cfg, &make).unwrap();
+    let mut t = FakeTargets::new(3);
+    for traj in 0..1500u64 {
+        memory
+            .insert(&chunk(traj, 0, 40, TERMINAL), Some(&mut t))
+            .unwrap();
+    }
+    store.snapshot(&memory, None).unwrap();
+    let size = store.snapshot_bytes();
+    assert!(
+        size > 2 << 20,
+        "the table's snapshot ({size} bytes) must be well over the 1 MiB floor for this test to tell"
+    );
+    let taken_before = store.snapshots();
+    let per = hec_memory::persist::LOG_CAP_SNAPSHOTS;
+    // Eight snapshots' worth of log, into a table whose snapshot size does not change.
+    let c = chunk(1 << 30, 0, 60, 0);
+    let mut logged = 0u64;
+    while logged < 8 * size {
+        let before = store.log_bytes();
+        store.append(&c).unwrap();
+        logged += store.log_bytes() - before;
+        if store.snapshot_due() {
+            store.snapshot(&memory, None).unwrap();
+            assert_eq!(store.snapshot_bytes(), size);
+        }
+    }
+    let taken = store.snapshots() - taken_before;
+    // One snapshot per LOG_CAP_SNAPSHOTS snapshots' size of log (the first record past the
+    // cap triggers each): 8 / per, or one fewer. A snapshot per MiB of log would be about
+    // 8·size / 1 MiB ≥ 16.
+    assert!(
+        (8 / per - 1..=8 / per).contains(&taken),
+        "{taken} snapshots for {logged} bytes of log with {size}-byte snapshots (expected {})",
+        8 / per
+    );
+    store.close(&memory, None).unwrap();
 }

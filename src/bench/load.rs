@@ -1,8 +1,10 @@
-//! `hec bench load`: a memory server process (with its data directory, so every
-//! acknowledgement is a durable one) under `streams` concurrent actor Push streams on
-//! loopback for `seconds`. Reports what was acknowledged and lost, the acknowledgement
-//! latencies, and the server's resident memory, which must stay bounded by its capacity
-//! once the ring is full.
+//! `hec bench load`: a memory server process under `streams` concurrent actor Push streams
+//! on loopback for `seconds`, twice in one run: with no data directory, then with one (so
+//! every acknowledgement is a durable one). Reports what was acknowledged and lost, the
+//! acknowledgement latencies, the snapshots taken and bytes written to disk, the server's
+//! resident memory (which must stay bounded by its capacity once the ring is full), and
+//! `durable_over_memory`: the durable run's acknowledged transitions per second over the
+//! memory-only run's.
 
 use anyhow::{bail, Context, Result};
 use hec_core::config::{AlgoName, Config};
@@ -26,7 +28,8 @@ pub struct LoadArgs {
     pub capacity: usize,
     /// Chunks each stream keeps in flight before waiting for acknowledgements.
     pub in_flight: usize,
-    /// `sync` or `buffered` (see `hec memory-server --durability`).
+    /// `sync` or `buffered` (see `hec memory-server --durability`), each beside a
+    /// memory-only run; `none`: the memory-only run alone.
     pub durability: String,
     /// Output JSON (None: print only).
     pub out: Option<PathBuf>,
@@ -72,12 +75,18 @@ pub fn rss_mib(pid: u32) -> (f64, f64) {
     (field("VmRSS:"), field("VmHWM:"))
 }
 
+/// Steps `first..first + CHUNK` of trajectory `traj`, as an actor sends them: each step's s′
+/// is the next step's s.
 fn chunk(traj: u64, first: u32, obs_dim: usize, k: usize) -> pb::Chunk {
     let mut c = Chunk::new(traj, first, obs_dim, 1);
-    for t in first..first + CHUNK {
+    let obs_at = |t: u32| {
         let mut obs = vec![0.0; obs_dim];
         obs[0] = (traj % 977) as f32;
         obs[1 % obs_dim] = t as f32;
+        obs
+    };
+    for t in first..first + CHUNK {
+        let (obs, next) = (obs_at(t), obs_at(t + 1));
         let flags = if t + 1 == CHUNK * PER_TRAJECTORY {
             TERMINAL
         } else {
@@ -89,7 +98,7 @@ fn chunk(traj: u64, first: u32, obs_dim: usize, k: usize) -> pb::Chunk {
             o,
             &[(t % 4) as f32],
             0.5,
-            &obs,
+            &next,
             o,
             (1 << k) - 1,
             flags,
@@ -192,11 +201,65 @@ fn percentile(sorted: &[f32], q: f64) -> f64 {
     f64::from(sorted[i])
 }
 
-/// Runs the load and returns (and writes) the report.
+/// Bytes process `pid` has caused to be written to storage, from /proc (0 when unreadable).
+fn written_bytes(pid: u32) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/io"))
+        .unwrap_or_default()
+        .lines()
+        .find_map(|l| l.strip_prefix("write_bytes:"))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or(0)
+}
+
+/// Runs the load and returns (and writes) the report. With a durability (`sync` or
+/// `buffered`) the same load runs twice in this one run: first against a server with no
+/// data directory, then against one with a data directory in that mode; the report is the
+/// durable run's, with the memory-only run under `memory_only` and `durable_over_memory`,
+/// the ratio of their acknowledged transitions per second. `none` runs the memory-only load
+/// alone.
 pub fn load(a: &LoadArgs) -> Result<serde_json::Value> {
     if a.streams == 0 || a.streams > 1024 || a.seconds.is_nan() || a.seconds <= 0.0 {
         bail!("--streams must be 1 to 1024 and --seconds positive");
     }
+    if !matches!(a.durability.as_str(), "sync" | "buffered" | "none") {
+        bail!(
+            "--durability must be sync, buffered or none (no data directory), not {:?}",
+            a.durability
+        );
+    }
+    let memory = run(a, None)?;
+    let report = if a.durability == "none" {
+        memory
+    } else {
+        let mut durable = run(a, Some(&a.durability))?;
+        let rate = |r: &serde_json::Value| r["transitions_per_s"].as_f64().unwrap_or(0.0);
+        let ratio = rate(&durable) / rate(&memory).max(1.0);
+        let keys = [
+            "transitions_per_s",
+            "p50_ms",
+            "p99_ms",
+            "max_ms",
+            "lost",
+            "peak_rss_mb",
+            "disk_written_mb",
+            "stream_errors",
+        ];
+        let baseline: serde_json::Map<String, serde_json::Value> = keys
+            .iter()
+            .map(|k| (k.to_string(), memory[*k].clone()))
+            .collect();
+        durable["memory_only"] = baseline.into();
+        durable["durable_over_memory"] = ((ratio * 1000.0).round() / 1000.0).into();
+        durable
+    };
+    if let Some(out) = &a.out {
+        crate::bench::write_json(out, &report)?;
+    }
+    Ok(report)
+}
+
+/// One load against a fresh server: with a data directory in durability `durable`, or none.
+fn run(a: &LoadArgs, durable: Option<&str>) -> Result<serde_json::Value> {
     let dir = std::env::temp_dir().join(format!("hec-load-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
@@ -211,13 +274,17 @@ pub fn load(a: &LoadArgs) -> Result<serde_json::Value> {
     };
     let listen = format!("127.0.0.1:{port}");
     let exe = std::env::current_exe().context("finding the hec binary")?;
-    let server = Killed(
-        Command::new(exe)
-            .args(["memory-server", "--listen", &listen, "--config"])
-            .arg(&toml)
-            .arg("--data-dir")
+    let mut cmd = Command::new(exe);
+    cmd.args(["memory-server", "--listen", &listen, "--config"])
+        .arg(&toml)
+        .args(["--max-streams", "1024"]);
+    if let Some(mode) = durable {
+        cmd.arg("--data-dir")
             .arg(dir.join("data"))
-            .args(["--durability", &a.durability, "--max-streams", "1024"])
+            .args(["--durability", mode]);
+    }
+    let server = Killed(
+        cmd
             // The server's own log level (its output goes to this process's stderr).
             .env(
                 "RUST_LOG",
@@ -240,6 +307,7 @@ pub fn load(a: &LoadArgs) -> Result<serde_json::Value> {
     let report = rt.block_on(async {
         let mut probe = answering(&addr).await;
         let idle_rss = rss_mib(pid).0;
+        let written_at_start = written_bytes(pid);
         let stop = Arc::new(AtomicBool::new(false));
         let started = Instant::now();
         let tasks: Vec<_> = (0..a.streams as u64)
@@ -257,6 +325,7 @@ pub fn load(a: &LoadArgs) -> Result<serde_json::Value> {
         }
         let seconds = started.elapsed().as_secs_f64();
         let stats = probe.stats(pb::StatsRequest {}).await?.into_inner();
+        let written = written_bytes(pid).saturating_sub(written_at_start);
         let (_, peak) = rss_mib(pid);
         let mut lat: Vec<f32> = results.iter().flat_map(|r| r.latencies_ms.iter().copied()).collect();
         lat.sort_by(f32::total_cmp);
@@ -272,6 +341,7 @@ pub fn load(a: &LoadArgs) -> Result<serde_json::Value> {
             .filter(|s| s.0 >= seconds / 3.0)
             .map(|s| s.1)
             .fold(0.0, f64::max);
+        let durability = durable.unwrap_or("none");
         anyhow::Ok(serde_json::json!({
             "streams": a.streams,
             "seconds": (seconds * 10.0).round() / 10.0,
@@ -282,6 +352,8 @@ pub fn load(a: &LoadArgs) -> Result<serde_json::Value> {
             "server_inserted": stats.inserted,
             "server_size": stats.size,
             "capacity": stats.capacity,
+            "snapshots": stats.snapshots,
+            "disk_written_mb": (written as f64 / (1 << 20) as f64).round(),
             "chunks_per_s": (acked as f64 / seconds).round(),
             "transitions_per_s": (transitions as f64 / seconds).round(),
             "p50_ms": (percentile(&lat, 0.50) * 100.0).round() / 100.0,
@@ -292,7 +364,7 @@ pub fn load(a: &LoadArgs) -> Result<serde_json::Value> {
             "rss_mb_at_end": last.round(),
             "rss_mb_max_after_one_third": max_after.round(),
             "peak_rss_mb": peak.round(),
-            "durability": a.durability,
+            "durability": durability,
             "build": if cfg!(debug_assertions) { "dev" } else { "release" },
             "in_flight_per_stream": a.in_flight,
             "chunk_steps": CHUNK,
@@ -302,8 +374,5 @@ pub fn load(a: &LoadArgs) -> Result<serde_json::Value> {
     })?;
     drop(server);
     let _ = std::fs::remove_dir_all(&dir);
-    if let Some(out) = &a.out {
-        crate::bench::write_json(out, &report)?;
-    }
     Ok(report)
 }

@@ -603,8 +603,9 @@ pub enum BenchCommand {
     /// Learner updates per second (continuous OptionEM and TD3) beside the same update in
     /// PyTorch.
     Learner(learner::LearnerBenchArgs),
-    /// A memory server process under many concurrent actor Push streams on loopback:
-    /// acknowledged and lost chunks, acknowledgement latency, resident memory.
+    /// A memory server process under many concurrent actor Push streams on loopback, with
+    /// and without a data directory in one run: acknowledged and lost chunks,
+    /// acknowledgement latency, snapshots and disk writes, resident memory.
     Load {
         /// Concurrent Push streams (one connection each).
         #[arg(long, default_value_t = 64)]
@@ -618,7 +619,9 @@ pub enum BenchCommand {
         /// Chunks each stream keeps in flight.
         #[arg(long, default_value_t = 4)]
         in_flight: usize,
-        /// Acknowledge after fsync (`sync`) or after the OS has the write (`buffered`).
+        /// The data directory's durability: acknowledge after fsync (`sync`) or after the OS
+        /// has the write (`buffered`), each measured beside the same load with no data
+        /// directory (`durable_over_memory`); `none`: only the load with no data directory.
         #[arg(long, default_value = "sync")]
         durability: String,
         /// Output JSON.

@@ -122,7 +122,7 @@ pub enum PersistError {
     },
     /// Another server holds the data directory.
     #[error(
-        "{dir} is in use by another memory server ({holder}); stop it or choose another --data-dir"
+        "{dir} is in use by another memory server ({holder}); stop that server or choose another --data-dir (the lock is held on the directory itself, so deleting its LOCK file does not release it)"
     )]
     Locked {
         /// The data directory.
@@ -344,6 +344,13 @@ fn write_snapshot(dir: &Path, gen: u64, bytes: &[u8], keep: usize) -> Result<(),
     Ok(())
 }
 
+/// How many snapshots' worth of log (each at least 1 MiB) is written before the next snapshot
+/// is due. A snapshot costs as many bytes as the log it retires: at 1 the disk writes twice
+/// what is logged, at 2 one and a half times, while the directory grows from about five to
+/// about seven snapshots' size at its peak (two kept, one being written, two logs), plus
+/// what is logged while that snapshot is written.
+pub const LOG_CAP_SNAPSHOTS: u64 = 2;
+
 /// What the snapshot writer thread hands back: its buffer, and whether the write succeeded.
 type SnapshotWritten = (Vec<u8>, Result<(), PersistError>);
 
@@ -367,6 +374,10 @@ pub struct Store {
     /// the next snapshot reuses it: one table-sized buffer for the life of the store).
     writer: Option<std::thread::JoinHandle<SnapshotWritten>>,
     snapshot_buf: Vec<u8>,
+    /// The size of the newest snapshot, which caps the log ([`snapshot_due`](Self::snapshot_due)).
+    /// Its own field: the buffer it was encoded into is away on the writer thread between
+    /// snapshots, so its length reads 0 then.
+    snapshot_bytes: u64,
     snapshots: u64,
     /// The data directory's lock, held as long as the store lives.
     _lock: File,
@@ -422,22 +433,19 @@ pub fn archive(dir: &Path) -> Result<PathBuf, PersistError> {
 /// Takes the exclusive lock on `dir/LOCK` and writes this process's id into it.
 fn lock_dir(dir: &Path) -> Result<File, PersistError> {
     use std::io::{Read, Seek};
+    // The lock is on the directory itself, which a deleted or replaced `LOCK` file cannot
+    // undo (a lock on that file was: delete it while a server runs, and a second server
+    // started on the same directory). `LOCK` only says who holds it.
+    let handle = File::open(dir).map_err(io("opening", dir))?;
     let path = dir.join("LOCK");
-    let mut f = fs::OpenOptions::new()
-        .read(true)
-        .write(true)
-        .create(true)
-        .truncate(false)
-        .open(&path)
-        .map_err(io("opening", &path))?;
-    match f.try_lock() {
+    match handle.try_lock() {
         Ok(()) => {}
         Err(fs::TryLockError::WouldBlock) => {
             let mut text = String::new();
-            let _ = f.read_to_string(&mut text);
+            let _ = File::open(&path).and_then(|mut f| f.read_to_string(&mut text));
             let pid = text.trim();
             let holder = if pid.is_empty() {
-                "a process that has not written its pid yet".to_string()
+                "a process that has not written its pid".to_string()
             } else {
                 format!("pid {}", pid.chars().take(20).collect::<String>())
             };
@@ -446,13 +454,20 @@ fn lock_dir(dir: &Path) -> Result<File, PersistError> {
                 holder,
             });
         }
-        Err(fs::TryLockError::Error(e)) => return Err(io("locking", &path)(e)),
+        Err(fs::TryLockError::Error(e)) => return Err(io("locking", dir)(e)),
     }
+    let mut f = fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(io("opening", &path))?;
     f.set_len(0).map_err(io("writing", &path))?;
     f.rewind().map_err(io("writing", &path))?;
     writeln!(f, "{}", std::process::id()).map_err(io("writing", &path))?;
     f.sync_all().map_err(io("syncing", &path))?;
-    Ok(f)
+    Ok(handle)
 }
 
 impl std::fmt::Debug for Store {
@@ -704,6 +719,7 @@ impl Store {
             log_bytes: 0,
             last_snapshot: Instant::now(),
             writer: None,
+            snapshot_bytes: bytes.len() as u64,
             snapshot_buf: bytes,
             snapshots: 0,
             cfg,
@@ -781,12 +797,12 @@ impl Store {
     }
 
     /// Is a snapshot due? After `snapshot_every` transitions, after `snapshot_seconds` with
-    /// anything new, or once the log since the last snapshot is larger than that snapshot
-    /// (at least 1 MiB): a snapshot retires the logs it covers, so the directory stays
-    /// within about `keep` snapshots and as many logs of at most a snapshot's size each,
-    /// however large the observations.
+    /// anything new, or once the log since the last snapshot is larger than
+    /// [`LOG_CAP_SNAPSHOTS`] times that snapshot (at least 1 MiB): a snapshot retires the logs
+    /// it covers, so the directory stays within about `keep` snapshots and as many logs of at
+    /// most that many snapshots' size each, however large the observations.
     pub fn snapshot_due(&self) -> bool {
-        let log_cap = (self.snapshot_buf.len() as u64).max(1 << 20);
+        let log_cap = self.snapshot_bytes.max(1 << 20) * LOG_CAP_SNAPSHOTS;
         self.since_snapshot >= self.cfg.snapshot_every
             || self.log_bytes > log_cap
             || (self.since_snapshot > 0
@@ -814,6 +830,7 @@ impl Store {
         let started = Instant::now();
         let mut bytes = std::mem::take(&mut self.snapshot_buf);
         encode_snapshot_into(memory, targets, gen, &mut bytes);
+        self.snapshot_bytes = bytes.len() as u64;
         tracing::debug!(
             generation = gen,
             transitions = memory.len(),
@@ -873,6 +890,16 @@ impl Store {
     /// Snapshots begun since this store was opened (the one of recovery not counted).
     pub fn snapshots(&self) -> u64 {
         self.snapshots
+    }
+
+    /// Bytes of the newest snapshot (the one of recovery until another is taken).
+    pub fn snapshot_bytes(&self) -> u64 {
+        self.snapshot_bytes
+    }
+
+    /// Bytes of log records appended since the newest snapshot.
+    pub fn log_bytes(&self) -> u64 {
+        self.log_bytes
     }
 
     /// The current log generation.

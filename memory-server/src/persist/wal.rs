@@ -10,8 +10,15 @@
 use super::codec::{decode_chunk, encode_chunk, DecodeError, Reader, Writer};
 use hec_core::trajectory::Chunk;
 
-/// First eight bytes of every log file.
-pub(crate) const WAL_MAGIC: &[u8; 8] = b"HECWAL01";
+/// First eight bytes of every log file this version writes (its records link s′ to the next
+/// step's s, see `codec::encode_chunk`).
+pub(crate) const WAL_MAGIC: &[u8; 8] = b"HECWAL02";
+/// The magic of the logs written before: their records store every s′, and still read.
+const WAL_MAGIC_V1: &[u8; 8] = b"HECWAL01";
+
+fn known_magic(m: &[u8]) -> bool {
+    m == WAL_MAGIC || m == WAL_MAGIC_V1
+}
 /// Magic and generation.
 pub(crate) const WAL_HEADER: usize = 16;
 
@@ -118,7 +125,7 @@ pub(crate) fn read(bytes: &[u8], gen: u64) -> Result<WalContents, DecodeError> {
     }
     let file_gen = u64::from_le_bytes(bytes[8..16].try_into().expect("8 bytes"));
     if file_gen != gen {
-        let what = if &bytes[..8] == WAL_MAGIC {
+        let what = if known_magic(&bytes[..8]) {
             format!("log header says generation {file_gen}, its name says {gen}")
         } else {
             "not a hec log file (bad magic)".to_string()
@@ -127,7 +134,7 @@ pub(crate) fn read(bytes: &[u8], gen: u64) -> Result<WalContents, DecodeError> {
     }
     let mut out = WalContents {
         good_len: WAL_HEADER,
-        header_damaged: &bytes[..8] != WAL_MAGIC,
+        header_damaged: !known_magic(&bytes[..8]),
         ..WalContents::default()
     };
     let mut pos = WAL_HEADER;
@@ -219,6 +226,30 @@ mod tests {
             encode_record(c, &mut w);
         }
         w.buf
+    }
+
+    #[test]
+    fn a_log_written_before_linked_records_still_reads() {
+        let chunks: Vec<Chunk> = (0..4).map(|i| chunk(i, 2 + i as usize)).collect();
+        let mut w = Writer::default();
+        w.buf.extend_from_slice(WAL_MAGIC_V1);
+        w.u64(4);
+        for c in &chunks {
+            // A record of the old form: the same framing over an unlinked chunk.
+            let start = w.buf.len();
+            w.buf.extend_from_slice(&[0; RECORD_HEADER]);
+            crate::persist::codec::encode_unlinked(c, &mut w);
+            let len = ((w.buf.len() - start - RECORD_HEADER) as u32).to_le_bytes();
+            let crc = crc32fast::hash(&w.buf[start + RECORD_HEADER..]);
+            w.buf[start..start + 4].copy_from_slice(&len);
+            w.buf[start + 4..start + 8].copy_from_slice(&crc32fast::hash(&len).to_le_bytes());
+            w.buf[start + 8..start + 12].copy_from_slice(&crc.to_le_bytes());
+        }
+        let got = read(&w.buf, 4).unwrap();
+        assert_eq!(got.chunks, chunks);
+        assert_eq!(got.good_len, w.buf.len());
+        assert!(!got.header_damaged);
+        assert_eq!(got.stop, None);
     }
 
     #[test]
