@@ -1,12 +1,23 @@
 #!/usr/bin/env bash
-# The crate layering, checked on the dependency graph (cargo tree, offline from Cargo.lock):
-# each component links what it uses and no more. Exits non-zero naming the first breach.
+# The crate layering, checked on the dependency graph (cargo tree, from Cargo.lock): each
+# component links what it uses and no more. Exits non-zero naming the first breach; a command
+# that fails prints its own error.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+sim=$(mktemp -d)
+trap 'rm -rf "$sim"' EXIT
+
 # The packages in the normal (non-dev, non-build) dependency graph of `cargo build $*`.
+# (cargo tree resolves the whole graph, dev-dependencies included, so on a checkout where only
+# a release build ran it downloads them first: allowed, with the lock file held as it is.)
 deps() {
-  cargo tree "$@" -e normal --prefix none --offline 2>/dev/null | awk '{print $1}' | sort -u
+  if ! cargo tree "$@" -e normal --prefix none --locked >"$sim/tree.out" 2>"$sim/tree.err"; then
+    echo "layering: \`cargo tree $* -e normal --prefix none --locked\` failed:" >&2
+    cat "$sim/tree.err" >&2
+    return 1
+  fi
+  awk '{print $1}' "$sim/tree.out" | sort -u
 }
 
 fail=0
@@ -15,7 +26,8 @@ must_not() {
   local what=$1 args=$2
   shift 2
   local graph
-  graph=$(deps $args)
+  # shellcheck disable=SC2086 # $args is a list of words
+  graph=$(deps $args) || exit 1
   for p in "$@"; do
     if grep -qx "$p" <<<"$graph"; then
       echo "layering: $what links $p (cargo tree $args)"
@@ -40,8 +52,6 @@ must_not "hec-actor" "-p hec-actor" tonic-health tonic-reflection hec-learner
 # from the manifests, the lock file and the proto crate's build inputs alone, with empty crates
 # in place of the sources: every manifest must load and build like that (a target it names
 # that the layer lacks, such as a [[test]] entry, breaks the image build).
-sim=$(mktemp -d)
-trap 'rm -rf "$sim"' EXIT
 for f in Cargo.toml Cargo.lock core/Cargo.toml proto/Cargo.toml proto/build.rs proto/hec.proto \
   memory-server/Cargo.toml learner/Cargo.toml actor/Cargo.toml; do
   mkdir -p "$sim/$(dirname "$f")"
@@ -53,9 +63,10 @@ for crate in . core proto memory-server learner actor; do
 done
 echo 'fn main() {}' >"$sim/src/main.rs"
 # The registry crates' artifacts of this checkout's target directory are reused.
+echo "layering: checking that the manifests build alone (cargo check of the Dockerfile's dependency layer; a few minutes on a fresh checkout, seconds once clippy or cargo check has run)"
 if ! (cd "$sim" && CARGO_TARGET_DIR="$OLDPWD/target" cargo check --locked --quiet --bin hec) \
   >"$sim/check.log" 2>&1; then
-  grep -E '^(error|Caused by|  )' "$sim/check.log" | head -20
+  grep -E '^(error|Caused by|  )' "$sim/check.log" | head -20 || tail -20 "$sim/check.log"
   echo "layering: the Dockerfile's dependency layer (manifests and empty crates) does not build"
   fail=1
 fi

@@ -79,11 +79,17 @@ pub fn learner_figures(p: &Progress) -> Value {
     })
 }
 
-/// The `k` trajectories with the highest total reward (ties: lower id first).
+/// The `k` trajectories with the highest total reward; among equal rewards (every solved
+/// episode of Four Rooms earns 1) the finished ones first, the shortest first (the fewest
+/// steps to the goal), then the lower id. `length` is the episode's steps so far, evicted
+/// ones included (`first_step` + the stored ones).
 pub fn top_trajectories(mut all: Vec<TrajectorySummary>, k: usize) -> Value {
+    let length = |t: &TrajectorySummary| u64::from(t.first_step) + u64::from(t.stored_steps);
     all.sort_by(|a, b| {
         b.total_reward
             .total_cmp(&a.total_reward)
+            .then(b.finished.cmp(&a.finished))
+            .then(length(a).cmp(&length(b)))
             .then(a.id.cmp(&b.id))
     });
     all.truncate(k);
@@ -95,6 +101,7 @@ pub fn top_trajectories(mut all: Vec<TrajectorySummary>, k: usize) -> Value {
                     "id": t.id.to_string(),
                     "actor": t.id >> 40,
                     "steps": t.stored_steps,
+                    "length": length(t),
                     "reward": t.total_reward,
                     "finished": t.finished,
                     "main_option": t.main_option,
@@ -192,6 +199,37 @@ mod tests {
             options: 0b10,
             last_seq: id,
         }
+    }
+
+    #[test]
+    fn among_equal_rewards_the_top_list_puts_finished_and_shorter_episodes_first() {
+        let mut long = summary(1, 1.0);
+        long.stored_steps = 40;
+        let mut evicted = summary(2, 1.0);
+        evicted.first_step = 30;
+        evicted.stored_steps = 5;
+        let mut open = summary(3, 1.0);
+        open.finished = false;
+        open.stored_steps = 1;
+        let short = summary(4, 1.0);
+        let top = top_trajectories(vec![long, evicted, open, short], 4);
+        let order: Vec<(String, u64)> = top
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|t| {
+                (
+                    t["id"].as_str().unwrap().to_string(),
+                    t["length"].as_u64().unwrap(),
+                )
+            })
+            .collect();
+        let want = [("4", 3), ("2", 35), ("1", 40), ("3", 1)];
+        assert_eq!(
+            order,
+            want.map(|(i, l)| (i.to_string(), l)).to_vec(),
+            "the finished by length, then the unfinished"
+        );
     }
 
     #[test]

@@ -252,7 +252,6 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
                         ("learner/steps", s.steps as f64),
                         ("learner/replans", s.replans as f64),
                         ("learner/published", s.published as f64),
-                        ("learner/recent_value_loss", f64::from(s.recent_value_loss)),
                         ("learner/update_seconds", s.update_seconds),
                         ("learner/fetch_seconds", s.fetch_seconds),
                         ("learner/replan_wait_seconds", s.replan_seconds),
@@ -576,7 +575,7 @@ pub struct ActorArgs {
     pub metrics: Option<SocketAddr>,
     /// Token and TLS towards the memory server and the learner.
     #[command(flatten)]
-    pub security: crate::security::SecurityArgs,
+    pub security: crate::security::ClientArgs,
 }
 
 /// Runs `args.envs` environment loops until they finish their episodes or a signal arrives.

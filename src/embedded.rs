@@ -163,8 +163,20 @@ async fn run_async(cfg: &Config, opts: &RunOptions) -> Result<RunResult> {
         None => None,
     };
     let bar = progress_bar(opts.progress, cfg.train.episodes as u64);
+    // A run into a directory that holds an earlier one replaces it: metrics.csv is rewritten
+    // above, and the earlier run's event files go, so that TensorBoard does not draw both.
     let mut board = match &opts.tensorboard {
-        Some(dir) => Some(crate::tensorboard::EventWriter::create(dir)?),
+        Some(dir) => {
+            let (w, removed) = crate::tensorboard::EventWriter::replace(dir)?;
+            if removed > 0 {
+                tracing::info!(
+                    dir = %dir.display(),
+                    removed,
+                    "replaced the TensorBoard events of an earlier run in this directory"
+                );
+            }
+            Some(w)
+        }
         None => None,
     };
 
@@ -255,7 +267,6 @@ async fn run_async(cfg: &Config, opts: &RunOptions) -> Result<RunResult> {
             actor_summary.steps,
             &[
                 ("learner/steps", l.steps as f64),
-                ("learner/recent_value_loss", f64::from(l.recent_value_loss)),
                 ("learner/replans", l.replans as f64),
                 ("memory/size", memory_stats.size as f64),
                 ("memory/replans", memory_stats.replans as f64),

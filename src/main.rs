@@ -187,7 +187,7 @@ struct QueryArgs {
     #[arg(long, default_value = "http://127.0.0.1:50051")]
     addr: String,
     #[command(flatten)]
-    security: hec::security::SecurityArgs,
+    security: hec::security::ClientArgs,
     #[command(subcommand)]
     what: QueryCommand,
 }

@@ -41,12 +41,13 @@ pub fn run(
         .build()
         .context("building the runtime")?;
     rt.block_on(async {
-        let mut c = MemoryClient::new(
-            security
-                .connect(addr)
-                .await
-                .with_context(|| format!("connecting to {addr}"))?,
-        )
+        let mut c = MemoryClient::new(security.connect(addr).await.with_context(|| {
+            format!(
+                "connecting to {addr} (is a memory server running there? Start one with \
+                         `hec memory-server --listen 127.0.0.1:50051`, or the whole stack with \
+                         `docker compose -f deploy/docker-compose.yml up`)"
+            )
+        })?)
         .max_decoding_message_size(hec_proto::MAX_MESSAGE_BYTES);
         let v = match query {
             Query::Stats => {
@@ -59,7 +60,7 @@ pub fn run(
                     "replan_seconds": s.replan_seconds, "option_usage": s.option_usage,
                     "recovery_lost_bytes": s.recovery_lost_bytes,
                     "recovery_unapplied_chunks": s.recovery_unapplied_chunks,
-                    "acting_version": s.acting_version,
+                    "acting_version": s.acting_version, "snapshots": s.snapshots,
                 })
             }
             Query::Trajectory(id) => {

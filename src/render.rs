@@ -161,7 +161,7 @@ impl Board {
     fn new(cfg: &hec_core::config::EnvConfig) -> Result<Self> {
         if cfg.builtin() == Some(hec_core::env::EnvName::FourRooms) {
             return Ok(Self::Grid {
-                px: 16,
+                px: 32,
                 enc: cfg.four_rooms.obs,
                 goal: cfg.four_rooms.goal,
             });
@@ -171,8 +171,8 @@ impl Board {
                 let maze = hec_core::env::PointMaze::new(layout, cfg.point_maze.clone(), 0);
                 let map = maze.map().clone();
                 let b = map.bounds();
-                // About 320 pixels across the longer side.
-                let px = 320.0 / (b[2] - b[0]).max(b[3] - b[1]);
+                // About 480 pixels across the longer side.
+                let px = 480.0 / (b[2] - b[0]).max(b[3] - b[1]);
                 Ok(Self::Maze { map, px })
             }
             None => bail!(
@@ -213,14 +213,7 @@ impl Board {
                     }
                 }
                 let (r, c) = hec_core::env::FourRooms::coords(*goal);
-                fill(
-                    &mut img,
-                    c as i64 * px,
-                    r as i64 * px,
-                    *px,
-                    *px,
-                    [40, 170, 60],
-                );
+                flag(&mut img, c as i64 * px, r as i64 * px, *px, px / 4);
             }
             Self::Maze { map, .. } => {
                 for y in 0..h {
@@ -239,7 +232,7 @@ impl Board {
                     }
                 }
                 let (gx, gy) = self.pixel(map.goal);
-                fill(&mut img, gx - 5, gy - 5, 11, 11, [40, 170, 60]);
+                flag(&mut img, gx - 8, gy - 8, 16, 4);
             }
         }
         img
@@ -293,27 +286,124 @@ impl Board {
     }
 }
 
-/// Writes `episodes` of `cfg`'s environment (Four Rooms or a point maze) as an animated GIF:
-/// frame by frame the agent's position, over the path it has taken in the episode so far,
-/// each step coloured by the option that acted there (the dashboard's colours; the goal green,
-/// walls dark). Episodes longer than [`REPLAY_FRAMES`] steps show every n-th step; the last
-/// frame of each episode is held. Returns the frames written.
-pub fn replay_gif(
-    path: &Path,
+/// Height of the legend strip under a replay's board.
+const LEGEND_PX: usize = 48;
+/// The goal is drawn as a chequered flag, a pattern no option's colour can be taken for.
+const FLAG: [[u8; 3]; 2] = [[20; 3], [250; 3]];
+
+/// A chequered square of side `w` at (x0, y0), squares of `sq` pixels.
+fn flag(img: &mut Image, x0: i64, y0: i64, w: i64, sq: i64) {
+    for y in 0..w {
+        for x in 0..w {
+            let c = FLAG[((x / sq + y / sq) % 2) as usize];
+            fill(img, x0 + x, y0 + y, 1, 1, c);
+        }
+    }
+}
+
+/// Draws `text` at (x, y) on `img` in DejaVu Sans where the system has it (nothing where it
+/// does not: the legend's swatches and the progress bar are drawn either way).
+fn label(img: &mut Image, text: &str, x: i32, y: i32, size: f64) {
+    if !crate::experiments::plot::fonts() {
+        return;
+    }
+    let (w, h) = (img.width as u32, img.height as u32);
+    let root = BitMapBackend::with_buffer(&mut img.rgb, (w, h)).into_drawing_area();
+    let style = ("sans-serif", size)
+        .into_font()
+        .color(&RGBColor(20, 20, 20));
+    let _ = root.draw(&Text::new(text.to_string(), (x, y), style));
+    let _ = root.present();
+}
+
+/// The legend under a frame of `board_h` pixels of board: a swatch per option (0 to k − 1),
+/// the goal and the agent; then "episode e/E, step t/T" over a bar of the episode's progress.
+fn legend(img: &mut Image, board_h: usize, k: u32, episode: (usize, usize), step: (usize, usize)) {
+    let (w, y0) = (img.width as i64, board_h as i64);
+    fill(img, 0, y0, w, LEGEND_PX as i64, [255; 3]);
+    fill(img, 0, y0, w, 1, [60; 3]);
+    let slots = k as i64 + 2;
+    let slot = (w - 8) / slots;
+    for i in 0..slots {
+        let x = 4 + i * slot;
+        let y = y0 + 5;
+        let name = if i < k as i64 {
+            fill(img, x, y, 12, 12, option_rgb(i as u32));
+            // Room for the word with up to four options on the board's width.
+            if k <= 4 {
+                format!("option {i}")
+            } else {
+                format!("{i}")
+            }
+        } else if i == k as i64 {
+            flag(img, x, y, 12, 3);
+            "goal".into()
+        } else {
+            fill(img, x, y, 12, 12, [0; 3]);
+            fill(img, x + 3, y + 3, 6, 6, [245; 3]);
+            "agent".into()
+        };
+        label(img, &name, x as i32 + 15, y as i32, 12.0);
+    }
+    let (e, ne) = episode;
+    let (t, nt) = step;
+    label(
+        img,
+        &format!("episode {}/{ne}, step {t}/{nt}", e + 1),
+        4,
+        y0 as i32 + 21,
+        12.0,
+    );
+    let bar = w - 8;
+    fill(img, 4, y0 + 38, bar, 5, [220; 3]);
+    fill(
+        img,
+        4,
+        y0 + 38,
+        bar * t as i64 / nt.max(1) as i64,
+        5,
+        [60; 3],
+    );
+}
+
+/// The frames of [`replay_gif`]: each the board (the agent's position over the path it has
+/// taken in the episode so far, each step coloured by the option that acted there) above the
+/// legend.
+pub fn replay_frames(
     cfg: &hec_core::config::EnvConfig,
     episodes: &[ReplaySteps],
-) -> Result<usize> {
+) -> Result<Vec<Image>> {
     let board = Board::new(cfg)?;
     let background = board.background();
+    let k = episodes
+        .iter()
+        .flatten()
+        .map(|(_, o)| o + 1)
+        .max()
+        .unwrap_or(1);
+    let drawn: Vec<&ReplaySteps> = episodes.iter().filter(|s| !s.is_empty()).collect();
     let mut frames = Vec::new();
-    for steps in episodes.iter().filter(|s| !s.is_empty()) {
+    for (e, steps) in drawn.iter().enumerate() {
         let mut img = background.clone();
         let stride = steps.len().div_ceil(REPLAY_FRAMES);
         for (t, (obs, option)) in steps.iter().enumerate() {
             board.mark(&mut img, obs, option_rgb(*option), false);
             if t % stride == 0 || t + 1 == steps.len() {
-                let mut frame = img.clone();
-                board.mark(&mut frame, obs, option_rgb(*option), true);
+                let mut on_board = img.clone();
+                board.mark(&mut on_board, obs, option_rgb(*option), true);
+                let mut frame = Image {
+                    width: on_board.width,
+                    height: on_board.height + LEGEND_PX,
+                    rgb: on_board.rgb,
+                };
+                frame.rgb.resize(frame.width * frame.height * 3, 255);
+                legend(
+                    &mut frame,
+                    img.height,
+                    k,
+                    (e, drawn.len()),
+                    (t + 1, steps.len()),
+                );
                 frames.push(frame);
             }
         }
@@ -324,6 +414,75 @@ pub fn replay_gif(
     if frames.is_empty() {
         bail!("no steps to draw");
     }
+    Ok(frames)
+}
+
+/// Writes `episodes` of `cfg`'s environment (Four Rooms or a point maze) as an animated GIF:
+/// frame by frame the agent's position, over the path it has taken in the episode so far,
+/// each step coloured by the option that acted there (the dashboard's colours; the goal a
+/// chequered flag, walls dark), above a legend (each option's colour, the goal, the agent) with
+/// the episode and step. Episodes longer than [`REPLAY_FRAMES`] steps show every n-th step;
+/// the last frame of each episode is held. Returns the frames written.
+pub fn replay_gif(
+    path: &Path,
+    cfg: &hec_core::config::EnvConfig,
+    episodes: &[ReplaySteps],
+) -> Result<usize> {
+    let frames = replay_frames(cfg, episodes)?;
     write_gif(path, &frames, 80)?;
     Ok(frames.len())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn has(img: &Image, c: [u8; 3], rows: std::ops::Range<usize>) -> bool {
+        rows.flat_map(|y| (0..img.width).map(move |x| (y, x)))
+            .any(|(y, x)| img.rgb[(y * img.width + x) * 3..][..3] == c)
+    }
+
+    #[test]
+    fn a_replay_frame_is_large_with_a_legend_and_a_goal_no_option_colour_matches() {
+        let cfg = hec_core::config::Config::load_for(
+            Some(hec_core::config::AlgoName::Optionem),
+            Some("four-rooms"),
+            None,
+        )
+        .unwrap()
+        .env;
+        let mut env = hec_core::env::make(&cfg, 0).unwrap();
+        let mut obs = vec![0.0; env.spec().obs_dim];
+        env.reset(Some(1), &mut obs);
+        // One step of option 0 only: the legend still shows all four options of the run.
+        let episodes = vec![vec![(obs.clone(), 0u32), (obs, 3u32)]];
+        let frames = replay_frames(&cfg, &episodes).unwrap();
+        let f = &frames[0];
+        assert_eq!((f.width, f.height), (13 * 32, 13 * 32 + LEGEND_PX));
+        let board = 0..13 * 32;
+        let strip = 13 * 32..f.height;
+        for o in 0..4 {
+            assert!(
+                has(f, option_rgb(o), strip.clone()),
+                "option {o} in the legend"
+            );
+        }
+        // The goal is the flag on the board, and no option's colour is the goal's.
+        assert!(has(f, FLAG[0], board.clone()) && has(f, FLAG[1], board.clone()));
+        for o in 0..8 {
+            assert!(!FLAG.contains(&option_rgb(o)));
+        }
+        // The progress bar: the first frame shows step 1 of 2, half the bar dark.
+        let bar_y = 13 * 32 + 40;
+        let dark = (0..f.width)
+            .filter(|&x| f.rgb[(bar_y * f.width + x) * 3..][..3] == [60; 3])
+            .count();
+        assert!(
+            (dark as i64 - (f.width as i64 - 8) / 2).abs() <= 1,
+            "{dark}"
+        );
+        assert!(frames
+            .iter()
+            .all(|g| (g.width, g.height) == (f.width, f.height)));
+    }
 }

@@ -7,9 +7,10 @@ use hec_proto::security::{read_token, ClientSecurity, Gate, ServerSecurity};
 use std::path::PathBuf;
 use std::time::Duration;
 
-/// Tokens, TLS and limits (flattened into `memory-server`, `learner`, `actor`, `query`).
+/// What a client presents: tokens and the TLS trust (flattened into `actor` and `query`,
+/// and into [`SecurityArgs`] for the servers, which are clients of each other too).
 #[derive(clap::Args, Debug, Clone, Default)]
-pub struct SecurityArgs {
+pub struct ClientArgs {
     /// File holding the write token: servers require it for every write (push, insert,
     /// sample, re-plan); clients present it. Unset: no authentication.
     #[arg(long, env = "HEC_TOKEN_FILE")]
@@ -18,18 +19,58 @@ pub struct SecurityArgs {
     /// subscriptions only; `hec query` presents it when given.
     #[arg(long, env = "HEC_READ_TOKEN_FILE")]
     pub read_token_file: Option<PathBuf>,
-    /// Servers: PEM certificate chain; with --tls-key the server speaks only TLS.
-    #[arg(long, env = "HEC_TLS_CERT", requires = "tls_key")]
-    pub tls_cert: Option<PathBuf>,
-    /// Servers: PEM private key of --tls-cert.
-    #[arg(long, env = "HEC_TLS_KEY", requires = "tls_cert")]
-    pub tls_key: Option<PathBuf>,
     /// Clients: PEM certificate of the CA to trust; set, connections use TLS.
     #[arg(long, env = "HEC_TLS_CA")]
     pub tls_ca: Option<PathBuf>,
     /// Clients: the name the server's certificate must carry (default: the address's host).
     #[arg(long, env = "HEC_TLS_DOMAIN")]
     pub tls_domain: Option<String>,
+}
+
+impl ClientArgs {
+    fn tokens(&self) -> Result<(Option<String>, Option<String>)> {
+        let write = self.token_file.as_deref().map(read_token).transpose()?;
+        let read = self
+            .read_token_file
+            .as_deref()
+            .map(read_token)
+            .transpose()?;
+        Ok((write, read))
+    }
+
+    /// What a client presents: the write token (actors, the learner).
+    pub fn client(&self) -> Result<ClientSecurity> {
+        let (write, _) = self.tokens()?;
+        Ok(ClientSecurity {
+            token: write,
+            tls_ca: self.tls_ca.clone(),
+            tls_domain: self.tls_domain.clone(),
+        })
+    }
+
+    /// What a reading client presents: the read token if given, else the write token.
+    pub fn reader(&self) -> Result<ClientSecurity> {
+        let (write, read) = self.tokens()?;
+        Ok(ClientSecurity {
+            token: read.or(write),
+            tls_ca: self.tls_ca.clone(),
+            tls_domain: self.tls_domain.clone(),
+        })
+    }
+}
+
+/// Tokens, TLS and limits of a server (flattened into `memory-server` and `learner`).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct SecurityArgs {
+    /// The tokens (the ones this server accepts, and presents as a client) and the TLS trust.
+    #[command(flatten)]
+    pub client: ClientArgs,
+    /// Servers: PEM certificate chain; with --tls-key the server speaks only TLS.
+    #[arg(long, env = "HEC_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// Servers: PEM private key of --tls-cert.
+    #[arg(long, env = "HEC_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
     /// Servers: largest message accepted or sent, in MiB.
     #[arg(long, default_value_t = 64)]
     pub max_message_mib: usize,
@@ -66,22 +107,17 @@ pub struct SecurityArgs {
     /// byte arrived (DEADLINE_EXCEEDED after).
     #[arg(long, default_value_t = 20.0)]
     pub message_receive_s: f64,
+    /// Servers: MiB of SampleStream replies sampled ahead of their readers, over all streams
+    /// (a slow or stopped reader waits for its share). At least --max-message-mib; default
+    /// four times it.
+    #[arg(long)]
+    pub max_streamed_mib: Option<usize>,
 }
 
 impl SecurityArgs {
-    fn tokens(&self) -> Result<(Option<String>, Option<String>)> {
-        let write = self.token_file.as_deref().map(read_token).transpose()?;
-        let read = self
-            .read_token_file
-            .as_deref()
-            .map(read_token)
-            .transpose()?;
-        Ok((write, read))
-    }
-
     /// What a server enforces.
     pub fn server(&self) -> Result<ServerSecurity> {
-        let (write, read) = self.tokens()?;
+        let (write, read) = self.client.tokens()?;
         if read.is_some() && write.is_none() {
             bail!("--read-token-file needs --token-file too (without a write token nothing is authenticated)");
         }
@@ -118,6 +154,13 @@ impl SecurityArgs {
         if self.max_message_mib == 0 || self.max_message_mib > 1024 {
             bail!("--max-message-mib must be 1 to 1024");
         }
+        let max_streamed_mib = self.max_streamed_mib.unwrap_or(4 * self.max_message_mib);
+        if max_streamed_mib < self.max_message_mib {
+            bail!(
+                "--max-streamed-mib ({max_streamed_mib}) must be at least --max-message-mib ({}): a largest reply could never be streamed",
+                self.max_message_mib
+            );
+        }
         Ok(ServerSecurity {
             gate: Gate::new(write, read),
             tls: self.tls_cert.clone().zip(self.tls_key.clone()),
@@ -136,27 +179,18 @@ impl SecurityArgs {
                 max_receiving: max_receiving_mib << 20,
                 message_timeout: Duration::from_secs_f64(self.message_receive_s),
             },
+            max_streamed_bytes: max_streamed_mib << 20,
         })
     }
 
-    /// What a client presents: the write token (actors, the learner).
+    /// What a client presents: the write token (the learner towards the memory).
     pub fn client(&self) -> Result<ClientSecurity> {
-        let (write, _) = self.tokens()?;
-        Ok(ClientSecurity {
-            token: write,
-            tls_ca: self.tls_ca.clone(),
-            tls_domain: self.tls_domain.clone(),
-        })
+        self.client.client()
     }
 
     /// What a reading client presents: the read token if given, else the write token.
     pub fn reader(&self) -> Result<ClientSecurity> {
-        let (write, read) = self.tokens()?;
-        Ok(ClientSecurity {
-            token: read.or(write),
-            tls_ca: self.tls_ca.clone(),
-            tls_domain: self.tls_domain.clone(),
-        })
+        self.client.reader()
     }
 }
 
@@ -232,8 +266,8 @@ mod tests {
             security: SecurityArgs,
         }
         let mut a = <Cli as clap::Parser>::parse_from(["hec"]).security;
-        a.token_file = Some(w);
-        a.read_token_file = Some(r);
+        a.client.token_file = Some(w);
+        a.client.read_token_file = Some(r);
         a
     }
 

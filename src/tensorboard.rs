@@ -134,6 +134,27 @@ impl EventWriter {
             .with_context(|| format!("creating TensorBoard events in {}", dir.display()))
     }
 
+    /// [`create`](Self::create), after removing the event files an earlier hec run wrote in
+    /// `dir` (names containing `tfevents` and ending `.hec`; nothing else is touched), so that
+    /// a run started again into the same output directory replaces the earlier one in
+    /// TensorBoard as it replaces its `metrics.csv`. Returns the writer and how many files
+    /// were removed.
+    pub fn replace(dir: &Path) -> anyhow::Result<(Self, usize)> {
+        use anyhow::Context as _;
+        let mut removed = 0;
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            for e in entries.flatten() {
+                let name = e.file_name().to_string_lossy().into_owned();
+                if name.contains("tfevents") && name.ends_with(".hec") && e.path().is_file() {
+                    std::fs::remove_file(e.path())
+                        .with_context(|| format!("removing {}", e.path().display()))?;
+                    removed += 1;
+                }
+            }
+        }
+        Ok((Self::create(dir)?, removed))
+    }
+
     fn create_in(dir: &Path) -> std::io::Result<Self> {
         std::fs::create_dir_all(dir)?;
         let host = std::fs::read_to_string("/etc/hostname")

@@ -442,11 +442,105 @@ async fn a_sample_too_large_to_send_is_refused_before_it_is_built() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sample_streams_nobody_reads_hold_a_bounded_share_of_the_server() {
+    let dir = tempdir("unread");
+    // A 64 MiB budget of streamed replies over all streams.
+    let (p, addr, _m) = server(&dir, &["--max-streamed-mib", "64"]).await;
+    let mut c = client(&addr).await;
+    for traj in 0..40 {
+        c.insert(chunk(traj + 1, 0, 25, false)).await.unwrap();
+    }
+    let (base, _) = p.rss_mib();
+    // Replies of about 48 MiB that no one reads, on 8 streams of their own connections (each
+    // such stream took about 480 MiB before: replies queued in the server without bound).
+    let (obs_dim, _) = shape();
+    let big = (48 << 20) / (8 * obs_dim + 4 + 48) as u32;
+    let mut held = Vec::new();
+    for _ in 0..8 {
+        let mut hog = client(&addr).await;
+        let s = hog
+            .sample_stream(pb::SampleRequest {
+                batch_size: big,
+                batches: 1,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        held.push((hog, s));
+    }
+    // Give the server time to sample what it would.
+    tokio::time::sleep(Duration::from_secs(12)).await;
+    let (now, peak) = p.rss_mib();
+    // The budget (64 MiB) plus the one reply being encoded and the buffers of the replies
+    // sent into the streams' HTTP/2 windows.
+    assert!(
+        peak - base < 400.0,
+        "eight unread streams grew the server by {:.0} MiB (peak), {:.0} MiB now",
+        peak - base,
+        now - base
+    );
+    // Everything else is still served while they hold their share.
+    let t = Instant::now();
+    c.insert(chunk(1000, 0, 25, false)).await.unwrap();
+    let r = c
+        .sample(pb::SampleRequest {
+            batch_size: 32,
+            batches: 1,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(r.batches[0].rewards.len(), 32 * 4);
+    assert!(t.elapsed() < Duration::from_secs(10));
+    // A reader that does read gets its replies once the hogs are gone.
+    drop(held);
+    let mut reader = client(&addr).await;
+    let mut s = reader
+        .sample_stream(pb::SampleRequest {
+            batch_size: 64,
+            batches: 2,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    for _ in 0..20 {
+        let reply = tokio::time::timeout(Duration::from_secs(10), s.message())
+            .await
+            .expect("a reply within 10 s")
+            .unwrap()
+            .unwrap();
+        assert_eq!(reply.batches.len(), 2);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn small_defects_an_outside_client_found_stay_fixed() {
     let dir = tempdir("small");
     let (_p, addr, _m) = server(&dir, &[]).await;
     let mut c = client(&addr).await;
     c.insert(chunk(1, 0, 25, false)).await.unwrap();
+    // Recent with max 0 takes nothing (it took and consumed one transition).
+    for peek in [false, true] {
+        let e = c
+            .recent(pb::RecentRequest { max: 0, peek })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+        assert!(e.message().contains("at least 1"), "{e:?}");
+    }
+    let all = c
+        .recent(pb::RecentRequest {
+            max: 100,
+            peek: true,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(
+        all.rewards.len(),
+        25 * 4,
+        "every transition still there to take"
+    );
     // A page token past the end ends the listing.
     let r = c
         .list_trajectories(pb::ListTrajectoriesRequest {
@@ -530,7 +624,7 @@ async fn small_defects_an_outside_client_found_stay_fixed() {
 async fn the_data_directory_stays_bounded_however_much_is_logged() {
     let dir = tempdir("logs");
     let data = dir.join("data");
-    // No snapshot by count or time: only the log outgrowing the last snapshot (≥ 1 MiB)
+    // No snapshot by count or time: only the log outgrowing the last snapshots (≥ 1 MiB)
     // retires logs.
     let (_p, addr, _m) = server(
         &dir,
@@ -581,12 +675,18 @@ async fn the_data_directory_stays_bounded_however_much_is_logged() {
     peak = peak.max(all);
     snapshot = snapshot.max(snap);
     // The memory holds 10 000 transitions; its snapshot is `snapshot` bytes. Two snapshots
-    // are kept, and a log is retired by the next snapshot once it outgrows the last one (at
-    // least 1 MiB): the directory stays within about four snapshots' size, whatever was
-    // logged (before, one log grew with everything ever acknowledged).
+    // are kept, and a log is retired by the next snapshot once it outgrows LOG_CAP_SNAPSHOTS
+    // times the last one (at least 1 MiB each): the directory stays within the two kept
+    // snapshots, the one being written, two full logs and what is logged while that snapshot
+    // is written (counted as one more snapshot's size), whatever was logged (before, one log
+    // grew with everything ever acknowledged).
+    let per = hec_memory::persist::LOG_CAP_SNAPSHOTS;
     assert!(snapshot > 0, "no snapshot was written");
-    assert!(logged > 4 * snapshot + (8 << 20), "{logged} bytes logged");
-    let bound = 4 * snapshot.max(1 << 20) + (2 << 20);
+    assert!(
+        logged > (4 + 2 * per) * snapshot + (8 << 20),
+        "{logged} bytes logged"
+    );
+    let bound = (4 + 2 * per) * snapshot.max(1 << 20) + (2 << 20);
     assert!(
         peak < bound,
         "the data directory reached {peak} bytes (bound {bound}) for {logged} logged (logs now {logs})"

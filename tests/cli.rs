@@ -110,6 +110,47 @@ fn the_same_seed_gives_the_same_run() {
 }
 
 #[test]
+fn a_run_again_into_the_same_out_replaces_the_earlier_one_in_csv_and_tensorboard() {
+    let d = scratch("rerun");
+    let out = d.to_str().expect("utf-8");
+    let board = d.join("tensorboard");
+    // Something of the user's beside the events stays.
+    std::fs::create_dir_all(&board).unwrap();
+    std::fs::write(board.join("notes.txt"), "mine").unwrap();
+    let events = || -> Vec<PathBuf> {
+        std::fs::read_dir(&board)
+            .unwrap()
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.to_string_lossy().contains("tfevents"))
+            .collect()
+    };
+    for (run, episodes) in [(0, "4"), (1, "2")] {
+        let o = hec(&[
+            "train",
+            "--episodes",
+            episodes,
+            "--no-progress",
+            "--out",
+            out,
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let csv = std::fs::read_to_string(d.join("metrics.csv")).unwrap();
+        assert_eq!(
+            csv.lines().count(),
+            1 + episodes.parse::<usize>().unwrap(),
+            "run {run}"
+        );
+        assert_eq!(events().len(), 1, "run {run}: {:?}", events());
+    }
+    assert_eq!(
+        std::fs::read_to_string(board.join("notes.txt")).unwrap(),
+        "mine"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
 fn fixed_options_train() {
     let dir = scratch("fixed");
     let o = hec(&[
@@ -877,8 +918,8 @@ fn eval_replays_the_trained_acting_parameters_and_refuses_what_does_not_fit() {
         greedy.stdout,
         eval(&["--checkpoint", acting, "--episodes", "4", "--greedy"]).stdout
     );
-    // A replay: an animated GIF of the 13 × 13 grid (16 px a cell), a frame per step or more
-    // (and each episode's end held for 12 frames).
+    // A replay: an animated GIF of the 13 × 13 grid (32 px a cell) above a 48 px legend, a
+    // frame per step or more (and each episode's end held for 12 frames).
     let gif = dir.join("replay").join("episodes.gif");
     let o = eval(&[
         "--checkpoint",
@@ -895,7 +936,7 @@ fn eval_replays_the_trained_acting_parameters_and_refuses_what_does_not_fit() {
         u16::from_le_bytes([bytes[6], bytes[7]]),
         u16::from_le_bytes([bytes[8], bytes[9]]),
     );
-    assert_eq!((w, h), (208, 208));
+    assert_eq!((w, h), (416, 416 + 48));
     let frames = bytes
         .windows(3)
         .filter(|w| w == &[0x21, 0xF9, 0x04])

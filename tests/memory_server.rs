@@ -113,4 +113,96 @@ fn memory_server_process_stores_what_is_pushed_and_query_prints_it() {
     let o = query(&addr, &["trajectory", "99"]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("99"));
+    // The address without its scheme, as hec-gym takes it, works too.
+    let o = query(&listen, &["stats"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("stats json");
+    assert_eq!(v["size"], 5);
+    assert_eq!(v["snapshots"], 0, "no data directory, no snapshots: {v}");
+}
+
+#[test]
+fn query_against_nothing_says_how_to_start_a_server_and_lists_only_client_flags() {
+    let o = query(&format!("127.0.0.1:{}", free_port()), &["stats"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("hec memory-server --listen"), "{err}");
+    assert!(!err.contains("scheme"), "{err}");
+    let o = query("ftp://127.0.0.1:1", &["stats"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("expected host:port"), "{err}");
+    // `hec query --help` and `hec actor --help` list what a client presents, not a server's
+    // certificate or limits.
+    for cmd in ["query", "actor"] {
+        let o = Command::new(env!("CARGO_BIN_EXE_hec"))
+            .args([cmd, "--help"])
+            .output()
+            .expect("hec runs");
+        let help = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            help.contains("--token-file") && help.contains("--tls-ca"),
+            "{cmd}: {help}"
+        );
+        for server_only in [
+            "--tls-cert",
+            "--tls-key",
+            "--max-streams",
+            "--deadline-s",
+            "--idle-s",
+        ] {
+            assert!(
+                !help.contains(server_only),
+                "{cmd} --help lists {server_only}"
+            );
+        }
+    }
+}
+
+#[test]
+fn an_actor_with_no_memory_server_says_what_it_waits_for() {
+    let port = free_port();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hec"))
+        .args([
+            "actor",
+            "--memory",
+            &format!("127.0.0.1:{port}"),
+            "--id",
+            "5",
+            "--episodes",
+            "100000",
+        ])
+        .env("RUST_LOG", "warn")
+        .env("NO_COLOR", "1")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("actor starts");
+    let stderr = child.stderr.take().expect("stderr");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut seen = Vec::new();
+    let said = loop {
+        match rx.recv_timeout(Duration::from_millis(200)) {
+            Ok(line) if line.contains("waiting for the memory server") => break Some(line),
+            Ok(line) => seen.push(line),
+            Err(_) if Instant::now() > deadline => break None,
+            Err(_) => {}
+        }
+    };
+    let _ = child.kill();
+    let _ = child.wait();
+    let said = said.unwrap_or_else(|| panic!("no waiting message within 20 s: {seen:?}"));
+    assert!(said.contains(&format!("127.0.0.1:{port}")), "{said}");
 }

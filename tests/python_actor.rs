@@ -468,7 +468,7 @@ fn a_python_actor_trains_cartpole_with_the_rust_memory_and_learner() {
         .unwrap();
     let top = String::from_utf8(top.stdout).unwrap();
     let first: Value = serde_json::from_str(top.lines().next().expect("a top trajectory")).unwrap();
-    let id: u64 = first["id"].as_str().map(|s| s.parse().unwrap()).unwrap();
+    let id = first["id"].as_u64().expect("the id as a JSON number");
     assert_eq!(id >> 40, actor, "trajectory ids carry the actor id");
     // Episodes acted on by later parameter versions, reported per episode.
     let lines = std::fs::read_to_string(&episodes).unwrap();
@@ -749,6 +749,8 @@ fn tensorboard_reads_every_scalar_of_a_short_train_with_the_values_of_metrics_cs
             "{tag}: steps out of order"
         );
     }
+    // The value loss is the `loss/value` series; the run's summary adds no one-point copy of it.
+    assert!(board.get("learner/recent_value_loss").is_none(), "{board}");
     for tag in [
         "memory/size",
         "memory/replans",
@@ -756,7 +758,6 @@ fn tensorboard_reads_every_scalar_of_a_short_train_with_the_values_of_metrics_cs
         "learner/steps",
         "learner/version",
         "learner/updates_per_s",
-        "learner/recent_value_loss",
         "loss/value",
         "loss/policy",
         "loss/termination",

@@ -35,7 +35,13 @@ pub struct GrpcSink {
     /// Chunks the server refused (for example the rest of an episode a restarted server no
     /// longer knows); they are dropped, never retried.
     pub rejected: Arc<AtomicU64>,
+    /// When this sink last said that it waits for the memory server (None: connected, or
+    /// never tried).
+    said_waiting: Option<std::time::Instant>,
 }
+
+/// How often a sink that cannot reach the memory server says so.
+const WAITING_EVERY: Duration = Duration::from_secs(15);
 
 impl GrpcSink {
     /// A sink for the memory server at `addr`, buffering at most `max_buffered` chunks.
@@ -50,6 +56,7 @@ impl GrpcSink {
             acked: Arc::new(AtomicU64::new(0)),
             acked_steps: Arc::new(AtomicU64::new(0)),
             rejected: Arc::new(AtomicU64::new(0)),
+            said_waiting: None,
         }
     }
 
@@ -63,6 +70,9 @@ impl GrpcSink {
         if self.client.is_none() {
             match self.security.connect(&self.addr).await {
                 Ok(c) => {
+                    if self.said_waiting.take().is_some() {
+                        tracing::info!(addr = %self.addr, "reached the memory server");
+                    }
                     self.client = Some(
                         MemoryClient::new(c)
                             .max_decoding_message_size(MAX_MESSAGE_BYTES)
@@ -70,7 +80,22 @@ impl GrpcSink {
                     )
                 }
                 Err(e) => {
-                    tracing::debug!(error = %e, addr = %self.addr, "memory server unreachable")
+                    // Said at once and then every WAITING_EVERY, not at every retry.
+                    if self
+                        .said_waiting
+                        .is_none_or(|at| at.elapsed() >= WAITING_EVERY)
+                    {
+                        tracing::warn!(
+                            addr = %self.addr,
+                            error = %e,
+                            buffered = self.buffer.len(),
+                            max_buffered = self.max_buffered,
+                            "waiting for the memory server (is `hec memory-server` running there?); chunks are buffered meanwhile, the oldest dropped when full"
+                        );
+                        self.said_waiting = Some(std::time::Instant::now());
+                    } else {
+                        tracing::debug!(error = %e, addr = %self.addr, "memory server unreachable");
+                    }
                 }
             }
         }

@@ -39,6 +39,7 @@ pub fn stats_reply(s: &MemoryStats) -> pb::StatsReply {
         recovery_lost_bytes: s.recovery_lost_bytes,
         recovery_unapplied_chunks: s.recovery_unapplied_chunks,
         acting_version: s.acting_version,
+        snapshots: s.snapshots,
     }
 }
 
@@ -47,6 +48,9 @@ pub fn stats_reply(s: &MemoryStats) -> pb::StatsReply {
 pub struct MemoryGrpc {
     handle: MemoryHandle,
     security: Arc<ServerSecurity>,
+    /// KiB of SampleStream replies sampled and not yet handed on, over all streams
+    /// (`ServerSecurity::max_streamed_bytes`).
+    streamed: Arc<tokio::sync::Semaphore>,
     /// The memory's configuration, learned from it on first use.
     config: Arc<tokio::sync::OnceCell<crate::MemoryConfig>>,
 }
@@ -67,9 +71,11 @@ impl MemoryGrpc {
 
     /// Serves `handle` with `security`'s roles, deadline and limits.
     pub fn with_security(handle: MemoryHandle, security: ServerSecurity) -> Self {
+        let kib = (security.max_streamed_bytes >> 10).clamp(1, tokio::sync::Semaphore::MAX_PERMITS);
         Self {
             handle,
             security: Arc::new(security),
+            streamed: Arc::new(tokio::sync::Semaphore::new(kib)),
             config: Arc::default(),
         }
     }
@@ -132,6 +138,45 @@ impl MemoryGrpc {
     }
 }
 
+/// Bytes of sampled replies one SampleStream keeps ahead of its reader (at least one reply).
+const STREAM_AHEAD_BYTES: usize = 8 << 20;
+
+/// What a streamed reply holds while it waits and while it is sent: a slot of its stream's
+/// depth and its share of the server's streamed bytes.
+type Held = (
+    tokio::sync::OwnedSemaphorePermit,
+    tokio::sync::OwnedSemaphorePermit,
+);
+
+/// The replies of a SampleStream, each holding its [`Held`] share until the reader asks for
+/// the next reply (by then the previous one has left the encoder), or the stream ends.
+struct HeldUntilNext<T> {
+    rx: ReceiverStream<(Held, Result<T, Status>)>,
+    last: Option<Held>,
+}
+
+impl<T> Stream for HeldUntilNext<T> {
+    type Item = Result<T, Status>;
+
+    fn poll_next(
+        mut self: Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Option<Self::Item>> {
+        let this = &mut *self;
+        match Pin::new(&mut this.rx).poll_next(cx) {
+            std::task::Poll::Ready(Some((held, reply))) => {
+                this.last = Some(held);
+                std::task::Poll::Ready(Some(reply))
+            }
+            std::task::Poll::Ready(None) => {
+                this.last = None;
+                std::task::Poll::Ready(None)
+            }
+            std::task::Poll::Pending => std::task::Poll::Pending,
+        }
+    }
+}
+
 /// The status a rejected request gets: the validator's message, which names the problem.
 pub fn status_of(e: RequestError) -> Status {
     match e {
@@ -166,11 +211,25 @@ type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'stati
 
 /// At most the first 64 characters of client input, for an error message: an error never
 /// echoes unbounded input back.
+/// Client input as it may appear in a log line or an error: control characters (a newline
+/// that would forge a log line, an ESC that would drive the operator's terminal) escaped as
+/// Rust escapes them, and at most 64 characters, the rest counted.
 fn shown(input: &str) -> String {
     const MAX: usize = 64;
+    let escaped = |s: &str| -> String {
+        s.chars()
+            .map(|c| {
+                if c.is_control() {
+                    c.escape_default().to_string()
+                } else {
+                    c.to_string()
+                }
+            })
+            .collect()
+    };
     match input.char_indices().nth(MAX) {
-        Some((cut, _)) => format!("{}… ({} bytes)", &input[..cut], input.len()),
-        None => input.to_string(),
+        Some((cut, _)) => format!("{}… ({} bytes)", escaped(&input[..cut]), input.len()),
+        None => escaped(input),
     }
 }
 
@@ -316,11 +375,31 @@ impl Memory for MemoryGrpc {
         check_sample(&r)?;
         self.check_reply_size(&r).await?;
         let handle = self.handle.clone();
-        // A small bound: the learner's prefetch depth; a consumer that stops reading stops
-        // the sampling instead of growing a queue.
-        let (tx, rx) = mpsc::channel(4);
+        // What a stream may hold ahead of its reader: replies sampled and not yet taken, plus
+        // the one taken last (still being encoded or sent), each counted against this
+        // stream's depth and the server's budget of streamed bytes until the reader asks for
+        // the next one. A reader that stops reading stops the sampling; many such readers
+        // share one bounded budget instead of growing the server.
+        let reply_bytes =
+            self.row_bytes().await? * r.batch_size as usize * r.batches.max(1) as usize;
+        let budget = self.streamed.clone();
+        let kib = ((reply_bytes >> 10).max(1) as u64)
+            .min((self.security.max_streamed_bytes >> 10).max(1) as u64) as u32;
+        // The learner's prefetch depth for small replies; one for replies over 8 MiB.
+        let depth = (STREAM_AHEAD_BYTES / reply_bytes.max(1)).clamp(1, 4);
+        let slots = Arc::new(tokio::sync::Semaphore::new(depth));
+        let (tx, rx) = mpsc::channel(depth);
         tokio::spawn(async move {
             loop {
+                let held = tokio::select! {
+                    _ = tx.closed() => return,
+                    held = async {
+                        let slot = slots.clone().acquire_owned().await.ok()?;
+                        let bytes = budget.clone().acquire_many_owned(kib).await.ok()?;
+                        Some((slot, bytes))
+                    } => held,
+                };
+                let Some(held) = held else { return };
                 let reply = match handle
                     .sample(r.batch_size as usize, r.batches.max(1) as usize)
                     .await
@@ -331,12 +410,15 @@ impl Memory for MemoryGrpc {
                     Err(e) => Err(unavailable(e)),
                 };
                 let failed = reply.is_err();
-                if tx.send(reply).await.is_err() || failed {
+                if tx.send((held, reply)).await.is_err() || failed {
                     return;
                 }
             }
         });
-        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+        Ok(Response::new(Box::pin(HeldUntilNext {
+            rx: ReceiverStream::new(rx),
+            last: None,
+        })))
     }
 
     async fn recent(
@@ -345,10 +427,16 @@ impl Memory for MemoryGrpc {
     ) -> Result<Response<pb::Batch>, Status> {
         require(&request, Role::Write)?;
         let req = request.into_inner();
+        if req.max == 0 {
+            // Not "one": a request for nothing must take nothing.
+            return Err(Status::invalid_argument(
+                "max must be at least 1 (the most transitions to take)",
+            ));
+        }
         // At most what fits in a reply of this server's message limit (with room for the
         // framing): the rest is left for the next call.
         let fits = (self.security.max_message_bytes / 4 * 3 / self.row_bytes().await?).max(1);
-        let max = (req.max.max(1) as usize).min(fits);
+        let max = (req.max as usize).min(fits);
         let b = self
             .security
             .within(async {
@@ -649,4 +737,17 @@ pub async fn serve_secure(
         .await?;
     watcher.abort();
     Ok(())
+}
+
+#[cfg(test)]
+mod shown_tests {
+    #[test]
+    fn client_input_is_logged_without_control_characters_and_cut_short() {
+        let s = super::shown("box-1\n2026-12-22T00:00:00Z ERROR forged\u{1b}[2J");
+        assert!(!s.chars().any(char::is_control), "{s:?}");
+        assert!(s.contains("\\n") && s.contains("\\u{1b}"), "{s:?}");
+        let long = super::shown(&"x".repeat(1000));
+        assert!(long.starts_with(&"x".repeat(64)) && long.contains("(1000 bytes)"));
+        assert_eq!(super::shown("plain-name"), "plain-name");
+    }
 }

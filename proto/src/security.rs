@@ -65,11 +65,12 @@ impl Gate {
                 "missing `authorization: Bearer <token>` metadata",
             ));
         };
+        // The scheme's name is case-insensitive (RFC 7235 section 2.1), the token is not.
         let token = header
-            .strip_prefix("Bearer ")
-            .or_else(|| header.strip_prefix("bearer "))
-            .ok_or_else(|| Status::unauthenticated("authorization must be `Bearer <token>`"))?
-            .trim();
+            .split_once(' ')
+            .filter(|(scheme, _)| scheme.eq_ignore_ascii_case("bearer"))
+            .map(|(_, token)| token.trim())
+            .ok_or_else(|| Status::unauthenticated("authorization must be `Bearer <token>`"))?;
         if same(token.as_bytes(), write.as_bytes()) {
             Ok(Role::Write)
         } else if self
@@ -159,8 +160,33 @@ pub enum SecurityError {
     #[error(transparent)]
     Transport(#[from] tonic::transport::Error),
     /// The address is not a URI.
-    #[error("bad address `{0}`")]
+    #[error("bad address `{0}` (expected host:port, http://host:port or https://host:port)")]
     BadAddress(String),
+}
+
+/// The URI of a server address given as `host:port` (plain, or TLS when `tls` is set),
+/// `http://host:port` or `https://host:port` (TLS). A plain `http://` address becomes
+/// `https://` when `tls` is set; any other scheme is refused.
+pub fn server_uri(addr: &str, tls: bool) -> Result<String, SecurityError> {
+    let addr = addr.trim();
+    let (scheme, rest) = match addr.split_once("://") {
+        Some((scheme, rest)) => (scheme.to_ascii_lowercase(), rest),
+        None => (String::new(), addr),
+    };
+    let secure = match scheme.as_str() {
+        "" => tls,
+        "http" => tls,
+        "https" => true,
+        _ => return Err(SecurityError::BadAddress(addr.to_string())),
+    };
+    let rest = rest.trim_end_matches('/');
+    if rest.is_empty() || rest.contains('/') {
+        return Err(SecurityError::BadAddress(addr.to_string()));
+    }
+    Ok(format!(
+        "{}://{rest}",
+        if secure { "https" } else { "http" }
+    ))
 }
 
 /// Reads a token file (surrounding whitespace dropped).
@@ -198,10 +224,7 @@ impl ClientSecurity {
 
     /// The endpoint for `addr` (an `http://` address becomes `https://` under TLS).
     pub fn endpoint(&self, addr: &str) -> Result<Endpoint, SecurityError> {
-        let addr = match (&self.tls_ca, addr.strip_prefix("http://")) {
-            (Some(_), Some(rest)) => format!("https://{rest}"),
-            _ => addr.to_string(),
-        };
+        let addr = server_uri(addr, self.tls_ca.is_some())?;
         let mut e = Endpoint::from_shared(addr.clone())
             .map_err(|_| SecurityError::BadAddress(addr.clone()))?
             .tcp_nodelay(true)
@@ -251,6 +274,10 @@ pub struct ServerSecurity {
     pub connections: crate::accept::ConnectionLimits,
     /// Limits on requests being received (their `max_message` is `max_message_bytes`).
     pub receive: crate::receive::ReceiveLimits,
+    /// Bytes of streamed replies (SampleStream) sampled ahead of their readers, over all
+    /// streams: a stream whose reader is slow, or never reads, waits for its share instead of
+    /// growing the server.
+    pub max_streamed_bytes: usize,
 }
 
 impl Default for ServerSecurity {
@@ -264,6 +291,7 @@ impl Default for ServerSecurity {
             keepalive: Duration::from_secs(10),
             connections: crate::accept::ConnectionLimits::default(),
             receive: crate::receive::ReceiveLimits::default(),
+            max_streamed_bytes: 4 * crate::MAX_MESSAGE_BYTES,
         }
     }
 }
@@ -320,10 +348,46 @@ mod tests {
     use super::*;
 
     #[test]
+    fn an_address_may_come_with_or_without_its_scheme() {
+        let ok = |a: &str, tls: bool| server_uri(a, tls).unwrap();
+        assert_eq!(ok("127.0.0.1:50051", false), "http://127.0.0.1:50051");
+        assert_eq!(
+            ok("http://127.0.0.1:50051", false),
+            "http://127.0.0.1:50051"
+        );
+        assert_eq!(ok("HTTP://memory:50051/", false), "http://memory:50051");
+        assert_eq!(ok("memory:50051", true), "https://memory:50051");
+        assert_eq!(ok("http://memory:50051", true), "https://memory:50051");
+        assert_eq!(ok("https://memory:50051", false), "https://memory:50051");
+        assert_eq!(ok("[::1]:50051", false), "http://[::1]:50051");
+        for bad in [
+            "ftp://memory:50051",
+            "",
+            "http://",
+            "memory:50051/hec.v1.Memory/Stats",
+        ] {
+            let e = server_uri(bad, false).unwrap_err();
+            assert!(
+                matches!(e, SecurityError::BadAddress(_)) && e.to_string().contains("host:port"),
+                "{bad:?}: {e}"
+            );
+        }
+    }
+
+    #[test]
     fn roles_from_tokens() {
         let g = Gate::new(Some("w-secret".into()), Some("r-secret".into()));
         assert_eq!(g.role_of(Some("Bearer w-secret")).unwrap(), Role::Write);
         assert_eq!(g.role_of(Some("Bearer r-secret")).unwrap(), Role::Read);
+        for scheme in ["bearer", "BEARER", "BeArEr"] {
+            let h = format!("{scheme} w-secret");
+            assert_eq!(g.role_of(Some(&h)).unwrap(), Role::Write, "{h}");
+        }
+        assert!(
+            g.role_of(Some("Bearer W-SECRET")).is_err(),
+            "the token is case-sensitive"
+        );
+        assert!(g.role_of(Some("Basic w-secret")).is_err());
         for bad in [
             None,
             Some("Bearer nope"),

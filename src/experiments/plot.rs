@@ -17,7 +17,7 @@ const FONT_PATHS: &[&str] = &[
 ];
 
 /// Registers a system font once; false when none is found.
-fn fonts() -> bool {
+pub(crate) fn fonts() -> bool {
     static OK: OnceLock<bool> = OnceLock::new();
     *OK.get_or_init(|| {
         for p in FONT_PATHS {

@@ -28,9 +28,24 @@ try:
 except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib
 
-from .client import Tls
+from .client import ADDRESS_FORMS, Tls, parse_address
 
 log = logging.getLogger("hec_gym")
+
+
+def address(text: str) -> str:
+    """argparse type of an address flag: ``text`` unchanged once :func:`parse_address` reads
+    it (so ``https://`` still asks for TLS), else the reason as argparse's error."""
+    try:
+        parse_address(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
+def params_address(text: str) -> str:
+    """An address, or ``shm`` (parameters over shared memory)."""
+    return text if text == "shm" else address(text)
 
 
 def _kwargs(text: str | None) -> dict:
@@ -208,9 +223,7 @@ def cmd_actor(args) -> int:
 
 
 def cmd_query(args) -> int:
-    from google.protobuf import json_format
-
-    from .client import MemoryClient
+    from .client import MemoryClient, message_to_dict
 
     c = MemoryClient(args.memory, token=_token(args.token_file), tls=Tls.from_files(args.tls_ca, args.tls_domain))
     try:
@@ -231,7 +244,7 @@ def cmd_query(args) -> int:
     finally:
         c.close()
     for m in out:
-        print(json.dumps(json_format.MessageToDict(m, preserving_proto_field_name=True)))
+        print(json.dumps(message_to_dict(m)))
     return 0
 
 
@@ -303,14 +316,26 @@ def cmd_configure(args) -> int:
 def cmd_train(args) -> int:
     """Memory server, learner and ``--actors`` actor processes on loopback, until the actors
     have run their episodes; the learner's nets end in ``--out``/checkpoint.json."""
+    from .progress import TrainProgress
+
     hec = _hec_binary(args.hec)
+    if not args.progress_s > 0:
+        raise SystemExit("--progress-s must be positive")
+
+    def say(text: str) -> None:
+        if not args.quiet:
+            print(f"hec-gym train: {text}", file=sys.stderr, flush=True)
+
     os.makedirs(args.out, exist_ok=True)
     resolved = os.path.join(args.out, "resolved.toml")
     resolve_config(hec, args.env, args.algo, args.config, _kwargs(args.env_kwargs), args.max_steps,
                    os.path.join(args.out, "config.toml"), resolved)
     common = ["--algo", args.algo, "--config", resolved]
+    say(f"starting hec memory-server and hec learner for {args.env} ({args.algo}; logs in {args.out})")
     with local_servers(hec, common, args.out, learner_args=["--out", args.out]) as (mem, par):
         episodes = os.path.join(args.out, "episodes.jsonl")
+        say(f"memory server on {mem}, learner on {par}: {args.actors} actors, {args.episodes} episodes each")
+        progress = None if args.quiet else TrainProgress(episodes, args.actors * args.episodes, interval=args.progress_s)
         actors = []
         try:
             for i in range(args.actors):
@@ -322,9 +347,17 @@ def cmd_train(args) -> int:
                 actors.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True))
             failed = 0
             for a in actors:
-                out, _ = a.communicate()
+                while True:
+                    try:
+                        out, _ = a.communicate(timeout=0.5 if progress else None)
+                        break
+                    except subprocess.TimeoutExpired:
+                        progress.tick()
                 failed += a.returncode != 0
                 sys.stdout.write(out)
+                sys.stdout.flush()
+            if progress:
+                progress.finish(f"{failed} of {args.actors} actors failed" if failed else "done")
             return 1 if failed else 0
         finally:
             _stop(actors)
@@ -395,8 +428,10 @@ def parser() -> argparse.ArgumentParser:
     a.add_argument("--config", required=True, help="the resolved configuration (`hec config` prints it)")
     a.add_argument("--resolve", action="store_true", help="--config is as written: resolve it with `hec config` first")
     a.add_argument("--hec", help="the hec binary for --resolve (default: hec on PATH)")
-    a.add_argument("--memory", default="127.0.0.1:50051")
-    a.add_argument("--params", default="127.0.0.1:50052", help="the learner's address, or shm: over shared memory")
+    a.add_argument("--memory", type=address, default="127.0.0.1:50051",
+                   help=f"the memory server: {ADDRESS_FORMS} (TLS, with --tls-ca)")
+    a.add_argument("--params", type=params_address, default="127.0.0.1:50052",
+                   help="the learner, in the same forms, or shm: over shared memory")
     a.add_argument("--transport", choices=["grpc", "shm"], default="grpc",
                    help="chunks over gRPC to --memory, or over iceoryx2 shared memory on this host (extra shm)")
     a.add_argument("--shm-namespace", default="default", help="the servers' --shm-namespace")
@@ -419,7 +454,8 @@ def parser() -> argparse.ArgumentParser:
 
     q = sub.add_parser("query", help="memory contents")
     q.add_argument("what", choices=["stats", "topk", "list", "trajectory", "nearest"])
-    q.add_argument("--memory", default="127.0.0.1:50051")
+    q.add_argument("--memory", type=address, default="127.0.0.1:50051",
+                   help=f"the memory server: {ADDRESS_FORMS} (TLS, with --tls-ca)")
     q.add_argument("--token-file", help="a read or write token (or HEC_TOKEN_FILE)")
     q.add_argument("--tls-ca", help="PEM certificate of the CA to trust (or HEC_TLS_CA)")
     q.add_argument("--tls-domain", help="the name the server's certificate must carry (or HEC_TLS_DOMAIN)")
@@ -451,6 +487,10 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--out", default="runs/gym")
     t.add_argument("--env-kwargs")
     t.add_argument("--max-steps", type=int)
+    t.add_argument("-q", "--quiet", "--no-progress", dest="quiet", action="store_true",
+                   help="no progress lines on stderr (the actors' JSON summaries on stdout stay)")
+    t.add_argument("--progress-s", type=float, default=5.0,
+                   help="seconds between progress lines on stderr: episodes, steps/s, mean return of the last 10")
     t.set_defaults(func=cmd_train)
     return p
 

@@ -1,7 +1,8 @@
 """gRPC clients of hec's services: :class:`MemoryClient` (queries and a pushing
 :class:`ChunkSender`) and :class:`ParamsSubscriber` (keeps the newest parameter snapshot).
 
-Addresses are ``host:port`` (an ``http://`` or, with TLS, ``https://`` prefix is accepted). A
+Addresses are ``host:port``, ``http://host:port`` (the form the Rust ``hec`` takes) or
+``https://host:port`` (TLS: needs :class:`Tls`); :func:`parse_address` reads them all. A
 bearer token (``--token-file`` on the servers) is sent as ``authorization: Bearer <token>`` on
 every call; with :class:`Tls` (``--tls-ca``) the channel speaks TLS and checks the server's
 certificate.
@@ -20,6 +21,8 @@ from dataclasses import dataclass
 
 import grpc
 import numpy as np
+from google.protobuf import json_format
+from google.protobuf.descriptor import FieldDescriptor
 
 from .proto import hec_pb2 as pb
 from .proto import hec_pb2_grpc as pb_grpc
@@ -57,13 +60,80 @@ class Tls:
         return Tls(pem, domain)
 
 
+#: Schemes an address may carry: ``http://`` and ``grpc://`` (plaintext; TLS under a
+#: :class:`Tls`, as the Rust ``hec`` turns ``http://`` into ``https://`` with ``--tls-ca``) and
+#: ``https://`` (TLS, which needs the CA certificate to trust).
+SCHEMES = ("http", "https", "grpc")
+
+ADDRESS_FORMS = "host:port, http://host:port or https://host:port"
+
+
+@dataclass(frozen=True)
+class Address:
+    """A server address as :func:`parse_address` reads it."""
+
+    host: str
+    port: int
+    #: The scheme given (lower case), or None for a bare ``host:port``.
+    scheme: str | None = None
+
+    @property
+    def target(self) -> str:
+        """``host:port`` (an IPv6 host in brackets), what grpcio connects to."""
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"{host}:{self.port}"
+
+    @property
+    def tls(self) -> bool:
+        """Whether the address itself asks for TLS (``https://``)."""
+        return self.scheme == "https"
+
+
+def parse_address(addr: str) -> Address:
+    """Reads a server address: ``host:port``, ``http://host:port``, ``https://host:port`` (or
+    ``grpc://host:port``); the host may be a name, an IPv4 address or an IPv6 one in brackets
+    (``[::1]:50051``), and a trailing ``/`` is allowed. Anything else raises ValueError saying
+    what is wrong."""
+    text = addr.strip() if isinstance(addr, str) else ""
+    if not text:
+        raise ValueError(f"empty address: expected {ADDRESS_FORMS}")
+    scheme = None
+    rest = text
+    if "://" in text:
+        scheme, rest = text.split("://", 1)
+        scheme = scheme.lower()
+        if scheme not in SCHEMES:
+            raise ValueError(f"address {addr!r}: unsupported scheme {scheme}://, expected {ADDRESS_FORMS}")
+    if rest.endswith("/"):
+        rest = rest[:-1]
+    if any(c in rest for c in "/?#@") or any(c.isspace() for c in rest):
+        raise ValueError(f"address {addr!r}: expected {ADDRESS_FORMS} (no path, user or query)")
+    if rest.startswith("["):
+        close = rest.find("]")
+        host, after = (rest[1:close], rest[close + 1 :]) if close > 0 else ("", "")
+        if not host or not after.startswith(":"):
+            raise ValueError(f"address {addr!r}: expected [ipv6]:port")
+        port = after[1:]
+    else:
+        host, sep, port = rest.rpartition(":")
+        if not sep:
+            raise ValueError(f"address {addr!r} has no port: expected {ADDRESS_FORMS}")
+        if ":" in host:
+            raise ValueError(f"address {addr!r}: expected {ADDRESS_FORMS} (an IPv6 host in brackets: [::1]:50051)")
+        if not host:
+            raise ValueError(f"address {addr!r} has no host: expected {ADDRESS_FORMS}")
+    if not (port.isascii() and port.isdigit() and 0 < int(port) < 65536):
+        raise ValueError(f"address {addr!r}: port {port!r} is not a number in 1..65535")
+    return Address(host, int(port), scheme)
+
+
 def target(addr: str, tls: "Tls | None" = None) -> str:
-    for prefix in ("http://", "grpc://", "https://"):
-        if addr.startswith(prefix):
-            if prefix == "https://" and tls is None:
-                raise ValueError(f"{addr} speaks TLS: pass --tls-ca (the CA certificate to trust)")
-            return addr[len(prefix) :]
-    return addr
+    """The ``host:port`` grpcio connects to for ``addr`` (any form :func:`parse_address`
+    reads); an ``https://`` address without ``tls`` raises ValueError."""
+    a = parse_address(addr)
+    if a.tls and tls is None:
+        raise ValueError(f"{addr} speaks TLS: pass --tls-ca (the CA certificate to trust)")
+    return a.target
 
 
 def channel(addr: str, tls: "Tls | None" = None) -> grpc.Channel:
@@ -96,6 +166,59 @@ def params_of(msg) -> tuple:
             raise ValueError(f"net `{n.name}`: {len(n.params)} bytes is not a whole number of f32")
         nets[n.name] = np.frombuffer(n.params, dtype="<f4").astype(np.float32)
     return int(msg.version), nets
+
+
+_INT64_TYPES = frozenset(
+    (FieldDescriptor.TYPE_INT64, FieldDescriptor.TYPE_UINT64, FieldDescriptor.TYPE_SINT64,
+     FieldDescriptor.TYPE_FIXED64, FieldDescriptor.TYPE_SFIXED64)
+)
+_INT64_WRAPPERS = ("google.protobuf.Int64Value", "google.protobuf.UInt64Value")
+
+
+def message_to_dict(msg) -> dict:
+    """``msg`` as a JSON-ready dict: protobuf's JSON mapping (proto field names) with every
+    field printed, also at its default value (``"size": 0`` on an empty memory, as ``hec
+    query`` prints it; optional fields only when set), and 64-bit integers as ints, not the
+    strings that mapping quotes them as (``"size": 15512``)."""
+    try:
+        d = json_format.MessageToDict(
+            msg, preserving_proto_field_name=True, always_print_fields_with_no_presence=True
+        )
+    except TypeError:  # protobuf before 5.26
+        d = json_format.MessageToDict(
+            msg, preserving_proto_field_name=True, including_default_value_fields=True
+        )
+    return _ints(msg.DESCRIPTOR, d)
+
+
+def _ints(descriptor, d: dict) -> dict:
+    out = {}
+    for name, value in d.items():
+        f = descriptor.fields_by_name.get(name)
+        if f is None:
+            out[name] = value
+        elif f.message_type is not None and f.message_type.GetOptions().map_entry:
+            # JSON object keys stay strings; the values are converted.
+            v = f.message_type.fields_by_name["value"]
+            out[name] = {k: _int_value(v, x) for k, x in value.items()}
+        elif f.is_repeated:
+            out[name] = [_int_value(f, x) for x in value]
+        else:
+            out[name] = _int_value(f, value)
+    return out
+
+
+def _int_value(f, value):
+    if f.type in _INT64_TYPES:
+        return int(value)
+    m = f.message_type
+    if m is None:
+        return value
+    if m.full_name in _INT64_WRAPPERS:
+        return int(value)
+    if m.full_name.startswith("google.protobuf.") or not isinstance(value, dict):
+        return value  # other well-known types keep their JSON forms
+    return _ints(m, value)
 
 
 class MemoryClient:
@@ -190,6 +313,7 @@ class ChunkSender:
     def __init__(
         self, addr: str, token: str | None = None, window: int = 2, buffer: int = 256, tls: Tls | None = None, batch: int = 1
     ):
+        target(addr, tls)  # a bad address fails here, not in the sender's thread
         self.addr = addr
         self.tls = tls
         #: Most chunks per message (1: the Push stream).
@@ -422,6 +546,7 @@ class ParamsSubscriber(Snapshots):
     reconnects with backoff, asking only for versions newer than the one it has."""
 
     def __init__(self, addr: str, token: str | None = None, tls: Tls | None = None):
+        target(addr, tls)  # a bad address fails here, not in the subscriber's thread
         self.addr = addr
         self.tls = tls
         self.metadata = _metadata(token)
