@@ -19,11 +19,11 @@ run "the Python environment (.venv, from PyPI)" "about 1 min the first time, sec
 export HEC_PYTHON="$PWD/.venv/bin/python"
 # The Python tests run the hec binary that cargo test builds.
 export HEC_BIN="$PWD/target/debug/hec"
-run "the crate layering (scripts/check-layers.sh)" "up to 5 min on a fresh checkout" \
+run "the crate layering (scripts/check-layers.sh)" "about 5 min on a fresh checkout" \
   scripts/check-layers.sh
-run "cargo test --workspace" "about 10 min to build on a fresh checkout, then about 15 min of tests" \
+run "cargo test --workspace" "about 13 min on a fresh checkout, building included" \
   cargo test --workspace
-run "the Python package's tests (pytest actor/python/tests)" "about 2 min" \
+run "the Python package's tests (pytest actor/python/tests)" "under a minute" \
   .venv/bin/python -m pytest -q actor/python/tests
 step=""
 echo "== test.sh: every test passed ($((SECONDS - started)) s)"

@@ -241,7 +241,7 @@ fn limited_config(dir: &Path) -> String {
 async fn held_inserts_are_validated_bounded_and_dropped_with_their_callers() {
     let dir = tempdir("held");
     let cfg = limited_config(&dir);
-    let (_p, addr, metrics) = server(&dir, &["--config", &cfg]).await;
+    let (_p, addr, metrics) = server(&dir, &["--config", &cfg, "--deadline-s", "3"]).await;
     let mut c = client(&addr).await;
     for i in 0..3 {
         c.insert(chunk(1, i * 25, 25, false)).await.unwrap();
@@ -270,6 +270,16 @@ async fn held_inserts_are_validated_bounded_and_dropped_with_their_callers() {
         "{e:?}"
     );
     assert!(metric(&metrics, "hec_memory_waiting_inserts").await >= 0.0);
+    // An insert with no deadline of its own waits no longer than the server's (--deadline-s 3),
+    // and is not stored either (it waited 100 s and more before).
+    let t = Instant::now();
+    let e = tokio::time::timeout(Duration::from_secs(30), c.insert(chunk(4, 0, 25, false)))
+        .await
+        .expect("the server ended the insert within 30 s")
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::DeadlineExceeded, "{e:?}");
+    assert!(e.message().contains("not stored"), "{}", e.message());
+    assert!(t.elapsed() < Duration::from_secs(20), "{:?}", t.elapsed());
     // The queue is bounded: 1100 inserts waiting at once (5 connections, 220 calls each).
     let mut waiting = Vec::new();
     for conn in 0..5u64 {
@@ -291,14 +301,19 @@ async fn held_inserts_are_validated_bounded_and_dropped_with_their_callers() {
     }
     let mut refused = 0;
     for h in waiting {
-        if let Ok(Err(e)) = h.await {
-            assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{}", e.message());
-            assert!(
-                e.message().contains("wait for the learner"),
-                "{}",
-                e.message()
-            );
-            refused += 1;
+        match h.await {
+            // Those that waited past the server's deadline before the abort.
+            Ok(Err(e)) if e.code() == tonic::Code::DeadlineExceeded => {}
+            Ok(Err(e)) => {
+                assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{}", e.message());
+                assert!(
+                    e.message().contains("wait for the learner"),
+                    "{}",
+                    e.message()
+                );
+                refused += 1;
+            }
+            _ => {}
         }
     }
     assert!(refused >= 1);
@@ -313,15 +328,17 @@ async fn held_inserts_are_validated_bounded_and_dropped_with_their_callers() {
         c.sample(req).await.unwrap();
     }
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let e = c
-        .get_trajectory(pb::GetTrajectoryRequest { id: 3 })
-        .await
-        .unwrap_err();
-    assert_eq!(
-        e.code(),
-        tonic::Code::NotFound,
-        "the abandoned insert was stored"
-    );
+    for id in [3, 4] {
+        let e = c
+            .get_trajectory(pb::GetTrajectoryRequest { id })
+            .await
+            .unwrap_err();
+        assert_eq!(
+            e.code(),
+            tonic::Code::NotFound,
+            "the abandoned insert of {id} was stored"
+        );
+    }
     let stats = c.stats(pb::StatsRequest {}).await.unwrap().into_inner();
     assert_eq!(stats.size, 75, "{stats:?}");
     // The resend is acknowledged as it was before (a duplicate), not as out of order.

@@ -150,6 +150,12 @@ impl GrpcSink {
                     self.rejected.fetch_add(1, Ordering::Relaxed);
                     tracing::warn!(status = %s.message(), "memory refused a chunk; dropped");
                 }
+                Err(s) if s.code() == Code::DeadlineExceeded => {
+                    // The memory held the insert past its deadline (the learner is behind) and
+                    // did not store it: keep the chunk and the connection, and send it again.
+                    tracing::info!(status = %s.message(), "waiting for the learner: an insert waited past the memory's deadline");
+                    return Ok(());
+                }
                 Err(s) if s.code() == Code::ResourceExhausted => {
                     // Too many inserts already wait for the learner: keep the chunk and the
                     // connection, and try again with the next push.

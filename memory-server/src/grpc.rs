@@ -338,10 +338,26 @@ impl Memory for MemoryGrpc {
 
     async fn insert(&self, request: Request<pb::Chunk>) -> Result<Response<pb::PushAck>, Status> {
         require(&request, Role::Write)?;
-        // No server deadline: a rate-limited insert is the actors' back-pressure. A caller
-        // that gives up (cancels, or its own grpc-timeout passes) drops this future, and the
-        // service then never stores the chunk it was waiting with.
-        Ok(Response::new(self.store(request.into_inner()).await?))
+        // A rate-limited insert is the actors' back-pressure, but it waits no longer than the
+        // server's deadline, as every unary call: then DEADLINE_EXCEEDED, and the chunk is not
+        // stored (the caller sends it again). A caller that gives up first (cancels, or its own
+        // shorter grpc-timeout passes) drops this future the same way.
+        let chunk = request.into_inner();
+        let ack = self
+            .security
+            .within(self.store(chunk))
+            .await
+            .map_err(|s| {
+                if s.code() == tonic::Code::DeadlineExceeded {
+                    Status::deadline_exceeded(format!(
+                        "{} while the memory held the insert for the learner to sample; it was not stored, send it again",
+                        s.message()
+                    ))
+                } else {
+                    s
+                }
+            })?;
+        Ok(Response::new(ack))
     }
 
     async fn sample(
