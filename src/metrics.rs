@@ -46,6 +46,18 @@ pub fn connections(out: &mut String) {
         "Connections closed after --idle-s with no call open.",
         C.idle.load(Relaxed) as f64,
     );
+    counter(
+        out,
+        "hec_grpc_connections_refused_per_address_total",
+        "Connections closed at once because their client address held --max-connections-per-address.",
+        C.refused_per_address.load(Relaxed) as f64,
+    );
+    counter(
+        out,
+        "hec_grpc_accept_failed_total",
+        "Accepts that failed (out of file descriptors, a connection reset before accept).",
+        C.accept_failed.load(Relaxed) as f64,
+    );
     use hec_proto::receive::RECEIVE as R;
     gauge(
         out,

@@ -86,6 +86,10 @@ pub struct SecurityArgs {
     /// Servers: open client connections at most; further ones are closed when accepted.
     #[arg(long, default_value_t = 4096)]
     pub max_connections: usize,
+    /// Servers: open connections from one client IP address at most; further ones from it are
+    /// closed when accepted (the others' connections are not affected).
+    #[arg(long, default_value_t = 1024)]
+    pub max_connections_per_address: usize,
     /// Servers: seconds a new connection may take to send its first bytes (the HTTP/2
     /// preface, or the TLS hello) before it is closed.
     #[arg(long, default_value_t = 5.0)]
@@ -148,8 +152,8 @@ impl SecurityArgs {
                 self.max_message_mib
             );
         }
-        if self.max_connections == 0 {
-            bail!("--max-connections must be at least 1");
+        if self.max_connections == 0 || self.max_connections_per_address == 0 {
+            bail!("--max-connections and --max-connections-per-address must be at least 1");
         }
         if self.max_message_mib == 0 || self.max_message_mib > 1024 {
             bail!("--max-message-mib must be 1 to 1024");
@@ -172,6 +176,7 @@ impl SecurityArgs {
                 max_connections: self.max_connections,
                 first_bytes: Duration::from_secs_f64(self.first_bytes_s),
                 idle: Duration::from_secs_f64(self.idle_s),
+                max_per_address: self.max_connections_per_address,
             },
             receive: hec_proto::receive::ReceiveLimits {
                 max_message: self.max_message_mib << 20,

@@ -161,6 +161,59 @@ async fn half_sent_messages_are_bounded_evicted_and_timed_out() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_client_address_cannot_take_every_connection_of_the_server() {
+    let dir = tempdir("per-address");
+    let (_p, addr, metrics) = server(
+        &dir,
+        &[
+            "--max-connections",
+            "40",
+            "--max-connections-per-address",
+            "8",
+            "--first-bytes-s",
+            "60",
+        ],
+    )
+    .await;
+    // A client at 127.0.0.2 opens 50 sockets and says nothing (before, 40 of them took every
+    // connection the server would open, and every other client was turned away).
+    let target: std::net::SocketAddr = addr.parse().unwrap();
+    let mut hog = Vec::new();
+    for _ in 0..50 {
+        let sock = tokio::net::TcpSocket::new_v4().unwrap();
+        sock.bind("127.0.0.2:0".parse().unwrap()).unwrap();
+        hog.push(sock.connect(target).await.unwrap());
+    }
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while metric(&metrics, "hec_grpc_connections_refused_per_address_total").await < 42.0 {
+        assert!(
+            Instant::now() < deadline,
+            "the address's extra connections were not refused"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    // Its first 8 stay open (until --first-bytes-s); the 42 past them were closed at once.
+    let mut closed = 0;
+    for s in &mut hog {
+        use tokio::io::AsyncReadExt;
+        let mut buf = [0u8; 1];
+        if let Ok(n) = tokio::time::timeout(Duration::from_millis(300), s.read(&mut buf)).await {
+            assert!(matches!(n, Ok(0) | Err(_)), "{n:?}");
+            closed += 1;
+        }
+    }
+    assert_eq!(closed, 42);
+    // A client at another address is served.
+    let mut c = client(&addr).await;
+    c.stats(pb::StatsRequest {}).await.unwrap();
+    assert_eq!(
+        metric(&metrics, "hec_grpc_connections_refused_total").await,
+        0.0,
+        "the server-wide cap was never reached"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn silent_and_idle_connections_are_closed_and_open_calls_are_not() {
     let dir = tempdir("idle");
     let (_p, addr, metrics) = server(&dir, &["--idle-s", "1", "--first-bytes-s", "1"]).await;

@@ -33,6 +33,9 @@ pub struct ConnectionLimits {
     pub first_bytes: Duration,
     /// A connection with no call open for this long is closed.
     pub idle: Duration,
+    /// Open connections from one client IP address at most, so that one client cannot take
+    /// every connection of the server from the others.
+    pub max_per_address: usize,
 }
 
 impl Default for ConnectionLimits {
@@ -41,6 +44,7 @@ impl Default for ConnectionLimits {
             max_connections: 4096,
             first_bytes: Duration::from_secs(5),
             idle: Duration::from_secs(120),
+            max_per_address: 1024,
         }
     }
 }
@@ -58,6 +62,10 @@ pub struct ConnectionStats {
     pub silent: AtomicU64,
     /// Connections closed after `idle` with no call open.
     pub idle: AtomicU64,
+    /// Connections closed at once because their address held `max_per_address` already.
+    pub refused_per_address: AtomicU64,
+    /// Accepts that failed (out of file descriptors, a connection reset before accept).
+    pub accept_failed: AtomicU64,
 }
 
 /// The counters of every accept loop in this process.
@@ -67,6 +75,8 @@ pub static CONNECTIONS: ConnectionStats = ConnectionStats {
     refused: AtomicU64::new(0),
     silent: AtomicU64::new(0),
     idle: AtomicU64::new(0),
+    refused_per_address: AtomicU64::new(0),
+    accept_failed: AtomicU64::new(0),
 };
 
 /// When this process's clock started, for [`Activity`]'s timestamps.
@@ -134,15 +144,29 @@ pub struct ConnInfo {
     pub(crate) activity: Arc<Activity>,
 }
 
-/// One open connection of one server (its own count, which its cap applies to) and of
-/// [`CONNECTIONS`]; released when dropped.
+/// Open connections of one server per client address.
+type PerAddress = Arc<std::sync::Mutex<std::collections::HashMap<std::net::IpAddr, usize>>>;
+
+/// One open connection of one server (its own count, which its cap applies to, and its
+/// address's) and of [`CONNECTIONS`]; released when dropped.
 #[derive(Debug)]
-struct Slot(Arc<AtomicUsize>);
+struct Slot {
+    open: Arc<AtomicUsize>,
+    per_address: PerAddress,
+    ip: std::net::IpAddr,
+}
 
 impl Drop for Slot {
     fn drop(&mut self) {
-        self.0.fetch_sub(1, Ordering::Relaxed);
+        self.open.fetch_sub(1, Ordering::Relaxed);
         CONNECTIONS.open.fetch_sub(1, Ordering::Relaxed);
+        let mut map = self.per_address.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(n) = map.get_mut(&self.ip) {
+            *n -= 1;
+            if *n == 0 {
+                map.remove(&self.ip);
+            }
+        }
     }
 }
 
@@ -269,17 +293,31 @@ pub fn incoming(
 ) -> tokio_stream::wrappers::ReceiverStream<io::Result<Guarded>> {
     let (tx, rx) = mpsc::channel::<io::Result<Guarded>>(64);
     let open = Arc::new(AtomicUsize::new(0));
+    let per_address = PerAddress::default();
     tokio::spawn(async move {
+        // Accept failures come in bursts (out of file descriptors: every accept fails until
+        // a connection closes): one line per burst, at most every 5 s, with the count.
+        let mut failed_since_said = 0u64;
+        let mut said_at: Option<tokio::time::Instant> = None;
         loop {
             let accepted = tokio::select! {
                 a = listener.accept() => a,
                 _ = tx.closed() => return,
             };
-            let stream = match accepted {
-                Ok((s, _)) => s,
+            let (stream, peer) = match accepted {
+                Ok(a) => a,
                 Err(e) => {
-                    // Out of file descriptors or a connection reset before accept: go on.
-                    tracing::warn!(error = %e, "accept failed");
+                    CONNECTIONS.accept_failed.fetch_add(1, Ordering::Relaxed);
+                    failed_since_said += 1;
+                    if said_at.is_none_or(|at| at.elapsed() >= Duration::from_secs(5)) {
+                        tracing::warn!(
+                            error = %e,
+                            failed = failed_since_said,
+                            "accept failed (out of file descriptors, or a connection reset before accept); going on"
+                        );
+                        failed_since_said = 0;
+                        said_at = Some(tokio::time::Instant::now());
+                    }
                     tokio::time::sleep(Duration::from_millis(20)).await;
                     continue;
                 }
@@ -290,9 +328,27 @@ pub fn incoming(
                 drop(stream);
                 continue;
             }
+            let ip = peer.ip();
+            {
+                let mut map = per_address.lock().unwrap_or_else(|e| e.into_inner());
+                let n = map.entry(ip).or_insert(0);
+                if *n >= limits.max_per_address {
+                    drop(map);
+                    CONNECTIONS
+                        .refused_per_address
+                        .fetch_add(1, Ordering::Relaxed);
+                    drop(stream);
+                    continue;
+                }
+                *n += 1;
+            }
             open.fetch_add(1, Ordering::Relaxed);
             CONNECTIONS.open.fetch_add(1, Ordering::Relaxed);
-            let slot = Slot(open.clone());
+            let slot = Slot {
+                open: open.clone(),
+                per_address: per_address.clone(),
+                ip,
+            };
             let _ = stream.set_nodelay(true);
             let tx = tx.clone();
             tokio::spawn(async move {
