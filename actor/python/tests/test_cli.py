@@ -232,7 +232,9 @@ def test_train_prints_progress_on_stderr_and_json_on_stdout(tmp_path):
     assert r.returncode == 0, r.stderr
     summaries = check_summaries(r.stdout, 2, 30)
     lines = PROGRESS.findall(r.stderr)
-    assert len(lines) >= 2, r.stderr  # periodic ones and the last
+    # At least the last line; the periodic ones depend on how fast the fake actors run (they
+    # can finish within one --progress-s), and TrainProgress's own test drives them by its clock.
+    assert len(lines) >= 1, r.stderr
     assert all(total == "60" for _, total, _, _ in lines)
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("hec-gym train: episodes 60/60, ") and last.endswith("(done)"), r.stderr
