@@ -76,7 +76,19 @@ pub fn learner_figures(p: &Progress) -> Value {
         "update_seconds": p.update_seconds,
         "fetch_seconds": p.fetch_seconds,
         "replan_seconds": p.replan_seconds,
+        "fetch_wait_per_update": p.fetch_wait_per_update,
     })
+}
+
+/// What the learner sends its parameter subscribers.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ParamFigures {
+    /// Bytes of snapshots sent so far, to all subscribers over both transports.
+    pub bytes_sent: u64,
+    /// Subscribers now (gRPC streams open, shared-memory subscribers reached).
+    pub subscribers: u64,
+    /// Bytes per second per subscriber over the last 10 s.
+    pub bytes_per_subscriber_per_s: f64,
 }
 
 /// The `k` trajectories with the highest total reward; among equal rewards (every solved
@@ -160,11 +172,20 @@ pub async fn memory_status(h: &MemoryHandle, map: Option<Arc<PlaceMap>>) -> Valu
 }
 
 /// The learner's `/api/status`: its progress and its last view of the memory.
-pub fn learner_status(p: &Progress, memory: Option<&pb::StatsReply>) -> Value {
+pub fn learner_status(
+    p: &Progress,
+    params: &ParamFigures,
+    memory: Option<&pb::StatsReply>,
+) -> Value {
     json!({
         "process": "learner",
         "at": now(),
         "learner": learner_figures(p),
+        "params": {
+            "bytes_sent": params.bytes_sent,
+            "subscribers": params.subscribers,
+            "bytes_per_subscriber_per_s": params.bytes_per_subscriber_per_s,
+        },
         "memory": memory.map_or(Value::Null, memory_figures),
         "actor_lag": memory.and_then(|m| actor_lag(p.version, m.acting_version)),
     })

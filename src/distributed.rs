@@ -107,6 +107,10 @@ pub struct LearnerOptions {
     /// Also publish parameters over iceoryx2 shared memory (actors with `--params shm`).
     #[command(flatten)]
     pub shm: ShmArgs,
+    /// Sampled replies the memory server streams ahead of the learner (1 to 64): the
+    /// learner's next batches are on their way while it updates.
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u16).range(1..=64))]
+    pub prefetch: u16,
     /// Tokens, TLS and limits.
     #[command(flatten)]
     pub security: crate::security::SecurityArgs,
@@ -123,6 +127,7 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
         checkpoint,
         metrics,
         shm,
+        prefetch,
         security,
     } = o.clone();
     let checkpoint = checkpoint.config()?;
@@ -159,17 +164,21 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
         if metrics.is_some() || tensorboard.is_some() {
             tokio::spawn(poll_memory_stats(memory.to_string(), client_security.clone(), memory_stats_tx));
         }
+        let traffic = Arc::new(hec_learner::grpc::ParamTraffic::default());
+        let (figures_tx, figures) = watch::channel(crate::dashboard::ParamFigures::default());
+        tokio::spawn(watch_param_traffic(traffic.clone(), figures_tx));
         if let Some(addr) = metrics {
             let (rx, progress, stats) = (param_rx.clone(), progress_rx.clone(), memory_stats.clone());
             crate::metrics::serve_routes(addr, move |path| {
                 let v = rx.borrow().version;
                 let p = *progress.borrow();
                 let m = stats.borrow().clone();
+                let f = *figures.borrow();
                 async move {
                     crate::dashboard::route(
                         path,
-                        || async { crate::dashboard::learner_status(&p, m.as_ref()) },
-                        || async { learner_metrics(v, &p, m.as_ref()) },
+                        || async { crate::dashboard::learner_status(&p, &f, m.as_ref()) },
+                        || async { learner_metrics(v, &p, &f, m.as_ref()) },
                     )
                     .await
                 }
@@ -178,7 +187,7 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
             .with_context(|| format!("binding metrics on {addr}"))?;
         }
         if let Some((ns, clients)) = shm {
-            publish_shm(ns, clients, param_rx.clone())?;
+            publish_shm(ns, clients, param_rx.clone(), traffic.clone())?;
         }
         let board = match &tensorboard {
             Some(dir) => {
@@ -201,7 +210,7 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
             server_security
                 .builder()?
                 .add_service(health)
-                .add_service(ParamsGrpc::new(param_rx).into_gated(gate))
+                .add_service(ParamsGrpc::new(param_rx).with_traffic(traffic.clone()).into_gated(gate))
                 .serve_with_incoming_shutdown(
                     hec_proto::incoming(listener, server_security.connections),
                     async move {
@@ -213,17 +222,14 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
             shutdown_signal().await;
             let _ = stop_tx.send(true);
         });
-        let loop_cfg = LoopConfig {
-            publish_every: cfg.train.publish_every as u64,
-            recent_max: 4096,
-        };
+        let loop_cfg = loop_config(cfg);
         let mut publisher = param_tx;
         let mut backoff = Duration::from_millis(100);
         let summary = loop {
             if *stop_rx.borrow() {
                 break None;
             }
-            let memory_client = match GrpcMemory::connect_with(memory.to_string(), 4, &client_security).await {
+            let memory_client = match GrpcMemory::connect_with(memory.to_string(), usize::from(prefetch), &client_security).await {
                 Ok(m) => m,
                 Err(e) => {
                     tracing::warn!(error = %e, "memory server unreachable; retrying");
@@ -271,6 +277,57 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
         let _ = server.await;
         anyhow::Ok(())
     })
+}
+
+/// The distributed learner's loop settings: `train.publish_every` steps and at most one
+/// publication per `train.publish_interval_ms`, or, in lock step, a publication after every
+/// step as the embedded mode makes.
+pub fn loop_config(cfg: &Config) -> LoopConfig {
+    let t = &cfg.train;
+    LoopConfig {
+        publish_every: if t.lock_step {
+            1
+        } else {
+            t.publish_every as u64
+        },
+        publish_interval: if t.lock_step {
+            Duration::ZERO
+        } else {
+            Duration::from_millis(t.publish_interval_ms)
+        },
+        recent_max: 4096,
+    }
+}
+
+/// Every second until the receivers are gone: the parameter bytes sent so far, the
+/// subscribers now, and the bytes per subscriber per second over the last 10 s.
+async fn watch_param_traffic(
+    traffic: Arc<hec_learner::grpc::ParamTraffic>,
+    tx: watch::Sender<crate::dashboard::ParamFigures>,
+) {
+    let mut window = std::collections::VecDeque::new();
+    let mut tick = tokio::time::interval(Duration::from_secs(1));
+    while !tx.is_closed() {
+        tick.tick().await;
+        let (bytes, subscribers) = traffic.totals();
+        let now = tokio::time::Instant::now();
+        window.push_back((now, bytes));
+        if window.len() > 11 {
+            window.pop_front();
+        }
+        let (then, before) = window[0];
+        let seconds = (now - then).as_secs_f64();
+        let rate = if seconds > 0.0 && subscribers > 0 {
+            bytes.saturating_sub(before) as f64 / seconds / subscribers as f64
+        } else {
+            0.0
+        };
+        tx.send_replace(crate::dashboard::ParamFigures {
+            bytes_sent: bytes,
+            subscribers,
+            bytes_per_subscriber_per_s: rate,
+        });
+    }
 }
 
 /// Every 5 s, at the learner's step count: `params/version`, the learner's live figures
@@ -345,6 +402,7 @@ async fn poll_memory_stats(
 fn learner_metrics(
     version: u64,
     p: &hec_learner::Progress,
+    params: &crate::dashboard::ParamFigures,
     memory: Option<&hec_proto::v1::StatsReply>,
 ) -> String {
     use crate::metrics::{counter, gauge};
@@ -388,6 +446,42 @@ fn learner_metrics(
             gauge(&mut out, name, help, f64::from(x));
         }
     }
+    counter(
+        &mut out,
+        "hec_learner_param_bytes_sent_total",
+        "Bytes of parameter snapshots sent to subscribers (gRPC streams, and shared-memory snapshots times the subscribers each reached).",
+        params.bytes_sent as f64,
+    );
+    gauge(
+        &mut out,
+        "hec_learner_param_subscribers",
+        "Parameter subscribers: gRPC subscriptions open, shared-memory subscribers the last snapshot reached.",
+        params.subscribers as f64,
+    );
+    gauge(
+        &mut out,
+        "hec_learner_param_bytes_per_subscriber_per_second",
+        "Parameter bytes sent per subscriber per second over the last 10 s.",
+        params.bytes_per_subscriber_per_s,
+    );
+    counter(
+        &mut out,
+        "hec_learner_fetch_seconds_total",
+        "Seconds the learner waited for data from the memory (the rate limiter's waits included).",
+        p.fetch_seconds,
+    );
+    counter(
+        &mut out,
+        "hec_learner_update_seconds_total",
+        "Seconds in the learner's updates.",
+        p.update_seconds,
+    );
+    gauge(
+        &mut out,
+        "hec_learner_fetch_wait_per_update_seconds",
+        "Seconds waiting for data per learner step over the loop so far (near 0: the memory keeps ahead of the learner).",
+        p.fetch_wait_per_update,
+    );
     if let Some(lag) = memory.and_then(|m| crate::dashboard::actor_lag(p.version, m.acting_version))
     {
         gauge(&mut out, "hec_learner_actor_lag", "Learner steps between the newest parameters and those the newest stored transitions were acted with.", lag as f64);
@@ -423,6 +517,7 @@ fn publish_shm(
     namespace: &str,
     subscribers: usize,
     mut rx: watch::Receiver<Arc<ParamSet>>,
+    traffic: Arc<hec_learner::grpc::ParamTraffic>,
 ) -> Result<()> {
     use hec_proto::shm::{Names, ParamPublisher};
     use prost::Message as _;
@@ -456,8 +551,17 @@ fn publish_shm(
                     Ok(Err(_)) => return,
                     Ok(Ok(())) => {
                         let p: hec_proto::v1::ParamSet = (**rx.borrow_and_update()).clone().into();
-                        if let Err(e) = publisher.publish(&p) {
-                            tracing::warn!(error = %e, "publishing parameters over shared memory");
+                        match publisher.publish(&p) {
+                            Ok(reached) => {
+                                traffic.shm_subscribers.store(reached as u64, Ordering::Relaxed);
+                                traffic.shm_bytes.fetch_add(
+                                    (p.encoded_len() * reached) as u64,
+                                    Ordering::Relaxed,
+                                );
+                            }
+                            Err(e) => {
+                                tracing::warn!(error = %e, "publishing parameters over shared memory")
+                            }
                         }
                     }
                     Err(_) => {}
@@ -600,13 +704,30 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
         let steps = Arc::new(AtomicU64::new(0));
         let version = Arc::new(AtomicU64::new(0));
         let spec = crate::env_spec(cfg)?;
-        let chunk_len = cfg.train.chunk_len.max(16);
+        // Chunks of at least 16 steps, for the transport's sake; in lock step exactly as the
+        // embedded mode makes them.
+        let chunk_len = if cfg.train.lock_step {
+            cfg.train.chunk_len
+        } else {
+            cfg.train.chunk_len.max(16)
+        };
+        // One parameter subscription for the process, read by every environment loop.
+        let params = if args.params == "shm" {
+            hec_actor::shm::subscribe(&args.shm_namespace)?
+        } else {
+            GrpcParams::spawn_with(args.params.clone(), security.clone())
+        };
         let mut sinks = Vec::new();
         for _ in 0..args.envs {
             sinks.push(if args.transport == hec_actor::Transport::Shm {
                 let max_bytes =
                     hec_proto::shm::chunk_bytes_bound(chunk_len, spec.obs_dim, spec.actions.dim());
-                Sink::Shm(ShmSink::new(&args.shm_namespace, max_bytes, 256)?)
+                // No further ahead of the memory's answers than its rate limiter lets
+                // a gRPC actor be.
+                Sink::Shm(
+                    ShmSink::new(&args.shm_namespace, max_bytes, 256)?
+                        .with_max_ahead(cfg.train.ratio_slack),
+                )
             } else {
                 Sink::Grpc(Box::new(
                     GrpcSink::new(args.memory.clone(), 256).with_security(security.clone()),
@@ -699,7 +820,7 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
         for (i, mut sink) in sinks.into_iter().enumerate() {
             let cfg = cfg.clone();
             let args = args.clone();
-            let security = security.clone();
+            let mut params = params.clone();
             let (steps, version) = (steps.clone(), version.clone());
             tasks.spawn(async move {
                 let id = first_id + i as u32;
@@ -707,11 +828,6 @@ pub fn actor(cfg: &Config, args: &ActorArgs) -> Result<()> {
                 let mut environment = crate::make_env(&cfg, seed)?;
                 let spec = environment.spec();
                 let mut policy = agent::build_policy(&cfg, &spec)?;
-                let mut params = if args.params == "shm" {
-                    hec_actor::shm::subscribe(&args.shm_namespace)?
-                } else {
-                    GrpcParams::spawn_with(args.params.clone(), security.clone())
-                };
                 let actor_cfg = ActorConfig {
                     actor_id: id,
                     episodes: args.episodes.unwrap_or(usize::MAX),

@@ -148,8 +148,11 @@ async fn run_async(cfg: &Config, opts: &RunOptions) -> Result<RunResult> {
         seed: seed ^ 0xac70_4000,
         map_last_episodes: 100,
     };
+    // Every `publish_every` steps, no time bound: the actor here reads the nets in place, and
+    // a clock would make seeded runs differ.
     let loop_cfg = LoopConfig {
         publish_every: cfg.train.publish_every as u64,
+        publish_interval: std::time::Duration::ZERO,
         recent_max: 4096,
     };
 

@@ -374,6 +374,7 @@ async fn held_inserts_are_validated_bounded_and_dropped_with_their_callers() {
     // 65 samples cover the 75 stored transitions (10 of them the warm-up).
     for _ in 0..65 {
         let mut req = tonic::Request::new(pb::SampleRequest {
+            recent_max: 0,
             batch_size: 1,
             batches: 1,
         });
@@ -462,6 +463,7 @@ async fn recent_delivers_everything_once_in_replies_that_fit() {
     // Sampling is not held up by the Recent drain.
     let t = Instant::now();
     c.sample(pb::SampleRequest {
+        recent_max: 0,
         batch_size: 32,
         batches: 1,
     })
@@ -482,6 +484,7 @@ async fn a_sample_too_large_to_send_is_refused_before_it_is_built() {
     let t = Instant::now();
     let e = c
         .sample(pb::SampleRequest {
+            recent_max: 0,
             batch_size: 65536,
             batches: 16,
         })
@@ -501,6 +504,7 @@ async fn a_sample_too_large_to_send_is_refused_before_it_is_built() {
     let fits = (hec_proto::MAX_MESSAGE_BYTES * 3 / 4 / (8 * obs_dim + 4 + 48)) as u32;
     let r = c
         .sample(pb::SampleRequest {
+            recent_max: 0,
             batch_size: fits / 2,
             batches: 2,
         })
@@ -530,6 +534,7 @@ async fn sample_streams_nobody_reads_hold_a_bounded_share_of_the_server() {
         let mut hog = client(&addr).await;
         let s = hog
             .sample_stream(pb::SampleRequest {
+                recent_max: 0,
                 batch_size: big,
                 batches: 1,
             })
@@ -554,6 +559,7 @@ async fn sample_streams_nobody_reads_hold_a_bounded_share_of_the_server() {
     c.insert(chunk(1000, 0, 25, false)).await.unwrap();
     let r = c
         .sample(pb::SampleRequest {
+            recent_max: 0,
             batch_size: 32,
             batches: 1,
         })
@@ -567,6 +573,7 @@ async fn sample_streams_nobody_reads_hold_a_bounded_share_of_the_server() {
     let mut reader = client(&addr).await;
     let mut s = reader
         .sample_stream(pb::SampleRequest {
+            recent_max: 0,
             batch_size: 64,
             batches: 2,
         })

@@ -222,7 +222,16 @@ async fn memory_learner_and_actors_train_over_shm_and_grpc() {
                 "hec_memory_shm_stored_total",
             ][..],
         ),
-        (&metrics[1], &["hec_learner_param_version"][..]),
+        (
+            &metrics[1],
+            &[
+                "hec_learner_param_version",
+                "hec_learner_param_bytes_sent_total",
+                "hec_learner_param_subscribers",
+                "hec_learner_param_bytes_per_subscriber_per_second",
+                "hec_learner_update_seconds_total",
+            ][..],
+        ),
         (
             &metrics[2],
             &["hec_actor_chunks_acked_total", "hec_actor_param_version"][..],
@@ -294,7 +303,12 @@ async fn memory_learner_and_actors_train_over_shm_and_grpc() {
     loop {
         let l = status(&metrics[1]);
         assert_eq!(l["process"], "learner");
-        if l["learner"]["version"].as_u64() > Some(0) && l["actor_lag"].is_u64() {
+        // Two gRPC subscribers (actors 2 and 3) and one over shared memory (actor 1).
+        if l["learner"]["version"].as_u64() > Some(0)
+            && l["actor_lag"].is_u64()
+            && l["params"]["subscribers"].as_u64() == Some(3)
+            && l["params"]["bytes_per_subscriber_per_s"].as_f64() > Some(0.0)
+        {
             assert!(l["learner"]["value_loss"].is_f64(), "{l}");
             assert!(l["memory"]["size"].as_u64() > Some(0), "{l}");
             break;
@@ -372,15 +386,26 @@ async fn memory_learner_and_actors_train_over_shm_and_grpc() {
         assert!(Instant::now() < deadline, "the learner did not resume");
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
-    // The learner's TensorBoard log: its version every 5 s, rising, at its step count (which
-    // publishes every step here), with the actors' lag and each timescale's loss beside it.
-    let versions = scalars(&board, "params/version");
-    assert!(versions.iter().any(|&(_, v)| v > 0.0), "{versions:?}");
+    // The learner's TensorBoard log: its version every 5 s, rising, at its step count (the
+    // newest published version: at most train.publish_interval_ms old), with the actors' lag
+    // and each timescale's loss beside it.
+    // Written every 5 s: the run may still be inside its first period here.
+    let versions = loop {
+        let v = scalars(&board, "params/version");
+        if v.iter().any(|&(_, v)| v > 0.0) && !scalars(&board, "actors/lag").is_empty() {
+            break v;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the learner's TensorBoard log: {v:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    };
     assert!(
         versions.windows(2).all(|w| w[0].1 <= w[1].1),
         "{versions:?}"
     );
-    assert!(versions.iter().all(|&(s, v)| s as f64 == v), "{versions:?}");
+    assert!(versions.iter().all(|&(s, v)| v <= s as f64), "{versions:?}");
     for tag in [
         "actors/lag",
         "loss/value",

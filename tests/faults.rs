@@ -403,6 +403,7 @@ async fn consumers_that_stop_reading_do_not_grow_the_server() {
         held.push(
             stalled
                 .sample_stream(pb::SampleRequest {
+                    recent_max: 0,
                     batch_size: 1024,
                     batches: 2,
                 })

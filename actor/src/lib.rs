@@ -118,7 +118,9 @@ impl ParamSource for watch::Receiver<Arc<ParamSet>> {
     }
 }
 
-/// The newest parameters, kept current by a background subscription (gRPC or shared memory).
+/// The newest parameters, kept current by a background subscription (gRPC or shared memory);
+/// a clone reads the same subscription (every environment loop of a process shares one).
+#[derive(Clone)]
 pub struct LatestParams {
     rx: watch::Receiver<Arc<ParamSet>>,
 }

@@ -4,7 +4,10 @@
 //! iceoryx2 ports live on the thread that made them, so each sink owns a sender thread: `push`
 //! hands the chunk over through a bounded buffer (the oldest chunk is dropped, and counted,
 //! when the buffer is full while the memory server is away) and returns at once while the
-//! buffer has room, so acting never waits on the transport. The sender keeps up to
+//! buffer has room and fewer than `max_ahead` steps wait for the server's answer, so acting
+//! waits neither on the transport nor, beyond that bound, outruns the memory's rate limiter
+//! (which holds its answers while the learner is behind) as a gRPC actor, waiting for each
+//! answer, never does. The sender keeps up to
 //! [`MAX_IN_FLIGHT`](hec_proto::shm::MAX_IN_FLIGHT) chunks in flight, re-sends (in order) the
 //! ones a vanished server never answered, and retries with backoff while no server is there.
 
@@ -38,6 +41,13 @@ struct Shared {
 pub struct ShmSink {
     shared: Arc<Shared>,
     max_buffered: usize,
+    /// Most steps pushed and not yet answered (acknowledged, refused or dropped) before a
+    /// push waits.
+    max_ahead: u64,
+    /// Steps pushed so far.
+    pushed_steps: u64,
+    /// Steps answered or dropped so far.
+    settled_steps: Arc<AtomicU64>,
     thread: Option<std::thread::JoinHandle<()>>,
     /// Chunks dropped because the buffer was full while the server was away.
     pub dropped: Arc<AtomicU64>,
@@ -69,6 +79,7 @@ impl ShmSink {
             Arc::new(AtomicU64::new(0)),
             Arc::new(AtomicU64::new(0)),
         );
+        let settled_steps = Arc::new(AtomicU64::new(0));
         let thread = {
             let sender = Sender {
                 names,
@@ -76,6 +87,7 @@ impl ShmSink {
                 shared: shared.clone(),
                 acked: acked.clone(),
                 acked_steps: acked_steps.clone(),
+                settled_steps: settled_steps.clone(),
                 rejected: rejected.clone(),
             };
             std::thread::Builder::new()
@@ -86,12 +98,29 @@ impl ShmSink {
         Ok(Self {
             shared,
             max_buffered: max_buffered.max(1),
+            max_ahead: u64::MAX,
+            pushed_steps: 0,
+            settled_steps,
             thread: Some(thread),
             dropped,
             acked,
             acked_steps,
             rejected,
         })
+    }
+
+    /// Waits in `push` while more than `steps` steps wait for the server's answer (at least
+    /// one chunk is always let through): the memory's rate-limiter slack, so that an actor
+    /// acts no further ahead of the learner over shared memory than over gRPC.
+    pub fn with_max_ahead(mut self, steps: usize) -> Self {
+        self.max_ahead = steps as u64;
+        self
+    }
+
+    /// Steps pushed and not yet answered or dropped.
+    fn unsettled(&self) -> u64 {
+        self.pushed_steps
+            .saturating_sub(self.settled_steps.load(Ordering::Relaxed))
     }
 
     /// The shared state, or the sender's failure (taken: reported once).
@@ -110,21 +139,29 @@ impl ShmSink {
 
 impl TrajectorySink for ShmSink {
     async fn push(&mut self, chunk: Chunk) -> Result<(), ActorError> {
+        let steps = chunk.len() as u64;
         {
             let mut s = self.state()?;
             if s.queue.len() >= self.max_buffered {
-                s.queue.pop_front();
+                if let Some(old) = s.queue.pop_front() {
+                    self.settled_steps
+                        .fetch_add(old.options.len() as u64, Ordering::Relaxed);
+                }
                 self.dropped.fetch_add(1, Ordering::Relaxed);
             }
             s.queue.push_back(chunk.into());
         }
+        self.pushed_steps += steps;
         self.shared.wake.notify_one();
         // Acting goes on while the buffer has room; only a full buffer waits for the server,
         // or for the sender's failure (which may come while the buffer is full: a sender
         // that found no free slot after the memory appeared).
         let mut backoff = Duration::from_millis(1);
         loop {
-            if self.state()?.queue.len() < self.max_buffered {
+            let room = self.state()?.queue.len() < self.max_buffered;
+            // The newest chunk's own steps never count against the bound: one chunk longer
+            // than it still goes.
+            if room && self.unsettled() <= self.max_ahead.saturating_add(steps) {
                 return Ok(());
             }
             tokio::time::sleep(backoff).await;
@@ -152,6 +189,7 @@ struct Sender {
     shared: Arc<Shared>,
     acked: Arc<AtomicU64>,
     acked_steps: Arc<AtomicU64>,
+    settled_steps: Arc<AtomicU64>,
     rejected: Arc<AtomicU64>,
 }
 
@@ -160,6 +198,7 @@ impl Sender {
         let mut client: Option<ChunkClient<pb::Chunk>> = None;
         let mut backoff = Duration::from_millis(20);
         let mut closed_at: Option<Instant> = None;
+        let mut idle = Duration::from_micros(50);
         loop {
             let closed = self.shared.state.lock().map(|s| s.closed).unwrap_or(true);
             if closed {
@@ -231,11 +270,16 @@ impl Sender {
                         progressed = true;
                         match o {
                             Outcome::Replied(chunk, r) if r.code == 0 => {
+                                let steps = chunk.options.len() as u64;
                                 self.acked.fetch_add(1, Ordering::Relaxed);
-                                self.acked_steps
-                                    .fetch_add(chunk.options.len() as u64, Ordering::Relaxed);
+                                self.acked_steps.fetch_add(steps, Ordering::Relaxed);
+                                self.settled_steps.fetch_add(steps, Ordering::Relaxed);
                             }
-                            Outcome::Replied(_, r) if r.code == Code::FailedPrecondition as i32 => {
+                            Outcome::Replied(chunk, r)
+                                if r.code == Code::FailedPrecondition as i32 =>
+                            {
+                                self.settled_steps
+                                    .fetch_add(chunk.options.len() as u64, Ordering::Relaxed);
                                 self.rejected.fetch_add(1, Ordering::Relaxed);
                                 tracing::warn!(status = %r.message, "memory refused a chunk; dropped");
                             }
@@ -275,15 +319,22 @@ impl Sender {
                 continue;
             }
             backoff = Duration::from_millis(20);
-            if !progressed {
+            if progressed {
+                idle = Duration::from_micros(50);
+            } else {
+                // Answers the server holds back (its rate limiter waits for the learner) are
+                // waited for with a growing pause, 50 µs to 5 ms, not a spin.
                 let in_flight = client.as_ref().map_or(0, |c| c.in_flight());
                 let wait = if in_flight > 0 {
-                    Duration::from_micros(50)
+                    let w = idle;
+                    idle = (idle * 2).min(Duration::from_millis(5));
+                    w
                 } else {
                     Duration::from_millis(50)
                 };
                 if let Ok(s) = self.shared.state.lock() {
-                    if s.queue.is_empty() && !s.closed {
+                    // Nothing to send, or no room in flight for what is queued.
+                    if (s.queue.is_empty() || in_flight >= MAX_IN_FLIGHT) && !s.closed {
                         let _ = self.shared.wake.wait_timeout(s, wait);
                     }
                 }

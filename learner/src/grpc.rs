@@ -9,11 +9,13 @@ use hec_proto::security::{require, AuthChannel, ClientSecurity, Gate, Role};
 use hec_proto::v1::memory_client::MemoryClient as PbMemoryClient;
 use hec_proto::v1::params_server::{Params, ParamsServer};
 use hec_proto::v1::{self as pb};
+use prost::Message as _;
 use std::pin::Pin;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use tokio::sync::{mpsc, watch, Mutex};
-use tokio_stream::wrappers::ReceiverStream;
-use tokio_stream::Stream;
+use tokio_stream::wrappers::WatchStream;
+use tokio_stream::{Stream, StreamExt as _};
 use tonic::{Request, Response, Status};
 
 pub use hec_proto::MAX_MESSAGE_BYTES;
@@ -22,9 +24,10 @@ fn memory_err<E: std::error::Error + Send + Sync + 'static>(e: E) -> LearnerErro
     LearnerError::Memory(Box::new(e))
 }
 
-/// A prefetching stream of sampled batches of one shape.
+/// A prefetching stream of sampled batches of one shape: (batch size, batches, the most
+/// recent transitions with each reply).
 struct Prefetch {
-    shape: (u32, u32),
+    shape: (u32, u32, u32),
     rx: mpsc::Receiver<Result<Vec<Batch>, Status>>,
 }
 
@@ -73,12 +76,13 @@ impl GrpcMemory {
         })
     }
 
-    async fn open(&self, shape: (u32, u32)) -> Result<Prefetch, LearnerError> {
+    async fn open(&self, shape: (u32, u32, u32)) -> Result<Prefetch, LearnerError> {
         let mut client = self.client.clone();
         let mut stream = client
             .sample_stream(pb::SampleRequest {
                 batch_size: shape.0,
                 batches: shape.1,
+                recent_max: shape.2,
             })
             .await
             .map_err(memory_err)?
@@ -90,6 +94,11 @@ impl GrpcMemory {
                     Ok(Some(reply)) => reply
                         .batches
                         .into_iter()
+                        .chain(reply.recent.or_else(|| {
+                            // Asked for, the newest transitions come in every reply (an
+                            // empty batch when there are none).
+                            (shape.2 > 0).then(pb::Batch::default)
+                        }))
                         .map(Batch::try_from)
                         .collect::<Result<Vec<_>, _>>()
                         .map_err(|e| Status::internal(format!("malformed batch: {e}"))),
@@ -106,9 +115,10 @@ impl GrpcMemory {
     }
 }
 
-impl MemoryClient for GrpcMemory {
-    async fn sample(&self, n: usize, batches: usize) -> Result<Vec<Batch>, LearnerError> {
-        let shape = (n as u32, batches as u32);
+impl GrpcMemory {
+    /// The next reply of the prefetching stream of `shape`, opened (or re-opened for another
+    /// shape) as needed.
+    async fn next_sampled(&self, shape: (u32, u32, u32)) -> Result<Vec<Batch>, LearnerError> {
         let mut guard = self.prefetch.lock().await;
         if guard.as_ref().is_none_or(|p| p.shape != shape) {
             *guard = Some(self.open(shape).await?);
@@ -125,6 +135,25 @@ impl MemoryClient for GrpcMemory {
                 Err(LearnerError::Memory("sample stream closed".into()))
             }
         }
+    }
+}
+
+impl MemoryClient for GrpcMemory {
+    async fn sample(&self, n: usize, batches: usize) -> Result<Vec<Batch>, LearnerError> {
+        self.next_sampled((n as u32, batches as u32, 0)).await
+    }
+
+    /// One reply of the prefetching stream: the sampled batches and the newest transitions
+    /// taken when the memory sampled them (a few replies ahead of the learner), so that the
+    /// learner waits on no round trip for either.
+    async fn sample_with_recent(
+        &self,
+        n: usize,
+        batches: usize,
+        recent_max: usize,
+    ) -> Result<Vec<Batch>, LearnerError> {
+        let recent = recent_max.clamp(1, hec_proto::RECENT_PER_REPLY) as u32;
+        self.next_sampled((n as u32, batches as u32, recent)).await
     }
 
     async fn recent(&self, max: usize) -> Result<Batch, LearnerError> {
@@ -144,16 +173,68 @@ impl MemoryClient for GrpcMemory {
     }
 }
 
+/// Parameter traffic: the bytes of snapshots handed to subscribers and the subscribers now
+/// connected, over gRPC and over shared memory (where one snapshot written reaches every
+/// subscriber, and counts once for each).
+#[derive(Debug, Default)]
+pub struct ParamTraffic {
+    /// Bytes of snapshots handed to gRPC subscribers' streams.
+    pub grpc_bytes: AtomicU64,
+    /// gRPC subscriptions open now.
+    pub grpc_subscribers: AtomicU64,
+    /// Bytes of snapshots published over shared memory, times the subscribers each reached.
+    pub shm_bytes: AtomicU64,
+    /// Shared-memory subscribers the last snapshot reached.
+    pub shm_subscribers: AtomicU64,
+}
+
+impl ParamTraffic {
+    /// Bytes sent to all subscribers so far, and the subscribers now, over both transports.
+    pub fn totals(&self) -> (u64, u64) {
+        (
+            self.grpc_bytes.load(Ordering::Relaxed) + self.shm_bytes.load(Ordering::Relaxed),
+            self.grpc_subscribers.load(Ordering::Relaxed)
+                + self.shm_subscribers.load(Ordering::Relaxed),
+        )
+    }
+}
+
+/// Counts a gRPC subscription while its stream lives.
+struct Subscribed(Arc<ParamTraffic>);
+
+impl Subscribed {
+    fn new(traffic: Arc<ParamTraffic>) -> Self {
+        traffic.grpc_subscribers.fetch_add(1, Ordering::Relaxed);
+        Self(traffic)
+    }
+}
+
+impl Drop for Subscribed {
+    fn drop(&mut self) {
+        self.0.grpc_subscribers.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
 /// `hec.v1.Params` over the learner's `watch` channel of snapshots.
 #[derive(Clone, Debug)]
 pub struct ParamsGrpc {
     rx: watch::Receiver<Arc<ParamSet>>,
+    traffic: Arc<ParamTraffic>,
 }
 
 impl ParamsGrpc {
     /// Serves the snapshots published into `rx`'s channel.
     pub fn new(rx: watch::Receiver<Arc<ParamSet>>) -> Self {
-        Self { rx }
+        Self {
+            rx,
+            traffic: Arc::default(),
+        }
+    }
+
+    /// Counts what it sends in `traffic`.
+    pub fn with_traffic(mut self, traffic: Arc<ParamTraffic>) -> Self {
+        self.traffic = traffic;
+        self
     }
 
     /// The tonic service, with message limits set for full parameter sets.
@@ -179,37 +260,32 @@ type ParamStream = Pin<Box<dyn Stream<Item = Result<pb::ParamSet, Status>> + Sen
 impl Params for ParamsGrpc {
     type SubscribeStream = ParamStream;
 
+    /// The newest snapshot, then each newer one as the stream is read: the snapshot is taken
+    /// when the transport asks for the next message, so a subscriber that reads slowly skips
+    /// the versions published meanwhile instead of receiving a queue of old ones.
     async fn subscribe(
         &self,
         request: Request<pb::SubscribeRequest>,
     ) -> Result<Response<Self::SubscribeStream>, Status> {
         require(&request, Role::Read)?;
         let mut after = request.into_inner().after_version;
-        let mut rx = self.rx.clone();
-        // Only the newest snapshot matters to an actor: a slow subscriber skips versions
-        // instead of queueing them.
-        let (tx, out) = mpsc::channel(1);
-        tokio::spawn(async move {
-            let mut first = true;
-            loop {
-                let latest = rx.borrow_and_update().clone();
-                if latest.version > after || (first && after == 0) {
-                    after = latest.version;
-                    if tx
-                        .send(Ok(pb::ParamSet::from((*latest).clone())))
-                        .await
-                        .is_err()
-                    {
-                        return;
-                    }
-                }
-                first = false;
-                if rx.changed().await.is_err() {
-                    return;
-                }
+        let mut first = true;
+        let subscribed = Subscribed::new(self.traffic.clone());
+        let stream = WatchStream::new(self.rx.clone()).filter_map(move |latest| {
+            let traffic = &subscribed.0;
+            let send = latest.version > after || (first && after == 0);
+            first = false;
+            if !send {
+                return None;
             }
+            after = latest.version;
+            let message = pb::ParamSet::from((*latest).clone());
+            traffic
+                .grpc_bytes
+                .fetch_add(message.encoded_len() as u64, Ordering::Relaxed);
+            Some(Ok(message))
         });
-        Ok(Response::new(Box::pin(ReceiverStream::new(out))))
+        Ok(Response::new(Box::pin(stream)))
     }
 
     async fn get_latest(

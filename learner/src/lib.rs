@@ -53,6 +53,22 @@ pub trait MemoryClient {
         &self,
         max: usize,
     ) -> impl std::future::Future<Output = Result<Batch, LearnerError>>;
+    /// `batches` sampled batches and after them the transitions inserted since the last
+    /// call (at most `recent_max`, possibly none, not counted by the rate limiter): by
+    /// default [`sample`](Self::sample) then [`peek_recent`](Self::peek_recent); a memory
+    /// across a network brings both in one reply.
+    fn sample_with_recent(
+        &self,
+        n: usize,
+        batches: usize,
+        recent_max: usize,
+    ) -> impl std::future::Future<Output = Result<Vec<Batch>, LearnerError>> {
+        async move {
+            let mut data = self.sample(n, batches).await?;
+            data.push(self.peek_recent(recent_max).await?);
+            Ok(data)
+        }
+    }
     /// New target nets; returns once the memory has re-planned with them.
     fn set_targets(
         &self,
@@ -105,6 +121,9 @@ impl ParamPublisher for watch::Sender<Arc<ParamSet>> {
 pub struct LoopConfig {
     /// Publish acting parameters every this many learner steps.
     pub publish_every: u64,
+    /// And at most once per this long (zero: no time bound). A version held back goes out
+    /// when the interval ends, whether or not the loop is between steps then.
+    pub publish_interval: std::time::Duration,
     /// Most transitions an on-policy step takes at once.
     pub recent_max: usize,
 }
@@ -159,6 +178,10 @@ pub struct Progress {
     pub fetch_seconds: f64,
     /// See `update_seconds`.
     pub replan_seconds: f64,
+    /// Seconds waiting for data per learner step, over this loop's steps: near zero while the
+    /// memory keeps ahead of the learner, the time of an update's round trip (or of the
+    /// actors' pace, through the rate limiter) where the memory is the limit.
+    pub fetch_wait_per_update: f64,
 }
 
 /// Updates each live loss of [`Progress`] averages over.
@@ -316,22 +339,32 @@ async fn run_loop<M: MemoryClient, P: ParamPublisher>(
     progress: Option<&watch::Sender<Progress>>,
 ) -> Result<LoopSummary, LearnerError> {
     let mut summary = LoopSummary::default();
-    let first = learner.acting_params();
-    let mut version = first.version;
-    publisher.publish(first);
-    summary.published += 1;
-    let mut last_publish = learner.steps();
+    let mut publication = Publication::new(cfg, learner.steps());
+    let mut version = publication.publish(learner, publisher);
     let mut losses = Losses::new();
     let (started, first_step) = (std::time::Instant::now(), learner.steps());
-    loop {
+    'steps: loop {
         if *shutdown.borrow() {
             break;
         }
         let fetching = std::time::Instant::now();
-        let data = tokio::select! {
-            biased;
-            _ = shutdown.changed() => break,
-            d = fetch(learner.need(), memory, cfg.recent_max) => d?,
+        let data = {
+            let need = learner.need();
+            let data = fetch(need, memory, cfg.recent_max);
+            tokio::pin!(data);
+            loop {
+                // A version the interval held back goes out when it ends, while the loop
+                // waits for data: actors do not act on older nets for want of a step.
+                let held = publication.held_until(learner.steps());
+                tokio::select! {
+                    biased;
+                    _ = shutdown.changed() => break 'steps,
+                    d = &mut data => break d?,
+                    _ = tokio::time::sleep_until(held.unwrap_or_else(tokio::time::Instant::now)), if held.is_some() => {
+                        version = publication.publish(learner, publisher);
+                    }
+                }
+            }
         };
         summary.fetch_seconds += fetching.elapsed().as_secs_f64();
         let _span = tracing::trace_span!("learner_step", step = learner.steps()).entered();
@@ -347,13 +380,10 @@ async fn run_loop<M: MemoryClient, P: ParamPublisher>(
                 summary.replans += 1;
             }
         }
-        if learner.steps() >= last_publish + cfg.publish_every {
-            let params = learner.acting_params();
-            version = params.version;
-            publisher.publish(params);
-            summary.published += 1;
-            last_publish = learner.steps();
+        if publication.due(learner.steps()) {
+            version = publication.publish(learner, publisher);
         }
+        summary.published = publication.published;
         if let Some(tx) = progress {
             let [value_loss, policy_loss, termination_loss] = losses.live.map(|w| w.mean());
             tx.send_replace(Progress {
@@ -369,6 +399,8 @@ async fn run_loop<M: MemoryClient, P: ParamPublisher>(
                 update_seconds: summary.update_seconds,
                 fetch_seconds: summary.fetch_seconds,
                 replan_seconds: summary.replan_seconds,
+                fetch_wait_per_update: summary.fetch_seconds
+                    / (learner.steps() - first_step).max(1) as f64,
             });
         }
         if let Some(s) = saver.as_deref_mut().filter(|s| s.due()) {
@@ -376,11 +408,61 @@ async fn run_loop<M: MemoryClient, P: ParamPublisher>(
         }
     }
     summary.steps = learner.steps();
+    summary.published = publication.published;
     let [value, policy, termination] = losses.summary.map(|w| w.mean());
     summary.recent_value_loss = value.unwrap_or(0.0);
     summary.recent_policy_loss = policy;
     summary.recent_termination_loss = termination;
     Ok(summary)
+}
+
+/// When the loop publishes: every `publish_every` steps, and at most once per
+/// `publish_interval`.
+struct Publication {
+    every: u64,
+    interval: std::time::Duration,
+    /// The step count and time of the last publication.
+    step: u64,
+    at: tokio::time::Instant,
+    published: u64,
+}
+
+impl Publication {
+    fn new(cfg: LoopConfig, steps: u64) -> Self {
+        Self {
+            every: cfg.publish_every.max(1),
+            interval: cfg.publish_interval,
+            step: steps,
+            at: tokio::time::Instant::now(),
+            published: 0,
+        }
+    }
+
+    /// Enough steps since the last publication.
+    fn steps_due(&self, steps: u64) -> bool {
+        steps >= self.step + self.every
+    }
+
+    /// A publication is due now.
+    fn due(&self, steps: u64) -> bool {
+        self.steps_due(steps) && self.at.elapsed() >= self.interval
+    }
+
+    /// When the interval releases a version that enough steps made due (None: none held).
+    fn held_until(&self, steps: u64) -> Option<tokio::time::Instant> {
+        self.steps_due(steps).then(|| self.at + self.interval)
+    }
+
+    /// Publishes the learner's acting parameters; returns their version.
+    fn publish<P: ParamPublisher>(&mut self, learner: &dyn Learner, publisher: &mut P) -> u64 {
+        let params = learner.acting_params();
+        let version = params.version;
+        publisher.publish(params);
+        self.published += 1;
+        self.step = learner.steps();
+        self.at = tokio::time::Instant::now();
+        version
+    }
 }
 
 async fn fetch<M: MemoryClient>(
@@ -394,11 +476,11 @@ async fn fetch<M: MemoryClient>(
             batches,
             recent,
         } => {
-            let mut data = memory.sample(batch, batches).await?;
             if recent {
-                data.push(memory.peek_recent(recent_max).await?);
+                memory.sample_with_recent(batch, batches, recent_max).await
+            } else {
+                memory.sample(batch, batches).await
             }
-            Ok(data)
         }
         DataNeed::Recent => Ok(vec![memory.recent(recent_max).await?]),
     }
@@ -407,6 +489,140 @@ async fn fetch<M: MemoryClient>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hec_core::agent::{AgentError, Checkpoint, LearnerState, UpdateReport};
+    use std::time::Duration;
+    use tokio::time::Instant;
+
+    /// A learner that only counts its steps.
+    struct Counting(u64);
+
+    impl Learner for Counting {
+        fn need(&self) -> DataNeed {
+            DataNeed::Sampled {
+                batch: 1,
+                batches: 1,
+                recent: false,
+            }
+        }
+        fn update(&mut self, _: &[Batch]) -> UpdateReport {
+            self.0 += 1;
+            UpdateReport::default()
+        }
+        fn steps(&self) -> u64 {
+            self.0
+        }
+        fn acting_params(&self) -> ParamSet {
+            ParamSet {
+                version: self.0,
+                nets: Vec::new(),
+            }
+        }
+        fn target_params(&self) -> Option<ParamSet> {
+            None
+        }
+        fn checkpoint(&self) -> Checkpoint {
+            unreachable!("the loop takes no checkpoint")
+        }
+        fn state(&self) -> LearnerState {
+            unreachable!("the loop saves nothing without a checkpoint directory")
+        }
+        fn restore(&mut self, _: &LearnerState) -> Result<(), AgentError> {
+            unreachable!("nothing is restored")
+        }
+    }
+
+    /// A memory that answers every 10 ms, once after 2 s (the call `stall_at`), and stops the
+    /// loop at the call `stop_at`.
+    struct Paced {
+        calls: std::sync::atomic::AtomicU64,
+        stall_at: u64,
+        stop_at: u64,
+        stop: watch::Sender<bool>,
+    }
+
+    impl MemoryClient for Paced {
+        async fn sample(&self, _: usize, _: usize) -> Result<Vec<Batch>, LearnerError> {
+            let call = 1 + self
+                .calls
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            if call == self.stop_at {
+                self.stop.send_replace(true);
+                std::future::pending::<()>().await;
+            }
+            let wait = if call == self.stall_at { 2000 } else { 10 };
+            tokio::time::sleep(Duration::from_millis(wait)).await;
+            Ok(vec![Batch::default()])
+        }
+        async fn recent(&self, _: usize) -> Result<Batch, LearnerError> {
+            unreachable!("a sampling learner")
+        }
+        async fn peek_recent(&self, _: usize) -> Result<Batch, LearnerError> {
+            unreachable!("no recent data asked for")
+        }
+        async fn set_targets(&self, _: ParamSet) -> Result<(), LearnerError> {
+            Ok(())
+        }
+    }
+
+    /// The versions published, with when.
+    #[derive(Default)]
+    struct Recorded(Vec<(u64, Instant)>);
+
+    impl ParamPublisher for Recorded {
+        fn publish(&mut self, params: ParamSet) {
+            self.0.push((params.version, Instant::now()));
+        }
+    }
+
+    async fn published(interval_ms: u64) -> (Vec<(u64, Instant)>, LoopSummary) {
+        let (stop, shutdown) = watch::channel(false);
+        let memory = Paced {
+            calls: Default::default(),
+            stall_at: 56,
+            stop_at: 101,
+            stop,
+        };
+        let mut publisher = Recorded::default();
+        let cfg = LoopConfig {
+            publish_every: 1,
+            publish_interval: Duration::from_millis(interval_ms),
+            recent_max: 1,
+        };
+        let summary = run(&mut Counting(0), &memory, &mut publisher, cfg, shutdown)
+            .await
+            .unwrap();
+        (publisher.0, summary)
+    }
+
+    /// Every `publish_every` steps and at most once per interval; a version the interval held
+    /// back goes out when the interval ends, while the loop waits for data (step 55 here,
+    /// during the 2 s the memory takes for the 56th batch).
+    #[tokio::test(start_paused = true)]
+    async fn the_publication_interval_bounds_the_rate_and_releases_what_it_held() {
+        let (all, summary) = published(0).await;
+        assert_eq!(summary.steps, 100);
+        assert_eq!(
+            all.iter().map(|p| p.0).collect::<Vec<_>>(),
+            (0..=100).collect::<Vec<_>>(),
+            "no interval: every step"
+        );
+        let (bounded, summary) = published(100).await;
+        let versions: Vec<u64> = bounded.iter().map(|p| p.0).collect();
+        assert_eq!(summary.published, bounded.len() as u64);
+        assert!(
+            bounded
+                .windows(2)
+                .all(|w| w[1].1 - w[0].1 >= Duration::from_millis(100)),
+            "{bounded:?}"
+        );
+        assert!(
+            versions.contains(&55),
+            "held back, then sent while waiting: {versions:?}"
+        );
+        assert!(versions.windows(2).all(|w| w[0] < w[1]), "{versions:?}");
+        // 1 s of steps before the stall and 0.45 s after it: about 10 and 5 publications.
+        assert!((12..=17).contains(&bounded.len()), "{versions:?}");
+    }
 
     /// A window's mean is the filling one's until the first is full, then the last full one's.
     #[test]

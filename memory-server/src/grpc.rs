@@ -140,6 +140,7 @@ impl MemoryGrpc {
 
 /// Bytes of sampled replies one SampleStream keeps ahead of its reader (at least one reply).
 const STREAM_AHEAD_BYTES: usize = 8 << 20;
+use hec_proto::RECENT_PER_REPLY;
 
 /// What a streamed reply holds while it waits and while it is sent: a slot of its stream's
 /// depth and its share of the server's streamed bytes.
@@ -379,6 +380,7 @@ impl Memory for MemoryGrpc {
             .await?;
         Ok(Response::new(pb::SampleReply {
             batches: batches.into_iter().map(Into::into).collect(),
+            recent: None,
         }))
     }
 
@@ -396,8 +398,14 @@ impl Memory for MemoryGrpc {
         // stream's depth and the server's budget of streamed bytes until the reader asks for
         // the next one. A reader that stops reading stops the sampling; many such readers
         // share one bounded budget instead of growing the server.
+        let row_bytes = self.row_bytes().await?;
+        // The newest transitions that ride along with each reply: at most RECENT_PER_REPLY
+        // and what fits beside the batches in one message.
+        let fits = (self.security.max_message_bytes / 4 * 3 / row_bytes)
+            .saturating_sub(r.batch_size as usize * r.batches.max(1) as usize);
+        let recent_max = (r.recent_max as usize).min(RECENT_PER_REPLY).min(fits);
         let reply_bytes =
-            self.row_bytes().await? * r.batch_size as usize * r.batches.max(1) as usize;
+            row_bytes * (r.batch_size as usize * r.batches.max(1) as usize + recent_max);
         let budget = self.streamed.clone();
         let kib = ((reply_bytes >> 10).max(1) as u64)
             .min((self.security.max_streamed_bytes >> 10).max(1) as u64) as u32;
@@ -416,14 +424,19 @@ impl Memory for MemoryGrpc {
                     } => held,
                 };
                 let Some(held) = held else { return };
-                let reply = match handle
+                let sampled = handle
                     .sample(r.batch_size as usize, r.batches.max(1) as usize)
-                    .await
-                {
-                    Ok(b) => Ok(pb::SampleReply {
+                    .await;
+                let recent = match (&sampled, recent_max) {
+                    (Ok(_), 1..) => Some(handle.peek_recent(recent_max).await),
+                    _ => None,
+                };
+                let reply = match (sampled, recent.transpose()) {
+                    (Ok(b), Ok(recent)) => Ok(pb::SampleReply {
                         batches: b.into_iter().map(Into::into).collect(),
+                        recent: recent.map(Into::into),
                     }),
-                    Err(e) => Err(unavailable(e)),
+                    (Err(e), _) | (_, Err(e)) => Err(unavailable(e)),
                 };
                 let failed = reply.is_err();
                 if tx.send((held, reply)).await.is_err() || failed {

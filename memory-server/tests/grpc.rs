@@ -397,6 +397,7 @@ async fn pushed_trajectories_read_back_and_bad_chunks_change_nothing() {
     // Sampling carries both twins' returns.
     let s = c
         .sample(pb::SampleRequest {
+            recent_max: 0,
             batch_size: 16,
             batches: 2,
         })
@@ -409,6 +410,7 @@ async fn pushed_trajectories_read_back_and_bad_chunks_change_nothing() {
     assert_eq!(b.obs.len(), 16 * 4);
     let e = c
         .sample(pb::SampleRequest {
+            recent_max: 0,
             batch_size: 0,
             batches: 1,
         })
@@ -427,6 +429,7 @@ async fn chunks_above_grpc_default_limit_are_accepted() {
     assert_eq!(ack.stored, 1000);
     let s = c
         .sample(pb::SampleRequest {
+            recent_max: 0,
             batch_size: 1000,
             batches: 1,
         })
@@ -436,6 +439,7 @@ async fn chunks_above_grpc_default_limit_are_accepted() {
     assert_eq!(s.batches[0].obs.len(), 1000 * 1200 * 4);
     // A sample whose reply could not be sent is refused before it is built, on both calls.
     let huge = pb::SampleRequest {
+        recent_max: 0,
         batch_size: 65_536,
         batches: 16,
     };
@@ -452,6 +456,7 @@ async fn chunks_above_grpc_default_limit_are_accepted() {
     // Just under the limit still works: 6000 × 9.7 kB ≈ 58 MB.
     let s = c
         .sample(pb::SampleRequest {
+            recent_max: 0,
             batch_size: 6000,
             batches: 1,
         })

@@ -142,6 +142,7 @@ async fn tokens_decide_who_may_write_and_who_may_read() {
         assert_eq!(e.code(), code, "replan with {token:?}");
         let e = c
             .sample(pb::SampleRequest {
+                recent_max: 0,
                 batch_size: 2,
                 batches: 1,
             })
@@ -422,6 +423,7 @@ async fn malformed_requests_get_their_status_and_change_nothing() {
     // Bad sample and query requests.
     let e = c
         .sample(pb::SampleRequest {
+            recent_max: 0,
             batch_size: 0,
             batches: 1,
         })
@@ -430,6 +432,7 @@ async fn malformed_requests_get_their_status_and_change_nothing() {
     assert_eq!(e.code(), Code::InvalidArgument);
     let e = c
         .sample(pb::SampleRequest {
+            recent_max: 0,
             batch_size: 4,
             batches: 1000,
         })
@@ -488,6 +491,7 @@ async fn a_unary_call_past_the_deadline_gets_deadline_exceeded() {
     // An empty memory: the sample waits for data that never comes.
     let e = c
         .sample(pb::SampleRequest {
+            recent_max: 0,
             batch_size: 4,
             batches: 1,
         })

@@ -34,6 +34,10 @@ use hec_core::trajectory::{Batch, Chunk};
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/hec_descriptor.bin"));
 
+/// Most of the newest transitions one `SampleStream` reply carries beside its batches
+/// (`SampleRequest.recent_max`); the rest wait for the next reply.
+pub const RECENT_PER_REPLY: usize = 1024;
+
 /// Largest gRPC message any hec process sends or accepts: batches of thousands of transitions
 /// and full parameter sets must fit (gRPC's default is 4 MiB).
 pub const MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;

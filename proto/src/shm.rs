@@ -557,7 +557,8 @@ impl ParamSubscriber {
         })
     }
 
-    /// The newest snapshot received since the last call, if any.
+    /// The newest snapshot received since the last call, if any: only that one is decoded,
+    /// the older ones waiting behind it are released unread.
     pub fn latest(&self) -> Result<Option<v1::ParamSet>, ShmError> {
         let mut newest = None;
         while let Some(sample) = self
@@ -565,12 +566,14 @@ impl ParamSubscriber {
             .receive()
             .map_err(err("receiving parameters"))?
         {
-            newest = Some(
-                v1::ParamSet::decode(sample.payload())
-                    .map_err(|e| ShmError(format!("undecodable parameters: {e}")))?,
-            );
+            newest = Some(sample);
         }
-        Ok(newest)
+        newest
+            .map(|s| {
+                v1::ParamSet::decode(s.payload())
+                    .map_err(|e| ShmError(format!("undecodable parameters: {e}")))
+            })
+            .transpose()
     }
 }
 
@@ -811,5 +814,17 @@ mod tests {
         })
         .unwrap();
         assert_eq!(s.latest().unwrap().unwrap().version, 4);
+        // A subscriber that is behind gets the newest only, never a queue of old ones.
+        for v in 5..=9 {
+            let reached = p
+                .publish(&v1::ParamSet {
+                    version: v,
+                    nets: vec![],
+                })
+                .unwrap();
+            assert_eq!(reached, 1);
+        }
+        assert_eq!(s.latest().unwrap().unwrap().version, 9);
+        assert!(s.latest().unwrap().is_none());
     }
 }

@@ -365,6 +365,7 @@ fn attack(
             while !stop.load(Ordering::Relaxed) {
                 let _ = c
                     .sample(pb::SampleRequest {
+                        recent_max: 0,
                         batch_size: 65536,
                         batches: 16,
                     })

@@ -530,6 +530,7 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
         let mut c = MemoryClient::new(hec_proto::connect(addr.clone()).await?)
             .max_decoding_message_size(hec_proto::MAX_MESSAGE_BYTES);
         let req = pb::SampleRequest {
+            recent_max: 0,
             batch_size: a.batch as u32,
             batches: 1,
         };

@@ -289,6 +289,15 @@ pub struct TrainConfig {
     pub ratio_slack: usize,
     /// Publish acting parameters every this many learner steps.
     pub publish_every: usize,
+    /// Distributed mode: publish acting parameters also at most once per this many
+    /// milliseconds (0: no time bound, every `publish_every` steps). Bounds the parameter
+    /// traffic to each actor; the embedded mode, whose actor reads the nets in place, ignores it.
+    pub publish_interval_ms: u64,
+    /// Distributed mode: run as the embedded mode does, for a comparison of the two: chunks of
+    /// exactly `chunk_len` steps (otherwise at least 16, for the transport's sake) and a
+    /// publication after every learner step (`publish_every` and `publish_interval_ms` are
+    /// ignored).
+    pub lock_step: bool,
     /// Steps per pushed chunk (an episode end always flushes).
     pub chunk_len: usize,
 }
@@ -368,6 +377,18 @@ mod tests {
 
     fn err_field(text: &str) -> String {
         Config::from_toml(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn a_publication_interval_over_a_minute_is_refused_by_name() {
+        let e = err_field("[train]\npublish_interval_ms = 60001");
+        assert!(e.contains("train.publish_interval_ms"), "{e}");
+        assert!(err_field("[train]\npublish_interval_ms = -1").contains("publish_interval_ms"));
+        let ok = Config::from_toml("[train]\npublish_interval_ms = 0\nlock_step = true").unwrap();
+        assert_eq!(
+            (ok.train.publish_interval_ms, ok.train.lock_step),
+            (0, true)
+        );
     }
 
     #[test]

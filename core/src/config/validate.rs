@@ -37,6 +37,9 @@ fn probability(field: &'static str, v: f32) -> Result<(), ConfigError> {
     }
 }
 
+/// The longest `train.publish_interval_ms`: actors a minute behind learn little.
+pub(super) const MAX_PUBLISH_INTERVAL_MS: u64 = 60_000;
+
 fn at_least_one(field: &'static str, v: usize) -> Result<(), ConfigError> {
     if v >= 1 {
         Ok(())
@@ -262,6 +265,15 @@ impl Config {
         }
         positive("train.updates_per_step", t.updates_per_step)?;
         at_least_one("train.publish_every", t.publish_every)?;
+        if t.publish_interval_ms > MAX_PUBLISH_INTERVAL_MS {
+            return Err(invalid(
+                "train.publish_interval_ms",
+                format!(
+                    "must be at most {MAX_PUBLISH_INTERVAL_MS} (a minute; 0 for no time bound), got {}",
+                    t.publish_interval_ms
+                ),
+            ));
+        }
         at_least_one("train.chunk_len", t.chunk_len)?;
         at_least_one("memory.replan_slice", self.memory.replan_slice)?;
         if t.chunk_len > t.memory_capacity {
