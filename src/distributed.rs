@@ -187,7 +187,7 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
             .with_context(|| format!("binding metrics on {addr}"))?;
         }
         if let Some((ns, clients)) = shm {
-            publish_shm(ns, clients, param_rx.clone(), traffic.clone())?;
+            publish_shm(ns, clients, param_rx.clone(), traffic.clone(), bf16_params(cfg))?;
         }
         let board = match &tensorboard {
             Some(dir) => {
@@ -210,7 +210,7 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
             server_security
                 .builder()?
                 .add_service(health)
-                .add_service(ParamsGrpc::new(param_rx).with_traffic(traffic.clone()).into_gated(gate))
+                .add_service(ParamsGrpc::new(param_rx).with_traffic(traffic.clone()).with_bf16(bf16_params(cfg)).into_gated(gate))
                 .serve_with_incoming_shutdown(
                     hec_proto::incoming(listener, server_security.connections),
                     async move {
@@ -297,6 +297,11 @@ pub fn loop_config(cfg: &Config) -> LoopConfig {
         },
         recent_max: 4096,
     }
+}
+
+/// Whether actors get their parameters in bfloat16 (`train.publish_bf16`, never in lock step).
+fn bf16_params(cfg: &Config) -> bool {
+    cfg.train.publish_bf16 && !cfg.train.lock_step
 }
 
 /// Every second until the receivers are gone: the parameter bytes sent so far, the
@@ -518,11 +523,19 @@ fn publish_shm(
     subscribers: usize,
     mut rx: watch::Receiver<Arc<ParamSet>>,
     traffic: Arc<hec_learner::grpc::ParamTraffic>,
+    bf16: bool,
 ) -> Result<()> {
     use hec_proto::shm::{Names, ParamPublisher};
     use prost::Message as _;
     let names = Names::new(namespace)?;
-    let first: hec_proto::v1::ParamSet = (**rx.borrow_and_update()).clone().into();
+    let wire = move |p: &ParamSet| -> hec_proto::v1::ParamSet {
+        if bf16 {
+            hec_proto::params_bf16(p)
+        } else {
+            p.clone().into()
+        }
+    };
+    let first = wire(&rx.borrow_and_update());
     let rt = tokio::runtime::Handle::current();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     std::thread::Builder::new()
@@ -550,7 +563,7 @@ fn publish_shm(
                 match changed {
                     Ok(Err(_)) => return,
                     Ok(Ok(())) => {
-                        let p: hec_proto::v1::ParamSet = (**rx.borrow_and_update()).clone().into();
+                        let p = wire(&rx.borrow_and_update());
                         match publisher.publish(&p) {
                             Ok(reached) => {
                                 traffic.shm_subscribers.store(reached as u64, Ordering::Relaxed);

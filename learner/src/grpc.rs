@@ -220,6 +220,7 @@ impl Drop for Subscribed {
 pub struct ParamsGrpc {
     rx: watch::Receiver<Arc<ParamSet>>,
     traffic: Arc<ParamTraffic>,
+    bf16: bool,
 }
 
 impl ParamsGrpc {
@@ -228,7 +229,15 @@ impl ParamsGrpc {
         Self {
             rx,
             traffic: Arc::default(),
+            bf16: false,
         }
+    }
+
+    /// Streams subscribers the parameters rounded to bfloat16 (half the bytes);
+    /// `GetLatest` stays exact.
+    pub fn with_bf16(mut self, bf16: bool) -> Self {
+        self.bf16 = bf16;
+        self
     }
 
     /// Counts what it sends in `traffic`.
@@ -271,6 +280,7 @@ impl Params for ParamsGrpc {
         let mut after = request.into_inner().after_version;
         let mut first = true;
         let subscribed = Subscribed::new(self.traffic.clone());
+        let bf16 = self.bf16;
         let stream = WatchStream::new(self.rx.clone()).filter_map(move |latest| {
             let traffic = &subscribed.0;
             let send = latest.version > after || (first && after == 0);
@@ -279,7 +289,11 @@ impl Params for ParamsGrpc {
                 return None;
             }
             after = latest.version;
-            let message = pb::ParamSet::from((*latest).clone());
+            let message = if bf16 {
+                hec_proto::params_bf16(&latest)
+            } else {
+                pb::ParamSet::from((*latest).clone())
+            };
             traffic
                 .grpc_bytes
                 .fetch_add(message.encoded_len() as u64, Ordering::Relaxed);

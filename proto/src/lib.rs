@@ -84,6 +84,52 @@ pub fn f32_bytes(v: &[f32]) -> Vec<u8> {
     out
 }
 
+/// `v` as little-endian bfloat16: each the upper 16 bits of the f32, rounded to nearest even
+/// (a NaN stays a NaN).
+pub fn bf16_bytes(v: &[f32]) -> Vec<u8> {
+    let mut out = vec![0u8; v.len() * 2];
+    for (o, x) in out.chunks_exact_mut(2).zip(v) {
+        let bits = x.to_bits();
+        let half = if x.is_nan() {
+            (bits >> 16) as u16 | 0x40
+        } else {
+            ((bits + 0x7fff + ((bits >> 16) & 1)) >> 16) as u16
+        };
+        o.copy_from_slice(&half.to_le_bytes());
+    }
+    out
+}
+
+/// The floats of a little-endian bfloat16 `bytes` field named `field`.
+pub fn bf16s(b: &[u8], field: &str) -> Result<Vec<f32>, WireError> {
+    if !b.len().is_multiple_of(2) {
+        return Err(WireError(format!(
+            "field `{field}` holds {} bytes, not a whole number of little-endian bfloat16s",
+            b.len()
+        )));
+    }
+    Ok(b.chunks_exact(2)
+        .map(|c| f32::from_bits(u32::from(u16::from_le_bytes([c[0], c[1]])) << 16))
+        .collect())
+}
+
+/// `p` for actors, each net's parameters rounded to bfloat16 (`params_bf16`): half the
+/// bytes of [`v1::ParamSet::from`], a relative error of at most 2⁻⁹ per weight.
+pub fn params_bf16(p: &ParamSet) -> v1::ParamSet {
+    v1::ParamSet {
+        version: p.version,
+        nets: p
+            .nets
+            .iter()
+            .map(|n| v1::NamedParams {
+                name: n.name.clone(),
+                params: Vec::new(),
+                params_bf16: bf16_bytes(&n.params),
+            })
+            .collect(),
+    }
+}
+
 /// The floats of a little-endian f32 `bytes` field named `field`.
 pub fn f32s(b: &[u8], field: &str) -> Result<Vec<f32>, WireError> {
     if !b.len().is_multiple_of(4) {
@@ -189,6 +235,7 @@ impl From<ParamSet> for v1::ParamSet {
                 .map(|n| v1::NamedParams {
                     name: n.name,
                     params: f32_bytes(&n.params),
+                    params_bf16: Vec::new(),
                 })
                 .collect(),
         }
@@ -204,7 +251,18 @@ impl TryFrom<v1::ParamSet> for ParamSet {
                 .nets
                 .into_iter()
                 .map(|n| {
-                    let params = f32s(&n.params, &format!("nets[{}].params", n.name))?;
+                    let params = match (n.params.is_empty(), n.params_bf16.is_empty()) {
+                        (_, true) => f32s(&n.params, &format!("nets[{}].params", n.name))?,
+                        (true, false) => {
+                            bf16s(&n.params_bf16, &format!("nets[{}].params_bf16", n.name))?
+                        }
+                        (false, false) => {
+                            return Err(WireError(format!(
+                                "nets[{}]: both params and params_bf16 are set (one of them must be empty)",
+                                n.name
+                            )))
+                        }
+                    };
                     Ok(NamedParams {
                         name: n.name,
                         params,
@@ -221,6 +279,62 @@ mod tests {
     use proptest::prelude::*;
     use prost::Message;
 
+    proptest! {
+        /// bfloat16 on the wire: within 2⁻⁹ of the f32 (round to nearest), exact where the
+        /// f32 has a bfloat16 value, and read back by the same conversion as f32 bytes are.
+        #[test]
+        fn bf16_parameters_round_to_nearest_within_half_an_ulp(
+            xs in proptest::collection::vec(-1.0e6f32..1.0e6, 0..64),
+        ) {
+            let p = ParamSet { version: 3, nets: vec![NamedParams { name: "q".into(), params: xs.clone() }] };
+            let wire = params_bf16(&p);
+            prop_assert_eq!(wire.nets[0].params_bf16.len(), 2 * xs.len());
+            prop_assert!(wire.nets[0].params.is_empty());
+            let back = ParamSet::try_from(wire).unwrap();
+            prop_assert_eq!(back.version, 3);
+            for (x, y) in xs.iter().zip(&back.nets[0].params) {
+                prop_assert!((x - y).abs() <= x.abs() / 512.0, "{} -> {}", x, y);
+                let exact = f32::from_bits(y.to_bits());
+                prop_assert_eq!(bf16s(&bf16_bytes(&[exact]), "x").unwrap()[0], exact);
+            }
+        }
+    }
+
+    #[test]
+    fn bf16_keeps_signs_infinities_and_nans_and_refuses_ragged_or_doubled_fields() {
+        let xs = [
+            0.0,
+            -0.0,
+            1.0,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::MAX,
+            1.0e-40,
+        ];
+        let back = bf16s(&bf16_bytes(&xs), "x").unwrap();
+        assert_eq!(back[..5], xs[..5]);
+        assert!(back[1].is_sign_negative());
+        assert_eq!(
+            back[5],
+            f32::INFINITY,
+            "MAX rounds up past bfloat16's largest"
+        );
+        assert!(bf16s(&bf16_bytes(&[f32::NAN]), "x").unwrap()[0].is_nan());
+        assert!(bf16s(&[0; 3], "nets[q].params_bf16")
+            .unwrap_err()
+            .0
+            .contains("params_bf16"));
+        let both = v1::ParamSet {
+            version: 1,
+            nets: vec![v1::NamedParams {
+                name: "q".into(),
+                params: vec![0; 4],
+                params_bf16: vec![0; 2],
+            }],
+        };
+        assert!(ParamSet::try_from(both).unwrap_err().0.contains("both"));
+    }
+
     #[test]
     fn a_ragged_float_field_is_refused_by_name() {
         let mut wire: v1::Chunk = Chunk::new(1, 0, 2, 1).into();
@@ -232,6 +346,7 @@ mod tests {
             nets: vec![v1::NamedParams {
                 name: "q".into(),
                 params: vec![0; 5],
+                params_bf16: Vec::new(),
             }],
         };
         assert!(ParamSet::try_from(p)

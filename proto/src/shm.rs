@@ -798,6 +798,7 @@ mod tests {
                 nets: vec![v1::NamedParams {
                     name: "q".into(),
                     params: crate::f32_bytes(&vec![v as f32; 100_000]),
+                    params_bf16: Vec::new(),
                 }],
             })
             .unwrap();

@@ -162,6 +162,15 @@ def params_of(msg) -> tuple:
     """(version, {name: float32 vector}) of a ``hec.v1.ParamSet``."""
     nets = {}
     for n in msg.nets:
+        if n.params and n.params_bf16:
+            raise ValueError(f"net `{n.name}`: both params and params_bf16 are set")
+        if n.params_bf16:
+            # bfloat16: the upper 16 bits of each f32.
+            if len(n.params_bf16) % 2:
+                raise ValueError(f"net `{n.name}`: {len(n.params_bf16)} bytes is not a whole number of bfloat16")
+            half = np.frombuffer(n.params_bf16, dtype="<u2").astype(np.uint32)
+            nets[n.name] = (half << 16).view(np.float32)
+            continue
         if len(n.params) % 4:
             raise ValueError(f"net `{n.name}`: {len(n.params)} bytes is not a whole number of f32")
         nets[n.name] = np.frombuffer(n.params, dtype="<f4").astype(np.float32)

@@ -293,10 +293,13 @@ pub struct TrainConfig {
     /// milliseconds (0: no time bound, every `publish_every` steps). Bounds the parameter
     /// traffic to each actor; the embedded mode, whose actor reads the nets in place, ignores it.
     pub publish_interval_ms: u64,
+    /// Distributed mode: send actors their parameters rounded to bfloat16 (half the bytes; a
+    /// relative error of at most 2⁻⁹ per weight); false: exact f32.
+    pub publish_bf16: bool,
     /// Distributed mode: run as the embedded mode does, for a comparison of the two: chunks of
     /// exactly `chunk_len` steps (otherwise at least 16, for the transport's sake) and a
-    /// publication after every learner step (`publish_every` and `publish_interval_ms` are
-    /// ignored).
+    /// publication of the exact f32 parameters after every learner step (`publish_every`,
+    /// `publish_interval_ms` and `publish_bf16` are ignored).
     pub lock_step: bool,
     /// Steps per pushed chunk (an episode end always flushes).
     pub chunk_len: usize,
