@@ -60,8 +60,8 @@ impl Default for TrainConfig {
             updates_per_step: 1.0,
             ratio_slack: 64,
             publish_every: 1,
-            publish_interval_ms: 80,
-            publish_bf16: true,
+            publish_interval_ms: 150,
+            publish_bf16: false,
             lock_step: false,
             chunk_len: 1,
         }

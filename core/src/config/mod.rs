@@ -294,7 +294,9 @@ pub struct TrainConfig {
     /// traffic to each actor; the embedded mode, whose actor reads the nets in place, ignores it.
     pub publish_interval_ms: u64,
     /// Distributed mode: send actors their parameters rounded to bfloat16 (half the bytes; a
-    /// relative error of at most 2⁻⁹ per weight); false: exact f32.
+    /// relative error of at most 2⁻⁹ per weight) instead of exact f32. Off by default: on
+    /// Four Rooms it cost sample efficiency (41.0 against 35.2 steps per episode over 500
+    /// episodes, 10 seeds, at an 80 ms interval); for large nets on a thin network.
     pub publish_bf16: bool,
     /// Distributed mode: run as the embedded mode does, for a comparison of the two: chunks of
     /// exactly `chunk_len` steps (otherwise at least 16, for the transport's sake) and a
