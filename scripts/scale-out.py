@@ -204,6 +204,32 @@ def fmt(x, d=0):
     return "–" if x is None else f"{x:,.{d}f}"
 
 
+def write(out: str, cmd: str, seconds: float, seed: int, envs: list[str], points: list[dict]) -> None:
+    """docs/results/scale-out.{json,md} from the measured points."""
+    json.dump({"command": cmd, "cores": os.cpu_count(), "seed": seed, "points": points},
+              open(out + ".json", "w"), indent=2)
+    with open(out + ".md", "w") as o:
+        o.write("# Scale-out: 1 to 8 actor processes, one memory server, one learner\n\n")
+        o.write(f"```sh\n{cmd}\n```\n\n")
+        o.write(f"On this machine ({os.cpu_count()} cores), each point {seconds:.0f} s. Rates over the second half of\n"
+                "each run; lag: the learner's `hec_learner_actor_lag` (learner steps); parameters: the\n"
+                "learner's bytes sent per actor per second; level: the pooled last 20 episodes of all\n"
+                "actors; CPU: seconds of each process over the run.\n\n")
+        for env in envs:
+            o.write(f"## {env} (level: {ENVS[env][3]})\n\n")
+            o.write("| actors | env steps/s | updates/s | actor lag | parameters kB/s per actor | s to level | CPU s memory / learner / actors |\n")
+            o.write("|---|---|---|---|---|---|---|\n")
+            for p in points:
+                if p["env"] != env:
+                    continue
+                c = p["cpu_seconds"]
+                o.write(f"| {p['actors']} | {fmt(p['env_steps_per_s'])} | {fmt(p['updates_per_s'])} | "
+                        f"{fmt(p['actor_lag'])} | {fmt(None if p['param_bytes_per_actor_per_s'] is None else p['param_bytes_per_actor_per_s'] / 1e3)} | "
+                        f"{fmt(p['seconds_to_level'], 1) if p['seconds_to_level'] is not None else 'not reached'} | "
+                        f"{c['memory']:.1f} / {c['learner']:.1f} / {c['actors']:.1f} |\n")
+            o.write("\n")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=40.0)
@@ -227,28 +253,7 @@ def main() -> int:
             points.append(p)
     cmd = "scripts/scale-out.py --seconds {:g} --actors {} --envs {}".format(
         a.seconds, " ".join(map(str, a.actors)), " ".join(a.envs))
-    json.dump({"command": cmd, "cores": os.cpu_count(), "seed": a.seed, "points": points},
-              open(a.out + ".json", "w"), indent=2)
-    with open(a.out + ".md", "w") as o:
-        o.write("# Scale-out: 1 to 8 actor processes, one memory server, one learner\n\n")
-        o.write(f"```sh\n{cmd}\n```\n\n")
-        o.write(f"On this machine ({os.cpu_count()} cores), each point {a.seconds:.0f} s. Rates over the second half of\n"
-                "each run; lag: the learner's `hec_learner_actor_lag` (learner steps); parameters: the\n"
-                "learner's bytes sent per actor per second; level: the pooled last 20 episodes of all\n"
-                "actors; CPU: seconds of each process over the run.\n\n")
-        for env in a.envs:
-            o.write(f"## {env} (level: {ENVS[env][3]})\n\n")
-            o.write("| actors | env steps/s | updates/s | actor lag | parameters kB/s per actor | s to level | CPU s memory / learner / actors |\n")
-            o.write("|---|---|---|---|---|---|---|\n")
-            for p in points:
-                if p["env"] != env:
-                    continue
-                c = p["cpu_seconds"]
-                o.write(f"| {p['actors']} | {fmt(p['env_steps_per_s'])} | {fmt(p['updates_per_s'])} | "
-                        f"{fmt(p['actor_lag'])} | {fmt(None if p['param_bytes_per_actor_per_s'] is None else p['param_bytes_per_actor_per_s'] / 1e3)} | "
-                        f"{fmt(p['seconds_to_level'], 1) if p['seconds_to_level'] is not None else 'not reached'} | "
-                        f"{c['memory']:.1f} / {c['learner']:.1f} / {c['actors']:.1f} |\n")
-            o.write("\n")
+    write(a.out, cmd, a.seconds, a.seed, a.envs, points)
     return 0
 
 

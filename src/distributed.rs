@@ -280,8 +280,9 @@ pub fn learner(cfg: &Config, o: &LearnerOptions) -> Result<()> {
 }
 
 /// The distributed learner's loop settings: `train.publish_every` steps and at most one
-/// publication per `train.publish_interval_ms`, or, in lock step, a publication after every
-/// step as the embedded mode makes.
+/// publication per `train.publish_interval_ms` and per a snapshot's size over
+/// `train.publish_bytes_per_s`, or, in lock step, a publication after every step as the
+/// embedded mode makes.
 pub fn loop_config(cfg: &Config) -> LoopConfig {
     let t = &cfg.train;
     LoopConfig {
@@ -295,6 +296,8 @@ pub fn loop_config(cfg: &Config) -> LoopConfig {
         } else {
             Duration::from_millis(t.publish_interval_ms)
         },
+        publish_bytes_per_s: (!t.lock_step && t.publish_bytes_per_s > 0)
+            .then_some(t.publish_bytes_per_s as f64),
         recent_max: 4096,
     }
 }

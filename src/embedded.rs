@@ -153,6 +153,7 @@ async fn run_async(cfg: &Config, opts: &RunOptions) -> Result<RunResult> {
     let loop_cfg = LoopConfig {
         publish_every: cfg.train.publish_every as u64,
         publish_interval: std::time::Duration::ZERO,
+        publish_bytes_per_s: None,
         recent_max: 4096,
     };
 

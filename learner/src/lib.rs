@@ -124,6 +124,9 @@ pub struct LoopConfig {
     /// And at most once per this long (zero: no time bound). A version held back goes out
     /// when the interval ends, whether or not the loop is between steps then.
     pub publish_interval: std::time::Duration,
+    /// And at most this many parameter bytes per second (None: no bound): the interval is at
+    /// least a snapshot's size (4 bytes a parameter) over this rate.
+    pub publish_bytes_per_s: Option<f64>,
     /// Most transitions an on-policy step takes at once.
     pub recent_max: usize,
 }
@@ -339,7 +342,13 @@ async fn run_loop<M: MemoryClient, P: ParamPublisher>(
     progress: Option<&watch::Sender<Progress>>,
 ) -> Result<LoopSummary, LearnerError> {
     let mut summary = LoopSummary::default();
-    let mut publication = Publication::new(cfg, learner.steps());
+    let snapshot_bytes: usize = learner
+        .acting_params()
+        .nets
+        .iter()
+        .map(|n| 4 * n.params.len())
+        .sum();
+    let mut publication = Publication::new(cfg, learner.steps(), snapshot_bytes);
     let mut version = publication.publish(learner, publisher);
     let mut losses = Losses::new();
     let (started, first_step) = (std::time::Instant::now(), learner.steps());
@@ -428,10 +437,16 @@ struct Publication {
 }
 
 impl Publication {
-    fn new(cfg: LoopConfig, steps: u64) -> Self {
+    fn new(cfg: LoopConfig, steps: u64, snapshot_bytes: usize) -> Self {
+        let by_size = cfg
+            .publish_bytes_per_s
+            .filter(|r| *r > 0.0)
+            .map_or(std::time::Duration::ZERO, |r| {
+                std::time::Duration::from_secs_f64(snapshot_bytes as f64 / r)
+            });
         Self {
             every: cfg.publish_every.max(1),
-            interval: cfg.publish_interval,
+            interval: cfg.publish_interval.max(by_size),
             step: steps,
             at: tokio::time::Instant::now(),
             published: 0,
@@ -586,12 +601,32 @@ mod tests {
         let cfg = LoopConfig {
             publish_every: 1,
             publish_interval: Duration::from_millis(interval_ms),
+            publish_bytes_per_s: None,
             recent_max: 1,
         };
         let summary = run(&mut Counting(0), &memory, &mut publisher, cfg, shutdown)
             .await
             .unwrap();
         (publisher.0, summary)
+    }
+
+    /// A byte rate stretches the interval to a snapshot's size over it, never shortens it.
+    #[test]
+    fn a_byte_rate_stretches_the_interval_to_a_snapshots_size() {
+        let cfg = LoopConfig {
+            publish_every: 1,
+            publish_interval: Duration::from_millis(150),
+            publish_bytes_per_s: Some(1e6),
+            recent_max: 1,
+        };
+        let interval = |cfg, bytes| Publication::new(cfg, 0, bytes).interval;
+        assert_eq!(interval(cfg, 136_000), Duration::from_millis(150));
+        assert_eq!(interval(cfg, 1_140_000), Duration::from_millis(1140));
+        let unbounded = LoopConfig {
+            publish_bytes_per_s: None,
+            ..cfg
+        };
+        assert_eq!(interval(unbounded, 1_140_000), Duration::from_millis(150));
     }
 
     /// Every `publish_every` steps and at most once per interval; a version the interval held

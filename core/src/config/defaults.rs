@@ -61,6 +61,7 @@ impl Default for TrainConfig {
             ratio_slack: 64,
             publish_every: 1,
             publish_interval_ms: 150,
+            publish_bytes_per_s: 1_000_000,
             publish_bf16: false,
             lock_step: false,
             chunk_len: 1,

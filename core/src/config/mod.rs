@@ -293,6 +293,10 @@ pub struct TrainConfig {
     /// milliseconds (0: no time bound, every `publish_every` steps). Bounds the parameter
     /// traffic to each actor; the embedded mode, whose actor reads the nets in place, ignores it.
     pub publish_interval_ms: u64,
+    /// Distributed mode: and at most this many bytes of parameters per second to each actor
+    /// (0: no bound): the interval stretches to a version's size over this rate, so that a
+    /// large net (a 1.1 MB point-maze snapshot) is sent as rarely as its size needs.
+    pub publish_bytes_per_s: u64,
     /// Distributed mode: send actors their parameters rounded to bfloat16 (half the bytes; a
     /// relative error of at most 2⁻⁹ per weight) instead of exact f32. Off by default: on
     /// Four Rooms it cost sample efficiency (41.0 against 35.2 steps per episode over 500
