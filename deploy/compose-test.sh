@@ -45,6 +45,14 @@ above() { local v; v=$(metric "$1" "$2"); [ -n "$v" ] && awk -v v="$v" -v m="$3"
 wait_until "the memory fills" 180 above "$HEC_MEMORY_METRICS_PORT" hec_memory_size 2000
 wait_until "the learner publishes" 180 above "$HEC_LEARNER_METRICS_PORT" hec_learner_param_version 0
 wait_until "shm actors store chunks" 120 above "$HEC_MEMORY_METRICS_PORT" hec_memory_shm_stored_total 10
+# Parameter traffic, from the learner's metric: one subscription per actor process (2 over
+# shared memory, 2 over gRPC), each at most 1 MB/s (train.publish_interval_ms and
+# train.publish_bytes_per_s), over a full 10 s window of the gauge.
+wait_until "every actor process subscribes to parameters" 120 above "$HEC_LEARNER_METRICS_PORT" hec_learner_param_subscribers 3
+sleep 11
+rate=$(metric "$HEC_LEARNER_METRICS_PORT" hec_learner_param_bytes_per_subscriber_per_second)
+echo "parameter traffic: $rate bytes/s per actor process"
+awk -v r="$rate" 'BEGIN{exit !(r > 0 && r <= 1000000)}' || { echo "parameter traffic of $rate bytes/s per actor is not within (0, 1 MB/s]" >&2; exit 1; }
 # Whole outputs first: `hec … | grep -q` would race grep's early exit against the writes.
 stats=$($HEC query --addr "$MEM" stats) && grep -q '"size"' <<<"$stats"
 top=$($HEC query --addr "$MEM" top-k 3) && grep -q '"trajectories"' <<<"$top"

@@ -310,6 +310,11 @@ async fn memory_learner_and_actors_train_over_shm_and_grpc() {
             && l["params"]["bytes_per_subscriber_per_s"].as_f64() > Some(0.0)
         {
             assert!(l["learner"]["value_loss"].is_f64(), "{l}");
+            // A 136 KB Four Rooms version at most every 150 ms: under 1 MB/s per subscriber.
+            assert!(
+                l["params"]["bytes_per_subscriber_per_s"].as_f64() <= Some(1.0e6),
+                "{l}"
+            );
             assert!(l["memory"]["size"].as_u64() > Some(0), "{l}");
             break;
         }

@@ -504,10 +504,17 @@ async fn a_killed_learner_resumes_from_its_checkpoint_and_actors_follow() {
         );
         tokio::time::sleep(Duration::from_millis(200)).await;
     };
-    let before = hec::distributed::latest_version(&params)
-        .await
-        .expect("learner up");
-    assert!(before >= saved);
+    // The published version catches up with the saved state within one publication interval.
+    let before = loop {
+        let v = hec::distributed::latest_version(&params)
+            .await
+            .expect("learner up");
+        if v >= saved {
+            break v;
+        }
+        assert!(Instant::now() < deadline, "published {v}, saved {saved}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
     learner.signal("-9");
     drop(learner);
     let learner = spawn_logged(&learner_args, Some(&dir.join("learner2.log")));

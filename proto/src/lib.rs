@@ -114,7 +114,7 @@ pub fn bf16s(b: &[u8], field: &str) -> Result<Vec<f32>, WireError> {
 }
 
 /// `p` for actors, each net's parameters rounded to bfloat16 (`params_bf16`): half the
-/// bytes of [`v1::ParamSet::from`], a relative error of at most 2⁻⁹ per weight.
+/// bytes of [`v1::ParamSet::from`], a relative error of at most 2⁻⁸ per weight.
 pub fn params_bf16(p: &ParamSet) -> v1::ParamSet {
     v1::ParamSet {
         version: p.version,
@@ -280,7 +280,7 @@ mod tests {
     use prost::Message;
 
     proptest! {
-        /// bfloat16 on the wire: within 2⁻⁹ of the f32 (round to nearest), exact where the
+        /// bfloat16 on the wire: within 2⁻⁸ of the f32 (round to nearest), exact where the
         /// f32 has a bfloat16 value, and read back by the same conversion as f32 bytes are.
         #[test]
         fn bf16_parameters_round_to_nearest_within_half_an_ulp(
@@ -293,7 +293,7 @@ mod tests {
             let back = ParamSet::try_from(wire).unwrap();
             prop_assert_eq!(back.version, 3);
             for (x, y) in xs.iter().zip(&back.nets[0].params) {
-                prop_assert!((x - y).abs() <= x.abs() / 512.0, "{} -> {}", x, y);
+                prop_assert!((x - y).abs() <= x.abs() / 256.0, "{} -> {}", x, y);
                 let exact = f32::from_bits(y.to_bits());
                 prop_assert_eq!(bf16s(&bf16_bytes(&[exact]), "x").unwrap()[0], exact);
             }

@@ -298,7 +298,7 @@ pub struct TrainConfig {
     /// large net (a 1.1 MB point-maze snapshot) is sent as rarely as its size needs.
     pub publish_bytes_per_s: u64,
     /// Distributed mode: send actors their parameters rounded to bfloat16 (half the bytes; a
-    /// relative error of at most 2⁻⁹ per weight) instead of exact f32. Off by default: on
+    /// relative error of at most 2⁻⁸ per weight) instead of exact f32. Off by default: on
     /// Four Rooms it cost sample efficiency (41.0 against 35.2 steps per episode over 500
     /// episodes, 10 seeds, at an 80 ms interval); for large nets on a thin network.
     pub publish_bf16: bool,
