@@ -342,14 +342,10 @@ async fn run_loop<M: MemoryClient, P: ParamPublisher>(
     progress: Option<&watch::Sender<Progress>>,
 ) -> Result<LoopSummary, LearnerError> {
     let mut summary = LoopSummary::default();
-    let snapshot_bytes: usize = learner
-        .acting_params()
-        .nets
-        .iter()
-        .map(|n| 4 * n.params.len())
-        .sum();
+    let first = learner.acting_params();
+    let snapshot_bytes = first.nets.iter().map(|n| 4 * n.params.len()).sum();
     let mut publication = Publication::new(cfg, learner.steps(), snapshot_bytes);
-    let mut version = publication.publish(learner, publisher);
+    let mut version = publication.publish(first, learner.steps(), publisher);
     let mut losses = Losses::new();
     let (started, first_step) = (std::time::Instant::now(), learner.steps());
     'steps: loop {
@@ -370,7 +366,7 @@ async fn run_loop<M: MemoryClient, P: ParamPublisher>(
                     _ = shutdown.changed() => break 'steps,
                     d = &mut data => break d?,
                     _ = tokio::time::sleep_until(held.unwrap_or_else(tokio::time::Instant::now)), if held.is_some() => {
-                        version = publication.publish(learner, publisher);
+                        version = publication.publish(learner.acting_params(), learner.steps(), publisher);
                     }
                 }
             }
@@ -390,7 +386,7 @@ async fn run_loop<M: MemoryClient, P: ParamPublisher>(
             }
         }
         if publication.due(learner.steps()) {
-            version = publication.publish(learner, publisher);
+            version = publication.publish(learner.acting_params(), learner.steps(), publisher);
         }
         summary.published = publication.published;
         if let Some(tx) = progress {
@@ -468,13 +464,17 @@ impl Publication {
         self.steps_due(steps).then(|| self.at + self.interval)
     }
 
-    /// Publishes the learner's acting parameters; returns their version.
-    fn publish<P: ParamPublisher>(&mut self, learner: &dyn Learner, publisher: &mut P) -> u64 {
-        let params = learner.acting_params();
+    /// Publishes `params`, taken at learner step `steps`; returns their version.
+    fn publish<P: ParamPublisher>(
+        &mut self,
+        params: ParamSet,
+        steps: u64,
+        publisher: &mut P,
+    ) -> u64 {
         let version = params.version;
         publisher.publish(params);
         self.published += 1;
-        self.step = learner.steps();
+        self.step = steps;
         self.at = tokio::time::Instant::now();
         version
     }
