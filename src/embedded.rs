@@ -72,6 +72,8 @@ pub fn memory_service_config(cfg: &Config, spec: &env::EnvSpec) -> ServiceConfig
             num_options: cfg.num_options(),
             gamma: cfg.algo.gamma,
             floor: cfg.algo.one_step_floor,
+            planner: cfg.algo.planner,
+            planner_lambda: cfg.algo.planner_lambda,
             max_chunk: cfg.train.chunk_len.max(spec.max_steps),
             replan_batch: 8192,
         },

@@ -408,7 +408,7 @@ fn train(args: TrainArgs) -> Result<()> {
         cfg.train.episodes = e;
     }
     if args.fixed_options {
-        cfg.env.fixed_options = true;
+        cfg.use_fixed_options();
     }
     cfg.validate()?;
     tracing::info!(algo = %cfg.algo.name, env = %cfg.env.name, seed = cfg.seed, episodes = cfg.train.episodes, "training");

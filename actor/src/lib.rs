@@ -265,7 +265,9 @@ pub async fn run<S: TrajectorySink, P: ParamSource>(
             if let Some(p) = params.poll() {
                 policy.load(&p).map_err(|e| ActorError::Params(e.into()))?;
             }
-            let random = warm(total_steps);
+            // The warm-up acts at random; with fixed options it picks them at random and follows
+            // them, so that a stored action is always its option's (M_α's likelihood ratios).
+            let random = warm(total_steps) && !policy.options_fixed();
             match (&spec.actions, random) {
                 (ActionSpace::Discrete(_), true) if n_actions > 0 => {
                     action[0] = rng.gen_range(0..n_actions) as f32;

@@ -222,6 +222,89 @@ pub fn expected_steps(model: &FourRoomsModel, table: &PolicyTable, cap: usize) -
     model.mean_over_starts(&per_start)
 }
 
+/// The exact discounted option values `Q(s, ω)` of `table` on `model` (reward 1 on reaching
+/// the goal, 0 otherwise; no cap, as the memory bootstraps through truncation): the expected
+/// return from s with ω running and about to act, what `M_α(s, ω)` and option-critic's
+/// `Q_Ω(s, ω)` estimate,
+///
+/// `Q(s, ω) = Σ_a π(a|s,ω) Σ_s′ P(s′|s,a)·[1{s′ = goal} + γ·1{s′ ≠ goal}·((1−β(s′,ω))·Q(s′,ω)
+/// + β(s′,ω)·Σ_ω′ π_Ω(ω′|s′)·Q(s′,ω′))]`,
+///
+/// by iteration to convergence. `cells × k`; the goal's row is 0.
+pub fn option_values(model: &FourRoomsModel, table: &PolicyTable, gamma: f64) -> Vec<f64> {
+    let k = table.k;
+    let goal = model.goal();
+    let mut q = vec![0.0f64; NUM_CELLS * k];
+    let mut arrive = vec![0.0f64; NUM_CELLS * k];
+    for _ in 0..100_000 {
+        for s in 0..NUM_CELLS {
+            let pick: f64 = (0..k)
+                .map(|o| table.pi_omega[s * k + o] * q[s * k + o])
+                .sum();
+            for o in 0..k {
+                let b = table.beta[s * k + o];
+                arrive[s * k + o] = (1.0 - b) * q[s * k + o] + b * pick;
+            }
+        }
+        let mut delta = 0.0f64;
+        for s in (0..NUM_CELLS).filter(|&s| s != goal) {
+            for o in 0..k {
+                let mut acc = 0.0;
+                for a in 0..4 {
+                    let p = table.pi[(s * k + o) * 4 + a];
+                    if p == 0.0 {
+                        continue;
+                    }
+                    let next: f64 = model
+                        .successors(s, a)
+                        .iter()
+                        .map(|&(n, w)| {
+                            w * if n == goal {
+                                1.0
+                            } else {
+                                gamma * arrive[n * k + o]
+                            }
+                        })
+                        .sum();
+                    acc += p * next;
+                }
+                delta = delta.max((acc - q[s * k + o]).abs());
+                q[s * k + o] = acc;
+            }
+        }
+        if delta < 1e-12 {
+            break;
+        }
+    }
+    q
+}
+
+/// How far a run's option-value estimates sit from [`option_values`]: over every non-goal cell
+/// and every option available there, the mean of `estimate − exact` (the bias) and the root
+/// mean square of it. `estimates` is `cells × k` like the exact values.
+pub fn value_error(
+    exact: &[f64],
+    estimates: &[f64],
+    available: &[bool],
+    goal: usize,
+    k: usize,
+) -> (f64, f64) {
+    let (mut sum, mut sq, mut n) = (0.0, 0.0, 0usize);
+    for s in (0..NUM_CELLS).filter(|&s| s != goal) {
+        for o in 0..k {
+            if !available[s * k + o] {
+                continue;
+            }
+            let e = estimates[s * k + o] - exact[s * k + o];
+            sum += e;
+            sq += e * e;
+            n += 1;
+        }
+    }
+    let n = n.max(1) as f64;
+    (sum / n, (sq / n).sqrt())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -315,6 +398,68 @@ mod tests {
         );
         // The cap binds: a longer cap gives a longer expectation.
         assert!(expected_steps(&model, &table, 2 * cap) > exact + 1.0);
+    }
+
+    /// The exact option values against discounted Monte Carlo returns of the same option
+    /// policy in the real environment (γ = 0.9, a cap long enough not to matter).
+    #[test]
+    fn option_values_match_monte_carlo_returns() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let (k, gamma, slip) = (3, 0.9, 1.0 / 3.0);
+        let table = random_table(k, &mut rng);
+        let model = FourRoomsModel::new(62, slip);
+        let q = option_values(&model, &table, gamma);
+        assert_eq!(q[62 * k..63 * k], [0.0; 3]);
+        let per_start: Vec<f64> = (0..NUM_CELLS)
+            .map(|s| {
+                (0..k)
+                    .map(|o| table.pi_omega[s * k + o] * q[s * k + o])
+                    .sum()
+            })
+            .collect();
+        let exact = model.mean_over_starts(&per_start);
+        let cfg = FourRoomsConfig {
+            max_steps: 400,
+            slip: slip as f32,
+            ..FourRoomsConfig::default()
+        };
+        let mut env = FourRooms::new(cfg, 13);
+        let mut obs = vec![0.0f32; NUM_CELLS];
+        let runs = 20_000;
+        let (mut sum, mut sq) = (0.0f64, 0.0f64);
+        for _ in 0..runs {
+            env.reset(None, &mut obs);
+            let mut s = env.cell();
+            let mut o = sample(&table.pi_omega[s * k..(s + 1) * k], &mut rng);
+            let mut discount = 1.0f64;
+            let mut g = 0.0f64;
+            loop {
+                let a = sample(&table.pi[(s * k + o) * 4..(s * k + o + 1) * 4], &mut rng);
+                let out = env.step(&[a as f32], &mut obs);
+                g += discount * out.reward as f64;
+                discount *= gamma;
+                s = env.cell();
+                if out.terminal || out.truncated {
+                    break;
+                }
+                if rng.gen::<f64>() < table.beta[s * k + o] {
+                    o = sample(&table.pi_omega[s * k..(s + 1) * k], &mut rng);
+                }
+            }
+            sum += g;
+            sq += g * g;
+        }
+        let mean = sum / runs as f64;
+        let se = ((sq / runs as f64 - mean * mean) / runs as f64).sqrt();
+        assert!(
+            (mean - exact).abs() < 4.0 * se,
+            "exact {exact:.4}, Monte Carlo {mean:.4} ± {se:.4}"
+        );
+        // The error measure: an estimate 0.1 above everywhere has bias 0.1 and RMSE 0.1.
+        let avail = vec![true; NUM_CELLS * k];
+        let up: Vec<f64> = q.iter().map(|v| v + 0.1).collect();
+        let (bias, rmse) = value_error(&q, &up, &avail, 62, k);
+        assert!((bias - 0.1).abs() < 1e-12 && (rmse - 0.1).abs() < 1e-12);
     }
 
     #[test]

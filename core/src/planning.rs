@@ -136,6 +136,133 @@ pub fn plan_linear(steps: &[PlanStep], gamma: f32, floor: bool, out: &mut [[f32;
     }
 }
 
+/// Which return the memory plans from a trajectory's horizon values (`algo.planner`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Planner {
+    /// Equations 6 and 7: the best horizon, cross-estimated ([`plan_linear`]).
+    #[default]
+    Max,
+    /// No planning: the other twin's one-step value `R^i_t = V^j_{t,0}` (the max planner with
+    /// every horizon cut to h = 0; the floor then takes the larger of the two twins').
+    OneStep,
+    /// GEM's soft horizon average (its `beta > 0` branch): the other twin's horizon values
+    /// weighted by λ^h, `R^i_t = Σ_h λ^h V^j_{t,h} / Σ_h λ^h` over the horizons that exist
+    /// ([`plan_soft`]). No argmax, so no selection bias; λ → 0 is the one-step target, λ = 1
+    /// the plain mean over horizons.
+    Soft,
+}
+
+/// Plans `steps` with `planner` (λ read by [`Planner::Soft`] only) into `out`.
+///
+/// # Panics
+///
+/// If `out.len() != steps.len()`.
+pub fn plan(
+    steps: &[PlanStep],
+    gamma: f32,
+    floor: bool,
+    planner: Planner,
+    lambda: f32,
+    out: &mut [[f32; 2]],
+) {
+    match planner {
+        Planner::Max => plan_linear(steps, gamma, floor, out),
+        Planner::OneStep => plan_one_step(steps, gamma, floor, out),
+        Planner::Soft => plan_soft(steps, gamma, floor, lambda, out),
+    }
+}
+
+/// [`Planner::OneStep`]: `out[t] = [V^2_{t,0}, V^1_{t,0}]`, floored at the own one-step value.
+pub fn plan_one_step(steps: &[PlanStep], gamma: f32, floor: bool, out: &mut [[f32; 2]]) {
+    assert_eq!(
+        out.len(),
+        steps.len(),
+        "plan_one_step: out has {} entries for {} steps",
+        out.len(),
+        steps.len()
+    );
+    for (step, slot) in steps.iter().zip(out.iter_mut()) {
+        let v0 = step.one_step(gamma);
+        *slot = if floor {
+            [v0[1].max(v0[0]), v0[0].max(v0[1])]
+        } else {
+            [v0[1], v0[0]]
+        };
+    }
+}
+
+/// [`Planner::Soft`] in O(T). With `H_t` the longest horizon from t (0 at the last step and
+/// at a terminal one, else `H_{t+1} + 1`), `W_t = Σ_{h ≤ H_t} λ^h = 1 + λ·W_{t+1}` and
+/// `A^j_t = Σ_{h ≤ H_t} λ^h V^j_{t,h}`. Since `V^j_{t,h} = r_t + γ V^j_{t+1,h−1}` for h ≥ 1,
+/// `A^j_t = V^j_{t,0} + r_t·(W_t − 1) + γλ·A^j_{t+1}`, and `R^i_t = A^j_t / W_t` (j ≠ i),
+/// floored at `V^i_{t,0}`. [`plan_soft_quadratic`] is the definition it is tested against.
+///
+/// # Panics
+///
+/// If `out.len() != steps.len()`.
+pub fn plan_soft(steps: &[PlanStep], gamma: f32, floor: bool, lambda: f32, out: &mut [[f32; 2]]) {
+    assert_eq!(
+        out.len(),
+        steps.len(),
+        "plan_soft: out has {} entries for {} steps",
+        out.len(),
+        steps.len()
+    );
+    // (A, W) of step t+1 in f64 (long trajectories sum many terms); None past the end.
+    let mut later: Option<([f64; 2], f64)> = None;
+    let (g, l) = (gamma as f64, lambda as f64);
+    for (step, slot) in steps.iter().zip(out.iter_mut()).rev() {
+        let v0 = step.one_step(gamma);
+        let (mut a, mut w) = ([v0[0] as f64, v0[1] as f64], 1.0f64);
+        if let (Some((next_a, next_w)), false) = (later, step.terminal) {
+            w = 1.0 + l * next_w;
+            let r = step.reward as f64;
+            for j in 0..2 {
+                a[j] = v0[j] as f64 + r * (w - 1.0) + g * l * next_a[j];
+            }
+        }
+        let cross = [(a[1] / w) as f32, (a[0] / w) as f32];
+        *slot = if floor {
+            [cross[0].max(v0[0]), cross[1].max(v0[1])]
+        } else {
+            cross
+        };
+        later = Some((a, w));
+    }
+}
+
+/// The soft average by its definition, every horizon value of every step (O(T²), f64 sums).
+pub fn plan_soft_quadratic(
+    steps: &[PlanStep],
+    gamma: f32,
+    floor: bool,
+    lambda: f32,
+) -> Vec<[f32; 2]> {
+    let mut out = vec![[0.0; 2]; steps.len()];
+    let mut later_row: Vec<[f32; 2]> = Vec::with_capacity(steps.len());
+    let mut row: Vec<[f32; 2]> = Vec::with_capacity(steps.len());
+    for (t, step) in steps.iter().enumerate().rev() {
+        let v0 = horizon_row(step, gamma, t + 1 == steps.len(), &later_row, &mut row);
+        let mut r = [0.0; 2];
+        for (i, ri) in r.iter_mut().enumerate() {
+            let (mut num, mut den) = (0.0f64, 0.0f64);
+            for (h, v) in row.iter().enumerate() {
+                let w = (lambda as f64).powi(h as i32);
+                num += w * v[1 - i] as f64;
+                den += w;
+            }
+            *ri = (num / den) as f32;
+            if floor {
+                *ri = ri.max(v0[i]);
+            }
+        }
+        out[t] = r;
+        std::mem::swap(&mut row, &mut later_row);
+    }
+    out
+}
+
 /// The O(T²) definition, as GEM computes it: every horizon value of every step, then the
 /// argmax (smallest h on a tie) and the cross estimate. The reference [`plan_linear`] is
 /// tested against.
@@ -364,6 +491,47 @@ mod tests {
         assert!(check_plan(&s, 0.5, true, &lin[..2]).is_err());
     }
 
+    /// The one-step and soft planners on the three-step example of `three_steps_by_hand`.
+    #[test]
+    fn one_step_and_soft_by_hand() {
+        let s = [
+            step(0.0, false, 0.0, [0.0, 4.0], [0.0, 0.0]),
+            step(1.0, false, 1.0, [9.0, 9.0], [2.0, 0.0]),
+            step(2.0, false, 0.0, [8.0, 0.0], [0.0, 0.0]),
+        ];
+        // V0 per step: (0, 2), (2, 1), (6, 2); the cross is (V^2_0, V^1_0).
+        let mut out = [[0.0; 2]; 3];
+        plan(&s, 0.5, false, Planner::OneStep, 0.0, &mut out);
+        assert_eq!(out, [[2.0, 0.0], [1.0, 2.0], [2.0, 6.0]]);
+        plan(&s, 0.5, true, Planner::OneStep, 0.0, &mut out);
+        assert_eq!(out, [[2.0, 2.0], [2.0, 2.0], [6.0, 6.0]]);
+        // Soft, λ = 1/2. Horizon values (twin 1, twin 2): t=2: (6, 2); t=1: (2, 1), (4, 2);
+        // t=0: (0, 2), (1, 0.5), (2, 1). Weights 1, 1/2, 1/4.
+        // t=1: R^1 = (1 + 2/2) / 1.5 = 4/3, R^2 = (2 + 4/2) / 1.5 = 8/3.
+        // t=0: R^1 = (2 + 0.25 + 0.25) / 1.75 = 10/7, R^2 = (0 + 0.5 + 0.5) / 1.75 = 4/7.
+        plan(&s, 0.5, false, Planner::Soft, 0.5, &mut out);
+        let want = [[10.0 / 7.0, 4.0 / 7.0], [4.0 / 3.0, 8.0 / 3.0], [2.0, 6.0]];
+        for (o, w) in out.iter().zip(&want) {
+            assert!(
+                (o[0] - w[0]).abs() < 1e-6 && (o[1] - w[1]).abs() < 1e-6,
+                "{out:?}"
+            );
+        }
+        assert_eq!(
+            plan_soft_quadratic(&s, 0.5, false, 0.5)
+                .iter()
+                .zip(&want)
+                .filter(|(o, w)| (o[0] - w[0]).abs() > 1e-6 || (o[1] - w[1]).abs() > 1e-6)
+                .count(),
+            0
+        );
+        // λ = 0 is the one-step planner exactly.
+        let (mut soft0, mut one) = ([[0.0; 2]; 3], [[0.0; 2]; 3]);
+        plan(&s, 0.5, true, Planner::Soft, 0.0, &mut soft0);
+        plan(&s, 0.5, true, Planner::OneStep, 0.0, &mut one);
+        assert_eq!(soft0, one);
+    }
+
     #[test]
     #[should_panic(expected = "out has 1 entries for 2 steps")]
     fn linear_rejects_a_short_output() {
@@ -504,6 +672,55 @@ mod tests {
         ) {
             let (lin, _) = both(&steps, 0.99, floor);
             prop_assert_eq!(check_plan(&steps, 0.99, floor, &lin), Ok(()));
+        }
+
+        /// The soft average in O(T) is its definition (f64 sums both; f32 horizon values in
+        /// the definition, so equal up to rounding), terminal flags anywhere included.
+        #[test]
+        fn soft_linear_matches_its_definition(
+            steps in trajectory((-10.0f32..10.0).boxed(), 120),
+            cuts in prop::collection::vec(prop::bool::weighted(0.1), 120),
+            gamma in prop_oneof![Just(0.5f32), Just(0.9f32), Just(0.99f32)],
+            lambda in prop_oneof![Just(0.3f32), Just(0.9f32), Just(1.0f32)],
+            floor in any::<bool>(),
+        ) {
+            let steps: Vec<PlanStep> = steps
+                .iter()
+                .zip(&cuts)
+                .map(|(s, &cut)| PlanStep { terminal: s.terminal || cut, ..*s })
+                .collect();
+            let mut lin = vec![[f32::NAN; 2]; steps.len()];
+            plan_soft(&steps, gamma, floor, lambda, &mut lin);
+            let quad = plan_soft_quadratic(&steps, gamma, floor, lambda);
+            for (t, (a, b)) in lin.iter().zip(&quad).enumerate() {
+                for i in 0..2 {
+                    let tol = 1e-4 * (1.0 + b[i].abs());
+                    prop_assert!((a[i] - b[i]).abs() <= tol, "t {} twin {}: {} vs {}", t, i, a[i], b[i]);
+                }
+            }
+        }
+
+        /// No planner exceeds the max planner's best horizon for its own twin: the max is an
+        /// upper bound of every average of the same horizon values (before the cross estimate,
+        /// so compared on identical twins).
+        #[test]
+        fn max_bounds_soft_and_one_step_with_identical_twins(
+            steps in trajectory((-10.0f32..10.0).boxed(), 60),
+            lambda in prop_oneof![Just(0.3f32), Just(0.9f32), Just(1.0f32)],
+        ) {
+            let steps: Vec<PlanStep> = steps
+                .iter()
+                .map(|s| PlanStep { cont: [s.cont[0]; 2], switch: [s.switch[0]; 2], ..*s })
+                .collect();
+            let n = steps.len();
+            let (mut max, mut soft, mut one) = (vec![[0.0; 2]; n], vec![[0.0; 2]; n], vec![[0.0; 2]; n]);
+            plan(&steps, 0.9, false, Planner::Max, lambda, &mut max);
+            plan(&steps, 0.9, false, Planner::Soft, lambda, &mut soft);
+            plan(&steps, 0.9, false, Planner::OneStep, lambda, &mut one);
+            for t in 0..n {
+                prop_assert!(soft[t][0] <= max[t][0] + 1e-4 * (1.0 + max[t][0].abs()));
+                prop_assert!(one[t][0] <= max[t][0]);
+            }
         }
 
         /// A terminal last step plans like a non-terminal one whose bootstrap is zero.

@@ -3,6 +3,11 @@
 use serde::{Deserialize, Serialize};
 
 use crate::MemoryError;
+use hec_core::planning::Planner;
+
+fn default_lambda() -> f32 {
+    0.9
+}
 
 /// Configuration of an [`EpisodicMemory`](crate::EpisodicMemory): fixed for its lifetime.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -19,6 +24,13 @@ pub struct MemoryConfig {
     pub gamma: f32,
     /// GEM's floor of each return at its one-step value.
     pub floor: bool,
+    /// Which return is planned (not stored in snapshots: a restart may change it, and the next
+    /// re-plan applies it).
+    #[serde(default)]
+    pub planner: Planner,
+    /// λ of [`Planner::Soft`].
+    #[serde(default = "default_lambda")]
+    pub planner_lambda: f32,
     /// Most steps one inserted chunk may hold.
     pub max_chunk: usize,
     /// Next states per [`Bootstrap`](hec_core::trajectory::Bootstrap) call when re-planning.
@@ -63,6 +75,8 @@ impl Default for MemoryConfig {
             num_options: 4,
             gamma: 0.99,
             floor: true,
+            planner: Planner::Max,
+            planner_lambda: default_lambda(),
             max_chunk: 4096,
             replan_batch: 8192,
         }

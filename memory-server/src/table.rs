@@ -11,7 +11,7 @@
 use std::collections::HashMap;
 use std::time::Instant;
 
-use hec_core::planning::{plan_linear, PlanStep};
+use hec_core::planning::{plan, PlanStep};
 use hec_core::trajectory::{Batch, Bootstrap, BootstrapOut, Chunk, SWITCHED, TERMINAL};
 use rand::Rng;
 
@@ -796,7 +796,8 @@ fn resolve(
     targets.version()
 }
 
-/// Re-plans the trajectory starting at `head` with [`plan_linear`], from its stored bootstraps.
+/// Re-plans the trajectory starting at `head` with the configured planner ([`plan`]), from its
+/// stored bootstraps.
 /// Returns the number of steps walked.
 fn walk(slots: &mut Slots, scratch: &mut Scratch, head: u32, cfg: &MemoryConfig) -> usize {
     scratch.slots.clear();
@@ -818,7 +819,14 @@ fn walk(slots: &mut Slots, scratch: &mut Scratch, head: u32, cfg: &MemoryConfig)
     let n = scratch.steps.len();
     scratch.out.clear();
     scratch.out.resize(n, [0.0; 2]);
-    plan_linear(&scratch.steps, cfg.gamma, cfg.floor, &mut scratch.out);
+    plan(
+        &scratch.steps,
+        cfg.gamma,
+        cfg.floor,
+        cfg.planner,
+        cfg.planner_lambda,
+        &mut scratch.out,
+    );
     let mut oldest_version = u64::MAX;
     for (&slot, r) in scratch.slots.iter().zip(&scratch.out).rev() {
         let i = slot as usize;

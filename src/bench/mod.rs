@@ -106,6 +106,7 @@ pub(crate) fn bench_memory(
         floor: true,
         max_chunk: traj_len,
         replan_batch: 8192,
+        ..Default::default()
     })?)
 }
 

@@ -394,6 +394,7 @@ pub fn transport(a: &TransportArgs) -> Result<serde_json::Value> {
             floor: true,
             max_chunk: a.item_steps.max(TRAJ_LEN),
             replan_batch: 8192,
+            ..Default::default()
         },
         // Wide open: the benchmark measures the transport and the table, not the limiter.
         ratio: 1e9,

@@ -74,6 +74,158 @@ pub struct AlgoSummary {
     pub sd_curve: Vec<f64>,
     /// Wall-clock seconds per run, mean.
     pub seconds_per_run: f64,
+    /// Learner updates per run, mean (what the replay ratio costs).
+    pub learner_updates: f64,
+    /// Each run's steps per episode (for the bootstrap over runs).
+    pub run_curves: Vec<Vec<f64>>,
+    /// Across-run mean steps per episode over each of [`WINDOWS`] (1-based, inclusive).
+    pub window_means: Vec<((usize, usize), f64)>,
+    /// The first crossing of 1.1 × option-critic's final mean that holds for
+    /// [`PERSIST`] episodes, with its bootstrap interval over runs.
+    pub persistent_to_threshold: Crossing,
+    /// The same for each of [`LEVELS`].
+    pub persistent_to_level: Vec<Crossing>,
+    /// The final option-value estimates (M_α¹, option-critic's Q_Ω) minus the exact option
+    /// values of the acting policy: mean over cells and options, then mean and sd over runs
+    /// (NaN without option values).
+    pub value_bias: (f64, f64),
+    /// The root mean square of that error, mean over runs.
+    pub value_rmse: f64,
+    /// Non-stationary protocol: the recovery after the switch ([`Recovery`]).
+    pub recovery: Option<Recovery>,
+}
+
+/// How an algorithm recovers from the non-stationary switch: its own level before the switch
+/// (the across-run mean steps per episode over the 100 episodes before it) and the episodes
+/// after the switch until the smoothed across-run mean (10 episodes, over post-switch episodes
+/// only) is back at or below 1.1 × that level: first touch, and persistent for [`PERSIST`]
+/// episodes with its bootstrap interval.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Recovery {
+    /// The pre-switch level.
+    pub pre_switch_level: f64,
+    /// Episodes after the switch to the first touch of 1.1 × the level (None: never).
+    pub first: Option<usize>,
+    /// Episodes after the switch to the persistent crossing, with its interval.
+    pub persistent: Crossing,
+}
+
+/// [`Recovery`] of `runs`' curves from a switch before episode `switch` (0-based: the first
+/// episode of the new task).
+pub fn recovery(runs: &[Vec<f64>], switch: usize) -> Option<Recovery> {
+    let n = runs.iter().map(|r| r.len()).min()?;
+    if switch == 0 || switch >= n {
+        return None;
+    }
+    let all: Vec<&Vec<f64>> = runs.iter().collect();
+    let mean = mean_of(&all);
+    let before = &mean[switch.saturating_sub(100)..switch];
+    let level = before.iter().sum::<f64>() / before.len() as f64;
+    let after: Vec<Vec<f64>> = runs.iter().map(|r| r[switch..n].to_vec()).collect();
+    Some(Recovery {
+        pre_switch_level: level,
+        first: episodes_to(&mean[switch..], 1.1 * level),
+        persistent: persistent_crossing(&after, 1.1 * level),
+    })
+}
+
+/// A persistent crossing: the first episode (1-based) from which the smoothed across-run
+/// mean stays at or below a level for [`PERSIST`] episodes, and the 2.5 and 97.5 percentiles
+/// of the same over [`BOOTSTRAP`] resamples of the runs (None: never, within the episodes).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Crossing {
+    /// The crossing on the runs as they are.
+    pub episode: Option<usize>,
+    /// The bootstrap interval's lower end.
+    pub low: Option<usize>,
+    /// Its upper end (None: more than 2.5% of resamples never cross).
+    pub high: Option<usize>,
+}
+
+/// Episodes a crossing must hold for.
+pub const PERSIST: usize = 20;
+/// Bootstrap resamples of the runs.
+pub const BOOTSTRAP: usize = 1000;
+/// The windows whose mean steps per episode are reported (1-based, inclusive; cut to the
+/// episodes run).
+pub const WINDOWS: [(usize, usize); 6] = [
+    (1, 50),
+    (51, 100),
+    (101, 200),
+    (201, 300),
+    (301, 400),
+    (401, 500),
+];
+
+/// First episode (1-based) from which the 10-episode smoothed `curve` stays at or below
+/// `threshold` for `persist` episodes (all of them inside the curve).
+pub fn persistent_episodes_to(curve: &[f64], threshold: f64, persist: usize) -> Option<usize> {
+    let s = smooth(curve, 10);
+    let mut run = 0usize;
+    for (i, &m) in s.iter().enumerate() {
+        if m <= threshold {
+            run += 1;
+            if run >= persist {
+                return Some(i + 2 - persist);
+            }
+        } else {
+            run = 0;
+        }
+    }
+    None
+}
+
+/// The mean curve of `runs` (equal lengths: the shortest).
+fn mean_of(runs: &[&Vec<f64>]) -> Vec<f64> {
+    let n = runs.iter().map(|r| r.len()).min().unwrap_or(0);
+    (0..n)
+        .map(|e| runs.iter().map(|r| r[e]).sum::<f64>() / runs.len().max(1) as f64)
+        .collect()
+}
+
+/// [`persistent_episodes_to`] on the across-run mean of `runs`, with its bootstrap interval:
+/// runs drawn with replacement, [`BOOTSTRAP`] times (a fixed seed: reproducible); a resample
+/// that never crosses counts as later than every episode.
+pub fn persistent_crossing(runs: &[Vec<f64>], threshold: f64) -> Crossing {
+    use rand::{Rng, SeedableRng};
+    let all: Vec<&Vec<f64>> = runs.iter().collect();
+    let episode = persistent_episodes_to(&mean_of(&all), threshold, PERSIST);
+    if runs.is_empty() {
+        return Crossing::default();
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x4f0u64);
+    let mut draws: Vec<usize> = (0..BOOTSTRAP)
+        .map(|_| {
+            let pick: Vec<&Vec<f64>> = (0..runs.len())
+                .map(|_| &runs[rng.gen_range(0..runs.len())])
+                .collect();
+            persistent_episodes_to(&mean_of(&pick), threshold, PERSIST).unwrap_or(usize::MAX)
+        })
+        .collect();
+    draws.sort_unstable();
+    let at = |q: f64| {
+        let i = ((q * (BOOTSTRAP - 1) as f64).round() as usize).min(BOOTSTRAP - 1);
+        Some(draws[i]).filter(|&e| e != usize::MAX)
+    };
+    Crossing {
+        episode,
+        low: at(0.025),
+        high: at(0.975),
+    }
+}
+
+/// Across-run mean steps per episode over each window of [`WINDOWS`] that starts within
+/// `curve`.
+pub fn window_means(curve: &[f64]) -> Vec<((usize, usize), f64)> {
+    WINDOWS
+        .iter()
+        .filter(|(a, _)| *a <= curve.len())
+        .map(|&(a, b)| {
+            let b = b.min(curve.len());
+            let xs = &curve[a - 1..b];
+            ((a, b), xs.iter().sum::<f64>() / xs.len() as f64)
+        })
+        .collect()
 }
 
 /// The absolute levels (steps per episode) whose first crossing is reported.
@@ -134,6 +286,15 @@ pub fn summarise(runs: &[RunResult]) -> AlgoSummary {
         })
         .collect();
     let (final_mean, final_sd) = mean_sd(&per_run);
+    let run_curves: Vec<Vec<f64>> = runs
+        .iter()
+        .map(|r| {
+            r.episodes[..episodes]
+                .iter()
+                .map(|e| e.steps as f64)
+                .collect()
+        })
+        .collect();
     let mut mean_curve = Vec::with_capacity(episodes);
     let mut sd_curve = Vec::with_capacity(episodes);
     for e in 0..episodes {
@@ -182,15 +343,27 @@ pub fn summarise(runs: &[RunResult]) -> AlgoSummary {
         exact_steps_acting: (f64::NAN, f64::NAN),
         exact_steps_greedy: (f64::NAN, f64::NAN),
         exact_steps_optimal: f64::NAN,
+        seconds_per_run: runs.iter().map(|r| r.seconds).sum::<f64>() / runs.len().max(1) as f64,
+        learner_updates: runs.iter().map(|r| r.learner.steps as f64).sum::<f64>()
+            / runs.len().max(1) as f64,
+        window_means: window_means(&mean_curve),
+        persistent_to_threshold: Crossing::default(),
+        persistent_to_level: LEVELS
+            .iter()
+            .map(|&l| persistent_crossing(&run_curves, l))
+            .collect(),
+        run_curves,
+        value_bias: (f64::NAN, f64::NAN),
+        value_rmse: f64::NAN,
+        recovery: None,
         mean_curve,
         sd_curve,
-        seconds_per_run: runs.iter().map(|r| r.seconds).sum::<f64>() / runs.len().max(1) as f64,
     }
 }
 
 /// Exact expected steps of run `r`'s final acting policy (as trained, greedy) and the
 /// optimum, on the task in force at its end.
-pub fn exact_steps(cfg: &Config, r: &RunResult) -> Result<(f64, f64, f64)> {
+pub fn exact_steps(cfg: &Config, r: &RunResult) -> Result<Exact> {
     use hec_core::exact::{expected_steps, Acting, FourRoomsModel, PolicyTable};
     let (goal, slip) = r
         .actor
@@ -208,10 +381,59 @@ pub fn exact_steps(cfg: &Config, r: &RunResult) -> Result<(f64, f64, f64)> {
     let cap = cfg.env.four_rooms.max_steps;
     let acting = PolicyTable::from_policy(&mut policy, enc, Acting::AsTrained);
     let greedy = PolicyTable::from_policy(&mut policy, enc, Acting::Greedy);
-    Ok((
-        expected_steps(&model, &acting, cap),
-        expected_steps(&model, &greedy, cap),
-        model.optimal_steps(),
+    Ok(Exact {
+        acting: expected_steps(&model, &acting, cap),
+        greedy: expected_steps(&model, &greedy, cap),
+        optimal: model.optimal_steps(),
+        value_error: value_error_of(cfg, &mut policy, &model, &acting),
+    })
+}
+
+/// What the exact evaluation says of one run.
+#[derive(Clone, Copy, Debug)]
+pub struct Exact {
+    /// Expected steps per episode acting as trained.
+    pub acting: f64,
+    /// The same, greedy.
+    pub greedy: f64,
+    /// The optimum over primitive policies.
+    pub optimal: f64,
+    /// (bias, RMSE) of the option-value estimates against the acting policy's exact values
+    /// (None: the policy has no option values).
+    pub value_error: Option<(f64, f64)>,
+}
+
+/// The option-value estimates of `policy` at every cell (its M_α¹ or Q_Ω) against the exact
+/// option values of `acting` on `model`, over the options available at each cell.
+fn value_error_of(
+    cfg: &Config,
+    policy: &mut hec_core::agent::DiscretePolicy,
+    model: &hec_core::exact::FourRoomsModel,
+    acting: &hec_core::exact::PolicyTable,
+) -> Option<(f64, f64)> {
+    use hec_core::agent::Policy;
+    use hec_core::env::{FourRooms, NUM_CELLS};
+    let enc = cfg.env.four_rooms.obs;
+    let k = acting.k;
+    let exact = hec_core::exact::option_values(model, acting, cfg.algo.gamma as f64);
+    let mut obs = vec![0.0f32; enc.dim()];
+    let mut est = vec![0.0f64; NUM_CELLS * k];
+    let mut avail = vec![false; NUM_CELLS * k];
+    for s in 0..NUM_CELLS {
+        FourRooms::obs_of(s, enc, &mut obs);
+        let values = policy.option_values(&obs)?;
+        let mask = policy.option_mask(&obs);
+        for o in 0..k {
+            est[s * k + o] = values[o] as f64;
+            avail[s * k + o] = mask & (1 << o) != 0;
+        }
+    }
+    Some(hec_core::exact::value_error(
+        &exact,
+        &est,
+        &avail,
+        model.goal(),
+        k,
     ))
 }
 
@@ -219,14 +441,23 @@ pub fn exact_steps(cfg: &Config, r: &RunResult) -> Result<(f64, f64, f64)> {
 pub fn add_exact(s: &mut AlgoSummary, cfgs: &[&Config], runs: &[RunResult]) -> Result<()> {
     let mut acting = Vec::new();
     let mut greedy = Vec::new();
+    let (mut bias, mut rmse) = (Vec::new(), Vec::new());
     for (cfg, r) in cfgs.iter().zip(runs) {
-        let (a, g, o) = exact_steps(cfg, r)?;
-        acting.push(a);
-        greedy.push(g);
-        s.exact_steps_optimal = o;
+        let x = exact_steps(cfg, r)?;
+        acting.push(x.acting);
+        greedy.push(x.greedy);
+        s.exact_steps_optimal = x.optimal;
+        if let Some((b, e)) = x.value_error {
+            bias.push(b);
+            rmse.push(e);
+        }
     }
     s.exact_steps_acting = mean_sd(&acting);
     s.exact_steps_greedy = mean_sd(&greedy);
+    if !bias.is_empty() {
+        s.value_bias = mean_sd(&bias);
+        s.value_rmse = mean_sd(&rmse).0;
+    }
     Ok(())
 }
 
@@ -331,10 +562,8 @@ pub fn run_config(spec: &ExperimentSpec, algo: AlgoName, r: usize) -> Result<Con
     let mut cfg = Config::load(Some(algo), spec.config_toml.as_deref())?;
     cfg.seed = spec.seed + r as u64;
     cfg.train.episodes = spec.episodes;
-    cfg.env.fixed_options = spec.fixed_options && algo != AlgoName::Ac;
-    if cfg.env.fixed_options {
-        // Only the values learn with fixed options: η reaches them (MOC's fixed-options rule).
-        cfg.algo.eta_values = true;
+    if spec.fixed_options && algo != AlgoName::Ac {
+        cfg.use_fixed_options();
     }
     if spec.nonstationary {
         cfg.env.four_rooms.goal_switch_episode = Some(spec.episodes / 2);
@@ -403,6 +632,12 @@ pub fn run(spec: &ExperimentSpec) -> Result<Vec<(AlgoName, AlgoSummary)>> {
         .map(|(_, s, _)| s.final_mean);
     for (_, s, _) in summaries.iter_mut() {
         s.episodes_to_threshold = oc_final.and_then(|f| episodes_to(&s.mean_curve, 1.1 * f));
+        if let Some(f) = oc_final {
+            s.persistent_to_threshold = persistent_crossing(&s.run_curves, 1.1 * f);
+        }
+        if spec.nonstationary {
+            s.recovery = recovery(&s.run_curves, spec.episodes / 2);
+        }
     }
 
     std::fs::create_dir_all(&spec.out_dir)?;
@@ -484,28 +719,69 @@ pub fn summary_json(s: &AlgoSummary) -> Value {
         "exact_steps_greedy_sd": finite(s.exact_steps_greedy.1),
         "exact_steps_optimal": finite(s.exact_steps_optimal),
         "seconds_per_run": s.seconds_per_run,
+        "seconds": s.seconds_per_run,
+        "learner_updates": s.learner_updates,
+        "persist_episodes": PERSIST,
+        "persistent_to_threshold": crossing_json(&s.persistent_to_threshold),
+        "persistent_to_level": LEVELS
+            .iter()
+            .zip(&s.persistent_to_level)
+            .map(|(l, c)| (format!("{l}"), crossing_json(c)))
+            .collect::<Map<String, Value>>(),
+        "window_means": s.window_means.iter().map(|((a, b), m)| json!({
+            "episodes": [a, b],
+            "mean_steps": m,
+        })).collect::<Vec<Value>>(),
+        "value_bias": finite(s.value_bias.0),
+        "value_bias_sd": finite(s.value_bias.1),
+        "value_rmse": finite(s.value_rmse),
+        "recovery": s.recovery.as_ref().map(|r| json!({
+            "pre_switch_level": r.pre_switch_level,
+            "threshold": 1.1 * r.pre_switch_level,
+            "episodes_after_switch_first": r.first,
+            "episodes_after_switch_persistent": crossing_json(&r.persistent),
+        })),
     })
+}
+
+/// A crossing as JSON: the episode and its bootstrap interval (null: never).
+fn crossing_json(c: &Crossing) -> Value {
+    json!({ "episode": c.episode, "ci95": [c.low, c.high] })
+}
+
+/// A crossing as a table cell: `episode [low, high]`.
+pub fn crossing_cell(c: &Crossing) -> String {
+    let ep = |e: Option<usize>| e.map_or("never".into(), |e: usize| e.to_string());
+    format!("{} [{}, {}]", ep(c.episode), ep(c.low), ep(c.high))
 }
 
 /// A Markdown table of the summaries.
 pub fn table(rows: &[(AlgoName, AlgoSummary)]) -> String {
     let mut t = String::from(
-        "| algorithm | final mean (sd) | episodes to 1.1×OC | to 30 / 24 / 18 | switch rate | option duration | segment entropy | exact acting / greedy |\n|---|---|---|---|---|---|---|---|\n",
+        "| algorithm | final mean (sd) | episodes to 1.1×OC | to 30 / 24 / 18 | persistent to 1.1×OC [95% CI] | persistent to 18 [95% CI] | switch rate | option duration | segment entropy | exact acting / greedy | value bias (sd) | updates / run | s / run |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     let ep = |e: Option<usize>| e.map_or("never".into(), |e| e.to_string());
     for (a, s) in rows {
         let levels: Vec<String> = s.episodes_to_level.iter().map(|&e| ep(e)).collect();
         t.push_str(&format!(
-            "| {a} | {:.1} ({:.1}) | {} | {} | {:.3} | {:.1} | {:.3} | {:.1} / {:.1} |\n",
+            "| {a} | {:.1} ({:.1}) | {} | {} | {} | {} | {:.3} | {:.1} | {:.3} | {:.1} / {:.1} | {:+.3} ({:.3}) | {:.0} | {:.1} |\n",
             s.final_mean,
             s.final_sd,
             ep(s.episodes_to_threshold),
             levels.join(" / "),
+            crossing_cell(&s.persistent_to_threshold),
+            s.persistent_to_level
+                .last()
+                .map_or("never".into(), crossing_cell),
             s.switch_rate,
             s.mean_option_duration,
             s.segment_entropy,
             s.exact_steps_acting.0,
             s.exact_steps_greedy.0,
+            s.value_bias.0,
+            s.value_bias.1,
+            s.learner_updates,
+            s.seconds_per_run,
         ));
     }
     t
@@ -537,6 +813,7 @@ pub fn drive(args: super::ExperimentArgs) -> anyhow::Result<()> {
             points: args.tune_points,
             round_seeds: super::tune::default_rounds(),
             max_switch_rate: args.tune_max_switch_rate,
+            stage: args.tune_stage,
             config_toml: crate::read_config(&args.config)?,
             out_dir: args
                 .out
@@ -547,7 +824,7 @@ pub fn drive(args: super::ExperimentArgs) -> anyhow::Result<()> {
             jobs: grid.jobs,
         };
         for (algo, p) in super::tune::run(&spec)? {
-            println!("{algo}: {}\n{}", p.name, p.toml);
+            println!("{algo}: {}\n[algo]\n{}[train]\n{}", p.name, p.toml, p.train);
         }
         return Ok(());
     }
@@ -581,6 +858,58 @@ mod tests {
         // Smoothed over 10, value at index i (≥ 9) is 100 − i + 4.5.
         assert_eq!(episodes_to(&curve, 60.0), Some(46));
         assert_eq!(episodes_to(&curve, 1.0), None);
+    }
+
+    #[test]
+    fn a_crossing_persists_or_does_not_count() {
+        // Dips to 10 for 5 episodes at 20..25, then stays at 10 from 60 on.
+        let curve: Vec<f64> = (0..100)
+            .map(|i| {
+                if (20..25).contains(&i) || i >= 60 {
+                    10.0
+                } else {
+                    50.0
+                }
+            })
+            .collect();
+        // The smoothed curve dips under 40 at 21..=28 only briefly; for good from 63.
+        let first = episodes_to(&curve, 40.0).unwrap();
+        let held = persistent_episodes_to(&curve, 40.0, PERSIST).unwrap();
+        assert!(first < 30 && held > 60, "{first} {held}");
+        assert_eq!(persistent_episodes_to(&curve[..70], 40.0, PERSIST), None);
+        // Identical runs: the interval is the point.
+        let c = persistent_crossing(&[curve.clone(), curve.clone()], 40.0);
+        assert_eq!(
+            (c.episode, c.low, c.high),
+            (Some(held), Some(held), Some(held))
+        );
+        // A run that never crosses widens the interval to never.
+        let flat = vec![50.0; 100];
+        let c = persistent_crossing(&[curve.clone(), flat.clone(), flat], 40.0);
+        assert_eq!(c.high, None);
+        assert_eq!(
+            window_means(&curve[..60]),
+            vec![((1, 50), 46.0), ((51, 60), 50.0)]
+        );
+    }
+
+    #[test]
+    fn recovery_counts_from_the_switch() {
+        // 100 episodes at 10, then 30 episodes at 200, then 20 again.
+        let run: Vec<f64> = (0..200)
+            .map(|i| match i {
+                0..=99 => 10.0,
+                100..=129 => 200.0,
+                _ => 10.5,
+            })
+            .collect();
+        let r = recovery(&[run.clone(), run], 100).unwrap();
+        assert_eq!(r.pre_switch_level, 10.0);
+        // Smoothed over post-switch episodes only: at or below 11 once the window holds
+        // no episode at 200, the 40th episode after the switch.
+        assert_eq!(r.first, Some(40));
+        assert_eq!(r.persistent.episode, Some(40));
+        assert_eq!(recovery(&[vec![1.0; 50]], 0), None);
     }
 
     #[test]

@@ -100,6 +100,13 @@ pub struct ExperimentArgs {
     /// their steps rank after those that do not (1: no constraint).
     #[arg(long, default_value_t = 0.5)]
     pub tune_max_switch_rate: f64,
+    /// --tune: which stage. 1: the first search (entropy, learning rates, temperature, ξ, the
+    /// termination advantage, η, the target period). 2: from the defaults (stage 1's winners),
+    /// the warm-up (`train.learning_starts`) for every algorithm and, for OptionEM, the replay
+    /// ratio with its policy and termination periods scaled, the target cadence and the
+    /// planner; with --fixed-options the warm-up only.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=2))]
+    pub tune_stage: u8,
     /// Base seed (run r uses seed + r).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,

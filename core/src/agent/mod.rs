@@ -126,6 +126,12 @@ pub trait Policy: Send {
     fn act(&mut self, obs: &[f32], option: u32, rng: &mut dyn RngCore, action: &mut [f32]);
     /// Samples β(obs, option): whether the running option ends here.
     fn terminates(&mut self, obs: &[f32], option: u32, rng: &mut dyn RngCore) -> bool;
+    /// The options are given, not learned (Four Rooms' hallway options): the random warm-up
+    /// then picks options at random and follows them, instead of taking random actions that
+    /// no option would take.
+    fn options_fixed(&self) -> bool {
+        false
+    }
     /// Greedy acting (evaluation): π_Ω without ε (the best option by its value), and the most
     /// probable (discrete) or noiseless (continuous) action of π_ω; terminations are still
     /// drawn from β. Off (the acting policy of training) unless turned on.

@@ -236,6 +236,10 @@ impl Policy for DiscretePolicy {
             .is_some_and(|beta| rng.gen::<f32>() < beta)
     }
 
+    fn options_fixed(&self) -> bool {
+        self.fixed.is_some()
+    }
+
     fn set_greedy(&mut self, greedy: bool) {
         self.greedy = greedy;
     }

@@ -1,6 +1,8 @@
 //! The defaults: each section's own, and those of an algorithm on an environment (the
 //! tuned Four Rooms winners, the continuous-control settings).
 
+use crate::planning::Planner;
+
 use super::{
     AlgoConfig, AlgoName, Config, MemorySection, Optimizer, PolicyGradient, ReplanKind,
     TerminationData, TerminationQ, TerminationV, TrainConfig, TrainOn,
@@ -29,6 +31,8 @@ impl Default for AlgoConfig {
             replan_every: 200,
             tau: 0.2,
             one_step_floor: true,
+            planner: crate::planning::Planner::Max,
+            planner_lambda: 0.9,
             expected_arrival: false,
             policy_gradient: PolicyGradient::Expected,
             theta_on: TrainOn::All,
@@ -89,7 +93,12 @@ impl Config {
 
     /// [`Config::defaults_for_env`] for an environment whose action kind is `continuous`.
     pub(super) fn defaults_with(algo: AlgoName, env: &str, continuous: bool) -> Self {
-        let mut cfg = Self::defaults_for(algo);
+        // Stage 2 of the tuning ran on Four Rooms only: elsewhere the stage-1 settings.
+        let mut cfg = if env == "four-rooms" {
+            Self::defaults_for(algo)
+        } else {
+            Self::stage1_defaults(algo)
+        };
         cfg.env.name = env.to_string();
         if continuous {
             let a = &mut cfg.algo;
@@ -136,9 +145,41 @@ impl Config {
     }
 
     /// The defaults for an algorithm on Four Rooms: each algorithm's winner of the same tuning
-    /// search (`hec experiment four-rooms --tune`, seeds 100–115, never the evaluation seeds;
-    /// docs/algorithm.md has the grid, the budget and every score).
+    /// search in two stages (`hec experiment four-rooms --tune`, then `--tune --tune-stage 2`;
+    /// seeds 100–115, never the evaluation seeds; docs/algorithm.md has the grids, the budget
+    /// and every score): [`Config::stage1_defaults`], then stage 2's keys (the warm-up; for
+    /// OptionEM also the replay ratio with its policy and termination periods, the target
+    /// cadence and the planner).
     pub fn defaults_for(algo: AlgoName) -> Self {
+        let mut cfg = Self::stage1_defaults(algo);
+        match algo {
+            AlgoName::Optionem => {
+                // Stage 2a: 4 updates per step, the policy and termination updates per
+                // environment step as before (periods × 4), no warm-up.
+                cfg.train.updates_per_step = 4.0;
+                cfg.algo.policy_every = 8;
+                cfg.algo.termination_every = 16;
+                cfg.train.learning_starts = 0;
+                // Stage 2b: GEM's cadence (re-plan every 200 updates, τ = 0.633) and its soft
+                // horizon average (λ = 0.9) instead of the max.
+                cfg.algo.replan_every = 200;
+                cfg.algo.tau = 0.633;
+                cfg.algo.planner = Planner::Soft;
+                cfg.algo.planner_lambda = 0.9;
+            }
+            // Stage 2a: the warm-up. Option-critic and MOC learn from the first step;
+            // actor-critic's random first 1000 steps won narrowly (28.0 against 28.6).
+            AlgoName::Oc | AlgoName::Moc => cfg.train.learning_starts = 0,
+            AlgoName::Ac => cfg.train.learning_starts = 1000,
+            AlgoName::Gem | AlgoName::Td3 => {}
+        }
+        cfg
+    }
+
+    /// The stage-1 winners (and the defaults on every environment but Four Rooms, where
+    /// stage 2 was not run): entropy, learning rates, temperature, ξ, the termination
+    /// advantage, η and the target period as the first search chose them.
+    pub fn stage1_defaults(algo: AlgoName) -> Self {
         let mut cfg = Config::default();
         cfg.algo.name = algo;
         if matches!(

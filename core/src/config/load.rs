@@ -73,16 +73,28 @@ impl Config {
         if let Some(e) = env_name {
             base.env.name = e;
         }
-        let mut merged = toml::Table::try_from(&base).map_err(ConfigError::Layer)?;
-        merge(&mut merged, user);
-        let mut cfg: Config = toml::Value::Table(merged)
-            .try_into()
-            .map_err(ConfigError::Parse)?;
+        let mut cfg = Self::layered(&base, user)?;
         cfg.algo.name = name;
         if let Some(e) = env {
             cfg.env.name = e.to_string();
         }
         cfg.validate()?;
         Ok(cfg)
+    }
+
+    /// `toml_text` laid over `base` (not over an algorithm's defaults), validated.
+    pub fn load_over(base: &Config, toml_text: &str) -> Result<Self, ConfigError> {
+        let user: toml::Table = toml_text.parse().map_err(ConfigError::Parse)?;
+        let cfg = Self::layered(base, user)?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    fn layered(base: &Config, user: toml::Table) -> Result<Self, ConfigError> {
+        let mut merged = toml::Table::try_from(base).map_err(ConfigError::Layer)?;
+        merge(&mut merged, user);
+        toml::Value::Table(merged)
+            .try_into()
+            .map_err(ConfigError::Parse)
     }
 }

@@ -229,6 +229,11 @@ pub struct AlgoConfig {
     pub tau: f32,
     /// Floor each planned return at its one-step value (GEM).
     pub one_step_floor: bool,
+    /// Which return the memory plans: the best horizon (`max`, equations 6 and 7), the other
+    /// twin's one-step value (`one-step`), or GEM's λ-weighted horizon average (`soft`).
+    pub planner: crate::planning::Planner,
+    /// λ of `planner = "soft"`: horizon h weighs λ^h (0 ..= 1).
+    pub planner_lambda: f32,
     /// Plan with the expected arrival value U = (1−β)·continue + β·switch instead of the
     /// recorded termination.
     pub expected_arrival: bool,
@@ -354,6 +359,16 @@ impl Config {
     /// spec says: [`Config::continuous`]).
     pub fn is_continuous_env(env: &str) -> bool {
         crate::env::EnvName::parse(env).is_some_and(crate::env::EnvName::is_continuous)
+    }
+
+    /// Turns on the environment's fixed options (Four Rooms' hallway options) as the
+    /// experiments run them: only the values learn, so η reaches the values
+    /// (`algo.eta_values`, MOC's fixed-options rule). `hec train --fixed-options` and
+    /// `hec experiment four-rooms --fixed-options` both go through here (the experiment runs
+    /// actor-critic without options instead).
+    pub fn use_fixed_options(&mut self) {
+        self.env.fixed_options = true;
+        self.algo.eta_values |= self.algo.name.has_options();
     }
 
     /// K as the agent sees it (1 for actor-critic, GEM and TD3).
@@ -504,6 +519,19 @@ mod tests {
     }
 
     #[test]
+    fn fixed_options_reach_the_values_alike_everywhere() {
+        for algo in [AlgoName::Optionem, AlgoName::Oc, AlgoName::Moc] {
+            let mut cfg = Config::defaults_for(algo);
+            assert!(!cfg.algo.eta_values);
+            cfg.use_fixed_options();
+            assert!(cfg.env.fixed_options && cfg.algo.eta_values, "{algo}");
+        }
+        let mut ac = Config::defaults_for(AlgoName::Ac);
+        ac.use_fixed_options();
+        assert!(!ac.algo.eta_values);
+    }
+
+    #[test]
     fn bad_values_name_their_field() {
         assert!(err_field("[algo]\noptions = 0").contains("algo.options"));
         assert!(err_field("[algo]\nlr_value = -0.1").contains("algo.lr_value"));
@@ -514,6 +542,8 @@ mod tests {
         assert!(err_field("[env.four_rooms]\nslip = 2.0").contains("env.four_rooms.slip"));
         assert!(err_field("[algo]\nhidden = [0]").contains("algo.hidden"));
         assert!(err_field("[algo]\ntau = 0.0").contains("algo.tau"));
+        assert!(err_field("[algo]\nplanner_lambda = 1.5").contains("algo.planner_lambda"));
+        assert!(err_field("[algo]\nplanner = \"best\"").contains("planner"));
     }
 
     #[test]

@@ -251,6 +251,12 @@ impl Config {
                 format!("must lie in (0, 1], got {}", a.tau),
             ));
         }
+        if !(0.0..=1.0).contains(&a.planner_lambda) {
+            return Err(invalid(
+                "algo.planner_lambda",
+                format!("must lie in [0, 1], got {}", a.planner_lambda),
+            ));
+        }
         let t = &self.train;
         at_least_one("train.episodes", t.episodes)?;
         at_least_one("train.memory_capacity", t.memory_capacity)?;
