@@ -93,13 +93,18 @@ fn memory_server_process_stores_what_is_pushed_and_query_prints_it() {
     assert_eq!(v["rewards"], serde_json::json!([0.0, 0.0, 0.0, 0.0, 1.0]));
     assert_eq!(v["options"], serde_json::json!([2, 2, 2, 2, 2]));
     assert_eq!(v["finished"], true);
-    // With no target nets yet the returns are the discounted reward sums: γ^(4−t).
+    // With no target nets yet every bootstrap is 0. The Four Rooms default planner is the soft
+    // horizon average (λ = 0.9): of the horizons h = 0 ..= 4−t from step t only the longest
+    // reaches the reward, so R_t = (λγ)^(4−t) / Σ_h λ^h (the max planner would give the
+    // discounted reward sum γ^(4−t)); the floor at the one-step value r_t lifts the last step
+    // to 1.
     let r1: Vec<f64> = serde_json::from_value(v["r1"].clone()).expect("r1");
+    let (gamma, lambda) = (0.99f64, 0.9f64);
     for (t, r) in r1.iter().enumerate() {
-        assert!(
-            (r - 0.99f64.powi(4 - t as i32)).abs() < 1e-5,
-            "R1[{t}] = {r}"
-        );
+        let h = 4 - t as i32;
+        let weights: f64 = (0..=h).map(|k| lambda.powi(k)).sum();
+        let want = (lambda * gamma).powi(h) / weights;
+        assert!((r - want).abs() < 1e-5, "R1[{t}] = {r}, want {want}");
     }
     let o = query(&addr, &["top-k", "1"]);
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");

@@ -21,6 +21,7 @@ pub fn config(capacity: usize) -> MemoryConfig {
         floor: true,
         max_chunk: 64,
         replan_batch: 7,
+        ..Default::default()
     }
 }
 
@@ -38,6 +39,7 @@ pub fn service(obs_dim: usize) -> (MemoryHandle, tokio::task::JoinHandle<()>) {
                 floor: true,
                 max_chunk: 2000,
                 replan_batch: 1024,
+                ..Default::default()
             },
             ratio: 1.0,
             min_size: 1,
