@@ -352,6 +352,36 @@ mod tests {
         p.len() - 1
     }
 
+    /// One episode of `table` in the real environment: its steps and its return discounted
+    /// by `gamma`.
+    fn rollout(
+        env: &mut FourRooms,
+        table: &PolicyTable,
+        gamma: f64,
+        rng: &mut ChaCha8Rng,
+    ) -> (usize, f64) {
+        let k = table.k;
+        let mut obs = vec![0.0f32; NUM_CELLS];
+        env.reset(None, &mut obs);
+        let mut s = env.cell();
+        let mut o = sample(&table.pi_omega[s * k..(s + 1) * k], rng);
+        let (mut steps, mut discount, mut g) = (0usize, 1.0f64, 0.0f64);
+        loop {
+            let a = sample(&table.pi[(s * k + o) * 4..(s * k + o + 1) * 4], rng);
+            let out = env.step(&[a as f32], &mut obs);
+            steps += 1;
+            g += discount * out.reward as f64;
+            discount *= gamma;
+            s = env.cell();
+            if out.terminal || out.truncated {
+                return (steps, g);
+            }
+            if rng.gen::<f64>() < table.beta[s * k + o] {
+                o = sample(&table.pi_omega[s * k..(s + 1) * k], rng);
+            }
+        }
+    }
+
     /// The exact evaluator against Monte Carlo rollouts of the same option policy in the real
     /// environment (its own dynamics, start distribution and cap).
     #[test]
@@ -367,28 +397,12 @@ mod tests {
             ..FourRoomsConfig::default()
         };
         let mut env = FourRooms::new(cfg, 11);
-        let mut obs = vec![0.0f32; NUM_CELLS];
         let runs = 20_000;
         let (mut sum, mut sq) = (0.0f64, 0.0f64);
         for _ in 0..runs {
-            env.reset(None, &mut obs);
-            let mut s = env.cell();
-            let mut o = sample(&table.pi_omega[s * k..(s + 1) * k], &mut rng);
-            let mut steps = 0usize;
-            loop {
-                let a = sample(&table.pi[(s * k + o) * 4..(s * k + o + 1) * 4], &mut rng);
-                let out = env.step(&[a as f32], &mut obs);
-                steps += 1;
-                s = env.cell();
-                if out.terminal || out.truncated {
-                    break;
-                }
-                if rng.gen::<f64>() < table.beta[s * k + o] {
-                    o = sample(&table.pi_omega[s * k..(s + 1) * k], &mut rng);
-                }
-            }
-            sum += steps as f64;
-            sq += (steps * steps) as f64;
+            let steps = rollout(&mut env, &table, 1.0, &mut rng).0 as f64;
+            sum += steps;
+            sq += steps * steps;
         }
         let mean = sum / runs as f64;
         let se = ((sq / runs as f64 - mean * mean) / runs as f64).sqrt();
@@ -424,28 +438,10 @@ mod tests {
             ..FourRoomsConfig::default()
         };
         let mut env = FourRooms::new(cfg, 13);
-        let mut obs = vec![0.0f32; NUM_CELLS];
         let runs = 20_000;
         let (mut sum, mut sq) = (0.0f64, 0.0f64);
         for _ in 0..runs {
-            env.reset(None, &mut obs);
-            let mut s = env.cell();
-            let mut o = sample(&table.pi_omega[s * k..(s + 1) * k], &mut rng);
-            let mut discount = 1.0f64;
-            let mut g = 0.0f64;
-            loop {
-                let a = sample(&table.pi[(s * k + o) * 4..(s * k + o + 1) * 4], &mut rng);
-                let out = env.step(&[a as f32], &mut obs);
-                g += discount * out.reward as f64;
-                discount *= gamma;
-                s = env.cell();
-                if out.terminal || out.truncated {
-                    break;
-                }
-                if rng.gen::<f64>() < table.beta[s * k + o] {
-                    o = sample(&table.pi_omega[s * k..(s + 1) * k], &mut rng);
-                }
-            }
+            let g = rollout(&mut env, &table, gamma, &mut rng).1;
             sum += g;
             sq += g * g;
         }

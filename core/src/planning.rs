@@ -239,6 +239,25 @@ pub fn plan_soft_quadratic(
     floor: bool,
     lambda: f32,
 ) -> Vec<[f32; 2]> {
+    by_rows(steps, gamma, floor, |row, i| {
+        let (mut num, mut den) = (0.0f64, 0.0f64);
+        for (h, v) in row.iter().enumerate() {
+            let w = (lambda as f64).powi(h as i32);
+            num += w * v[1 - i] as f64;
+            den += w;
+        }
+        (num / den) as f32
+    })
+}
+
+/// Every horizon row of every step (O(T²)), newest first: `R^i_t = pick(row_t, i)`, floored at
+/// `V^i_{t,0}` with `floor`.
+fn by_rows(
+    steps: &[PlanStep],
+    gamma: f32,
+    floor: bool,
+    pick: impl Fn(&[[f32; 2]], usize) -> f32,
+) -> Vec<[f32; 2]> {
     let mut out = vec![[0.0; 2]; steps.len()];
     let mut later_row: Vec<[f32; 2]> = Vec::with_capacity(steps.len());
     let mut row: Vec<[f32; 2]> = Vec::with_capacity(steps.len());
@@ -246,13 +265,7 @@ pub fn plan_soft_quadratic(
         let v0 = horizon_row(step, gamma, t + 1 == steps.len(), &later_row, &mut row);
         let mut r = [0.0; 2];
         for (i, ri) in r.iter_mut().enumerate() {
-            let (mut num, mut den) = (0.0f64, 0.0f64);
-            for (h, v) in row.iter().enumerate() {
-                let w = (lambda as f64).powi(h as i32);
-                num += w * v[1 - i] as f64;
-                den += w;
-            }
-            *ri = (num / den) as f32;
+            *ri = pick(&row, i);
             if floor {
                 *ri = ri.max(v0[i]);
             }
@@ -267,23 +280,9 @@ pub fn plan_soft_quadratic(
 /// argmax (smallest h on a tie) and the cross estimate. The reference [`plan_linear`] is
 /// tested against.
 pub fn plan_quadratic(steps: &[PlanStep], gamma: f32, floor: bool) -> Vec<[f32; 2]> {
-    let mut out = vec![[0.0; 2]; steps.len()];
-    let mut later_row: Vec<[f32; 2]> = Vec::with_capacity(steps.len());
-    let mut row: Vec<[f32; 2]> = Vec::with_capacity(steps.len());
-    for (t, step) in steps.iter().enumerate().rev() {
-        let v0 = horizon_row(step, gamma, t + 1 == steps.len(), &later_row, &mut row);
-        let mut r = [0.0; 2];
-        for (i, ri) in r.iter_mut().enumerate() {
-            let h = argmax_first(row.iter().map(|v| v[i]));
-            *ri = row[h][1 - i];
-            if floor {
-                *ri = ri.max(v0[i]);
-            }
-        }
-        out[t] = r;
-        std::mem::swap(&mut row, &mut later_row);
-    }
-    out
+    by_rows(steps, gamma, floor, |row, i| {
+        row[argmax_first(row.iter().map(|v| v[i]))][1 - i]
+    })
 }
 
 /// Checks an O(T) result against the definition, allowing for rounding: each R^i_t must be
