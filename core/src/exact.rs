@@ -171,24 +171,30 @@ impl PolicyTable {
     }
 }
 
+/// The value of arriving at s′ with ω running, from per-(cell, option) values `v`:
+/// `(1−β(s′,ω))·v(s′,ω) + β(s′,ω)·Σ_ω′ π_Ω(ω′|s′)·v(s′,ω′)`, into `arrive`.
+fn arrival(table: &PolicyTable, v: &[f64], arrive: &mut [f64]) {
+    let k = table.k;
+    for s in 0..NUM_CELLS {
+        let pick: f64 = (0..k)
+            .map(|o| table.pi_omega[s * k + o] * v[s * k + o])
+            .sum();
+        for o in 0..k {
+            let b = table.beta[s * k + o];
+            arrive[s * k + o] = (1.0 - b) * v[s * k + o] + b * pick;
+        }
+    }
+}
+
 /// Expected steps per episode of `table` on `model`, episodes capped at `cap` steps.
 pub fn expected_steps(model: &FourRoomsModel, table: &PolicyTable, cap: usize) -> f64 {
     let k = table.k;
     let goal = model.goal();
     let mut e = vec![0.0f64; NUM_CELLS * k];
     let mut next = vec![0.0f64; NUM_CELLS * k];
-    // Value of arriving at s′ with ω running: (1−β)·E(s′, ω) + β·Σ π_Ω E(s′, ·).
     let mut arrive = vec![0.0f64; NUM_CELLS * k];
     for _ in 0..cap {
-        for s in 0..NUM_CELLS {
-            let pick: f64 = (0..k)
-                .map(|o| table.pi_omega[s * k + o] * e[s * k + o])
-                .sum();
-            for o in 0..k {
-                let b = table.beta[s * k + o];
-                arrive[s * k + o] = (1.0 - b) * e[s * k + o] + b * pick;
-            }
-        }
+        arrival(table, &e, &mut arrive);
         for s in 0..NUM_CELLS {
             for o in 0..k {
                 let mut acc = 1.0;
@@ -237,15 +243,7 @@ pub fn option_values(model: &FourRoomsModel, table: &PolicyTable, gamma: f64) ->
     let mut q = vec![0.0f64; NUM_CELLS * k];
     let mut arrive = vec![0.0f64; NUM_CELLS * k];
     for _ in 0..100_000 {
-        for s in 0..NUM_CELLS {
-            let pick: f64 = (0..k)
-                .map(|o| table.pi_omega[s * k + o] * q[s * k + o])
-                .sum();
-            for o in 0..k {
-                let b = table.beta[s * k + o];
-                arrive[s * k + o] = (1.0 - b) * q[s * k + o] + b * pick;
-            }
-        }
+        arrival(table, &q, &mut arrive);
         let mut delta = 0.0f64;
         for s in (0..NUM_CELLS).filter(|&s| s != goal) {
             for o in 0..k {

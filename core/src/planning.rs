@@ -383,6 +383,18 @@ mod tests {
         (lin, plan_quadratic(steps, gamma, floor))
     }
 
+    /// `steps` with a terminal flag added wherever `cuts` says.
+    fn with_cuts(steps: &[PlanStep], cuts: &[bool]) -> Vec<PlanStep> {
+        steps
+            .iter()
+            .zip(cuts)
+            .map(|(s, &cut)| PlanStep {
+                terminal: s.terminal || cut,
+                ..*s
+            })
+            .collect()
+    }
+
     fn bits(v: &[[f32; 2]]) -> Vec<[u32; 2]> {
         v.iter().map(|r| [r[0].to_bits(), r[1].to_bits()]).collect()
     }
@@ -627,11 +639,7 @@ mod tests {
             cuts in prop::collection::vec(prop::bool::weighted(0.15), 200),
             floor in any::<bool>(),
         ) {
-            let steps: Vec<PlanStep> = steps
-                .iter()
-                .zip(&cuts)
-                .map(|(s, &cut)| PlanStep { terminal: s.terminal || cut, ..*s })
-                .collect();
+            let steps = with_cuts(&steps, &cuts);
             let (lin, quad) = both(&steps, gamma, floor);
             prop_assert_eq!(bits(&lin), bits(&quad));
         }
@@ -683,11 +691,7 @@ mod tests {
             lambda in prop_oneof![Just(0.3f32), Just(0.9f32), Just(1.0f32)],
             floor in any::<bool>(),
         ) {
-            let steps: Vec<PlanStep> = steps
-                .iter()
-                .zip(&cuts)
-                .map(|(s, &cut)| PlanStep { terminal: s.terminal || cut, ..*s })
-                .collect();
+            let steps = with_cuts(&steps, &cuts);
             let mut lin = vec![[f32::NAN; 2]; steps.len()];
             plan_soft(&steps, gamma, floor, lambda, &mut lin);
             let quad = plan_soft_quadratic(&steps, gamma, floor, lambda);

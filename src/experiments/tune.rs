@@ -106,7 +106,10 @@ pub fn stage2a_grid(algo: AlgoName, fixed_options: bool) -> Vec<Point> {
                     "replan_every = {}\ntau = {}\nplanner = \"{}\"\nplanner_lambda = {}\n",
                     d.algo.replan_every,
                     d.algo.tau,
-                    planner_name(d.algo.planner),
+                    serde_json::to_value(d.algo.planner)
+                        .ok()
+                        .and_then(|v| v.as_str().map(str::to_owned))
+                        .unwrap_or_default(),
                     d.algo.planner_lambda
                 ));
             }
@@ -146,16 +149,6 @@ pub fn stage2b_grid(base: &Point) -> Vec<Point> {
         }
     }
     out
-}
-
-/// The TOML name of a planner.
-fn planner_name(p: hec_core::planning::Planner) -> &'static str {
-    use hec_core::planning::Planner;
-    match p {
-        Planner::Max => "max",
-        Planner::OneStep => "one-step",
-        Planner::Soft => "soft",
-    }
 }
 
 fn name_seed(algo: AlgoName) -> u64 {
